@@ -1,0 +1,226 @@
+"""Forward dynamics of one world with the articulated-body algorithm (``@wp.func``).
+
+Every dof is treated as a scalar joint; the dofs of one body are chained through massless
+intermediate links, which is exact for multi-dof joints (ball, free, several hinges) and keeps
+every pivot a scalar. Cost is O(nv) per world with 6x6 articulated inertias.
+
+Generalized forces per dof (``assemble_forces``):
+
+* explicit mode (``implicit == 0``, as MuJoCo's ``mj_forward``): passive stiffness/damping,
+  actuator forces clamped to their forcerange, user forces;
+* implicit mode (the physics step): joint damping, stiffness, limit springs and position (PD)
+  actuators are evaluated at the end of the step, tau = -K (q + dt qdot + dt^2 qacc - r)
+  - B (qdot + dt qacc), so dt*B + dt^2*K is added to the pivot D of the dof ("stable PD").
+  An actuator whose implicit torque would exceed its forcerange is re-solved with the clamped
+  torque applied explicitly (``solve_with_torque_clamp``).
+"""
+
+import warp as wp
+
+from kernels.kinematics import JOINT_BALL, JOINT_FREE, JOINT_HINGE, JOINT_SLIDE
+from kernels.spatial import force_cross, rotated_inertia, spatial_inertia
+from kernels.types import ModelArrays, StateArrays
+
+ACT_MOTOR = wp.constant(0)
+ACT_POSITION = wp.constant(1)
+
+
+@wp.func
+def clamp_range(x: float, limited: int, r: wp.vec2) -> float:
+    if limited != 0:
+        return wp.clamp(x, r[0], r[1])
+    return x
+
+
+@wp.func
+def assemble_forces(m: ModelArrays, s: StateArrays, w: int, dt: float, implicit: int):
+    """dof_tau and dof_implicit of world w for the current state."""
+    for d in range(m.nv):
+        qd = s.qvel[w, d]
+        b = m.dof_damping[d]
+        tau = s.qfrc_applied[w, d] - b * qd
+        dadd = float(0.0)
+        if implicit != 0:
+            dadd = dt * b
+        j = m.dof_jnt[d]
+        t = m.jnt_type[j]
+        if t == JOINT_HINGE or t == JOINT_SLIDE:
+            q = s.qpos[w, m.jnt_qpos_adr[j]]
+            k = m.jnt_stiffness[j]
+            if implicit != 0:
+                tau = tau - k * (q + dt * qd - m.jnt_springref[j])
+                dadd = dadd + dt * dt * k
+            else:
+                tau = tau - k * (q - m.jnt_springref[j])
+            kl = m.dof_limit_stiffness[d]
+            if kl > 0.0:
+                lo = m.jnt_range[j][0]
+                hi = m.jnt_range[j][1]
+                bound = float(0.0)
+                active = int(0)
+                if q < lo:
+                    bound = lo
+                    active = 1
+                if q > hi:
+                    bound = hi
+                    active = 1
+                if active != 0:
+                    bl = m.dof_limit_damping[d]
+                    if implicit != 0:
+                        tau = tau - kl * (q + dt * qd - bound) - bl * qd
+                        dadd = dadd + dt * dt * kl + dt * bl
+                    else:
+                        tau = tau - kl * (q - bound) - bl * qd
+        s.dof_tau[w, d] = tau
+        s.dof_implicit[w, d] = dadd
+        s.qfrc_actuator[w, d] = 0.0
+
+    for a in range(m.nu):
+        d = m.actuator_dof[a]
+        g = m.actuator_gear[a]
+        ctrl = clamp_range(s.ctrl[w, a], m.actuator_ctrllimited[a], m.actuator_ctrlrange[a])
+        q = s.qpos[w, m.jnt_qpos_adr[m.dof_jnt[d]]]
+        qd = s.qvel[w, d]
+        force = float(0.0)
+        if m.actuator_type[a] == ACT_MOTOR:
+            force = clamp_range(ctrl, m.actuator_forcelimited[a], m.actuator_forcerange[a])
+            s.dof_tau[w, d] = s.dof_tau[w, d] + g * force
+            s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
+        else:
+            kp = m.actuator_kp[a]
+            kv = m.actuator_kv[a]
+            sat = s.dof_saturated[w, d]
+            if implicit != 0 and sat == 0:
+                force = kp * (ctrl - g * (q + dt * qd)) - kv * g * qd
+                s.dof_tau[w, d] = s.dof_tau[w, d] + g * force
+                s.dof_implicit[w, d] = s.dof_implicit[w, d] + g * g * (dt * dt * kp + dt * kv)
+            else:
+                if implicit != 0:
+                    r = m.actuator_forcerange[a]
+                    force = r[0]
+                    if sat > 0:
+                        force = r[1]
+                else:
+                    force = kp * (ctrl - g * q) - kv * g * qd
+                    force = clamp_range(force, m.actuator_forcelimited[a], m.actuator_forcerange[a])
+                s.dof_tau[w, d] = s.dof_tau[w, d] + g * force
+                s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
+
+
+@wp.func
+def body_inertias_and_bias(m: ModelArrays, s: StateArrays, w: int):
+    """Spatial inertia and bias force v x* I v - f_ext of every body about the reference point."""
+    origin = s.body_pos[w, 0]
+    for b in range(m.nbody):
+        com = s.body_com[w, b] - origin
+        inertia_com = rotated_inertia(s.body_quat[w, b] * m.body_iquat[b], m.body_inertia[b])
+        inertia = spatial_inertia(m.body_mass[b], com, inertia_com)
+        v = s.body_vel[w, b]
+        f = s.body_f_ext[w, b]
+        f_force = wp.spatial_bottom(f)
+        f_origin = wp.spatial_vector(wp.spatial_top(f) + wp.cross(com, f_force), f_force)
+        s.body_IA[w, b] = inertia
+        s.body_pA[w, b] = force_cross(v, inertia * v) - f_origin
+
+
+@wp.func
+def aba_solve(m: ModelArrays, s: StateArrays, w: int):
+    """qacc of world w from dof_tau / dof_implicit. Needs kinematics, velocities and
+    body_inertias_and_bias. Overwrites the articulated inertias (call the bias step again
+    before a second solve)."""
+    # backward pass: articulated inertias, tip to root
+    for b in range(m.nbody - 1, -1, -1):
+        ia = s.body_IA[w, b]
+        pa = s.body_pA[w, b]
+        d0 = m.body_dof_adr[b]
+        for d in range(d0 + m.body_dof_num[b] - 1, d0 - 1, -1):
+            sm = s.dof_motion[w, d]
+            u_vec = ia * sm
+            dd = wp.dot(sm, u_vec) + m.dof_armature[d] + s.dof_implicit[w, d]
+            u = s.dof_tau[w, d] - wp.dot(sm, pa)
+            s.dof_U[w, d] = u_vec
+            s.dof_D[w, d] = dd
+            s.dof_u[w, d] = u
+            ia = ia - wp.outer(u_vec, u_vec) / dd
+            pa = pa + ia * s.dof_bias_acc[w, d] + u_vec * (u / dd)
+        parent = m.body_parent[b]
+        if parent >= 0:
+            s.body_IA[w, parent] = s.body_IA[w, parent] + ia
+            s.body_pA[w, parent] = s.body_pA[w, parent] + pa
+
+    # forward pass: accelerations, root to tip; gravity enters as a base acceleration -g
+    a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+    for b in range(m.nbody):
+        parent = m.body_parent[b]
+        a = a_base
+        if parent >= 0:
+            a = s.body_acc[w, parent]
+        d0 = m.body_dof_adr[b]
+        for d in range(d0, d0 + m.body_dof_num[b]):
+            a = a + s.dof_bias_acc[w, d]
+            qdd = (s.dof_u[w, d] - wp.dot(s.dof_U[w, d], a)) / s.dof_D[w, d]
+            s.qacc[w, d] = qdd
+            a = a + s.dof_motion[w, d] * qdd
+        s.body_acc[w, b] = a
+
+
+@wp.func
+def mark_saturated_actuators(m: ModelArrays, s: StateArrays, w: int, dt: float) -> int:
+    """After an implicit solve: flag position actuators whose end-of-step torque exceeds the
+    forcerange; returns how many were newly flagged."""
+    newly = int(0)
+    for a in range(m.nu):
+        if m.actuator_type[a] == ACT_POSITION and m.actuator_forcelimited[a] != 0:
+            d = m.actuator_dof[a]
+            if s.dof_saturated[w, d] == 0:
+                g = m.actuator_gear[a]
+                ctrl = clamp_range(s.ctrl[w, a], m.actuator_ctrllimited[a], m.actuator_ctrlrange[a])
+                q = s.qpos[w, m.jnt_qpos_adr[m.dof_jnt[d]]]
+                qd_next = s.qvel[w, d] + dt * s.qacc[w, d]
+                force = m.actuator_kp[a] * (ctrl - g * (q + dt * qd_next)) - m.actuator_kv[a] * g * qd_next
+                r = m.actuator_forcerange[a]
+                if force > r[1]:
+                    s.dof_saturated[w, d] = 1
+                    newly = newly + 1
+                elif force < r[0]:
+                    s.dof_saturated[w, d] = -1
+                    newly = newly + 1
+    return newly
+
+
+@wp.func
+def record_implicit_actuator_forces(m: ModelArrays, s: StateArrays, w: int, dt: float):
+    """qfrc_actuator = the torque the implicit PD actually applied over the step."""
+    for a in range(m.nu):
+        if m.actuator_type[a] == ACT_POSITION:
+            d = m.actuator_dof[a]
+            g = m.actuator_gear[a]
+            sat = s.dof_saturated[w, d]
+            force = float(0.0)
+            if sat == 0:
+                ctrl = clamp_range(s.ctrl[w, a], m.actuator_ctrllimited[a], m.actuator_ctrlrange[a])
+                q = s.qpos[w, m.jnt_qpos_adr[m.dof_jnt[d]]]
+                qd_next = s.qvel[w, d] + dt * s.qacc[w, d]
+                force = m.actuator_kp[a] * (ctrl - g * (q + dt * qd_next)) - m.actuator_kv[a] * g * qd_next
+            elif sat > 0:
+                force = m.actuator_forcerange[a][1]
+            else:
+                force = m.actuator_forcerange[a][0]
+            s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
+
+
+@wp.func
+def solve_with_torque_clamp(m: ModelArrays, s: StateArrays, w: int, dt: float):
+    """Implicit solve; dofs whose PD torque would pass the clamp are re-solved at the clamp."""
+    for d in range(m.nv):
+        s.dof_saturated[w, d] = 0
+    assemble_forces(m, s, w, dt, 1)
+    body_inertias_and_bias(m, s, w)
+    aba_solve(m, s, w)
+    # A second round catches dofs pushed over the limit by the first clamp; rare in practice.
+    for _round in range(2):
+        if mark_saturated_actuators(m, s, w, dt) > 0:
+            assemble_forces(m, s, w, dt, 1)
+            body_inertias_and_bias(m, s, w)
+            aba_solve(m, s, w)
+    record_implicit_actuator_forces(m, s, w, dt)
