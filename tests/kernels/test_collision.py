@@ -1,0 +1,475 @@
+"""Narrow-phase collision funcs, called from a kernel exactly as the solver will call them."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from kernels import collision as col
+
+SLOTS = 16  # contact slots reserved per test case (>= every pair's maximum)
+PAIRS = ["sphere_plane", "capsule_plane", "box_plane", "sphere_hfield", "capsule_hfield",
+         "box_hfield", "sphere_sphere", "sphere_capsule", "capsule_capsule", "sphere_box",
+         "capsule_box", "box_box", "geoms"]
+GEOM = {"sphere": col.GEOM_SPHERE, "capsule": col.GEOM_CAPSULE, "box": col.GEOM_BOX}
+
+
+@wp.kernel
+def _pair_kernel(pair: wp.array(dtype=int), type_a: wp.array(dtype=int),
+                 a_pos: wp.array(dtype=wp.vec3), a_quat: wp.array(dtype=wp.quat),
+                 a_size: wp.array(dtype=wp.vec3), type_b: wp.array(dtype=int),
+                 b_pos: wp.array(dtype=wp.vec3), b_quat: wp.array(dtype=wp.quat),
+                 b_size: wp.array(dtype=wp.vec3), heights: wp.array3d(dtype=float),
+                 terrain: wp.array(dtype=int), origin: wp.vec2, spacing: float,
+                 margin: wp.array(dtype=float), out_pos: wp.array(dtype=wp.vec3),
+                 out_normal: wp.array(dtype=wp.vec3), out_depth: wp.array(dtype=float),
+                 out_n: wp.array(dtype=int)):
+    i = wp.tid()
+    base = i * SLOTS
+    p = pair[i]
+    pa = a_pos[i]
+    qa = a_quat[i]
+    sa = a_size[i]
+    pb = b_pos[i]
+    qb = b_quat[i]
+    sb = b_size[i]
+    m = margin[i]
+    t = terrain[i]
+    n = int(0)
+    # plane pairs: b_pos = point on the plane, b_size = its normal
+    if p == 0:
+        n = col.collide_sphere_plane(pa, qa, sa, pb, sb, m, base, out_pos, out_normal, out_depth)
+    elif p == 1:
+        n = col.collide_capsule_plane(pa, qa, sa, pb, sb, m, base, out_pos, out_normal, out_depth)
+    elif p == 2:
+        n = col.collide_box_plane(pa, qa, sa, pb, sb, m, base, out_pos, out_normal, out_depth)
+    elif p == 3:
+        n = col.collide_sphere_hfield(pa, qa, sa, heights, t, origin, spacing, m, base,
+                                      out_pos, out_normal, out_depth)
+    elif p == 4:
+        n = col.collide_capsule_hfield(pa, qa, sa, heights, t, origin, spacing, m, base,
+                                       out_pos, out_normal, out_depth)
+    elif p == 5:
+        n = col.collide_box_hfield(pa, qa, sa, heights, t, origin, spacing, m, base,
+                                   out_pos, out_normal, out_depth)
+    elif p == 6:
+        n = col.collide_sphere_sphere(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+    elif p == 7:
+        n = col.collide_sphere_capsule(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+    elif p == 8:
+        n = col.collide_capsule_capsule(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal,
+                                        out_depth)
+    elif p == 9:
+        n = col.collide_sphere_box(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+    elif p == 10:
+        n = col.collide_capsule_box(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+    elif p == 11:
+        n = col.collide_box_box(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+    else:
+        n = col.collide_geoms(type_a[i], pa, qa, sa, type_b[i], pb, qb, sb, m, base,
+                              out_pos, out_normal, out_depth)
+    out_n[i] = n
+
+
+def quat(axis, angle):
+    """xyzw quaternion of a rotation of angle (rad) about axis."""
+    axis = np.asarray(axis, float)
+    axis = axis / np.linalg.norm(axis)
+    return np.concatenate([axis * np.sin(angle / 2), [np.cos(angle / 2)]])
+
+
+def qmul(q1, q2):
+    x1, y1, z1, w1 = q1
+    x2, y2, z2, w2 = q2
+    return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+
+
+def rotate(q, v):
+    u, w = np.asarray(q[:3]), q[3]
+    v = np.asarray(v, float)
+    return v + 2 * w * np.cross(u, v) + 2 * np.cross(u, np.cross(u, v))
+
+
+IDENT = np.array([0.0, 0.0, 0.0, 1.0])
+TO_X = quat([0, 1, 0], np.pi / 2)  # capsule axis (local z) along world x
+TO_Y = quat([1, 0, 0], np.pi / 2)  # capsule axis along world y
+
+
+def case(pair, a_pos, a_quat, a_size, b_pos=(0, 0, 0), b_quat=IDENT, b_size=(0, 0, 1), margin=0.0,
+         type_a="sphere", type_b="sphere", terrain=0):
+    return dict(pair=PAIRS.index(pair), type_a=GEOM[type_a], type_b=GEOM[type_b],
+                a_pos=a_pos, a_quat=a_quat, a_size=a_size, b_pos=b_pos, b_quat=b_quat,
+                b_size=b_size, margin=margin, terrain=terrain)
+
+
+FLAT_HEIGHT = 0.3
+_SPACING = 0.05
+
+
+def _test_heights():
+    """Terrain 0: flat at FLAT_HEIGHT. Terrain 1: slope h = tan(20 deg) * x.
+    Terrain 2: step of 0.2 m rising at x = 0 (nodes x >= 0 are high)."""
+    n = 81
+    coords = (np.arange(n) - 40) * _SPACING
+    x, _ = np.meshgrid(coords, coords)
+    flat = np.full((n, n), FLAT_HEIGHT)
+    slope = np.tan(np.deg2rad(20.0)) * x
+    step = np.where(x >= -1e-9, 0.2, 0.0)
+    return np.stack([flat, slope, step]).astype(np.float32), (coords[0], coords[0])
+
+
+def run(cases):
+    """Launch the kernel over the cases; returns a list of (pos, normal, depth) per case."""
+    heights, origin = _test_heights()
+    dev = "cpu"
+
+    def arr(key, dtype):
+        return wp.array(np.array([c[key] for c in cases]), dtype=dtype, device=dev)
+
+    nc = len(cases)
+    out_pos = wp.zeros(nc * SLOTS, dtype=wp.vec3, device=dev)
+    out_normal = wp.zeros(nc * SLOTS, dtype=wp.vec3, device=dev)
+    out_depth = wp.zeros(nc * SLOTS, dtype=float, device=dev)
+    out_n = wp.zeros(nc, dtype=int, device=dev)
+    wp.launch(_pair_kernel, dim=nc, device=dev, inputs=[
+        arr("pair", int), arr("type_a", int), arr("a_pos", wp.vec3), arr("a_quat", wp.quat),
+        arr("a_size", wp.vec3), arr("type_b", int), arr("b_pos", wp.vec3), arr("b_quat", wp.quat),
+        arr("b_size", wp.vec3), wp.array(heights, dtype=float, device=dev), arr("terrain", int),
+        wp.vec2(*origin), _SPACING, arr("margin", float),
+        out_pos, out_normal, out_depth, out_n])
+    n = out_n.numpy()
+    pos = out_pos.numpy().reshape(nc, SLOTS, 3)
+    nrm = out_normal.numpy().reshape(nc, SLOTS, 3)
+    dep = out_depth.numpy().reshape(nc, SLOTS)
+    return [(pos[i, :n[i]], nrm[i, :n[i]], dep[i, :n[i]]) for i in range(nc)]
+
+
+def run1(**kw):
+    return run([case(**kw)])[0]
+
+
+def sort_by(pos, *arrays):
+    order = np.lexsort(np.round(pos, 5).T[::-1])
+    return (pos[order],) + tuple(a[order] for a in arrays)
+
+
+TOL = 2e-5
+
+
+# ---------------------------------------------------------------------------------- planes
+def test_sphere_plane_flat_tilted_and_margin():
+    r = 0.1
+    a = np.deg2rad(30.0)
+    n_tilt = np.array([np.sin(a), 0.0, np.cos(a)])
+    p0 = np.array([0.2, -0.1, 0.5])
+    tangent = np.array([np.cos(a), 0.0, -np.sin(a)])
+    c_tilt = p0 + n_tilt * (r - 0.03) + 0.4 * tangent
+    res = run([
+        case("sphere_plane", (0.3, 0.2, 0.08), IDENT, (r, 0, 0)),
+        case("sphere_plane", c_tilt, IDENT, (r, 0, 0), b_pos=p0, b_size=2.0 * n_tilt),
+        case("sphere_plane", (0, 0, 0.105), IDENT, (r, 0, 0), margin=0.01),  # within margin
+        case("sphere_plane", (0, 0, 0.105), IDENT, (r, 0, 0), margin=0.001),  # beyond margin
+    ])
+    pos, nrm, dep = res[0]
+    np.testing.assert_allclose(dep, [0.02], atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]], atol=TOL)
+    np.testing.assert_allclose(pos, [[0.3, 0.2, -0.02]], atol=TOL)
+    pos, nrm, dep = res[1]
+    np.testing.assert_allclose(dep, [0.03], atol=TOL)
+    np.testing.assert_allclose(nrm, [n_tilt], atol=TOL)
+    np.testing.assert_allclose(pos, [c_tilt - n_tilt * r], atol=TOL)
+    np.testing.assert_allclose(res[2][2], [-0.005], atol=TOL)
+    assert len(res[3][2]) == 0
+
+
+def test_capsule_plane_lying_flat_two_equal_contacts():
+    r, h = 0.05, 0.2
+    res = run([case("capsule_plane", (1.0, 0.0, r - 0.01), TO_X, (r, h, 0)),
+               case("capsule_plane", (0.0, 0.0, h + r - 0.01), IDENT, (r, h, 0))])  # standing
+    pos, nrm, dep = sort_by(*res[0])
+    np.testing.assert_allclose(dep, [0.01, 0.01], atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]] * 2, atol=TOL)
+    np.testing.assert_allclose(pos, [[1.0 - h, 0, -0.01], [1.0 + h, 0, -0.01]], atol=TOL)
+    pos, nrm, dep = res[1]
+    np.testing.assert_allclose(dep, [0.01], atol=TOL)
+    np.testing.assert_allclose(pos, [[0, 0, -0.01]], atol=TOL)
+
+
+def test_box_plane_tilted():
+    size = np.array([0.1, 0.05, 0.02])
+    a = np.deg2rad(15.0)
+    q_plane = quat([0, 1, 0], a)
+    n = rotate(q_plane, [0, 0, 1])
+    p0 = np.array([0.0, 0.0, 0.2])
+    # box resting on the tilted plane, bottom face 0.01 into it: exactly its 4 bottom corners
+    c = p0 + n * (size[2] - 0.01) + rotate(q_plane, [0.3, 0.1, 0])
+    # box in a random orientation: corners vs the analytic plane distance
+    rng = np.random.default_rng(3)
+    q_rand = rng.normal(size=4)
+    q_rand /= np.linalg.norm(q_rand)
+    c2 = p0 + n * 0.05
+    margin = 0.02
+    res = run([case("box_plane", c, q_plane, size, b_pos=p0, b_size=n),
+               case("box_plane", c2, q_rand, size, b_pos=p0, b_size=n, margin=margin)])
+    pos, nrm, dep = sort_by(*res[0])
+    expect = np.array([c + rotate(q_plane, size * [sx, sy, -1]) for sx in (-1, 1) for sy in (-1, 1)])
+    np.testing.assert_allclose(dep, [0.01] * 4, atol=TOL)
+    np.testing.assert_allclose(nrm, [n] * 4, atol=TOL)
+    np.testing.assert_allclose(pos, sort_by(expect)[0], atol=TOL)
+
+    corners = np.array([c2 + rotate(q_rand, size * [sx, sy, sz])
+                        for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    depth = -(corners - p0) @ n
+    keep = depth > -margin
+    assert 0 < keep.sum() < 8
+    pos, nrm, dep = sort_by(*res[1])
+    exp_pos, exp_dep = sort_by(corners[keep], depth[keep])
+    np.testing.assert_allclose(pos, exp_pos, atol=TOL)
+    np.testing.assert_allclose(dep, exp_dep, atol=TOL)
+
+
+# ---------------------------------------------------------------------------------- primitives
+def test_sphere_sphere_and_sphere_capsule():
+    ca, cb = np.array([0.1, 0.2, 0.3]), np.array([0.1, 0.2, 0.3]) + 0.15 * np.array([0.6, 0.0, 0.8])
+    res = run([
+        case("sphere_sphere", ca, IDENT, (0.1, 0, 0), cb, IDENT, (0.08, 0, 0)),
+        case("sphere_sphere", ca, IDENT, (0.1, 0, 0), ca + [0, 0, 0.3], IDENT, (0.08, 0, 0)),
+        # sphere beside the middle of a capsule along y, and beyond its end
+        case("sphere_capsule", (0.12, 0.1, 0), IDENT, (0.05, 0, 0), (0, 0, 0), TO_Y, (0.08, 0.3, 0)),
+        case("sphere_capsule", (0, 0.38, 0.08), IDENT, (0.05, 0, 0), (0, 0, 0), TO_Y, (0.08, 0.3, 0)),
+    ])
+    pos, nrm, dep = res[0]
+    n = -np.array([0.6, 0.0, 0.8])
+    np.testing.assert_allclose(dep, [0.03], atol=TOL)
+    np.testing.assert_allclose(nrm, [n], atol=TOL)
+    np.testing.assert_allclose(pos, [ca - n * 0.1], atol=TOL)
+    assert len(res[1][2]) == 0
+    pos, nrm, dep = res[2]
+    np.testing.assert_allclose(dep, [0.01], atol=TOL)
+    np.testing.assert_allclose(nrm, [[1, 0, 0]], atol=TOL)
+    np.testing.assert_allclose(pos, [[0.07, 0.1, 0]], atol=TOL)
+    pos, nrm, dep = res[3]
+    d = np.array([0, 0.08, 0.08])
+    np.testing.assert_allclose(dep, [0.13 - np.linalg.norm(d)], atol=TOL)
+    np.testing.assert_allclose(nrm, [d / np.linalg.norm(d)], atol=TOL)
+
+
+def test_capsule_capsule_parallel_and_crossing():
+    r = 0.1
+    res = run([
+        # parallel along x, B shorter and shifted: overlap x in [0.1, 0.3]
+        case("capsule_capsule", (0, 0, 0.18), TO_X, (r, 0.3, 0), (0.2, 0, 0), TO_X, (r, 0.1, 0)),
+        # crossing: A along x above B along y
+        case("capsule_capsule", (0, 0, 0.19), TO_X, (r, 0.3, 0), (0, 0, 0), TO_Y, (r, 0.3, 0)),
+        # skew, closest points in the interior of both axes
+        case("capsule_capsule", (0.05, 0.0, 0.15), qmul(quat([0, 0, 1], 0.3), TO_X), (r, 0.3, 0),
+             (0, 0, 0), TO_Y, (r, 0.3, 0)),
+    ])
+    pos, nrm, dep = sort_by(*res[0])
+    np.testing.assert_allclose(dep, [0.02, 0.02], atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]] * 2, atol=TOL)
+    np.testing.assert_allclose(pos, [[0.1, 0, 0.08], [0.3, 0, 0.08]], atol=TOL)
+    pos, nrm, dep = res[1]
+    np.testing.assert_allclose(dep, [0.01], atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]], atol=TOL)
+    np.testing.assert_allclose(pos, [[0, 0, 0.09]], atol=TOL)
+    pos, nrm, dep = res[2]  # both axes horizontal at z = 0.15 and 0: vertical normal
+    np.testing.assert_allclose(dep, [0.05], atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]], atol=TOL)
+
+
+def test_sphere_box_outside_face_corner_and_inside():
+    q = quat([0, 0, 1], 0.4)
+    hb = np.array([0.2, 0.1, 0.05])
+    cb = np.array([1.0, 0.0, 0.5])
+    corner_dir = np.array([1, 1, 1]) / np.sqrt(3)
+    res = run([
+        case("sphere_box", cb + rotate(q, [0.05, 0.02, 0.05 + 0.08]), IDENT, (0.1, 0, 0), cb, q, hb),
+        case("sphere_box", cb + rotate(q, hb + corner_dir * 0.07), IDENT, (0.1, 0, 0), cb, q, hb),
+        case("sphere_box", cb + rotate(q, [0.17, 0.0, 0.0]), IDENT, (0.1, 0, 0), cb, q, hb),
+    ])
+    pos, nrm, dep = res[0]
+    np.testing.assert_allclose(dep, [0.02], atol=TOL)
+    np.testing.assert_allclose(nrm, [rotate(q, [0, 0, 1])], atol=TOL)
+    pos, nrm, dep = res[1]
+    np.testing.assert_allclose(dep, [0.03], atol=TOL)
+    np.testing.assert_allclose(nrm, [rotate(q, corner_dir)], atol=TOL)
+    pos, nrm, dep = res[2]  # centre inside, 0.03 from the +x face
+    np.testing.assert_allclose(dep, [0.13], atol=TOL)
+    np.testing.assert_allclose(nrm, [rotate(q, [1, 0, 0])], atol=TOL)
+
+
+def test_capsule_box_lying_and_across_edge():
+    hb = np.array([0.5, 0.5, 0.1])
+    r, h = 0.05, 0.2
+    # tilted 0.3 rad about y, lower end hanging past the +x edge (x = 0.5): deepest at the edge
+    tilt = 0.3
+    q_tilt = qmul(quat([0, 1, 0], tilt), TO_X)
+    axis = rotate(q_tilt, [0, 0, 1])
+    edge = np.array([0.5, 0.0, 0.1])
+    # put the axis 0.04 above the edge (perpendicular), edge contact depth 0.01
+    perp = np.cross([0, 1, 0], axis)
+    perp *= np.sign(perp[2])
+    centre = edge + perp * 0.04 - axis * 0.05
+    res = run([
+        case("capsule_box", (0.1, 0.2, 0.1 + r - 0.01), TO_X, (r, h, 0), (0, 0, 0), IDENT, hb),
+        case("capsule_box", centre, q_tilt, (r, h, 0), (0, 0, 0), IDENT, hb),
+    ])
+    pos, nrm, dep = sort_by(*res[0])
+    np.testing.assert_allclose(dep, [0.01, 0.01], atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]] * 2, atol=TOL)
+    np.testing.assert_allclose(pos, [[-0.1, 0.2, 0.09], [0.3, 0.2, 0.09]], atol=TOL)
+    pos, nrm, dep = res[1]
+    assert 1 <= len(dep) <= 2
+    k = np.argmax(dep)
+    np.testing.assert_allclose(dep[k], 0.01, atol=1e-4)
+    np.testing.assert_allclose(nrm[k], perp, atol=1e-3)
+
+
+def test_box_box_face_contacts():
+    small = np.array([0.1, 0.1, 0.05])
+    big = np.array([0.5, 0.5, 0.1])
+    cube = np.array([0.2, 0.2, 0.2])
+    q45 = quat([0, 0, 1], np.pi / 4)
+    res = run([
+        # small box resting 0.01 into the top of a big box: its 4 bottom corners
+        case("box_box", (0.1, -0.2, 0.1 + 0.05 - 0.01), IDENT, small, (0, 0, 0), IDENT, big),
+        # big box on a small box: the small box's top face corners, witness on the big box
+        case("box_box", (0.0, 0.0, 0.1 + 0.05 - 0.01), IDENT, big, (0.1, 0.05, 0), IDENT, small),
+        # equal cubes, the upper one turned 45 deg: an octagon of 8 contacts
+        case("box_box", (0.0, 0.0, 0.4 - 0.02), q45, cube, (0, 0, 0), IDENT, cube),
+        # separated by 0.005, within a 0.01 margin
+        case("box_box", (0.1, -0.2, 0.1 + 0.05 + 0.005), IDENT, small, (0, 0, 0), IDENT, big,
+             margin=0.01),
+    ])
+    pos, nrm, dep = sort_by(*res[0])
+    np.testing.assert_allclose(dep, [0.01] * 4, atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]] * 4, atol=TOL)
+    expect = [[0.1 + sx * 0.1, -0.2 + sy * 0.1, 0.09] for sx in (-1, 1) for sy in (-1, 1)]
+    np.testing.assert_allclose(pos, sort_by(np.array(expect))[0], atol=TOL)
+
+    pos, nrm, dep = sort_by(*res[1])
+    np.testing.assert_allclose(dep, [0.01] * 4, atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]] * 4, atol=TOL)
+    expect = [[0.1 + sx * 0.1, 0.05 + sy * 0.1, 0.04] for sx in (-1, 1) for sy in (-1, 1)]
+    np.testing.assert_allclose(pos, sort_by(np.array(expect))[0], atol=TOL)
+
+    pos, nrm, dep = res[2]
+    assert len(dep) == 8
+    np.testing.assert_allclose(dep, [0.02] * 8, atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]] * 8, atol=TOL)
+    np.testing.assert_allclose(pos[:, 2], 0.18, atol=TOL)
+    # octagon vertices lie on both squares' boundaries (Chebyshev radius 0.2 in either frame)
+    np.testing.assert_allclose(np.abs(pos[:, :2]).max(axis=1), 0.2, atol=1e-4)
+    local = np.array([rotate(qmul(q45 * [-1, -1, -1, 1], [0, 0, 0, 1]), p) for p in pos])
+    np.testing.assert_allclose(np.abs(local[:, :2]).max(axis=1), 0.2, atol=1e-4)
+
+    np.testing.assert_allclose(res[3][2], [-0.005] * 4, atol=TOL)
+
+
+def test_box_box_edge_edge():
+    h = 0.1
+    qa = quat([1, 0, 0], np.pi / 4)  # lowest edge along x
+    qb = quat([0, 1, 0], np.pi / 4)  # highest edge along y
+    za = 2 * h * np.sqrt(2) - 0.01
+    pos, nrm, dep = run1(pair="box_box", a_pos=(0, 0, za), a_quat=qa, a_size=(h, h, h),
+                         b_pos=(0, 0, 0), b_quat=qb, b_size=(h, h, h))
+    np.testing.assert_allclose(dep, [0.01], atol=TOL)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]], atol=TOL)
+    np.testing.assert_allclose(pos, [[0, 0, za - h * np.sqrt(2)]], atol=TOL)
+
+
+def test_collide_geoms_dispatch_and_swap():
+    r = 0.05
+    cap = ((0, 0, 0), TO_Y, (0.08, 0.3, 0))
+    sph = ((0.12, 0.1, 0), IDENT, (r, 0, 0))
+    res = run([
+        case("geoms", *sph, *cap, type_a="sphere", type_b="capsule"),
+        case("geoms", *cap, *sph, type_a="capsule", type_b="sphere"),
+        case("geoms", (0.1, -0.2, 0.14), IDENT, (0.1, 0.1, 0.05), (0, 0, 0), IDENT, (0.5, 0.5, 0.1),
+             type_a="box", type_b="box"),
+    ])
+    (p0, n0, d0), (p1, n1, d1) = res[0], res[1]
+    np.testing.assert_allclose(d0, [0.01], atol=TOL)
+    np.testing.assert_allclose(d1, d0, atol=TOL)
+    np.testing.assert_allclose(n1, -n0, atol=TOL)
+    np.testing.assert_allclose(p1, [[0.08, 0.1, 0]], atol=TOL)  # witness on the capsule
+    assert len(res[2][2]) == 4
+
+
+# ---------------------------------------------------------------------------------- heightfield
+def test_shapes_on_flat_heightfield_match_plane():
+    r, h = 0.05, 0.2
+    hb = np.array([0.1, 0.05, 0.02])
+    q_box = quat([0.3, 1.0, 0.2], 0.5)
+    plane = dict(b_pos=(0, 0, FLAT_HEIGHT), b_size=(0, 0, 1), margin=0.03)
+    a_cases = [("sphere", (0.1, 0.2, FLAT_HEIGHT + 0.04), IDENT, (r, 0, 0)),
+               ("capsule", (0.3, -0.2, FLAT_HEIGHT + 0.04), qmul(quat([0, 1, 0], 0.1), TO_X),
+                (r, h, 0)),
+               ("box", (-0.2, 0.1, FLAT_HEIGHT + 0.06), q_box, hb)]
+    cases = []
+    for kind, p, q, s in a_cases:
+        cases.append(case(f"{kind}_plane", p, q, s, **plane))
+        cases.append(case(f"{kind}_hfield", p, q, s, margin=0.03, terrain=0))
+    res = run(cases)
+    for i in range(0, len(cases), 2):
+        pp, pn, pd = sort_by(*res[i])
+        hp, hn, hd = res[i + 1]
+        assert len(hd) >= len(pd) > 0
+        np.testing.assert_allclose(hn, np.tile([0, 0, 1], (len(hd), 1)), atol=TOL)
+        # every plane contact (corners / end spheres) appears among the heightfield samples
+        for p, d in zip(pp, pd):
+            k = np.argmin(np.linalg.norm(hp - p, axis=1))
+            np.testing.assert_allclose(hp[k], p, atol=TOL)
+            np.testing.assert_allclose(hd[k], d, atol=TOL)
+        # the extra samples (capsule middle, bottom-face points) are no deeper than the deepest
+        assert hd.max() <= pd.max() + TOL
+
+
+def test_sphere_on_slope_and_step_edge():
+    a = np.deg2rad(20.0)
+    n_slope = np.array([-np.sin(a), 0.0, np.cos(a)])
+    r = 0.1
+    ground = np.array([0.3, 0.1, np.tan(a) * 0.3])
+    c = ground + n_slope * (r - 0.02)
+    res = run([
+        case("sphere_hfield", c, IDENT, (r, 0, 0), terrain=1),
+        # the step rises between x = -0.05 and 0; centre above the riser cells, low
+        case("sphere_hfield", (-0.02, 0.0, 0.1), IDENT, (r, 0, 0), terrain=2),
+        # well above the top of the step: no contact
+        case("sphere_hfield", (0.5, 0.0, 0.35), IDENT, (r, 0, 0), terrain=2, margin=0.01),
+    ])
+    pos, nrm, dep = res[0]
+    np.testing.assert_allclose(dep, [0.02], atol=TOL)
+    np.testing.assert_allclose(nrm, [n_slope], atol=TOL)
+    np.testing.assert_allclose(pos, [c - n_slope * r], atol=TOL)
+    pos, nrm, dep = res[1]
+    assert len(dep) == 1 and dep[0] > 0
+    # pushed back off the step (-x) and up, not into it
+    assert nrm[0, 0] < -0.9 and nrm[0, 2] > 0
+    np.testing.assert_allclose(np.linalg.norm(nrm[0]), 1.0, atol=TOL)
+    assert len(res[2][2]) == 0
+
+
+def test_capsule_and_box_on_step():
+    r, h = 0.05, 0.2
+    hb = np.array([0.1, 0.05, 0.04])
+    res = run([
+        # capsule along x lying across the step: the high end rests on the top at 0.2
+        case("capsule_hfield", (0.15, 0.0, 0.2 + r - 0.01), TO_X, (r, h, 0), terrain=2, margin=0.0),
+        # box straddling the step edge, resting on the top
+        case("box_hfield", (0.06, 0.0, 0.2 + 0.04 - 0.01), IDENT, hb, terrain=2),
+    ])
+    pos, nrm, dep = res[0]
+    # end sphere at x = 0.35 and the middle at x = 0.15 touch the top; the low end at -0.05
+    # hangs above the riser (its plane is steep) but is reported only if penetrating
+    top = np.abs(nrm[:, 2] - 1) < 1e-5
+    np.testing.assert_allclose(dep[top], 0.01, atol=TOL)
+    assert top.sum() == 2
+    pos, nrm, dep = res[1]
+    top = np.abs(nrm[:, 2] - 1) < 1e-5
+    # box spans x in [-0.04, 0.16]: the 2 corners and the edge midpoint at x = 0.16, the face
+    # centre and the 2 side midpoints at x = 0.06 rest on the top; the x = -0.04 samples lie
+    # above the steep riser cell, outside its plane
+    assert top.sum() == 6 and len(dep) == 6
+    np.testing.assert_allclose(dep[top], 0.01, atol=TOL)
