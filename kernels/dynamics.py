@@ -104,7 +104,8 @@ def assemble_forces(m: ModelArrays, s: StateArrays, w: int, dt: float, implicit:
                     force = kp * (ctrl - g * q) - kv * g * qd
                     force = clamp_range(force, m.actuator_forcelimited[a], m.actuator_forcerange[a])
                 s.dof_tau[w, d] = s.dof_tau[w, d] + g * force
-                s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
+                if implicit == 0:  # implicit mode records after the solve
+                    s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
 
 
 @wp.func

@@ -17,6 +17,7 @@ from kernels.types import ModelArrays, StateArrays
 from warp_sim.model import ACT_POSITION, JOINT_HINGE, JOINT_SLIDE, Model
 
 _wp_initialized = False
+CONTACTS_AVAILABLE = False  # contact is being added (issue: contact, friction, terrain)
 
 
 def _init_warp() -> None:

@@ -1,0 +1,268 @@
+"""Physics throughput benchmark: world-steps/s of our simulator vs MuJoCo Warp and MuJoCo C.
+
+    python -m eval.bench --device cuda:0 --worlds 4096 16384 65536 --vs mujoco-warp mujoco
+
+Prints one JSON object per measurement as it finishes and a final JSON summary. A world-step
+is one physics step (dt) of one world. Both GPU engines run the same MJCF, dt, world count and
+scenario in the same process; each engine's control step (``--substeps`` physics steps) is one
+launch (ours) or one captured CUDA graph (MuJoCo Warp), timed after warm-up.
+
+Scenarios:
+  pd-air    humanoid lifted 1 m, contacts off, PD actuators tracking random targets (issue 2)
+  pd-stand  standing on the floor, PD holding the rest pose, contacts on
+  ragdoll   zero gains, dropped from 1 m onto the floor, contacts on
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+SCENARIOS = ("pd-air", "pd-stand", "ragdoll")
+
+
+def _device_name(device: str) -> str:
+    import warp as wp
+
+    d = wp.get_device(device)
+    return d.name if d.is_cuda else f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+
+
+def initial_state(model, num_worlds: int, scenario: str, seed: int = 0):
+    """qpos (W, nq) in our layout (xyzw root quaternion), qvel (W, nv), ctrl (W, nu)."""
+    rng = np.random.default_rng(seed)
+    qpos = np.tile(model.qpos0.astype(np.float64), (num_worlds, 1))
+    qvel = np.zeros((num_worlds, model.nv))
+    ctrl = np.zeros((num_worlds, model.nu))
+    free = model.jnt_type[0] == 0 if model.njnt else False
+    if scenario == "pd-air":
+        if free:
+            qpos[:, 2] += 1.0
+        hinge_q = [int(model.jnt_qpos_adr[j]) for j in range(model.njnt) if model.jnt_type[j] == 3]
+        qpos[:, hinge_q] = rng.uniform(-0.3, 0.3, (num_worlds, len(hinge_q)))
+        ctrl[:] = rng.uniform(-0.5, 0.5, ctrl.shape)
+    elif scenario == "ragdoll":
+        if free:
+            qpos[:, 2] += 1.0
+        hinge_q = [int(model.jnt_qpos_adr[j]) for j in range(model.njnt) if model.jnt_type[j] == 3]
+        qpos[:, hinge_q] = rng.uniform(-0.2, 0.2, (num_worlds, len(hinge_q)))
+    return qpos, qvel, ctrl
+
+
+def _prepare_model(model, scenario: str):
+    if scenario == "ragdoll":
+        model.actuator_kp[:] = 0.0
+        model.actuator_kv[:] = 0.0
+    return model
+
+
+def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, warmup=3):
+    import torch
+    import warp as wp
+
+    from warp_sim import Simulator
+
+    sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps)
+    qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
+    sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
+    sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
+    sim.ctrl.copy_(torch.as_tensor(ctrl, dtype=torch.float32))
+    for _ in range(warmup):
+        sim.step()
+    wp.synchronize_device(sim.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    wp.synchronize_device(sim.device)
+    elapsed = time.perf_counter() - t0
+    finite = bool(torch.isfinite(sim.qpos).all().item())
+    diverged = int(sim.diverged.sum().item())
+    return {
+        "world_steps_per_s": num_worlds * steps * substeps / elapsed,
+        "elapsed_s": elapsed, "finite": finite, "diverged_worlds": diverged,
+        "root_z_mean": float(sim.qpos[:, 2].mean().item()) if model.nq >= 3 else None,
+    }
+
+
+def _mujoco_model(mjcf_path: str, dt: float, scenario: str, integrator: str):
+    import mujoco
+
+    mjm = mujoco.MjModel.from_xml_path(mjcf_path)
+    mjm.opt.timestep = dt
+    mjm.opt.integrator = {"euler": mujoco.mjtIntegrator.mjINT_EULER,
+                          "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}[integrator]
+    if scenario == "pd-air":
+        mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    if scenario == "ragdoll":
+        mjm.actuator_gainprm[:, 0] = 0.0
+        mjm.actuator_biasprm[:, 1:3] = 0.0
+    return mjm
+
+
+def _ours_to_mj_qpos(model, qpos):
+    q = qpos.copy()
+    for j in range(model.njnt):
+        a = int(model.jnt_qpos_adr[j])
+        if model.jnt_type[j] == 0:
+            q[:, a + 3:a + 7] = q[:, [a + 6, a + 3, a + 4, a + 5]]
+        elif model.jnt_type[j] == 1:
+            q[:, a:a + 4] = q[:, [a + 3, a, a + 1, a + 2]]
+    return q
+
+
+def bench_mujoco_warp(mjcf_path, model, num_worlds, device, dt, substeps, steps, scenario,
+                      integrator="implicitfast", warmup=3):
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+
+    mjm = _mujoco_model(mjcf_path, dt, scenario, integrator)
+    mjd = mujoco.MjData(mjm)
+    mujoco.mj_forward(mjm, mjd)
+    with wp.ScopedDevice(device):
+        m = mjw.put_model(mjm)
+        d = mjw.make_data(mjm, nworld=num_worlds, nconmax=max(64, 4 * mjd.ncon),
+                          njmax=max(256, 16 * mjd.ncon))
+        qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
+        wp.copy(d.qpos, wp.array(_ours_to_mj_qpos(model, qpos).astype(np.float32), dtype=float))
+        wp.copy(d.qvel, wp.array(qvel.astype(np.float32), dtype=float))
+        if mjm.nu:
+            wp.copy(d.ctrl, wp.array(ctrl.astype(np.float32), dtype=float))
+        mjw.forward(m, d)
+        with wp.ScopedCapture() as capture:
+            for _ in range(substeps):
+                mjw.step(m, d)
+        for _ in range(warmup):
+            wp.capture_launch(capture.graph)
+        wp.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            wp.capture_launch(capture.graph)
+        wp.synchronize()
+        elapsed = time.perf_counter() - t0
+        q = d.qpos.numpy()
+        ncon = int(d.nacon.numpy()[0]) if hasattr(d, "nacon") else None
+    return {
+        "world_steps_per_s": num_worlds * steps * substeps / elapsed,
+        "elapsed_s": elapsed, "finite": bool(np.isfinite(q).all()),
+        "root_z_mean": float(q[:, 2].mean()), "contacts_total": ncon,
+        "integrator": integrator, "solver": str(mujoco.mjtSolver(mjm.opt.solver).name),
+        "iterations": int(mjm.opt.iterations),
+    }
+
+
+def bench_mujoco_c(mjcf_path, model, dt, steps, scenario, integrator="implicitfast"):
+    """Single-threaded MuJoCo C: one world stepped ``steps`` times."""
+    import mujoco
+
+    mjm = _mujoco_model(mjcf_path, dt, scenario, integrator)
+    mjd = mujoco.MjData(mjm)
+    qpos, qvel, ctrl = initial_state(model, 1, scenario)
+    mjd.qpos[:] = _ours_to_mj_qpos(model, qpos)[0]
+    mjd.qvel[:] = qvel[0]
+    if mjm.nu:
+        mjd.ctrl[:] = ctrl[0]
+    mujoco.mj_forward(mjm, mjd)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(mjm, mjd)
+    elapsed = time.perf_counter() - t0
+    return {"world_steps_per_s": steps / elapsed, "elapsed_s": elapsed, "threads": 1,
+            "finite": bool(np.isfinite(mjd.qpos).all()), "integrator": integrator}
+
+
+def _load(mjcf):
+    import warp_sim
+
+    try:
+        return warp_sim.load_mjcf(mjcf)
+    except ModuleNotFoundError:  # TEMPORARY until warp_sim.mjcf lands
+        import mujoco
+
+        sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+        from oracle import model_from_mujoco
+
+        return model_from_mujoco(mujoco.MjModel.from_xml_path(mjcf))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mjcf", default=None, help="MJCF file (default: the built-in SMPL humanoid)")
+    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--worlds", type=int, nargs="+", default=[4096, 16384, 65536])
+    p.add_argument("--steps", type=int, default=50, help="timed control steps")
+    p.add_argument("--substeps", type=int, default=4, help="physics steps per control step")
+    p.add_argument("--dt", type=float, default=1.0 / 120.0)
+    p.add_argument("--scenario", choices=SCENARIOS, nargs="+", default=["pd-air"])
+    p.add_argument("--vs", nargs="*", default=[], choices=["mujoco-warp", "mujoco"])
+    p.add_argument("--mujoco-steps", type=int, default=2000)
+    p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
+                   help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
+    p.add_argument("--out", default=None, help="also write the summary JSON here")
+    args = p.parse_args(argv)
+
+    import warp as wp
+
+    import warp_sim
+    from warp_sim.humanoid import ASSET
+
+    wp.config.quiet = True
+    wp.init()
+    mjcf = args.mjcf or str(ASSET)
+    results = []
+    meta = {"device": args.device, "device_name": _device_name(args.device), "mjcf": os.path.basename(mjcf),
+            "dt": args.dt, "substeps": args.substeps, "steps": args.steps, "warp": wp.__version__}
+
+    def emit(rec):
+        rec = {**rec}
+        results.append(rec)
+        print(json.dumps(rec), flush=True)
+
+    for scenario in args.scenario:
+        for W in args.worlds:
+            model = _prepare_model(_load(mjcf), scenario)
+            if scenario != "pd-air":
+                from warp_sim.simulator import CONTACTS_AVAILABLE
+
+                if not CONTACTS_AVAILABLE:
+                    emit({"engine": "ours", "scenario": scenario, "worlds": W, "skipped": "contacts not built"})
+                    continue
+            r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario)
+            emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
+            if "mujoco-warp" in args.vs:
+                try:
+                    r = bench_mujoco_warp(mjcf, model, W, args.device, args.dt, args.substeps,
+                                          args.steps, scenario, args.integrator)
+                    emit({"engine": "mujoco-warp", "scenario": scenario, "worlds": W, **r})
+                except Exception as e:  # report, keep benchmarking the rest
+                    emit({"engine": "mujoco-warp", "scenario": scenario, "worlds": W, "error": repr(e)[:500]})
+        if "mujoco" in args.vs:
+            model = _prepare_model(_load(mjcf), scenario)
+            r = bench_mujoco_c(mjcf, model, args.dt, args.mujoco_steps, scenario, args.integrator)
+            emit({"engine": "mujoco-c", "scenario": scenario, "worlds": 1, **r})
+
+    summary = {"meta": meta, "results": results}
+    for rec in results:
+        if rec["engine"] == "ours" and "world_steps_per_s" in rec:
+            base = [b for b in results if b["engine"] == "mujoco-warp" and b["worlds"] == rec["worlds"]
+                    and b["scenario"] == rec["scenario"] and "world_steps_per_s" in b]
+            if base:
+                rec["speedup_vs_mujoco_warp"] = rec["world_steps_per_s"] / base[0]["world_steps_per_s"]
+    text = json.dumps(summary, indent=1)
+    print(text)
+    if args.out:
+        tmp = args.out + ".tmp"
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
