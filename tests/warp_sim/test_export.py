@@ -13,7 +13,7 @@ import pytest
 
 from warp_sim.model import (GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_FREE,
                             JOINT_HINGE, Model)
-from warp_sim.export import (Rollout, TerrainGrid, load_rollout, plot_per_clip_errors,
+from warp_sim.export import (Rollout, RolloutRecorder, TerrainGrid, load_rollout, plot_per_clip_errors,
                              plot_training_curves, render_frame, save_rollout, write_usd,
                              write_video)
 from warp_sim.export.video import Renderer
@@ -149,6 +149,23 @@ def test_rollout_roundtrip(tmp_path):
     np.testing.assert_allclose(back.object_geoms[0][1], [0.1, 0.2, 0.3], rtol=1e-6)
 
 
+def test_rollout_recorder_keeps_selected_worlds():
+    torch = pytest.importorskip("torch")
+    r = make_rollout(T=5, W=4)
+    rec = RolloutRecorder(fps=30.0, worlds=[1, 3])
+    for t in range(5):  # torch tensors as the Simulator exposes them, (num_worlds, nbody, 3/4)
+        rec.append(torch.from_numpy(r.body_pos[t]), torch.from_numpy(r.body_quat[t]),
+                   ref_body_pos=r.ref_body_pos[t], ref_body_quat=r.ref_body_quat[t])
+    out = rec.to_rollout(model_name="tiny")
+    assert out.body_pos.shape == (5, 2, 3, 3) and out.fps == 30.0
+    np.testing.assert_array_equal(out.body_pos, r.body_pos[:, [1, 3]])
+    np.testing.assert_array_equal(out.ref_body_quat, r.ref_body_quat[:, [1, 3]])
+    with pytest.raises(ValueError, match="earlier frames"):
+        rec.append(r.body_pos[0], r.body_quat[0])
+    with pytest.raises(ValueError, match="nothing was recorded"):
+        RolloutRecorder(30.0).to_rollout()
+
+
 @pytest.mark.parametrize("T,W", [(0, 2), (4, 0)])
 def test_empty_rollout_is_rejected(T, W):
     with pytest.raises(ValueError, match="body_pos.*empty"):
@@ -265,6 +282,70 @@ def test_usd_stage_readback(tmp_path, tiny_model):
         np.testing.assert_allclose(np.array(m.Transform(Gf.Vec3d(1, 1, 1))), corner, atol=1e-5)
 
 
+ORACLE_MJCF = """
+<mujoco>
+  <worldbody>
+    <geom type="plane" size="5 5 0.1"/>
+    <body name="root" pos="0 0 1">
+      <freejoint/>
+      <geom name="root_box" type="box" size="0.1 0.08 0.05" euler="10 20 30" pos="0.02 0 0.01"/>
+      <body name="arm" pos="0.1 0.05 0" euler="0 40 0">
+        <joint type="ball"/>
+        <geom name="arm_cap" type="capsule" fromto="0 0 0 0.05 0.25 -0.1" size="0.04"/>
+        <body name="hand" pos="0.05 0.25 -0.1">
+          <joint type="hinge" axis="0 1 1"/>
+          <geom name="hand_ball" type="sphere" size="0.05" pos="0.03 0 0"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_usd_geom_poses_match_mujoco(tmp_path):
+    """Oracle: composed USD geom transforms equal MuJoCo's geom_xpos / geom_xmat at random poses
+    (checks the xyzw <-> Gf.Quatf conversion and the translate/orient/scale op order)."""
+    mujoco = pytest.importorskip("mujoco")
+    mj = mujoco.MjModel.from_xml_string(ORACLE_MJCF)
+    data = mujoco.MjData(mj)
+    wxyz_to_xyzw = [1, 2, 3, 0]
+    geoms = [(mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_GEOM, g) or f"g{g}", int(mj.geom_type[g]),
+              int(mj.geom_bodyid[g]) - 1, mj.geom_pos[g], mj.geom_quat[g][wxyz_to_xyzw],
+              mj.geom_size[g], [0.5, 0.5, 0.5, 1.0]) for g in range(mj.ngeom)]
+    model = make_model(geoms, ["root", "arm", "hand"], [-1, 0, 1], name="oracle")
+    rng = np.random.default_rng(3)
+    T = 5
+    pos, quat, geom_xpos, geom_xmat = [], [], [], []
+    for _ in range(T):
+        data.qpos[:3] = rng.normal(0, 0.5, 3)
+        for adr in (3, 7):  # free and ball joint quaternions (wxyz)
+            q = rng.normal(size=4)
+            data.qpos[adr:adr + 4] = q / np.linalg.norm(q)
+        data.qpos[11] = rng.uniform(-2, 2)
+        mujoco.mj_kinematics(mj, data)
+        pos.append(data.xpos[1:].copy())
+        quat.append(data.xquat[1:][:, wxyz_to_xyzw].copy())
+        geom_xpos.append(data.geom_xpos.copy())
+        geom_xmat.append(data.geom_xmat.reshape(-1, 3, 3).copy())
+    rollout = Rollout(np.array(pos)[:, None], np.array(quat)[:, None], fps=10.0)
+    stage = _open(write_usd(tmp_path / "oracle.usdc", model, rollout))
+    for t in range(T):
+        cache = UsdGeom.XformCache(Usd.TimeCode(t))
+        for g in range(1, mj.ngeom):  # geom 0 is the static plane
+            body = model.body_name[model.geom_body[g]]
+            prim = stage.GetPrimAtPath(f"/World/world_0/humanoid/{body}/{model.geom_name[g]}")
+            m = cache.GetLocalToWorldTransform(prim)
+            np.testing.assert_allclose(np.array(m.Transform(Gf.Vec3d(0, 0, 0))), geom_xpos[t][g],
+                                       atol=1e-5)
+            for axis in range(3):
+                unit = np.eye(3)[axis]
+                got = np.array(m.TransformDir(Gf.Vec3d(*unit)))
+                if model.geom_type[g] == GEOM_BOX:  # the Cube is scaled by its half extents
+                    got /= model.geom_size[g, axis]
+                np.testing.assert_allclose(got, geom_xmat[t][g][:, axis], atol=1e-5)
+
+
 def test_usd_side_by_side_worlds_and_ghost(tmp_path, tiny_model):
     r = make_rollout(W=3)
     path = write_usd(tmp_path / "multi.usd", tiny_model, r, worlds=[0, 2],
@@ -378,7 +459,7 @@ def test_render_frame_tracks_the_body(tiny_model):
 
     # Bend the leg (only body 1 and 2 move relative to the root): its pixels shift sideways.
     r2 = make_rollout(W=1, ref=False)
-    r2.body_pos[:, :, 1:, 1] -= 0.4  # towards the camera's right at azimuth -55 deg
+    r2.body_pos[:, :, 1:, 1] -= 0.4  # sideways on screen for the default 3/4 view
     bent = render_frame(tiny_model, r2, 0, overlay_text=False)
     _, xs_b = np.nonzero(_orange_mask(bent))
     assert abs(xs_b.mean() - xs.mean()) > 10.0
@@ -399,6 +480,28 @@ def test_render_frame_ghost(tiny_model):
     np.testing.assert_array_equal(no_ref, plain)
     with pytest.raises(ValueError, match="frame 99"):
         render_frame(tiny_model, r, 99)
+
+
+def test_render_frame_terrain_and_objects(tiny_model):
+    r = make_rollout(W=1, ref=False)
+    bare = render_frame(tiny_model, r, 0, overlay_text=False)
+    gx = np.arange(40) * 0.1 - 2.0
+    heights = np.where(gx > 0.8, 0.4, 0.0)[None, :].repeat(30, axis=0)  # a 0.4 m step ahead
+    r.terrain = TerrainGrid(heights.astype(np.float32), (-2.0, -1.5), 0.1)
+    r.validate()
+    terrain = render_frame(tiny_model, r, 0, overlay_text=False)
+    assert (terrain != bare).any(axis=-1).sum() > 2000
+    r.object_pos = np.broadcast_to([0.6, -0.6, 0.3], (r.num_frames, 1, 1, 3)).copy()
+    r.object_quat = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (r.num_frames, 1, 1, 4)).copy()
+    r.object_geoms = [(GEOM_BOX, [0.15, 0.15, 0.15])]
+    r.validate()
+    scene = render_frame(tiny_model, r, 0, overlay_text=False)
+
+    def yellow(img):  # the object's colour: red and green well above blue, red close to green
+        img = img.astype(int)
+        return ((img[..., 1] - img[..., 2] > 40) & (np.abs(img[..., 0] - img[..., 1]) < 30)).sum()
+
+    assert yellow(scene) - yellow(terrain) > 200
 
 
 def test_write_video_mp4_and_gif(tmp_path, tiny_model):

@@ -173,6 +173,58 @@ class Rollout:
                                        float(t.spacing))
 
 
+def _to_host(value) -> np.ndarray:
+    """numpy copy of a numpy array, torch tensor (any device) or warp array."""
+    if hasattr(value, "detach"):  # torch
+        value = value.detach().cpu().numpy()
+    elif hasattr(value, "numpy") and not isinstance(value, np.ndarray):  # warp
+        value = value.numpy()
+    return np.array(value, dtype=np.float32, copy=True)
+
+
+class RolloutRecorder:
+    """Collects per-control-step poses (e.g. ``sim.body_pos`` / ``sim.body_quat`` torch views of
+    shape (num_worlds, nbody, 3 / 4)) into a :class:`Rollout`.
+
+    Each ``append`` copies to the host, so use it for recording clips to export, not inside
+    training loops. ``worlds`` keeps only those world indices (default: all).
+    """
+
+    def __init__(self, fps: float, worlds: list[int] | None = None):
+        self.fps = float(fps)
+        self.worlds = None if worlds is None else [int(k) for k in worlds]
+        self._frames: dict[str, list[np.ndarray]] = {}
+
+    def __len__(self) -> int:
+        return len(self._frames.get("body_pos", []))
+
+    def append(self, body_pos, body_quat, ref_body_pos=None, ref_body_quat=None,
+               object_pos=None, object_quat=None) -> None:
+        given = {"body_pos": body_pos, "body_quat": body_quat, "ref_body_pos": ref_body_pos,
+                 "ref_body_quat": ref_body_quat, "object_pos": object_pos,
+                 "object_quat": object_quat}
+        given = {k: v for k, v in given.items() if v is not None}
+        if len(self) and set(given) != set(self._frames):
+            raise ValueError(f"frame {len(self)} records fields {sorted(given)}, earlier frames "
+                             f"recorded {sorted(self._frames)}")
+        for field, value in given.items():
+            arr = _to_host(value)
+            if arr.ndim != 3:
+                raise ValueError(f"frame {len(self)}: {field} has shape {arr.shape}, expected "
+                                 "(num_worlds, n, 3 or 4)")
+            if self.worlds is not None:
+                arr = arr[self.worlds]
+            self._frames.setdefault(field, []).append(arr)
+
+    def to_rollout(self, terrain: TerrainGrid | None = None,
+                   object_geoms: list | None = None, model_name: str | None = None) -> Rollout:
+        if not len(self):
+            raise ValueError("rollout field body_pos is empty: nothing was recorded")
+        stacked = {k: np.stack(v) for k, v in self._frames.items()}
+        return Rollout(fps=self.fps, terrain=terrain, object_geoms=object_geoms,
+                       model_name=model_name, **stacked)
+
+
 def _float_array(value, field: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float32)

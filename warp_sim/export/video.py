@@ -328,7 +328,10 @@ class Renderer:
                                     rollout.object_quat[frame, world]), om.quads, om.quad_rgb))
         if rollout.terrain is not None:
             tv, tq = self._terrain_quads(rollout.terrain, cam_pos[:2] - self.cam_offset[:2])
-            meshes.append((tv, tq, np.broadcast_to(TERRAIN_RGB, (len(tq), 3))))
+            # Same 0.5 m checker as the flat ground, so slopes and steps read at a glance.
+            centre = tv[tq].mean(axis=1) if len(tq) else np.zeros((0, 3))
+            dark = (np.floor(centre[:, 0] / 0.5) + np.floor(centre[:, 1] / 0.5)).astype(int) & 1
+            meshes.append((tv, tq, TERRAIN_RGB * np.where(dark[:, None] == 1, 0.8, 1.0)))
         offsets, verts_all, quads_all, rgb_all = 0, [], [], []
         for v, q, c in meshes:
             verts_all.append(v)
