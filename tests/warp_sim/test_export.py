@@ -521,6 +521,9 @@ def test_write_video_mp4_and_gif(tmp_path, tiny_model):
     n = write_video(tmp_path / "clip.gif", tiny_model, r, width=96, height=72)
     frames = iio.imread(tmp_path / "clip.gif", index=None)
     assert n == 20 and frames.shape[0] == 20 and frames.shape[1:3] == (72, 96)
+    from PIL import Image
+    with Image.open(tmp_path / "clip.gif") as gif:  # 30 fps; GIF stores whole centiseconds
+        assert 30 <= gif.info["duration"] <= 40 and gif.info["loop"] == 0
     assert sorted(os.listdir(tmp_path)) == ["clip.gif", "clip.mp4"]
 
 

@@ -473,7 +473,7 @@ def write_video(path: str | os.PathLike, model: Model, rollout: Rollout, world: 
             writer = imageio.get_writer(tmp_path, format="FFMPEG", mode="I", fps=out_fps,
                                         codec="libx264", pixelformat="yuv420p",
                                         macro_block_size=2, ffmpeg_log_level="error",
-                                        output_params=["-crf", "20"])
+                                        quality=None, output_params=["-crf", "20"])
             try:
                 for img in images():
                     writer.append_data(img)
