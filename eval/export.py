@@ -88,7 +88,8 @@ def _cmd_video(args) -> str:
     from warp_sim.export import write_video
     model, rollout = _load_inputs(args)
     n = write_video(args.out, model, rollout, world=args.world, width=args.width,
-                    height=args.height, ghost=not args.no_ghost, frame_step=args.frame_step)
+                    height=args.height, ghost=not args.no_ghost, frame_step=args.frame_step,
+                    ghost_offset=args.ghost_offset)
     return f"wrote {args.out}: {n} frames"
 
 
@@ -128,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--width", type=int, default=480)
     v.add_argument("--height", type=int, default=360)
     v.add_argument("--frame-step", type=int, default=1, help="keep every n-th frame")
+    v.add_argument("--ghost-offset", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                   metavar=("X", "Y", "Z"),
+                   help="draw the reference shifted by this (m), e.g. 0 1 0 to put it beside")
     v.set_defaults(func=_cmd_video)
 
     pl = sub.add_parser("plot", help="training curves (JSONL) or per-clip errors (JSON)")

@@ -611,6 +611,9 @@ def test_plot_per_clip_errors(tmp_path):
     assert (tmp_path / "clips.png").stat().st_size > 1000
     (tmp_path / "results.json").write_text(json.dumps(results))
     assert plot_per_clip_errors(str(tmp_path / "results.json"), tmp_path / "clips2.png") == 6
+    many = [{"clip": f"c{i}", "success": i % 50 != 7, "mpjpe_g_mm": float(i % 97)}
+            for i in range(500)]
+    assert plot_per_clip_errors(many, tmp_path / "many.png", max_clips=40) == 40
     with pytest.raises(ValueError, match="entry 0 has no field 'e_mpjpe'"):
         plot_per_clip_errors(results, tmp_path / "x.png", metric="e_mpjpe")
     with pytest.raises(ValueError, match="non-empty"):

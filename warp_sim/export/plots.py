@@ -140,12 +140,22 @@ def _load_results(results, metric: str) -> tuple[list[dict], str]:
 
 
 def plot_per_clip_errors(results, out_png: str | os.PathLike,
-                         metric: str = "mpjpe_g_mm") -> int:
+                         metric: str = "mpjpe_g_mm", max_clips: int = 80) -> int:
     """Horizontal bars of ``metric`` per clip, sorted by error (worst on top); failed clips are
     red and hatched. ``results``: list of ``{"clip", "success", metric}`` dicts or a JSON file of
-    that. Returns the number of clips plotted."""
+    that. With more than ``max_clips`` clips only the failed ones and then the worst successes
+    are drawn (a chart of 10k bars is unreadable). Returns the number of clips plotted."""
     rows, _ = _load_results(results, metric)
-    rows.sort(key=lambda r: (math.isnan(r["value"]), r["value"]))
+    total, n_fail = len(rows), sum(not r["success"] for r in rows)
+
+    def error_key(r):
+        return (math.isnan(r["value"]), r["value"])
+
+    if total > max_clips:
+        failed = sorted((r for r in rows if not r["success"]), key=error_key)[-max_clips:]
+        ok = sorted((r for r in rows if r["success"]), key=error_key)
+        rows = failed + (ok[-(max_clips - len(failed)):] if len(failed) < max_clips else [])
+    rows.sort(key=error_key)
     plt = _pyplot()
     height = max(2.5, 0.22 * len(rows) + 1.2)
     fig, ax = plt.subplots(figsize=(7.0, height))
@@ -161,8 +171,8 @@ def plot_per_clip_errors(results, out_png: str | os.PathLike,
         ax.set_yticklabels([r["clip"] + ("" if r["success"] else "  (failed)") for r in rows],
                            fontsize=7 if len(rows) > 30 else 9)
         ax.set_xlabel(metric)
-        n_fail = sum(not r["success"] for r in rows)
-        ax.set_title(f"{metric} per clip: {len(rows)} clips, {n_fail} failed")
+        shown = "" if len(rows) == total else f" (worst {len(rows)} shown)"
+        ax.set_title(f"{metric} per clip: {total} clips, {n_fail} failed{shown}")
         ax.grid(True, axis="x", alpha=0.3)
         from matplotlib.patches import Patch
         ax.legend(handles=[Patch(color="tab:blue", label="success"),
