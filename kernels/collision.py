@@ -276,24 +276,25 @@ def collide_box_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
     (the face whose outward normal is closest to world -z), each tested against the plane of
     the triangle under it. Terrain bumps narrower than the sample spacing can poke into a face.
     """
+    # bottom-most face: local axis most aligned with world down, and its sign
+    down = wp.quat_rotate_inv(a_quat, wp.vec3(0.0, 0.0, -1.0))
+    axis = int(0)
+    for j in range(1, 3):
+        if wp.abs(down[j]) > wp.abs(down[axis]):
+            axis = j
+    face = wp.vec3(0.0)
+    face[axis] = a_size[axis] * _sign(down[axis])
     k = int(0)
     for i in range(13):
-        local = wp.vec3(0.0)
+        local = wp.vec3(face[0], face[1], face[2])
         if i < 8:
             local = wp.vec3(a_size[0] * float((i & 1) * 2 - 1),
                             a_size[1] * float(((i >> 1) & 1) * 2 - 1),
                             a_size[2] * float(((i >> 2) & 1) * 2 - 1))
-        else:
-            down = wp.quat_rotate_inv(a_quat, wp.vec3(0.0, 0.0, -1.0))
-            axis = int(0)
-            for j in range(1, 3):
-                if wp.abs(down[j]) > wp.abs(down[axis]):
-                    axis = j
-            local[axis] = a_size[axis] * _sign(down[axis])
-            m = i - 8  # 0 = face centre, 1..4 = edge midpoints
-            if m > 0:
-                t = (axis + 1 + (m - 1) // 2) % 3
-                local[t] = a_size[t] * float(((m - 1) & 1) * 2 - 1)
+        elif i > 8:
+            m = i - 9  # edge midpoints: -/+ along the face's first, then second tangent axis
+            t = (axis + 1 + m // 2) % 3
+            local[t] = a_size[t] * float((m & 1) * 2 - 1)
         p = a_pos + wp.quat_rotate(a_quat, local)
         h, n = hfield_query(heights, terrain, origin, spacing, p[0], p[1])
         k += _emit(p, n, -(p[2] - h) * n[2], margin, base + k, out_pos, out_normal, out_depth)

@@ -113,6 +113,50 @@ def stack_to_warp(fields: Sequence[Heightfield], device=None):
     return heights, wp.vec2(float(f0.origin_xy[0]), float(f0.origin_xy[1])), float(f0.spacing)
 
 
+def height_map_points(root_xy, yaw, num_x: int, num_y: int, side: float):
+    """World xy (N, num_y, num_x, 2) of the height-map samples of ``kernels.terrain.height_map_kernel``:
+    a ``linspace(-side/2, side/2)`` grid, x forward along the heading, rotated by ``yaw``."""
+    root_xy = np.atleast_2d(np.asarray(root_xy, dtype=np.float64))
+    yaw = np.atleast_1d(np.asarray(yaw, dtype=np.float64))
+    u = np.linspace(-side / 2, side / 2, num_x) if num_x > 1 else np.zeros(1)
+    v = np.linspace(-side / 2, side / 2, num_y) if num_y > 1 else np.zeros(1)
+    uu, vv = np.meshgrid(u, v)
+    c, s = np.cos(yaw)[:, None, None], np.sin(yaw)[:, None, None]
+    x = root_xy[:, 0, None, None] + c * uu - s * vv
+    y = root_xy[:, 1, None, None] + s * uu + c * vv
+    return np.stack([x, y], axis=-1)
+
+
+def height_map_reference(fields: Sequence[Heightfield], world_terrain, root_pos, yaw, num_x: int,
+                         num_y: int, side: float) -> np.ndarray:
+    """Numpy reference of ``height_map_kernel``: (N, num_y, num_x) heights minus the root z."""
+    root_pos = np.atleast_2d(np.asarray(root_pos, dtype=np.float64))
+    world_terrain = np.broadcast_to(np.asarray(world_terrain), (len(root_pos),))
+    pts = height_map_points(root_pos[:, :2], yaw, num_x, num_y, side)
+    return np.stack([fields[t].height_at(p[..., 0], p[..., 1]) - z
+                     for t, p, z in zip(world_terrain, pts, root_pos[:, 2])])
+
+
+def launch_height_map(heights, origin, spacing: float, root_pos, root_heading_yaw, world_terrain,
+                      out_height, side: float):
+    """Launch ``height_map_kernel`` over ``out_height`` (N, gy, gx) (all Warp arrays on one
+    device; ``world_terrain`` of length N or 1)."""
+    import warp as wp
+
+    from kernels.terrain import height_map_kernel
+
+    n, gy, gx = out_height.shape
+    if root_pos.shape[0] != n or root_heading_yaw.shape[0] != n:
+        raise ValueError(f"launch_height_map: root_pos {root_pos.shape} and root_heading_yaw "
+                         f"{root_heading_yaw.shape} must have out_height's {n} worlds")
+    if world_terrain.shape[0] not in (1, n):
+        raise ValueError(f"launch_height_map: world_terrain has {world_terrain.shape[0]} entries, "
+                         f"expected 1 or {n}")
+    wp.launch(height_map_kernel, dim=(n, gy, gx), device=out_height.device,
+              inputs=[root_pos, root_heading_yaw, world_terrain, heights, origin, spacing, side],
+              outputs=[out_height])
+
+
 # --------------------------------------------------------------------------------------------
 # tile height functions: heights at tile-local node coordinates (x, y), spawn at (0, 0)
 # --------------------------------------------------------------------------------------------

@@ -473,3 +473,97 @@ def test_capsule_and_box_on_step():
     # above the steep riser cell, outside its plane
     assert top.sum() == 6 and len(dep) == 6
     np.testing.assert_allclose(dep[top], 0.01, atol=TOL)
+
+
+# ---------------------------------------------------------------------------------- properties
+def _sdf(kind, pos, q, size, p):
+    """Numpy signed distance of world points p (..., 3) to a geom."""
+    local = rotate(np.r_[-np.asarray(q[:3]), q[3]], np.atleast_2d(p) - pos)
+    if kind == "sphere":
+        return np.linalg.norm(local, axis=1) - size[0]
+    if kind == "capsule":
+        z = np.clip(local[:, 2], -size[1], size[1])
+        return np.linalg.norm(local - np.stack([0 * z, 0 * z, z], 1), axis=1) - size[0]
+    qd = np.abs(local) - np.asarray(size)
+    return np.linalg.norm(np.maximum(qd, 0), axis=1) + np.minimum(qd.max(axis=1), 0)
+
+
+def _random_geom(kind, rng):
+    if kind == "sphere":
+        size = (rng.uniform(0.03, 0.15), 0, 0)
+    elif kind == "capsule":
+        size = (rng.uniform(0.03, 0.1), rng.uniform(0.05, 0.3), 0)
+    else:
+        size = tuple(rng.uniform(0.03, 0.3, 3))
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q), size
+
+
+def _bound(kind, size):
+    return size[0] if kind == "sphere" else size[0] + size[1] if kind == "capsule" else np.linalg.norm(size)
+
+
+@pytest.mark.parametrize("kinds", [("sphere", "capsule"), ("capsule", "capsule"), ("sphere", "box"),
+                                   ("capsule", "box"), ("box", "box"), ("box", "capsule")])
+def test_random_pairs_witnesses_on_both_surfaces(kinds):
+    """Random overlapping poses: normals are unit, pos lies on A's surface (inside for the
+    sphere-swept capsule ends), pos + normal * depth on B's surface, and every overlap that
+    interior sampling can prove gets a contact; exact pairs report the true deepest depth."""
+    ka, kb = kinds
+    rng = np.random.default_rng(["sphere", "capsule", "box"].index(ka) * 3 + len(kb))
+    cases, geoms = [], []
+    margin = 0.01
+    for _ in range(150):
+        qa, sa = _random_geom(ka, rng)
+        qb, sb = _random_geom(kb, rng)
+        d = rng.normal(size=3)
+        pa = d / np.linalg.norm(d) * rng.uniform(0.2, 1.0) * (_bound(ka, sa) + _bound(kb, sb))
+        geoms.append((pa, qa, sa, np.zeros(3), IDENT if kb == "sphere" else qb, sb))
+        cases.append(case("geoms", pa, qa, sa, np.zeros(3), geoms[-1][4], sb, margin=margin,
+                          type_a=ka, type_b=kb))
+    res = run(cases)
+    exact = kinds in [("sphere", "capsule"), ("capsule", "capsule"), ("sphere", "box")]
+    tol = 2e-4
+    for (pa, qa, sa, pb, qb, sb), (pos, nrm, dep) in zip(geoms, res):
+        # points inside A: does A provably overlap B?
+        if ka == "box":
+            inner = pa + rotate(qa, sa * rng.uniform(-1, 1, (400, 3)))
+        else:
+            t = rng.uniform(-1, 1, 400) * (sa[1] if ka == "capsule" else 0)
+            inner = pa + rotate(qa, np.stack([0 * t, 0 * t, t], 1)) + \
+                rng.normal(size=(400, 3)) * sa[0] * 0.3
+            inner = inner[_sdf(ka, pa, qa, sa, inner) < 0]
+        if (_sdf(kb, pb, qb, sb, inner) < -1e-3).any():
+            assert len(dep) > 0
+        if len(dep) == 0:
+            continue
+        np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-5)
+        assert np.all(dep > -margin)
+        sda = _sdf(ka, pa, qa, sa, pos)
+        sdb = _sdf(kb, pb, qb, sb, pos + nrm * dep[:, None])
+        # witnesses on a capsule from its end spheres may lie inside it (capsule-box ends)
+        assert np.all(sda < tol), sda
+        assert np.all(sdb < tol), sdb
+        if ka != "capsule":
+            np.testing.assert_allclose(sda, 0.0, atol=tol)
+        if kb != "capsule" or ka == "capsule":
+            np.testing.assert_allclose(sdb, 0.0, atol=tol)
+        if exact:
+            # deepest contact = true penetration (dense sampling of A's axis)
+            t = np.linspace(-1, 1, 2001) * (sa[1] if ka == "capsule" else 0)
+            axis = pa + rotate(qa, np.stack([0 * t, 0 * t, t], 1))
+            true_depth = sa[0] - _sdf(kb, pb, qb, sb, axis).min()
+            np.testing.assert_allclose(dep.max(), true_depth, atol=1e-3)
+
+
+def test_box_hfield_bottom_face_samples_follow_orientation():
+    hb = np.array([0.1, 0.05, 0.04])
+    q = qmul(quat([0, 0, 1], 0.3), quat([1, 0, 0], np.pi / 2))  # local y up/down, then yawed
+    c = np.array([0.2, -0.1, FLAT_HEIGHT + hb[1] - 0.01])
+    pos, nrm, dep = run1(pair="box_hfield", a_pos=c, a_quat=q, a_size=hb, terrain=0)
+    # the bottom face is local -y: its 4 corners, 4 edge midpoints and centre, 0.01 deep
+    expect = np.array([c + rotate(q, [sx * hb[0], -hb[1], sz * hb[2]])
+                       for sx in (-1, 0, 1) for sz in (-1, 0, 1)])
+    assert len(dep) == 9
+    np.testing.assert_allclose(dep, 0.01, atol=TOL)
+    np.testing.assert_allclose(sort_by(pos)[0], sort_by(expect)[0], atol=TOL)

@@ -202,13 +202,19 @@ def test_height_map_kernel_rotated():
         y = root[w, 1] + s * uu + c * vv
         ref = fields[world_terrain[w]].height_at(x, y) - root[w, 2]
         np.testing.assert_allclose(got[w], ref, atol=1e-5)
+    np.testing.assert_allclose(
+        got, T.height_map_reference(fields, world_terrain, root, yaw, gx, gy, side), atol=1e-5)
     # yaw pi/2: the forward row (u = +side/2, last column) lies along world +y
     f = fields[1]
     np.testing.assert_allclose(got[1, gy // 2, -1], f.height_at(root[1, 0], root[1, 1] + side / 2) - root[1, 2], atol=1e-5)
-    # a length-1 terrain index array is shared by all worlds
-    wp.launch(height_map_kernel, dim=(n, gy, gx), device="cpu",
-              inputs=[wp.array(root, dtype=wp.vec3), wp.array(yaw, dtype=float),
-                      wp.array([1], dtype=int), heights, origin, spacing, side], outputs=[out])
+    # a length-1 terrain index array is shared by all worlds (through the launch wrapper)
+    T.launch_height_map(heights, origin, spacing, wp.array(root, dtype=wp.vec3),
+                        wp.array(yaw, dtype=float), wp.array([1], dtype=int), out, side)
+    np.testing.assert_allclose(
+        out.numpy(), T.height_map_reference(fields, 1, root, yaw, gx, gy, side), atol=1e-5)
     x = root[0, 0] + uu
     y = root[0, 1] + vv
     np.testing.assert_allclose(out.numpy()[0], fields[1].height_at(x, y) - root[0, 2], atol=1e-5)
+    with pytest.raises(ValueError, match="world_terrain"):
+        T.launch_height_map(heights, origin, spacing, wp.array(root, dtype=wp.vec3),
+                            wp.array(yaw, dtype=float), wp.array([0, 1], dtype=int), out, side)
