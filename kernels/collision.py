@@ -236,11 +236,17 @@ def collide_sphere_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
                           spacing: float, margin: float, base: int,
                           out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
                           out_depth: wp.array(dtype=float)) -> int:
-    """Sphere vs heightfield: 1 contact, the centre against the plane of the triangle under it.
+    """Sphere vs heightfield: 1 contact, the centre against the plane of the triangle under it
+    (depth = radius - signed distance of the centre to that plane, normal = its normal).
 
-    Approximation: only the triangle under the centre is seen, so a wall (steep triangles)
-    beside the sphere is felt once the centre is above the steep cells; on a grid fine enough
-    that steps span a cell, a sphere moving less than its radius per step cannot pass through.
+    Approximation: only the triangle under the centre is seen. The heightfield is a function of
+    xy, so a sphere can never pass down through the ground: any centre below the surface is
+    reported (depth > radius) and pushed up. A vertical step is a steep one-cell ramp; a sphere
+    moving sideways into it feels it once its centre is over the ramp cells, then with a normal
+    pointing away from the step (and up); until then its side can overlap the riser by up to
+    its radius. With per-step displacement below the grid spacing the centre cannot skip the
+    ramp cells; if it does, it lands inside the upper step and is popped up onto it, never
+    through. Use spacing <= radius (0.05 m for humanoid feet and hands).
     """
     return _sphere_hfield_point(a_pos, a_size[0], heights, terrain, origin, spacing, margin, base,
                                 out_pos, out_normal, out_depth)

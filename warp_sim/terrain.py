@@ -114,7 +114,7 @@ def stack_to_warp(fields: Sequence[Heightfield], device=None):
 
 
 def height_map_points(root_xy, yaw, num_x: int, num_y: int, side: float):
-    """World xy (N, num_y, num_x, 2) of the height-map samples of ``kernels.terrain.height_map_kernel``:
+    """World xy (N, num_y, num_x, 2) of the samples of ``kernels.terrain.height_map_kernel``:
     a ``linspace(-side/2, side/2)`` grid, x forward along the heading, rotated by ``yaw``."""
     root_xy = np.atleast_2d(np.asarray(root_xy, dtype=np.float64))
     yaw = np.atleast_1d(np.asarray(yaw, dtype=np.float64))
@@ -304,7 +304,8 @@ def terrain_grid(num_rows: int = 5, num_cols: int = len(TERRAIN_TYPES),
                          f"{num_rows}, {num_cols}, {num_worlds}")
     cells = int(round(tile_size / spacing))
     if abs(cells * spacing - tile_size) > 1e-6 * tile_size:
-        raise ValueError(f"terrain_grid: tile_size {tile_size} must be a multiple of spacing {spacing}")
+        raise ValueError(f"terrain_grid: tile_size {tile_size} must be a multiple of spacing "
+                         f"{spacing}")
     nx, ny = num_cols * cells + 1, num_rows * cells + 1
     gx = np.arange(nx) * spacing
     gy = np.arange(ny) * spacing

@@ -206,7 +206,8 @@ def test_height_map_kernel_rotated():
         got, T.height_map_reference(fields, world_terrain, root, yaw, gx, gy, side), atol=1e-5)
     # yaw pi/2: the forward row (u = +side/2, last column) lies along world +y
     f = fields[1]
-    np.testing.assert_allclose(got[1, gy // 2, -1], f.height_at(root[1, 0], root[1, 1] + side / 2) - root[1, 2], atol=1e-5)
+    ahead = f.height_at(root[1, 0], root[1, 1] + side / 2) - root[1, 2]
+    np.testing.assert_allclose(got[1, gy // 2, -1], ahead, atol=1e-5)
     # a length-1 terrain index array is shared by all worlds (through the launch wrapper)
     T.launch_height_map(heights, origin, spacing, wp.array(root, dtype=wp.vec3),
                         wp.array(yaw, dtype=float), wp.array([1], dtype=int), out, side)
