@@ -1,0 +1,181 @@
+"""Motion-library builder CLI.
+
+    python -m warp_sim.data build --src ../shared/data/bandai-namco [--src ../shared/data/cmu] \\
+        --out motions.npz [--report report.json] [--test-fraction 0.1] [--test-list names.txt]
+
+Every ``*.bvh`` (retargeted with the built-in joint map matching its joint names, or ``--rig``)
+and every AMASS-style ``*.npz`` (``*shape.npz`` skipped) under each source folder becomes a
+30 Hz humanoid clip, is checked by the cleaning rules, split train/test by a stable hash of its
+name, and written into one cache file. Progress goes to stderr, the summary to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def _find_sources(src_dirs: list[str]) -> list[tuple[str, str]]:
+    """(clip name, path) for every motion file; names are '<folder>/<relative path>' sans extension."""
+    out = []
+    for src in src_dirs:
+        src = os.path.normpath(src)
+        if not os.path.isdir(src):
+            raise SystemExit(f"error: --src {src}: not a folder")
+        base = os.path.basename(src)
+        for root, dirs, files in os.walk(src):
+            dirs.sort()
+            for f in sorted(files):
+                low = f.lower()
+                if not (low.endswith(".bvh") or (low.endswith(".npz") and not low.endswith("shape.npz"))):
+                    continue
+                path = os.path.join(root, f)
+                rel = os.path.relpath(path, src)
+                out.append((base + "/" + os.path.splitext(rel)[0].replace(os.sep, "/"), path))
+    return out
+
+
+def _progress(i: int, n: int, name: str, status: str) -> None:
+    width = 30
+    done = int(width * i / max(n, 1))
+    sys.stderr.write(f"[{'#' * done}{'.' * (width - done)}] {i:4d}/{n} {name}: {status}\n")
+    sys.stderr.flush()
+
+
+def build(args: argparse.Namespace) -> int:
+    import warp_sim
+    from warp_sim.data import amass, clean, library, retarget
+    from warp_sim.data.bvh import BVHError
+
+    t0 = time.time()
+    model = warp_sim.smpl_humanoid()
+    rig = retarget.load_rig_map(args.rig) if args.rig else None
+    cfg = clean.CleanConfig()
+    sources = _find_sources(args.src)
+    if args.max_clips:
+        sources = sources[:args.max_clips]
+    if not sources:
+        raise SystemExit("error: no .bvh or .npz motion files under " + ", ".join(args.src))
+    test_list = None
+    if args.test_list:
+        with open(args.test_list, "r", encoding="utf-8") as fh:
+            test_list = [ln.strip() for ln in fh if ln.strip() and not ln.startswith("#")]
+    splits = library.split_clips([n for n, _ in sources], args.test_fraction, test_list)
+
+    accepted, rejected = [], []
+    for i, ((name, path), split) in enumerate(zip(sources, splits), start=1):
+        try:
+            if path.lower().endswith(".bvh"):
+                motion, clip_rig = retarget.read_rig_bvh(path, rig)
+                res = retarget.retarget_bvh(motion, model, clip_rig, fps=args.fps, device=args.device, name=name)
+                qpos, err_mean, err_max, kind = res.qpos.astype(np.float64), res.error_mean, res.error_max, clip_rig.name
+                qpos, body_pos, body_quat = retarget.ground_qpos(model, qpos, device=args.device)
+            else:
+                qpos, _ = amass.read_amass(path, fps=args.fps)
+                qpos, _ = retarget.canonicalize_qpos(qpos)
+                qpos, body_pos, body_quat = retarget.ground_qpos(model, qpos, device=args.device)
+                err_mean = err_max = float("nan")
+                kind = "amass"
+        except (BVHError, amass.AMASSError, ValueError, KeyError) as e:
+            rejected.append({"name": name, "source": path, "reasons": [
+                {"kind": "read_error", "detail": str(e), "frames": []}]})
+            _progress(i, len(sources), name, "read error")
+            continue
+        issues = clean.check_clip(model, qpos, body_pos, body_quat, args.fps, cfg)
+        if issues:
+            rejected.append({"name": name, "source": path, "frames": int(qpos.shape[0]),
+                             "reasons": [x.to_json() for x in issues]})
+            _progress(i, len(sources), name, "rejected: " + "; ".join(x.detail for x in issues))
+            continue
+        accepted.append({"name": name, "qpos": qpos, "fps": args.fps, "split": int(split), "source": path,
+                         "error": err_mean, "error_max": err_max, "kind": kind})
+        _progress(i, len(sources), name, f"ok, {qpos.shape[0]} frames"
+                  + (f", retarget error {err_mean * 100:.1f} cm" if np.isfinite(err_mean) else ""))
+
+    if not accepted:
+        raise SystemExit("error: every clip was rejected; nothing to write")
+    data = library.build_motion_data(model, accepted, device=args.device)
+    size = data.save(args.out)
+
+    frames = np.array([c["qpos"].shape[0] for c in accepted])
+    seconds = frames / args.fps
+    errs = np.array([c["error"] for c in accepted])
+    errs_max = np.array([c["error_max"] for c in accepted])
+    fin = np.isfinite(errs)
+    n_test = int(sum(c["split"] == library.SPLIT_TEST for c in accepted))
+    reason_counts: dict[str, int] = {}
+    for r in rejected:
+        for k in {x["kind"] for x in r["reasons"]}:
+            reason_counts[k] = reason_counts.get(k, 0) + 1
+    summary = {
+        "clips_found": len(sources), "clips_accepted": len(accepted), "clips_rejected": len(rejected),
+        "rejected_by_kind": reason_counts,
+        "hours": float(seconds.sum() / 3600.0), "frames": int(frames.sum()), "fps": args.fps,
+        "split": {"train": len(accepted) - n_test, "test": n_test,
+                  "train_hours": float(seconds[[c["split"] == 0 for c in accepted]].sum() / 3600.0),
+                  "test_hours": float(seconds[[c["split"] == 1 for c in accepted]].sum() / 3600.0)},
+        "retarget_error_m": {
+            "mean": float(np.average(errs[fin], weights=frames[fin])) if fin.any() else None,
+            "max": float(errs_max[fin].max()) if fin.any() else None,
+            "definition": "humanoid FK joint positions vs source pose rebuilt with humanoid bone "
+                          "lengths (see warp_sim/data/retarget.py)"},
+        "cache": {"path": args.out, "bytes": int(size), "mib": size / 2 ** 20},
+        "wall_time_s": time.time() - t0,
+        "clean_config": dataclasses.asdict(cfg),
+    }
+    if args.report:
+        report = {"summary": summary,
+                  "rejected": rejected,
+                  "accepted": [{"name": c["name"], "source": c["source"], "frames": int(c["qpos"].shape[0]),
+                                "split": "test" if c["split"] else "train", "rig": c["kind"],
+                                "retarget_error_mean_m": c["error"] if np.isfinite(c["error"]) else None,
+                                "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None}
+                               for c in accepted]}
+        from warp_sim.data.bvh import atomic_write_text
+
+        atomic_write_text(args.report, json.dumps(report, indent=1) + "\n")
+
+    print(f"clips: {len(accepted)} accepted of {len(sources)} ({summary['frames']} frames, "
+          f"{summary['hours']:.3f} h at {args.fps:g} Hz)")
+    print(f"rejected: {len(rejected)}" + (f" {reason_counts}" if rejected else ""))
+    for r in rejected:
+        print(f"  {r['name']}: " + "; ".join(x["detail"] for x in r["reasons"]))
+    print(f"split: train {summary['split']['train']}, test {summary['split']['test']}")
+    e = summary["retarget_error_m"]
+    if e["mean"] is not None:
+        print(f"retarget error: mean {e['mean'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm")
+    print(f"cache: {args.out} {size / 2 ** 20:.2f} MiB")
+    print(f"wall time: {summary['wall_time_s']:.1f} s")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m warp_sim.data", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("build", help="retarget, clean and cache motion clips")
+    b.add_argument("--src", action="append", required=True, help="folder of .bvh / AMASS .npz files (repeatable)")
+    b.add_argument("--out", required=True, help="cache file to write (.npz)")
+    b.add_argument("--report", help="JSON report of accepted and rejected clips")
+    b.add_argument("--test-fraction", type=float, default=0.1)
+    b.add_argument("--test-list", help="file of clip names (one per line) that form the test split")
+    b.add_argument("--rig", help="JSON/YAML joint map for BVH files of another skeleton")
+    b.add_argument("--fps", type=float, default=30.0)
+    b.add_argument("--device", default="cpu", help="Warp device for FK (cpu, cuda:0)")
+    b.add_argument("--max-clips", type=int, default=0, help="only the first N files (for quick runs)")
+    args = p.parse_args(argv)
+    if not 0.0 <= args.test_fraction <= 1.0:
+        p.error("--test-fraction must be in [0, 1]")
+    if args.cmd == "build":
+        return build(args)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
