@@ -10,14 +10,16 @@ caller's arrays at slots ``base, base + 1, ...``; it returns the number ``n`` wr
 
 Contact semantics (world frame):
 
-* ``out_pos[k]``: witness point on A's surface (A's deepest point into B).
+* ``out_pos[k]``: witness point on A's surface (A's deepest point into B); for the end-sphere
+  contacts of capsule-box it is on the end sphere, which can lie just inside the capsule.
 * ``out_normal[k]``: unit normal pointing from B into A (the direction A must move to separate).
 * ``out_depth[k]``: penetration along the normal, ``> 0`` when penetrating, in ``(-margin, 0]``
   when within the margin but separated. The matching witness on B is
   ``out_pos[k] + out_normal[k] * out_depth[k]``; ``swap_contacts`` turns an (A, B) result into a
   (B, A) one in place.
 
-Planes are infinite (given by a point and a normal, which need not be unit). Heightfields follow
+Quaternions must be unit. Planes are infinite (given by a point and a normal, which need not
+be unit). Heightfields follow
 ``kernels.terrain`` (clamped outside the grid). Approximations are documented per function;
 ``collide_geoms`` / ``collide_geom_plane`` / ``collide_geom_hfield`` dispatch on model geom
 types.
@@ -482,17 +484,23 @@ def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.
                     out_depth: wp.array(dtype=float)) -> int:
     """Box vs box: separating-axis test over the 15 axes, then up to 8 contacts.
 
-    * Face axis (least penetration along a face normal, faces preferred over edge axes within
-      1 mm + 5 %, B's faces over A's within 0.1 mm): the incident face of the other box is
-      clipped against the reference face rectangle; the contacts are the vertices of that
-      clipped polygon (incident corners inside the rectangle, rectangle corners inside the
-      incident face, and edge crossings), each with its depth below the reference face plane
-      and the reference normal. This is exact for flat face-face and corner-face contacts.
+    The axis of least overlap (for two boxes, the minimum translation direction) gives the
+    normal of every contact. Face axes are preferred over edge axes unless an edge axis
+    overlaps less by more than 1 mm + 5 %, and B's faces over A's within 0.1 mm (less jitter).
+
+    * Face axis: the incident face of the other box (the one most anti-parallel to the
+      reference face) is clipped against the reference face rectangle; the contacts are the
+      vertices of the clipped polygon (incident corners inside the rectangle, rectangle corners
+      inside the incident face, edge crossings, at most 8), each with its depth below the
+      reference face plane. Exact for face-face, edge-face and corner-face contacts.
     * Edge axis: 1 contact at the closest points of the two supporting edges.
-    Approximation: the normal of all contacts is the single SAT axis, and the depth of face
-    contacts is measured against the reference plane (not the true distance), so deep
-    penetrations near an edge can pick a sub-optimal face; depth errors stay below the
-    incident face's tilt times its size.
+
+    Approximations: only the incident face is clipped, so a deep penetration whose contact
+    region spans several faces of the incident box gets the points of one face only; the face
+    preference can report an edge-edge touch as a face contact whose depth exceeds the true
+    penetration by less than the bias (1 mm + 5 %); an edge-edge contact is a single point.
+    Separated boxes within the margin get contacts only when the face axis separates them
+    (corner-to-corner near misses may report none).
     """
     ra = wp.quat_to_matrix(a_quat)
     rb = wp.quat_to_matrix(b_quat)

@@ -567,3 +567,14 @@ def test_box_hfield_bottom_face_samples_follow_orientation():
     assert len(dep) == 9
     np.testing.assert_allclose(dep, 0.01, atol=TOL)
     np.testing.assert_allclose(sort_by(pos)[0], sort_by(expect)[0], atol=TOL)
+
+
+def test_geom_type_constants_match_model():
+    from warp_sim import model
+
+    assert (col.GEOM_PLANE, col.GEOM_HFIELD, col.GEOM_SPHERE, col.GEOM_CAPSULE, col.GEOM_BOX) == (
+        model.GEOM_PLANE, model.GEOM_HFIELD, model.GEOM_SPHERE, model.GEOM_CAPSULE, model.GEOM_BOX)
+    assert col.MAX_CONTACTS_PRIMITIVE_PAIR == max(
+        v for (a, b), v in col.MAX_CONTACTS.items() if b not in ("plane", "hfield"))
+    assert col.MAX_CONTACTS_PLANE == max(v for (a, b), v in col.MAX_CONTACTS.items() if b == "plane")
+    assert col.MAX_CONTACTS_HFIELD == max(v for (a, b), v in col.MAX_CONTACTS.items() if b == "hfield")
