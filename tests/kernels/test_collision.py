@@ -535,6 +535,7 @@ def test_random_pairs_witnesses_on_both_surfaces(kinds):
             inner = inner[_sdf(ka, pa, qa, sa, inner) < 0]
         if (_sdf(kb, pb, qb, sb, inner) < -1e-3).any():
             assert len(dep) > 0
+        assert len(dep) <= col.MAX_CONTACTS[tuple(sorted(kinds, key=list(GEOM).index))]
         if len(dep) == 0:
             continue
         np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-5)
