@@ -75,12 +75,13 @@ def build(args: argparse.Namespace) -> int:
                 motion, clip_rig = retarget.read_rig_bvh(path, rig)
                 res = retarget.retarget_bvh(motion, model, clip_rig, fps=args.fps, device=args.device, name=name)
                 qpos, err_mean, err_max, kind = res.qpos.astype(np.float64), res.error_mean, res.error_max, clip_rig.name
+                mpjpe = res.scaled_mpjpe
                 qpos, body_pos, body_quat = retarget.ground_qpos(model, qpos, device=args.device)
             else:
                 qpos, _ = amass.read_amass(path, fps=args.fps)
                 qpos, _ = retarget.canonicalize_qpos(qpos)
                 qpos, body_pos, body_quat = retarget.ground_qpos(model, qpos, device=args.device)
-                err_mean = err_max = float("nan")
+                err_mean = err_max = mpjpe = float("nan")
                 kind = "amass"
         except (BVHError, amass.AMASSError, ValueError, KeyError) as e:
             rejected.append({"name": name, "source": path, "reasons": [
@@ -94,7 +95,8 @@ def build(args: argparse.Namespace) -> int:
             _progress(i, len(sources), name, "rejected: " + "; ".join(x.detail for x in issues))
             continue
         accepted.append({"name": name, "qpos": qpos, "fps": args.fps, "split": int(split), "source": path,
-                         "error": err_mean, "error_max": err_max, "kind": kind})
+                         "error": err_mean, "error_max": err_max, "kind": kind,
+                         "mpjpe": mpjpe})
         _progress(i, len(sources), name, f"ok, {qpos.shape[0]} frames"
                   + (f", retarget error {err_mean * 100:.1f} cm" if np.isfinite(err_mean) else ""))
 
@@ -107,6 +109,7 @@ def build(args: argparse.Namespace) -> int:
     seconds = frames / args.fps
     errs = np.array([c["error"] for c in accepted])
     errs_max = np.array([c["error_max"] for c in accepted])
+    mpjpes = np.array([c["mpjpe"] for c in accepted])
     fin = np.isfinite(errs)
     n_test = int(sum(c["split"] == library.SPLIT_TEST for c in accepted))
     reason_counts: dict[str, int] = {}
@@ -123,8 +126,10 @@ def build(args: argparse.Namespace) -> int:
         "retarget_error_m": {
             "mean": float(np.average(errs[fin], weights=frames[fin])) if fin.any() else None,
             "max": float(errs_max[fin].max()) if fin.any() else None,
+            "scaled_mpjpe_mean": float(np.average(mpjpes[fin], weights=frames[fin])) if fin.any() else None,
             "definition": "humanoid FK joint positions vs source pose rebuilt with humanoid bone "
-                          "lengths (see warp_sim/data/retarget.py)"},
+                          "lengths (see warp_sim/data/retarget.py); scaled_mpjpe: pelvis-relative "
+                          "joints vs source scaled by the leg ratio, proportion differences included"},
         "cache": {"path": args.out, "bytes": int(size), "mib": size / 2 ** 20},
         "wall_time_s": time.time() - t0,
         "clean_config": dataclasses.asdict(cfg),
@@ -135,7 +140,8 @@ def build(args: argparse.Namespace) -> int:
                   "accepted": [{"name": c["name"], "source": c["source"], "frames": int(c["qpos"].shape[0]),
                                 "split": "test" if c["split"] else "train", "rig": c["kind"],
                                 "retarget_error_mean_m": c["error"] if np.isfinite(c["error"]) else None,
-                                "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None}
+                                "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None,
+                                "scaled_mpjpe_m": c["mpjpe"] if np.isfinite(c["mpjpe"]) else None}
                                for c in accepted]}
         from warp_sim.data.bvh import atomic_write_text
 
@@ -149,7 +155,8 @@ def build(args: argparse.Namespace) -> int:
     print(f"split: train {summary['split']['train']}, test {summary['split']['test']}")
     e = summary["retarget_error_m"]
     if e["mean"] is not None:
-        print(f"retarget error: mean {e['mean'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm")
+        print(f"retarget error: mean {e['mean'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm "
+              f"(scaled-source MPJPE incl. proportion differences: {e['scaled_mpjpe_mean'] * 100:.1f} cm)")
     print(f"cache: {args.out} {size / 2 ** 20:.2f} MiB")
     print(f"wall time: {summary['wall_time_s']:.1f} s")
     return 0

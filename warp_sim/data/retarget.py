@@ -28,7 +28,9 @@ primary bone keeps the source's world direction and gets the humanoid's length; 
 offsets such as pelvis -> hip follow the mapped parent's orientation) vs. the humanoid FK joint
 positions, mean and max over frames and mapped bodies (metres). It checks the whole chain
 (calibration, distribution over missing joints, hinge decomposition, FK) but not the
-proportion differences themselves, which cannot be reproduced by any pose.
+proportion differences themselves, which cannot be reproduced by any pose. For context,
+``scaled_mpjpe`` compares pelvis-relative joint positions with the source scaled uniformly by
+the leg ratio, which includes all proportion differences (hip width, shoulder height, ...).
 """
 
 from __future__ import annotations
@@ -321,6 +323,7 @@ class RetargetResult:
     leg_scale: float  # humanoid leg length / source leg length
     rig: str
     error_per_body: dict[str, float] = dataclasses.field(default_factory=dict)  # mean (m)
+    scaled_mpjpe: float = float("nan")  # m, pelvis-relative vs uniformly scaled source (context)
 
 
 def _mapped_descendant(b, names, mapped, children, parents_src, src_index, cal_pos):
@@ -340,8 +343,14 @@ def _mapped_descendant(b, names, mapped, children, parents_src, src_index, cal_p
 def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float = 30.0,
                  canonicalize: bool = True, height_frames: int = 30, device: str = "cpu",
                  name: str | None = None) -> RetargetResult:
-    """Retarget one BVH clip (read with scale 1 or any scale: the rig's scale is applied here
-    only if the motion was read with scale 1; pass motions read by :func:`read_rig_bvh`)."""
+    """Retarget one BVH clip onto the humanoid; returns 30 Hz (``fps``) qpos and the error.
+
+    ``motion`` must be in metres (read it with :func:`read_rig_bvh`, or ``read_bvh`` with the
+    rig's scale); its ``up`` attribute says which axis is up. ``rig`` defaults to the built-in
+    map matching the joint names. ``canonicalize``: start at xy = 0 facing +X. The clip is
+    always put on the ground (lowest geom point over the first ``height_frames`` at z = 0).
+    FK runs through ``warp_sim.forward_kinematics`` on ``device``.
+    """
     _check_model(model)
     rig = rig or detect_rig(motion)
     names = HUMANOID_BODY_NAMES
@@ -497,11 +506,18 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
             target[:, b] = target[:, a] + rot.quat_rotate(world_fk[:, a], np.broadcast_to(seg, (T, 3)))
             compared.append(b)
     err = np.linalg.norm(body_pos[:, compared] - target[:, compared], axis=-1)
+    # For context: pelvis-relative joint positions against the source scaled uniformly by the
+    # leg ratio; this includes every proportion difference of the two skeletons.
+    src_idx = [src_index[b] for b in compared]
+    rel_h = body_pos[:, compared] - body_pos[:, :1]
+    rel_s = (src_rot_pos[:, src_idx] - src_rot_pos[:, src_index[0]][:, None]) * scale
+    raw = np.linalg.norm(rel_h - rel_s, axis=-1)
     return RetargetResult(name=name or os.path.splitext(os.path.basename(motion.source))[0],
                           qpos=qpos.astype(np.float32), fps=float(fps),
                           error_mean=float(err.mean()), error_max=float(err.max()),
                           leg_scale=float(scale), rig=rig.name,
-                          error_per_body={names[b]: float(err[:, i].mean()) for i, b in enumerate(compared)})
+                          error_per_body={names[b]: float(err[:, i].mean()) for i, b in enumerate(compared)},
+                          scaled_mpjpe=float(raw.mean()))
 
 
 def _fk_single(parents, local_pos, local_quat):
