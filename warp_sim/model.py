@@ -73,7 +73,7 @@ class Model:
     body_inertia: np.ndarray  # (nbody, 3) principal moments about the COM, kg m^2
     body_jnt_adr: np.ndarray  # (nbody,) int32, first joint of the body (njnt if none)
     body_jnt_num: np.ndarray  # (nbody,) int32
-    body_dof_adr: np.ndarray  # (nbody,) int32, first dof of the body
+    body_dof_adr: np.ndarray  # (nbody,) int32, first dof of the body (nv if none)
     body_dof_num: np.ndarray  # (nbody,) int32
 
     # --- joints (njnt) ---------------------------------------------------------------------
@@ -122,6 +122,11 @@ class Model:
     actuator_forcerange: np.ndarray  # (nu, 2) N m, the torque clamp
     actuator_kp: np.ndarray  # (nu,) position actuators: N m/rad
     actuator_kv: np.ndarray  # (nu,) position actuators: N m s/rad
+
+    # --- contact filtering (optional) ------------------------------------------------------
+    # (nexclude, 2) int32 body index pairs (lo, hi), -1 = world, from <contact><exclude>:
+    # contacts between these two bodies are never generated.
+    exclude_pairs: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int32))
 
     # --- derived sizes ---------------------------------------------------------------------
     @property
@@ -189,6 +194,11 @@ class Model:
             got = np.shape(getattr(self, field))
             if got != shape:
                 raise ValueError(f"{self.source}: model field {field} has shape {got}, expected {shape}")
+        ex = np.asarray(self.exclude_pairs)
+        if ex.ndim != 2 or ex.shape[1] != 2:
+            raise ValueError(f"{self.source}: model field exclude_pairs has shape {ex.shape}, expected (n, 2)")
+        if ex.size and (ex.min() < -1 or ex.max() >= nb):
+            raise ValueError(f"{self.source}: model field exclude_pairs has a body index outside [-1, {nb})")
         for b in range(nb):
             if not -1 <= self.body_parent[b] < b:
                 raise ValueError(f"{self.source}: body {self.body_name[b]!r} has parent index "
