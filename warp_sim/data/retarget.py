@@ -326,7 +326,7 @@ class RetargetResult:
     scaled_mpjpe: float = float("nan")  # m, pelvis-relative vs uniformly scaled source (context)
 
 
-def _mapped_descendant(b, names, mapped, children, parents_src, src_index, cal_pos):
+def _mapped_descendant(b, names, mapped, children, src_index, cal_pos):
     """Next mapped body along b's primary chain whose source joint is apart from b's."""
     j = src_index[b]
     cur = b
@@ -404,7 +404,7 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
         if b not in mapped:
             cal_world[b] = cal_world[parents[b]] if b > 0 else heading
             continue
-        d = _mapped_descendant(b, names, mapped, children, m.parents, src_index, cal_pos)
+        d = _mapped_descendant(b, names, mapped, children, src_index, cal_pos)
         if names[b] in rig.level_bodies:
             # level: keep only the yaw of the source bone (toe-out), not its pitch
             if d is None:
@@ -521,14 +521,10 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
 
 
 def _fk_single(parents, local_pos, local_quat):
-    pos, quat = _fk_batch(parents, local_pos[None], local_quat[None])
-    return pos[0], quat[0]
-
-
-def _fk_batch(parents, local_pos, local_quat):
     from .bvh import forward_kinematics
 
-    return forward_kinematics(parents, local_pos, local_quat)
+    pos, quat = forward_kinematics(parents, local_pos[None], local_quat[None])
+    return pos[0], quat[0]
 
 
 def read_rig_bvh(path: str, rig: RigMap | None = None) -> tuple[BVHMotion, RigMap]:
