@@ -180,15 +180,7 @@ def bench_mujoco_c(mjcf_path, model, dt, steps, scenario, integrator="implicitfa
 def _load(mjcf):
     import warp_sim
 
-    try:
-        return warp_sim.load_mjcf(mjcf)
-    except ModuleNotFoundError:  # TEMPORARY until warp_sim.mjcf lands
-        import mujoco
-
-        sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-        from oracle import model_from_mujoco
-
-        return model_from_mujoco(mujoco.MjModel.from_xml_path(mjcf))
+    return warp_sim.load_mjcf(mjcf)
 
 
 def main(argv=None) -> int:

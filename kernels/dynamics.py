@@ -12,7 +12,7 @@ Generalized forces per dof (``assemble_forces``):
   actuators are evaluated at the end of the step, tau = -K (q + dt qdot + dt^2 qacc - r)
   - B (qdot + dt qacc), so dt*B + dt^2*K is added to the pivot D of the dof ("stable PD").
   An actuator whose implicit torque would exceed its forcerange is re-solved with the clamped
-  torque applied explicitly (``solve_with_torque_clamp``).
+  torque applied explicitly (``kernels.step.solve_substep``).
 """
 
 import warp as wp
@@ -208,20 +208,3 @@ def record_implicit_actuator_forces(m: ModelArrays, s: StateArrays, w: int, dt: 
             else:
                 force = m.actuator_forcerange[a][0]
             s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
-
-
-@wp.func
-def solve_with_torque_clamp(m: ModelArrays, s: StateArrays, w: int, dt: float):
-    """Implicit solve; dofs whose PD torque would pass the clamp are re-solved at the clamp."""
-    for d in range(m.nv):
-        s.dof_saturated[w, d] = 0
-    assemble_forces(m, s, w, dt, 1)
-    body_inertias_and_bias(m, s, w)
-    aba_solve(m, s, w)
-    # A second round catches dofs pushed over the limit by the first clamp; rare in practice.
-    for _round in range(2):
-        if mark_saturated_actuators(m, s, w, dt) > 0:
-            assemble_forces(m, s, w, dt, 1)
-            body_inertias_and_bias(m, s, w)
-            aba_solve(m, s, w)
-    record_implicit_actuator_forces(m, s, w, dt)

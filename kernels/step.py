@@ -3,15 +3,47 @@ physics substeps of a control step, so a control step is a single launch."""
 
 import warp as wp
 
-from kernels.dynamics import aba_solve, assemble_forces, body_inertias_and_bias, solve_with_torque_clamp
+from kernels.contact import (ContactModel, ContactState, accumulate_body_forces, add_contact_rows,
+                             detect_contacts, init_contact_modes, update_contact_modes)
+from kernels.dynamics import (aba_solve, assemble_forces, body_inertias_and_bias, mark_saturated_actuators,
+                              record_implicit_actuator_forces)
 from kernels.integrate import check_world, integrate_world, park_world
 from kernels.kinematics import fk_world, velocity_world
 from kernels.types import ModelArrays, StateArrays
 
+MAX_SOLVES = wp.constant(4)  # active-set rounds (torque clamp, contact on/off, stick/slide)
+
+
+@wp.func
+def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
+                  dt: float, contacts: int):
+    """qacc of one implicit physics step of world w, with torque clamp and contact active sets.
+    Needs fk_world and velocity_world of the current state."""
+    for d in range(m.nv):
+        s.dof_saturated[w, d] = 0
+    if contacts != 0:
+        detect_contacts(m, cm, s, cs, w)
+        init_contact_modes(cm, s, cs, w, dt)
+    for _round in range(MAX_SOLVES):
+        assemble_forces(m, s, w, dt, 1)
+        body_inertias_and_bias(m, s, w)
+        if contacts != 0:
+            add_contact_rows(m, cm, s, cs, w, dt)
+        aba_solve(m, s, w)
+        changes = mark_saturated_actuators(m, s, w, dt)
+        if contacts != 0:
+            changes += update_contact_modes(m, cm, s, cs, w, dt)
+        if changes == 0:
+            break
+    record_implicit_actuator_forces(m, s, w, dt)
+    if contacts != 0:
+        accumulate_body_forces(m, cm, cs, w)
+
 
 @wp.kernel
 def forward_kernel(m: ModelArrays, s: StateArrays):
-    """Kinematics and explicit accelerations without integrating (as MuJoCo's mj_forward)."""
+    """Kinematics and explicit accelerations without integrating (as MuJoCo's mj_forward,
+    contacts not included)."""
     w = wp.tid()
     fk_world(m, s, w)
     velocity_world(m, s, w)
@@ -21,7 +53,8 @@ def forward_kernel(m: ModelArrays, s: StateArrays):
 
 
 @wp.kernel
-def step_kernel(m: ModelArrays, s: StateArrays, dt: float, substeps: int, max_speed: float):
+def step_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
+                substeps: int, contacts: int, max_speed: float):
     """``substeps`` physics steps of length dt, then kinematics of the new state."""
     w = wp.tid()
     if s.diverged[w] == 0:
@@ -29,7 +62,7 @@ def step_kernel(m: ModelArrays, s: StateArrays, dt: float, substeps: int, max_sp
             if s.diverged[w] == 0:
                 fk_world(m, s, w)
                 velocity_world(m, s, w)
-                solve_with_torque_clamp(m, s, w, dt)
+                solve_substep(m, cm, s, cs, w, dt, contacts)
                 integrate_world(m, s, w, dt)
                 if check_world(m, s, w, max_speed) != 0:
                     s.diverged[w] = 1

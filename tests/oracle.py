@@ -3,10 +3,31 @@ do not depend on our MJCF loader) and compare states."""
 
 from __future__ import annotations
 
+import pathlib
+
 import mujoco
 import numpy as np
 
 from warp_sim.model import ACT_MOTOR, ACT_POSITION, JOINT_BALL, JOINT_FREE, Model
+
+
+TESTS = pathlib.Path(__file__).resolve().parent
+ASSETS = TESTS / "assets"
+HUMANOID_XML = TESTS.parent / "warp_sim" / "assets" / "smpl_humanoid.xml"
+
+
+def load_ours(path) -> Model:
+    from warp_sim.mjcf import load_mjcf
+
+    return load_mjcf(path)
+
+
+def oracle_models(path, disable_contacts=True):
+    """(mujoco.MjModel, our Model) built from one MJCF file: the one-line oracle fixture."""
+    mj = mujoco.MjModel.from_xml_path(str(path))
+    if disable_contacts:
+        mj.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    return mj, load_ours(path)
 
 
 def wxyz_to_xyzw(q):

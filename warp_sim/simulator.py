@@ -7,17 +7,21 @@ synchronisation, so it can be captured in a CUDA graph by the caller.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 import warp as wp
 
+from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_batch_kernel, kinematics_kernel
 from kernels.step import forward_kernel, reset_kernel, step_kernel
 from kernels.types import ModelArrays, StateArrays
-from warp_sim.model import ACT_POSITION, JOINT_HINGE, JOINT_SLIDE, Model
+from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
+                            JOINT_SLIDE, Model)
 
 _wp_initialized = False
-CONTACTS_AVAILABLE = False  # contact is being added (issue: contact, friction, terrain)
+CONTACTS_AVAILABLE = True
 
 
 def _init_warp() -> None:
@@ -139,6 +143,125 @@ def state_arrays(model: Model, num_worlds: int, device) -> StateArrays:
     return s
 
 
+@dataclasses.dataclass
+class ContactParams:
+    """Contact model parameters (docs/contact.md explains the choice of values)."""
+
+    stiffness: float = 5.0e4  # N/m per contact point: ~1 mm rest penetration for the humanoid
+    damping: float = 1.0e3  # N s/m per contact point
+    friction_damping: float = 2.0e4  # N s/m: viscous "stick" below the Coulomb limit
+    slip_speed: float = 0.1  # m/s: above, a contact starts a step in Coulomb sliding
+    margin: float = 0.05  # m: contacts are generated before touching (~ 6 m/s * dt at 120 Hz)
+    max_contacts: int = 64  # per world; extra contacts are dropped and counted in contact_overflow
+
+
+def _root_of(model: Model, b: int) -> int:
+    while model.body_parent[b] >= 0:
+        b = int(model.body_parent[b])
+    return b
+
+
+def _can_collide(model: Model, g1: int, g2: int) -> bool:
+    ct, ca = model.geom_contype, model.geom_conaffinity
+    return bool((ct[g1] & ca[g2]) or (ct[g2] & ca[g1]))
+
+
+def collision_pairs(model: Model, self_collision: bool):
+    """Host-side pair lists: (plane geoms, body geoms vs planes, body geom pairs)."""
+    body_geoms = [g for g in range(model.ngeom) if model.geom_body[g] >= 0
+                  and model.geom_type[g] in (GEOM_SPHERE, GEOM_CAPSULE, GEOM_BOX)]
+    for g in range(model.ngeom):
+        if model.geom_body[g] >= 0 and model.geom_type[g] not in (GEOM_SPHERE, GEOM_CAPSULE, GEOM_BOX):
+            raise ValueError(f"{model.source}: geom {model.geom_name[g]!r} of type {model.geom_type[g]} "
+                             "on a moving body is not supported by the contact kernels")
+    planes = [g for g in range(model.ngeom) if model.geom_body[g] < 0 and model.geom_type[g] == GEOM_PLANE]
+    plane_geoms = [g for g in body_geoms if any(_can_collide(model, g, p) for p in planes)]
+    excluded = {tuple(sorted(map(int, e))) for e in getattr(model, "exclude_pairs", np.zeros((0, 2)))}
+    pairs = []
+    for i, ga in enumerate(body_geoms):
+        for gb in body_geoms[i + 1:]:
+            ba, bb = int(model.geom_body[ga]), int(model.geom_body[gb])
+            if ba == bb or model.body_parent[ba] == bb or model.body_parent[bb] == ba:
+                continue
+            if tuple(sorted((ba, bb))) in excluded or not _can_collide(model, ga, gb):
+                continue
+            if _root_of(model, ba) == _root_of(model, bb) and not self_collision:
+                continue
+            pairs.append((ga, gb))
+    return planes, plane_geoms, body_geoms, pairs
+
+
+def contact_model(model: Model, num_worlds: int, device, params: ContactParams, terrain=None,
+                  world_terrain=None, self_collision: bool = False) -> ContactModel:
+    planes, plane_geoms, body_geoms, pairs = collision_pairs(model, self_collision)
+    cm = ContactModel()
+    cm.max_contacts = int(params.max_contacts)
+    cm.margin = float(params.margin)
+    cm.stiffness = float(params.stiffness)
+    cm.damping = float(params.damping)
+    cm.friction_damping = float(params.friction_damping)
+    cm.slip_speed = float(params.slip_speed)
+    cm.geom_type = _i32(model.geom_type, device)
+    cm.body_inv_mass = _f32(1.0 / np.maximum(model.body_mass, 1e-9), float, device)
+    cm.geom_body = _i32(model.geom_body, device)
+    cm.geom_pos = _f32(model.geom_pos.reshape(-1, 3), wp.vec3, device)
+    cm.geom_quat = _f32(model.geom_quat.reshape(-1, 4), wp.quat, device)
+    cm.geom_size = _f32(model.geom_size.reshape(-1, 3), wp.vec3, device)
+    cm.geom_friction = _f32(model.geom_friction[:, 0] if model.ngeom else np.zeros(0), float, device)
+    plane_normals = []
+    for g in planes:
+        x, y, z, w_ = model.geom_quat[g]
+        # third column of the rotation matrix of quaternion (x, y, z, w)
+        plane_normals.append([2 * (x * z + w_ * y), 2 * (y * z - w_ * x), 1 - 2 * (x * x + y * y)])
+    cm.plane_pos = _f32(model.geom_pos[planes].reshape(-1, 3), wp.vec3, device)
+    cm.plane_normal = _f32(np.array(plane_normals).reshape(-1, 3), wp.vec3, device)
+    cm.plane_friction = _f32(model.geom_friction[planes, 0] if planes else np.zeros(0), float, device)
+    cm.plane_geoms = _i32(np.array(plane_geoms, dtype=np.int32), device)
+    if terrain is not None:
+        heights = np.asarray(terrain.heights, dtype=np.float32)
+        if heights.ndim == 2:
+            heights = heights[None]
+        cm.has_terrain = 1
+        cm.terrain_heights = wp.array(heights, dtype=float, device=device)
+        cm.terrain_origin = wp.vec2(float(terrain.origin_xy[0]), float(terrain.origin_xy[1]))
+        cm.terrain_spacing = float(terrain.spacing)
+        cm.terrain_friction = float(getattr(terrain, "friction", 1.0))
+        cm.terrain_geoms = _i32(np.array(body_geoms, dtype=np.int32), device)
+        wt = np.zeros(num_worlds, np.int32) if world_terrain is None else np.asarray(world_terrain, np.int32)
+        if wt.shape != (num_worlds,) or wt.min() < 0 or wt.max() >= heights.shape[0]:
+            raise ValueError(f"world_terrain must be ({num_worlds},) indices into {heights.shape[0]} terrains")
+        cm.world_terrain = _i32(wt, device)
+    else:
+        cm.has_terrain = 0
+        cm.terrain_heights = wp.zeros((1, 2, 2), dtype=float, device=device)
+        cm.terrain_origin = wp.vec2(0.0, 0.0)
+        cm.terrain_spacing = 1.0
+        cm.terrain_friction = 1.0
+        cm.terrain_geoms = _i32(np.zeros(0, np.int32), device)
+        cm.world_terrain = _i32(np.zeros(num_worlds, np.int32), device)
+    cm.pair_geom_a = _i32(np.array([p[0] for p in pairs], np.int32), device)
+    cm.pair_geom_b = _i32(np.array([p[1] for p in pairs], np.int32), device)
+    return cm
+
+
+def contact_state(model: Model, num_worlds: int, max_contacts: int, device) -> ContactState:
+    W, C = num_worlds, max_contacts
+    cs = ContactState()
+    cs.count = wp.zeros(W, dtype=int, device=device)
+    cs.overflow = wp.zeros(W, dtype=int, device=device)
+    cs.pos = wp.zeros(W * C, dtype=wp.vec3, device=device)
+    cs.normal = wp.zeros(W * C, dtype=wp.vec3, device=device)
+    cs.depth = wp.zeros(W * C, dtype=float, device=device)
+    cs.body_a = wp.zeros((W, C), dtype=int, device=device)
+    cs.body_b = wp.zeros((W, C), dtype=int, device=device)
+    cs.mu = wp.zeros((W, C), dtype=float, device=device)
+    cs.mode = wp.zeros((W, C), dtype=int, device=device)
+    cs.force = wp.zeros((W, C), dtype=wp.vec3, device=device)
+    cs.slide_force = wp.zeros((W, C), dtype=wp.vec3, device=device)
+    cs.body_force = wp.zeros((W, model.nbody), dtype=wp.vec3, device=device)
+    return cs
+
+
 class Simulator:
     """Batched simulation of ``num_worlds`` copies of ``model``.
 
@@ -155,7 +278,9 @@ class Simulator:
     def __init__(self, model: Model, num_worlds: int = 1, device: str | None = None,
                  dt: float | None = None, substeps: int = 1, *, joint_limits: bool = False,
                  limit_stiffness: float = 1000.0, limit_damping: float = 10.0,
-                 max_dof_speed: float = 1000.0):
+                 max_dof_speed: float = 1000.0, contacts: bool = True,
+                 contact_params: ContactParams | None = None, terrain=None, world_terrain=None,
+                 self_collision: bool = False):
         _init_warp()
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
@@ -171,6 +296,14 @@ class Simulator:
         self.max_dof_speed = float(max_dof_speed)
         self._m = model_arrays(model, self.device, joint_limits, limit_stiffness, limit_damping)
         self._s = state_arrays(model, self.num_worlds, self.device)
+        self.contact_params = contact_params or ContactParams()
+        self._cm = contact_model(model, self.num_worlds, self.device, self.contact_params, terrain,
+                                 world_terrain, self_collision)
+        self._cs = contact_state(model, self.num_worlds, self.contact_params.max_contacts, self.device)
+        has_geometry = (self._cm.plane_geoms.shape[0] > 0 or self._cm.has_terrain != 0
+                        or self._cm.pair_geom_a.shape[0] > 0)
+        self.contacts = bool(contacts and has_geometry)
+        self.terrain = terrain
         s = self._s
         t = wp.to_torch
         self.qpos = t(s.qpos)
@@ -187,6 +320,17 @@ class Simulator:
         self.body_ang_vel = t(s.body_ang_vel)
         self.body_f_ext = t(s.body_f_ext)  # (W, nbody, 6): torque then force about the COM, world
         self.diverged = t(s.diverged)
+        cs = self._cs
+        self.contact_count = t(cs.count)  # (W,) contacts found in the last physics step
+        self.contact_overflow = t(cs.overflow)  # (W,) candidates dropped for lack of room
+        self.body_contact_force = t(cs.body_force)  # (W, nbody, 3) N, world: sum on each body
+        C = self.contact_params.max_contacts
+        self.contact_pos = t(cs.pos).view(self.num_worlds, C, 3)
+        self.contact_normal = t(cs.normal).view(self.num_worlds, C, 3)
+        self.contact_depth = t(cs.depth).view(self.num_worlds, C)
+        self.contact_body = t(cs.body_a)  # (W, C) body index of side a
+        self.contact_mode = t(cs.mode)  # 0 off, 1 stick, 2 slide
+        self.contact_force = t(cs.force)  # (W, C, 3) force on body a, N
         self.kinematics()
 
     # --- stages -----------------------------------------------------------------------------
@@ -202,7 +346,8 @@ class Simulator:
     def step(self) -> None:
         """Advance every world by ``substeps`` physics steps (implicit PD, torque clamp)."""
         wp.launch(step_kernel, dim=self.num_worlds,
-                  inputs=[self._m, self._s, self.dt, self.substeps, self.max_dof_speed],
+                  inputs=[self._m, self._cm, self._s, self._cs, self.dt, self.substeps,
+                          int(self.contacts), self.max_dof_speed],
                   device=self.device)
 
     def reset(self, world_ids, qpos=None, qvel=None) -> None:

@@ -1,0 +1,171 @@
+"""Contact scenarios of the contact issue, with stated tolerances (CPU)."""
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from oracle import ASSETS, HUMANOID_XML, load_ours
+from warp_sim import Simulator
+from warp_sim.terrain import stairs
+
+DT = 1.0 / 120.0
+G = 9.81
+
+
+def _max_active_depth(sim, w=0):
+    n = int(sim.contact_count[w])
+    if n == 0:
+        return 0.0
+    depth = sim.contact_depth[w, :n]
+    active = sim.contact_mode[w, :n] > 0
+    return float(depth[active].max()) if bool(active.any()) else 0.0
+
+
+def test_pd_humanoid_stands_10s():
+    model = load_ours(HUMANOID_XML)
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4)
+    sim.ctrl.zero_()  # hold the rest pose
+    root0 = sim.qpos[0, :3].clone()
+    max_pen = 0.0
+    for _ in range(300):  # 10 s at 30 Hz control
+        sim.step()
+        max_pen = max(max_pen, _max_active_depth(sim))
+    assert torch.isfinite(sim.qpos).all() and sim.diverged.sum() == 0
+    assert max_pen < 0.01, f"max penetration {max_pen * 100:.2f} cm"
+    drift = torch.linalg.norm(sim.qpos[0, :3] - root0).item()
+    assert drift < 0.02, f"root drift {drift * 100:.2f} cm"
+    # the ground carries the weight
+    weight = model.total_mass * G
+    assert abs(sim.body_contact_force[0, :, 2].sum().item() - weight) < 0.02 * weight
+
+
+def _energy(model, sim, w=0):
+    """Potential + kinetic energy from body COMs and velocities (host reference)."""
+    com = sim.body_com[w].numpy().astype(np.float64)
+    pos = sim.body_pos[w].numpy()
+    omega = sim.body_ang_vel[w].numpy()
+    v_com = sim.body_lin_vel[w].numpy() + np.cross(omega, com - pos)
+    e = 0.0
+    quat = sim.body_quat[w].numpy()
+    for b in range(model.nbody):
+        m = model.body_mass[b]
+        x, y, z, qw = quat[b]
+        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - qw * z), 2 * (x * z + qw * y)],
+                        [2 * (x * y + qw * z), 1 - 2 * (x * x + z * z), 2 * (y * z - qw * x)],
+                        [2 * (x * z - qw * y), 2 * (y * z + qw * x), 1 - 2 * (x * x + y * y)]])
+        xi, yi, zi, wi = model.body_iquat[b]
+        rot_i = np.array([[1 - 2 * (yi * yi + zi * zi), 2 * (xi * yi - wi * zi), 2 * (xi * zi + wi * yi)],
+                          [2 * (xi * yi + wi * zi), 1 - 2 * (xi * xi + zi * zi), 2 * (yi * zi - wi * xi)],
+                          [2 * (xi * zi - wi * yi), 2 * (yi * zi + wi * xi), 1 - 2 * (xi * xi + yi * yi)]])
+        r = rot @ rot_i
+        inertia = r @ np.diag(model.body_inertia[b]) @ r.T
+        e += m * G * com[b, 2] + 0.5 * m * v_com[b] @ v_com[b] + 0.5 * omega[b] @ inertia @ omega[b]
+    return e
+
+
+def test_ragdoll_drop_comes_to_rest():
+    # Zero PD stiffness with a light passive damping of 2 N m s/rad (PD kd is 30-100): a fully undamped limp
+    # chain of 3-hinge joints passes through gimbal lock and its joint rates diverge
+    # (docs/contact.md), which is a property of the coordinates, not of the contact.
+    model = load_ours(HUMANOID_XML)
+    model.actuator_kp[:] = 0.0
+    model.actuator_kv[:] = 2.0
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4)
+    q = torch.tensor(model.qpos0, dtype=torch.float32)
+    q[2] += 1.0
+    sim.reset([0], q[None])
+    e0 = _energy(model, sim)
+    max_pen, energies = 0.0, []
+    for _ in range(90):  # 3 s
+        sim.step()
+        max_pen = max(max_pen, _max_active_depth(sim))
+        energies.append(_energy(model, sim))
+    assert torch.isfinite(sim.qpos).all() and sim.diverged.sum() == 0
+    assert max_pen < 0.03, f"max penetration {max_pen * 100:.2f} cm"
+    assert max(energies) <= e0 + 1e-3 * abs(e0), "no energy gain"
+    # at rest: every body slower than 10 cm/s over the next 0.5 s
+    speeds = []
+    for _ in range(15):
+        sim.step()
+        speeds.append(sim.body_lin_vel[0].norm(dim=-1).max().item())
+    assert max(speeds) < 0.1, f"still moving at {max(speeds):.3f} m/s"
+
+
+def test_box_sliding_decelerates_at_mu_g():
+    model = load_ours(ASSETS / "contact_box.xml")
+    mu = 1.0  # MuJoCo rule: max of the two geoms' friction (floor 1.0, box 0.5)
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=1)
+    q = torch.tensor(model.qpos0, dtype=torch.float32)
+    v = torch.zeros(model.nv)
+    v[0] = 4.0
+    sim.reset([0], q[None], v[None])
+    for _ in range(3):  # let the contact settle
+        sim.step()
+    v_start = sim.qvel[0, 0].item()
+    n = 24  # 0.2 s, the box keeps sliding
+    for _ in range(n):
+        sim.step()
+    decel = (v_start - sim.qvel[0, 0].item()) / (n * DT)
+    assert abs(decel - mu * G) < 0.05 * mu * G, f"deceleration {decel:.3f}, expected {mu * G:.3f}"
+
+
+@pytest.mark.parametrize("mu,slides", [(0.5, False), (0.25, True)])
+def test_box_on_slope(mu, slides):
+    """20 degree slope: tan(20) = 0.36. Below the friction angle (mu 0.5) the box creeps under
+    1 mm/s; above it (mu 0.25) it accelerates at g (sin - mu cos)."""
+    model = load_ours(ASSETS / "contact_slope.xml")
+    model.geom_friction[:, 0] = mu
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4)
+    for _ in range(30):  # 1 s to settle
+        sim.step()
+    p0 = sim.qpos[0, :3].clone()
+    for _ in range(30):
+        sim.step()
+    speed = torch.linalg.norm(sim.qpos[0, :3] - p0).item() / 1.0
+    if slides:
+        theta = np.radians(20.0)
+        expected = G * (np.sin(theta) - mu * np.cos(theta))
+        v = torch.linalg.norm(sim.qvel[0, :3]).item()
+        assert speed > 0.5
+        assert abs(v - expected * 2.0) < 0.1 * expected * 2.0, f"speed {v:.3f} after 2 s"
+    else:
+        assert speed < 1e-3, f"creep {speed * 1000:.3f} mm/s"
+
+
+def test_sphere_does_not_tunnel_into_box_object_or_stairs():
+    # a ball dropped 1.2 m onto a free crate: it must end on top of the crate
+    model = load_ours(ASSETS / "contact_drop.xml")
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4)
+    ball, crate = model.body_index("ball"), model.body_index("crate")
+    for _ in range(60):
+        sim.step()
+    top = sim.body_pos[0, crate, 2].item() + 0.15
+    z_ball = sim.body_pos[0, ball, 2].item()
+    assert abs(z_ball - (top + 0.06)) < 0.01, f"ball at {z_ball:.3f}, crate top {top:.3f}"
+    # a ball dropped onto stairs at the edge of a step lands on the step, not inside it
+    terrain = stairs(step_height=0.15, step_depth=0.4, up=True, size=6.0, spacing=0.05)
+    model = load_ours(ASSETS / "contact_ball.xml")
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4, terrain=terrain)
+    q = torch.tensor(model.qpos0, dtype=torch.float32)
+    q[0], q[2] = 1.5, 2.0
+    sim.reset([0], q[None])
+    for _ in range(60):
+        sim.step()
+    ground = terrain.height_at(sim.qpos[0, 0].item(), sim.qpos[0, 1].item())
+    assert sim.qpos[0, 2].item() > ground + 0.05 - 0.01
+
+
+def test_dropped_capsule_rest_height_matches_mujoco():
+    path = ASSETS / "contact_drop.xml"
+    model = load_ours(path)
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4)
+    for _ in range(90):
+        sim.step()
+    cap = model.body_index("capsule")
+    ours = sim.body_pos[0, cap, 2].item()
+    mj = mujoco.MjModel.from_xml_path(str(path))
+    d = mujoco.MjData(mj)
+    mujoco.mj_step(mj, d, nstep=int(3.0 / mj.opt.timestep))
+    ref = d.xpos[mj.body("capsule").id, 2]
+    assert abs(ours - ref) < 0.005, f"rest height ours {ours:.4f} vs MuJoCo {ref:.4f}"
