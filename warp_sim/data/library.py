@@ -39,6 +39,12 @@ SPLIT_TRAIN = 0
 SPLIT_TEST = 1
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def is_test_clip(name: str, test_fraction: float) -> bool:
     """Stable split: sha1 of the clip name mapped to [0, 1) against the test fraction."""
     h = int(hashlib.sha1(name.encode("utf-8")).hexdigest()[:8], 16) / 2.0 ** 32
@@ -135,6 +141,7 @@ class MotionData:
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez_compressed(fh, **arrays)
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual mode
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
