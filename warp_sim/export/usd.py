@@ -28,7 +28,7 @@ import numpy as np
 
 from ..model import GEOM_BOX, GEOM_CAPSULE, GEOM_HFIELD, GEOM_PLANE, GEOM_SPHERE, Model
 from ._atomic import atomic_output, check_output_path
-from ._math import quat_normalize
+from warp_sim.data.rotations import quat_normalize
 from .rollout import Rollout, TerrainGrid, check_rollout_matches_model
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..model import GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, Model
 from ._atomic import atomic_output, check_output_path
-from ._math import quat_normalize, quat_rotate
+from warp_sim.data.rotations import quat_normalize, quat_rotate
 from .rollout import Rollout, TerrainGrid, check_rollout_matches_model
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
