@@ -68,7 +68,8 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, warmup=
 
     from warp_sim import Simulator
 
-    sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps)
+    sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps,
+                    contacts=scenario != "pd-air")
     qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
     sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
@@ -76,18 +77,43 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, warmup=
     for _ in range(warmup):
         sim.step()
     wp.synchronize_device(sim.device)
+    graph = None
+    if sim.device.is_cuda:
+        # the control step is capturable: time graph replays, and check they equal plain steps
+        q0, v0 = sim.qpos.clone(), sim.qvel.clone()
+        sim.step()
+        q_plain = sim.qpos.clone()
+        sim.qpos.copy_(q0)
+        sim.qvel.copy_(v0)
+        with wp.ScopedCapture(device=sim.device) as capture:
+            sim.step()
+        graph = capture.graph
+        sim.qpos.copy_(q0)
+        sim.qvel.copy_(v0)
+        wp.capture_launch(graph)
+        wp.synchronize_device(sim.device)
+        graph_matches = bool(torch.equal(sim.qpos, q_plain))
     t0 = time.perf_counter()
     for _ in range(steps):
-        sim.step()
+        if graph is not None:
+            wp.capture_launch(graph)
+        else:
+            sim.step()
     wp.synchronize_device(sim.device)
     elapsed = time.perf_counter() - t0
     finite = bool(torch.isfinite(sim.qpos).all().item())
     diverged = int(sim.diverged.sum().item())
-    return {
+    out = {
         "world_steps_per_s": num_worlds * steps * substeps / elapsed,
         "elapsed_s": elapsed, "finite": finite, "diverged_worlds": diverged,
         "root_z_mean": float(sim.qpos[:, 2].mean().item()) if model.nq >= 3 else None,
+        "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
+        "contacts_on": sim.contacts,
     }
+    if graph is not None:
+        out["cuda_graph"] = True
+        out["graph_replay_equals_step"] = graph_matches
+    return out
 
 
 def _mujoco_model(mjcf_path: str, dt: float, scenario: str, integrator: str):
@@ -219,12 +245,6 @@ def main(argv=None) -> int:
     for scenario in args.scenario:
         for W in args.worlds:
             model = _prepare_model(_load(mjcf), scenario)
-            if scenario != "pd-air":
-                from warp_sim.simulator import CONTACTS_AVAILABLE
-
-                if not CONTACTS_AVAILABLE:
-                    emit({"engine": "ours", "scenario": scenario, "worlds": W, "skipped": "contacts not built"})
-                    continue
             r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario)
             emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
             if "mujoco-warp" in args.vs:

@@ -21,7 +21,6 @@ from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GE
                             JOINT_SLIDE, Model)
 
 _wp_initialized = False
-CONTACTS_AVAILABLE = True
 
 
 def _init_warp() -> None:
