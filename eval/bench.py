@@ -25,6 +25,9 @@ import time
 import numpy as np
 
 SCENARIOS = ("pd-air", "pd-stand", "ragdoll")
+RAGDOLL_KV = 2.0  # N m s/rad
+# control steps before timing: the ragdoll is timed once it has landed (1 m drop ~ 0.45 s)
+WARMUP = {"pd-air": 3, "pd-stand": 3, "ragdoll": 30}
 
 
 def _device_name(device: str) -> str:
@@ -56,13 +59,13 @@ def initial_state(model, num_worlds: int, scenario: str, seed: int = 0):
 
 
 def _prepare_model(model, scenario: str):
-    if scenario == "ragdoll":
+    if scenario == "ragdoll":  # limp: no stiffness, light damping (docs/contact.md)
         model.actuator_kp[:] = 0.0
-        model.actuator_kv[:] = 0.0
+        model.actuator_kv[:] = RAGDOLL_KV
     return model
 
 
-def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, warmup=3):
+def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario):
     import torch
     import warp as wp
 
@@ -74,7 +77,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, warmup=
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
     sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
     sim.ctrl.copy_(torch.as_tensor(ctrl, dtype=torch.float32))
-    for _ in range(warmup):
+    for _ in range(WARMUP[scenario]):
         sim.step()
     wp.synchronize_device(sim.device)
     graph = None
@@ -127,7 +130,8 @@ def _mujoco_model(mjcf_path: str, dt: float, scenario: str, integrator: str):
         mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     if scenario == "ragdoll":
         mjm.actuator_gainprm[:, 0] = 0.0
-        mjm.actuator_biasprm[:, 1:3] = 0.0
+        mjm.actuator_biasprm[:, 1] = 0.0
+        mjm.actuator_biasprm[:, 2] = -RAGDOLL_KV
     return mjm
 
 
@@ -143,7 +147,7 @@ def _ours_to_mj_qpos(model, qpos):
 
 
 def bench_mujoco_warp(mjcf_path, model, num_worlds, device, dt, substeps, steps, scenario,
-                      integrator="implicitfast", warmup=3):
+                      integrator="implicitfast"):
     import mujoco
     import mujoco_warp as mjw
     import warp as wp
@@ -164,7 +168,7 @@ def bench_mujoco_warp(mjcf_path, model, num_worlds, device, dt, substeps, steps,
         with wp.ScopedCapture() as capture:
             for _ in range(substeps):
                 mjw.step(m, d)
-        for _ in range(warmup):
+        for _ in range(WARMUP[scenario]):
             wp.capture_launch(capture.graph)
         wp.synchronize()
         t0 = time.perf_counter()
