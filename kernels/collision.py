@@ -31,6 +31,8 @@ import warp as wp
 
 from kernels.terrain import hfield_query
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 # geom types (values of warp_sim.model.GEOM_*, repeated because kernels/ cannot import warp_sim)
 GEOM_PLANE = wp.constant(0)
 GEOM_HFIELD = wp.constant(1)

@@ -21,6 +21,8 @@ import warp as wp
 from kernels.collision import collide_geom_hfield, collide_geom_plane, collide_geoms
 from kernels.types import ModelArrays, StateArrays
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 CONTACT_OFF = wp.constant(0)
 CONTACT_STICK = wp.constant(1)
 CONTACT_SLIDE = wp.constant(2)

@@ -6,6 +6,8 @@ from kernels.kinematics import JOINT_BALL, JOINT_FREE
 from kernels.spatial import quat_exp_step
 from kernels.types import ModelArrays, StateArrays
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 
 @wp.func
 def integrate_world(m: ModelArrays, s: StateArrays, w: int, dt: float):

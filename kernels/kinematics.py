@@ -10,6 +10,8 @@ import warp as wp
 from kernels.spatial import motion_cross, point_velocity
 from kernels.types import ModelArrays, StateArrays
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 JOINT_FREE = wp.constant(0)
 JOINT_BALL = wp.constant(1)
 JOINT_SLIDE = wp.constant(2)

@@ -9,6 +9,8 @@ slerp. The root state is body 0's (the pelvis frame is the free joint's frame).
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 
 @wp.func
 def quat_slerp_short(q0: wp.quat, q1: wp.quat, t: float) -> wp.quat:

@@ -9,6 +9,8 @@ walks.
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 
 @wp.func
 def quat_exp_step(q: wp.quat, omega_local: wp.vec3, dt: float) -> wp.quat:

@@ -11,6 +11,8 @@ from kernels.integrate import check_world, integrate_world, park_world
 from kernels.kinematics import fk_world, velocity_world
 from kernels.types import ModelArrays, StateArrays
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 MAX_SOLVES = wp.constant(4)  # active-set rounds (torque clamp, contact on/off, stick/slide)
 
 

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 
 @wp.func
 def _hfield_interp(h00: float, h10: float, h01: float, h11: float, fx: float, fy: float,

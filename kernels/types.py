@@ -7,6 +7,8 @@ with per-actuator data folded onto dofs where the step needs it. Batched arrays 
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
 
 @wp.struct
 class ModelArrays:
