@@ -36,26 +36,29 @@ def load_model(mjcf: str | None):
 
 
 def rollout_from_motion(motion_path: str, clip: str, model):
-    """A one-world Rollout that plays ``clip`` of a motion library file kinematically.
-
-    Needs ``warp_sim.data.library.clip_body_poses(path, clip, model) -> (body_pos (T, nbody, 3),
-    body_quat (T, nbody, 4) xyzw, fps)`` in world frame.
-    """
-    import importlib.util
-
-    if importlib.util.find_spec("warp_sim.data.library") is None:
-        raise CLIError("--motion/--clip: not available yet (the motion library, "
-                       "warp_sim.data.library, does not exist yet); export a --rollout instead")
-    from warp_sim.data import library  # TODO: settle this entry point with the library's author
-    fn = getattr(library, "clip_body_poses", None)
-    if fn is None:
-        raise CLIError("--motion/--clip: not available yet (warp_sim.data.library has no "
-                       "clip_body_poses(path, clip, model) -> (body_pos, body_quat, fps))")
+    """A one-world Rollout that plays ``clip`` of a motion library file (the cache written by
+    ``python -m warp_sim.data build``) kinematically. ``clip`` is a clip name or a substring
+    that names exactly one clip."""
+    from warp_sim.data.library import MotionData
     from warp_sim.export import Rollout
 
-    body_pos, body_quat, fps = fn(motion_path, clip, model)
-    return Rollout(body_pos=body_pos[:, None], body_quat=body_quat[:, None], fps=fps,
-                   model_name=model.name)
+    try:
+        data = MotionData.load(motion_path)
+    except (OSError, ValueError, KeyError) as err:
+        raise CLIError(f"{motion_path}: cannot read the motion library: {err}") from err
+    hits = [i for i, n in enumerate(data.clip_names) if n == clip]
+    if not hits:
+        hits = [i for i, n in enumerate(data.clip_names) if clip in n]
+    if len(hits) != 1:
+        shown = ", ".join(data.clip_names[i] for i in hits[:5]) if hits else "none"
+        raise CLIError(f"{motion_path}: --clip {clip!r} matches {len(hits)} clips ({shown}); name one")
+    c = hits[0]
+    a, n = int(data.clip_start[c]), int(data.clip_len[c])
+    if data.body_pos.shape[1] != model.nbody:
+        raise CLIError(f"{motion_path}: clips have {data.body_pos.shape[1]} bodies, the model has {model.nbody}")
+    return Rollout(body_pos=data.body_pos[a:a + n, None].astype("float32"),
+                   body_quat=data.body_quat[a:a + n, None].astype("float32"),
+                   fps=float(data.clip_fps[c]), model_name=model.name)
 
 
 def _load_inputs(args):
