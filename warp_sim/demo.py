@@ -3,8 +3,9 @@
 1. build a motion library from the shipped Bandai Namco clips (data/bandai-namco, CC BY-NC 4.0,
    Bandai Namco Research Inc.): BVH -> retarget -> clean -> cache;
 2. simulate the humanoid in 4 worlds on the ground, its PD controllers tracking the reference
-   joint angles of two clips (no learned policy yet: open-loop PD tracking, so the walk is
-   expected to drift and may fall; the standing gesture should stay up);
+   joint angles of two clips. There is no learned policy yet: open-loop PD tracking has no
+   balance feedback, so the humanoids drift and fall within a few seconds (the imitation
+   policy of PHC+ is what keeps them up; the summary reports when they fall);
 3. print a summary and write a USD stage and an MP4 (simulated humanoid vs reference ghost).
 """
 
@@ -52,7 +53,7 @@ def main(argv=None) -> int:
         return rc
     lib = MotionLibrary.load(motions, device=args.device)
     names = lib.data.clip_names
-    wanted = ["bow_normal", "walk_normal"]
+    wanted = ["bow_normal", "walk-turn-left"]
     clip_ids = []
     for key in wanted:
         hits = [i for i, n in enumerate(names) if key in n]
@@ -68,7 +69,8 @@ def main(argv=None) -> int:
     sim = warp_sim.Simulator(model, W, device=args.device, dt=1.0 / 120.0, substeps=4)
     ids = torch.tensor(clip_ids, device=sim.qpos.device)
     control_dt = sim.dt * sim.substeps
-    t = torch.zeros(W, device=sim.qpos.device)
+    # the second world of each clip starts 0.5 s into it, so the four worlds differ
+    t = torch.tensor([0.0, 0.5] * (W // 2), device=sim.qpos.device)
     ref = lib.get_state(ids, t)
     qpos = torch.cat([ref.root_pos, ref.root_quat, ref.dof_pos], dim=1)
     qvel = torch.cat([ref.root_lin_vel, quat_rotate_inverse_xyzw(ref.root_quat, ref.root_ang_vel), ref.dof_vel], dim=1)
