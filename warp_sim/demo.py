@@ -71,6 +71,7 @@ def main(argv=None) -> int:
     control_dt = sim.dt * sim.substeps
     # the second world of each clip starts 0.5 s into it, so the four worlds differ
     t = torch.tensor([0.0, 0.5] * (W // 2), device=sim.qpos.device)
+    t0_clip = t.cpu().tolist()
     ref = lib.get_state(ids, t)
     qpos = torch.cat([ref.root_pos, ref.root_quat, ref.dof_pos], dim=1)
     qvel = torch.cat([ref.root_lin_vel, quat_rotate_inverse_xyzw(ref.root_quat, ref.root_ang_vel), ref.dof_vel], dim=1)
@@ -78,6 +79,7 @@ def main(argv=None) -> int:
     steps = int(round(args.seconds / control_dt))
     sim_pos, sim_quat, ref_pos, ref_quat = [], [], [], []
     errors, max_pen = [], torch.zeros(W)
+    fell_at = [None] * W
     t0 = time.perf_counter()
     for k in range(steps):
         ref = lib.get_state(ids, t + control_dt)  # the pose of the next control step
@@ -89,6 +91,9 @@ def main(argv=None) -> int:
         errors.append(err.cpu())
         depth = torch.where(sim.contact_mode > 0, sim.contact_depth, torch.zeros_like(sim.contact_depth))
         max_pen = torch.maximum(max_pen, depth.max(dim=1).values.cpu())
+        for w in range(W):
+            if fell_at[w] is None and sim.qpos[w, 2].item() < 0.6:
+                fell_at[w] = round((k + 1) * control_dt, 2)
         sim_pos.append(sim.body_pos.cpu().clone())
         sim_quat.append(sim.body_quat.cpu().clone())
         ref_pos.append(ref.body_pos.cpu().clone())
@@ -100,9 +105,9 @@ def main(argv=None) -> int:
         "wall_s": round(wall, 3), "world_steps_per_s": round(W * steps * sim.substeps / wall, 1),
         "device": str(sim.device), "diverged_worlds": int(sim.diverged.sum()),
         "per_world": [
-            {"clip": names[c], "mean_body_error_mm": round(1000 * errors[:, w].mean().item(), 1),
+            {"clip": names[c], "start_s": float(t0_clip[w]), "mean_body_error_mm": round(1000 * errors[:, w].mean().item(), 1),
              "final_root_height_m": round(sim.qpos[w, 2].item(), 3),
-             "fell": bool(sim.qpos[w, 2].item() < 0.5),
+             "fell_at_s": fell_at[w],  # root below 0.6 m; None: stayed up
              "max_penetration_mm": round(1000 * max_pen[w].item(), 2)}
             for w, c in enumerate(clip_ids)],
     }
