@@ -319,6 +319,7 @@ class Simulator:
         self.body_ang_vel = t(s.body_ang_vel)
         self.body_f_ext = t(s.body_f_ext)  # (W, nbody, 6): torque then force about the COM, world
         self.diverged = t(s.diverged)
+        self._qpos0 = torch.as_tensor(model.qpos0, dtype=torch.float32, device=self.qpos.device)
         cs = self._cs
         self.contact_count = t(cs.count)  # (W,) contacts found in the last physics step
         self.contact_overflow = t(cs.overflow)  # (W,) candidates dropped for lack of room
@@ -357,9 +358,9 @@ class Simulator:
         if n == 0:
             return
         if qpos is None:
-            qpos = torch.as_tensor(self.model.qpos0, dtype=torch.float32).expand(n, -1)
+            qpos = self._qpos0.expand(n, -1)
         if qvel is None:
-            qvel = torch.zeros(n, self.model.nv)
+            qvel = torch.zeros(n, self.model.nv, device=self.qpos.device)
         qpos = torch.as_tensor(qpos, dtype=torch.float32, device=self.qpos.device).reshape(n, self.model.nq).contiguous()
         qvel = torch.as_tensor(qvel, dtype=torch.float32, device=self.qpos.device).reshape(n, self.model.nv).contiguous()
         wp.launch(reset_kernel, dim=n,
