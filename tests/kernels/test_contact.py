@@ -169,3 +169,60 @@ def test_dropped_capsule_rest_height_matches_mujoco():
     mujoco.mj_step(mj, d, nstep=int(3.0 / mj.opt.timestep))
     ref = d.xpos[mj.body("capsule").id, 2]
     assert abs(ours - ref) < 0.005, f"rest height ours {ours:.4f} vs MuJoCo {ref:.4f}"
+
+
+def test_collision_pair_filtering():
+    """Self-collision pairs: off by default; on, they skip same-body and parent-child pairs,
+    <exclude> pairs and geoms whose contype/conaffinity do not match."""
+    from warp_sim.simulator import collision_pairs
+
+    model = load_ours(HUMANOID_XML)
+    _, plane_geoms, body_geoms, pairs = collision_pairs(model, self_collision=False)
+    assert pairs == [] and len(plane_geoms) == 24 and len(body_geoms) == 24
+    _, _, _, pairs = collision_pairs(model, self_collision=True)
+    body_pairs = {tuple(sorted((int(model.geom_body[a]), int(model.geom_body[b])))) for a, b in pairs}
+    name = model.body_index
+    for b in range(model.nbody):
+        p = int(model.body_parent[b])
+        if p >= 0:
+            assert tuple(sorted((b, p))) not in body_pairs, "parent-child pair generated"
+    for a, b in [("Torso", "Chest"), ("L_Knee", "R_Toe"), ("R_Shoulder", "Chest")]:
+        assert tuple(sorted((name(a), name(b)))) not in body_pairs, f"excluded pair {a}-{b} generated"
+    assert tuple(sorted((name("L_Hand"), name("Chest")))) in body_pairs
+    assert tuple(sorted((name("L_Ankle"), name("R_Ankle")))) in body_pairs
+    # a geom that no longer matches anything by contype/conaffinity drops out of every pair
+    g = model.geom_index("L_Hand")
+    model.geom_contype[g] = 2
+    model.geom_conaffinity[g] = 2
+    _, plane_geoms, _, pairs = collision_pairs(model, self_collision=True)
+    assert g not in plane_geoms and all(g not in pr for pr in pairs)
+
+
+def test_self_collision_keeps_the_hand_out_of_the_chest():
+    """PD drives the left arm through the torso; with self-collision on the hand stops at it."""
+    model = load_ours(HUMANOID_XML)
+    model.gravity[:] = 0.0
+
+    def run(self_collision):
+        sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4, self_collision=self_collision)
+        q = torch.tensor(model.qpos0, dtype=torch.float32)
+        q[2] += 1.0  # in the air: only self contacts
+        sim.reset([0], q[None])
+        target = torch.zeros(model.nu)
+        target[sim.actuator_index("L_Shoulder_z")] = -1.57  # upper arm forward
+        target[sim.actuator_index("L_Elbow_z")] = -2.5  # forearm folds back across the chest
+        sim.ctrl.copy_(target[None])
+        hand, chest = model.body_index("L_Hand"), model.body_index("Chest")
+        closest = 1e9
+        for _ in range(30):
+            sim.step()
+            d = torch.linalg.norm(sim.body_pos[0, hand] - sim.body_com[0, chest]).item()
+            closest = min(closest, d)
+        return closest, sim
+
+    free, _ = run(False)
+    blocked, sim = run(True)
+    assert torch.isfinite(sim.qpos).all() and sim.diverged.sum() == 0
+    # the chest capsule has radius 0.1 m: without self-collision the hand passes through it
+    assert free < 0.08
+    assert blocked > free + 0.03
