@@ -226,3 +226,33 @@ def test_self_collision_keeps_the_hand_out_of_the_chest():
     # the chest capsule has radius 0.1 m: without self-collision the hand passes through it
     assert free < 0.08
     assert blocked > free + 0.03
+
+
+def test_humanoid_stands_on_a_heightfield_and_reports_local_heights():
+    from warp_sim.terrain import flat, rough
+
+    model = load_ours(HUMANOID_XML)
+    floor = model.geom_index("floor")
+    model.geom_contype[floor] = 0  # the terrain replaces the plane
+    model.geom_conaffinity[floor] = 0
+    terrain = flat(size=6.0, spacing=0.1)
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4, terrain=terrain)
+    root0 = sim.qpos[0, :3].clone()
+    max_pen = 0.0
+    for _ in range(150):  # 5 s
+        sim.step()
+        max_pen = max(max_pen, _max_active_depth(sim))
+    assert sim.diverged.sum() == 0 and max_pen < 0.01
+    assert torch.linalg.norm(sim.qpos[0, :3] - root0).item() < 0.02
+    assert abs(sim.body_contact_force[0, :, 2].sum().item() - model.total_mass * G) < 0.02 * model.total_mass * G
+    # on rough ground a dropped ball settles at the local terrain height
+    bumpy = rough(amplitude=0.1, frequency=1.0, seed=3, size=6.0, spacing=0.05)
+    ball = load_ours(ASSETS / "contact_ball.xml")
+    sim = Simulator(ball, 1, device="cpu", dt=DT, substeps=4, terrain=bumpy)
+    q = torch.tensor(ball.qpos0, dtype=torch.float32)
+    q[0], q[1] = 1.7, -1.3
+    sim.reset([0], q[None])
+    for _ in range(90):
+        sim.step()
+    x, y, z = sim.qpos[0, :3].tolist()
+    assert abs(z - 0.05 - bumpy.height_at(x, y)) < 0.02
