@@ -192,6 +192,13 @@ def relative_acceleration(m: ModelArrays, s: StateArrays, w: int, a: int, b: int
 
 
 @wp.func
+def normal_force_at_rest_acc(cm: ContactModel, depth: float, vn: float, dt: float) -> float:
+    """lambda0 of the normal row: the end-of-step spring-damper force before the acceleration
+    term, k (depth - dt vn) - d vn."""
+    return cm.stiffness * depth - (cm.stiffness * dt + cm.damping) * vn
+
+
+@wp.func
 def _apply_row(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, a: int, b: int,
                f: wp.spatial_vector, lam0: float, k_implicit: float):
     """Add one implicit row: force lam0 - K f.A along f on a, the opposite on b.
@@ -232,7 +239,7 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
             v = relative_velocity(s, w, a, b)
             fn = row_force(p, n)
             vn = wp.dot(fn, v)
-            lam0 = cm.stiffness * cs.depth[base + c] - (cm.stiffness * dt + cm.damping) * vn
+            lam0 = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt)
             _apply_row(m, cm, s, w, a, b, fn, lam0, kn)
             t1, t2 = tangent_basis(n)
             f1 = row_force(p, t1)
@@ -296,7 +303,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
         acc = relative_acceleration(m, s, w, a, b)
         fn = row_force(p, n)
         vn = wp.dot(fn, v)
-        lam = cm.stiffness * cs.depth[base + c] - (cm.stiffness * dt + cm.damping) * vn - kn * wp.dot(fn, acc)
+        lam = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt) - kn * wp.dot(fn, acc)
         mode = cs.mode[w, c]
         if mode == CONTACT_OFF:
             if lam > 0.0 and cs.depth[base + c] - dt * (vn + dt * wp.dot(fn, acc)) > 0.0:
