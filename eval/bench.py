@@ -65,14 +65,14 @@ def _prepare_model(model, scenario: str):
     return model
 
 
-def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario):
+def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=256):
     import torch
     import warp as wp
 
     from warp_sim import Simulator
 
     sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps,
-                    contacts=scenario != "pd-air")
+                    contacts=scenario != "pd-air", block_dim=block_dim)
     qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
     sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
@@ -111,7 +111,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario):
         "elapsed_s": elapsed, "finite": finite, "diverged_worlds": diverged,
         "root_z_mean": float(sim.qpos[:, 2].mean().item()) if model.nq >= 3 else None,
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
-        "contacts_on": sim.contacts,
+        "contacts_on": sim.contacts, "block_dim": block_dim,
     }
     if graph is not None:
         out["cuda_graph"] = True
@@ -223,6 +223,8 @@ def main(argv=None) -> int:
     p.add_argument("--dt", type=float, default=1.0 / 120.0)
     p.add_argument("--scenario", choices=SCENARIOS, nargs="+", default=["pd-air"])
     p.add_argument("--vs", nargs="*", default=[], choices=["mujoco-warp", "mujoco"])
+    p.add_argument("--block-dims", type=int, nargs="+", default=[256],
+                   help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
                    help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
@@ -249,8 +251,9 @@ def main(argv=None) -> int:
     for scenario in args.scenario:
         for W in args.worlds:
             model = _prepare_model(_load(mjcf), scenario)
-            r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario)
-            emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
+            for bd in args.block_dims:
+                r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd)
+                emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
             if "mujoco-warp" in args.vs:
                 try:
                     r = bench_mujoco_warp(mjcf, model, W, args.device, args.dt, args.substeps,

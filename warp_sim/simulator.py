@@ -279,7 +279,7 @@ class Simulator:
                  limit_stiffness: float = 1000.0, limit_damping: float = 10.0,
                  max_dof_speed: float = 1000.0, contacts: bool = True,
                  contact_params: ContactParams | None = None, terrain=None, world_terrain=None,
-                 self_collision: bool = False):
+                 self_collision: bool = False, block_dim: int = 256):
         _init_warp()
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
@@ -293,6 +293,10 @@ class Simulator:
             raise ValueError(f"dt must be > 0, got {self.dt}")
         self.substeps = int(substeps)
         self.max_dof_speed = float(max_dof_speed)
+        # threads per CUDA block of the step launch (one thread per world); a tuning knob only
+        self.block_dim = int(block_dim)
+        if self.block_dim < 1:
+            raise ValueError(f"block_dim must be >= 1, got {block_dim}")
         self._m = model_arrays(model, self.device, joint_limits, limit_stiffness, limit_damping)
         self._s = state_arrays(model, self.num_worlds, self.device)
         self.contact_params = contact_params or ContactParams()
@@ -348,7 +352,7 @@ class Simulator:
         wp.launch(step_kernel, dim=self.num_worlds,
                   inputs=[self._m, self._cm, self._s, self._cs, self.dt, self.substeps,
                           int(self.contacts), self.max_dof_speed],
-                  device=self.device)
+                  device=self.device, block_dim=self.block_dim)
 
     def reset(self, world_ids, qpos=None, qvel=None) -> None:
         """Set the state of the listed worlds (default: the model's qpos0 at rest) and clear
