@@ -116,7 +116,24 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
     if graph is not None:
         out["cuda_graph"] = True
         out["graph_replay_equals_step"] = graph_matches
+        out.update(_kernel_properties(sim))
     return out
+
+
+def _kernel_properties(sim):
+    """Registers and local (spill) memory per thread of the step kernel, and the block size
+    the CUDA occupancy calculator suggests for it."""
+    import warp as wp
+
+    from kernels.step import step_kernel
+
+    try:
+        props = wp.get_cuda_kernel_properties(step_kernel, device=sim.device, block_dim=sim.block_dim)
+        suggested, _ = wp.get_suggested_block_size(step_kernel, device=sim.device)
+        return {"registers": props["register_count"], "local_bytes": props["local_memory_size"],
+                "suggested_block_dim": suggested}
+    except Exception as e:  # informational only
+        return {"kernel_properties_error": repr(e)[:200]}
 
 
 def _mujoco_model(mjcf_path: str, dt: float, scenario: str, integrator: str):
