@@ -174,18 +174,18 @@ def row_force(p: wp.vec3, d: wp.vec3) -> wp.spatial_vector:
 
 @wp.func
 def relative_velocity(s: StateArrays, w: int, a: int, b: int) -> wp.spatial_vector:
-    v = s.body_vel[w, a]
+    v = s.body_vel[a, w]
     if b >= 0:
-        v = v - s.body_vel[w, b]
+        v = v - s.body_vel[b, w]
     return v
 
 
 @wp.func
 def relative_acceleration(m: ModelArrays, s: StateArrays, w: int, a: int, b: int) -> wp.spatial_vector:
     """True relative spatial acceleration (body_acc carries the -g base offset)."""
-    acc = s.body_acc[w, a]
+    acc = s.body_acc[a, w]
     if b >= 0:
-        acc = acc - s.body_acc[w, b]
+        acc = acc - s.body_acc[b, w]
     else:
         acc = acc - wp.spatial_vector(wp.vec3(0.0), -m.gravity)
     return acc
@@ -212,13 +212,13 @@ def _apply_row(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, a: int,
     if b >= 0:
         scale_a = 1.0 / (1.0 + k_implicit * cm.body_inv_mass[b])
     kf = f * (k_implicit * scale_a)
-    s.body_IA[w, a] = s.body_IA[w, a] + wp.outer(kf, f)
-    s.body_pA[w, a] = s.body_pA[w, a] - f * (lam0 * scale_a + wp.dot(kf, a_base))
+    s.body_IA[a, w] = s.body_IA[a, w] + wp.outer(kf, f)
+    s.body_pA[a, w] = s.body_pA[a, w] - f * (lam0 * scale_a + wp.dot(kf, a_base))
     if b >= 0:
         scale_b = 1.0 / (1.0 + k_implicit * cm.body_inv_mass[a])
         kf = f * (k_implicit * scale_b)
-        s.body_IA[w, b] = s.body_IA[w, b] + wp.outer(kf, f)
-        s.body_pA[w, b] = s.body_pA[w, b] + f * (lam0 * scale_b - wp.dot(kf, a_base))
+        s.body_IA[b, w] = s.body_IA[b, w] + wp.outer(kf, f)
+        s.body_pA[b, w] = s.body_pA[b, w] + f * (lam0 * scale_b - wp.dot(kf, a_base))
 
 
 @wp.func

@@ -73,8 +73,8 @@ def assemble_forces(m: ModelArrays, s: StateArrays, w: int, dt: float, implicit:
                         dadd = dadd + dt * dt * kl + dt * bl
                     else:
                         tau = tau - kl * (q - bound) - bl * qd
-        s.dof_tau[w, d] = tau
-        s.dof_implicit[w, d] = dadd
+        s.dof_tau[d, w] = tau
+        s.dof_implicit[d, w] = dadd
         s.qfrc_actuator[w, d] = 0.0
 
     for a in range(m.nu):
@@ -86,16 +86,16 @@ def assemble_forces(m: ModelArrays, s: StateArrays, w: int, dt: float, implicit:
         force = float(0.0)
         if m.actuator_type[a] == ACT_MOTOR:
             force = clamp_range(ctrl, m.actuator_forcelimited[a], m.actuator_forcerange[a])
-            s.dof_tau[w, d] = s.dof_tau[w, d] + g * force
+            s.dof_tau[d, w] = s.dof_tau[d, w] + g * force
             s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
         else:
             kp = m.actuator_kp[a]
             kv = m.actuator_kv[a]
-            sat = s.dof_saturated[w, d]
+            sat = s.dof_saturated[d, w]
             if implicit != 0 and sat == 0:
                 force = kp * (ctrl - g * (q + dt * qd)) - kv * g * qd
-                s.dof_tau[w, d] = s.dof_tau[w, d] + g * force
-                s.dof_implicit[w, d] = s.dof_implicit[w, d] + g * g * (dt * dt * kp + dt * kv)
+                s.dof_tau[d, w] = s.dof_tau[d, w] + g * force
+                s.dof_implicit[d, w] = s.dof_implicit[d, w] + g * g * (dt * dt * kp + dt * kv)
             else:
                 if implicit != 0:
                     r = m.actuator_forcerange[a]
@@ -105,7 +105,7 @@ def assemble_forces(m: ModelArrays, s: StateArrays, w: int, dt: float, implicit:
                 else:
                     force = kp * (ctrl - g * q) - kv * g * qd
                     force = clamp_range(force, m.actuator_forcelimited[a], m.actuator_forcerange[a])
-                s.dof_tau[w, d] = s.dof_tau[w, d] + g * force
+                s.dof_tau[d, w] = s.dof_tau[d, w] + g * force
                 if implicit == 0:  # implicit mode records after the solve
                     s.qfrc_actuator[w, d] = s.qfrc_actuator[w, d] + g * force
 
@@ -118,12 +118,12 @@ def body_inertias_and_bias(m: ModelArrays, s: StateArrays, w: int):
         com = s.body_com[w, b] - origin
         inertia_com = rotated_inertia(s.body_quat[w, b] * m.body_iquat[b], m.body_inertia[b])
         inertia = spatial_inertia(m.body_mass[b], com, inertia_com)
-        v = s.body_vel[w, b]
+        v = s.body_vel[b, w]
         f = s.body_f_ext[w, b]
         f_force = wp.spatial_bottom(f)
         f_origin = wp.spatial_vector(wp.spatial_top(f) + wp.cross(com, f_force), f_force)
-        s.body_IA[w, b] = inertia
-        s.body_pA[w, b] = force_cross(v, inertia * v) - f_origin
+        s.body_IA[b, w] = inertia
+        s.body_pA[b, w] = force_cross(v, inertia * v) - f_origin
 
 
 @wp.func
@@ -133,23 +133,23 @@ def aba_solve(m: ModelArrays, s: StateArrays, w: int):
     before a second solve)."""
     # backward pass: articulated inertias, tip to root
     for b in range(m.nbody - 1, -1, -1):
-        ia = s.body_IA[w, b]
-        pa = s.body_pA[w, b]
+        ia = s.body_IA[b, w]
+        pa = s.body_pA[b, w]
         d0 = m.body_dof_adr[b]
         for d in range(d0 + m.body_dof_num[b] - 1, d0 - 1, -1):
-            sm = s.dof_motion[w, d]
+            sm = s.dof_motion[d, w]
             u_vec = ia * sm
-            dd = wp.dot(sm, u_vec) + m.dof_armature[d] + s.dof_implicit[w, d]
-            u = s.dof_tau[w, d] - wp.dot(sm, pa)
-            s.dof_U[w, d] = u_vec
-            s.dof_D[w, d] = dd
-            s.dof_u[w, d] = u
+            dd = wp.dot(sm, u_vec) + m.dof_armature[d] + s.dof_implicit[d, w]
+            u = s.dof_tau[d, w] - wp.dot(sm, pa)
+            s.dof_U[d, w] = u_vec
+            s.dof_D[d, w] = dd
+            s.dof_u[d, w] = u
             ia = ia - wp.outer(u_vec, u_vec) / dd
-            pa = pa + ia * s.dof_bias_acc[w, d] + u_vec * (u / dd)
+            pa = pa + ia * s.dof_bias_acc[d, w] + u_vec * (u / dd)
         parent = m.body_parent[b]
         if parent >= 0:
-            s.body_IA[w, parent] = s.body_IA[w, parent] + ia
-            s.body_pA[w, parent] = s.body_pA[w, parent] + pa
+            s.body_IA[parent, w] = s.body_IA[parent, w] + ia
+            s.body_pA[parent, w] = s.body_pA[parent, w] + pa
 
     # forward pass: accelerations, root to tip; gravity enters as a base acceleration -g
     a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
@@ -157,14 +157,14 @@ def aba_solve(m: ModelArrays, s: StateArrays, w: int):
         parent = m.body_parent[b]
         a = a_base
         if parent >= 0:
-            a = s.body_acc[w, parent]
+            a = s.body_acc[parent, w]
         d0 = m.body_dof_adr[b]
         for d in range(d0, d0 + m.body_dof_num[b]):
-            a = a + s.dof_bias_acc[w, d]
-            qdd = (s.dof_u[w, d] - wp.dot(s.dof_U[w, d], a)) / s.dof_D[w, d]
+            a = a + s.dof_bias_acc[d, w]
+            qdd = (s.dof_u[d, w] - wp.dot(s.dof_U[d, w], a)) / s.dof_D[d, w]
             s.qacc[w, d] = qdd
-            a = a + s.dof_motion[w, d] * qdd
-        s.body_acc[w, b] = a
+            a = a + s.dof_motion[d, w] * qdd
+        s.body_acc[b, w] = a
 
 
 @wp.func
@@ -175,7 +175,7 @@ def mark_saturated_actuators(m: ModelArrays, s: StateArrays, w: int, dt: float) 
     for a in range(m.nu):
         if m.actuator_type[a] == ACT_POSITION and m.actuator_forcelimited[a] != 0:
             d = m.actuator_dof[a]
-            if s.dof_saturated[w, d] == 0:
+            if s.dof_saturated[d, w] == 0:
                 g = m.actuator_gear[a]
                 ctrl = clamp_range(s.ctrl[w, a], m.actuator_ctrllimited[a], m.actuator_ctrlrange[a])
                 q = s.qpos[w, m.jnt_qpos_adr[m.dof_jnt[d]]]
@@ -183,10 +183,10 @@ def mark_saturated_actuators(m: ModelArrays, s: StateArrays, w: int, dt: float) 
                 force = m.actuator_kp[a] * (ctrl - g * (q + dt * qd_next)) - m.actuator_kv[a] * g * qd_next
                 r = m.actuator_forcerange[a]
                 if force > r[1]:
-                    s.dof_saturated[w, d] = 1
+                    s.dof_saturated[d, w] = 1
                     newly = newly + 1
                 elif force < r[0]:
-                    s.dof_saturated[w, d] = -1
+                    s.dof_saturated[d, w] = -1
                     newly = newly + 1
     return newly
 
@@ -198,7 +198,7 @@ def record_implicit_actuator_forces(m: ModelArrays, s: StateArrays, w: int, dt: 
         if m.actuator_type[a] == ACT_POSITION:
             d = m.actuator_dof[a]
             g = m.actuator_gear[a]
-            sat = s.dof_saturated[w, d]
+            sat = s.dof_saturated[d, w]
             force = float(0.0)
             if sat == 0:
                 ctrl = clamp_range(s.ctrl[w, a], m.actuator_ctrllimited[a], m.actuator_ctrlrange[a])

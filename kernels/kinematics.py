@@ -56,28 +56,28 @@ def fk_world(m: ModelArrays, s: StateArrays, w: int):
                 rot = qpos_quat(s.qpos, w, qa + 3)
                 # translations along world axes; rotations about the body's own axes through
                 # its origin. Rotational dofs hold (axis, anchor) until the reference is known.
-                s.dof_motion[w, da + 0] = wp.spatial_vector(wp.vec3(0.0), wp.vec3(1.0, 0.0, 0.0))
-                s.dof_motion[w, da + 1] = wp.spatial_vector(wp.vec3(0.0), wp.vec3(0.0, 1.0, 0.0))
-                s.dof_motion[w, da + 2] = wp.spatial_vector(wp.vec3(0.0), wp.vec3(0.0, 0.0, 1.0))
-                s.dof_motion[w, da + 3] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0)), pos)
-                s.dof_motion[w, da + 4] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0)), pos)
-                s.dof_motion[w, da + 5] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0)), pos)
+                s.dof_motion[da + 0, w] = wp.spatial_vector(wp.vec3(0.0), wp.vec3(1.0, 0.0, 0.0))
+                s.dof_motion[da + 1, w] = wp.spatial_vector(wp.vec3(0.0), wp.vec3(0.0, 1.0, 0.0))
+                s.dof_motion[da + 2, w] = wp.spatial_vector(wp.vec3(0.0), wp.vec3(0.0, 0.0, 1.0))
+                s.dof_motion[da + 3, w] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0)), pos)
+                s.dof_motion[da + 4, w] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0)), pos)
+                s.dof_motion[da + 5, w] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0)), pos)
             else:
                 axis_world = wp.quat_rotate(rot, m.jnt_axis[j])
                 anchor = pos + wp.quat_rotate(rot, m.jnt_pos[j])
                 if t == JOINT_HINGE:
                     rot = rot * wp.quat_from_axis_angle(m.jnt_axis[j], s.qpos[w, qa])
                     pos = anchor - wp.quat_rotate(rot, m.jnt_pos[j])
-                    s.dof_motion[w, da] = wp.spatial_vector(axis_world, anchor)
+                    s.dof_motion[da, w] = wp.spatial_vector(axis_world, anchor)
                 elif t == JOINT_SLIDE:
                     pos = pos + axis_world * s.qpos[w, qa]
-                    s.dof_motion[w, da] = wp.spatial_vector(wp.vec3(0.0), axis_world)
+                    s.dof_motion[da, w] = wp.spatial_vector(wp.vec3(0.0), axis_world)
                 else:  # ball: dofs about the axes of the frame after its rotation
                     rot = rot * qpos_quat(s.qpos, w, qa)
                     pos = anchor - wp.quat_rotate(rot, m.jnt_pos[j])
-                    s.dof_motion[w, da + 0] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0)), anchor)
-                    s.dof_motion[w, da + 1] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0)), anchor)
-                    s.dof_motion[w, da + 2] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0)), anchor)
+                    s.dof_motion[da + 0, w] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0)), anchor)
+                    s.dof_motion[da + 1, w] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0)), anchor)
+                    s.dof_motion[da + 2, w] = wp.spatial_vector(wp.quat_rotate(rot, wp.vec3(0.0, 0.0, 1.0)), anchor)
         s.body_pos[w, b] = pos
         s.body_quat[w, b] = rot
         s.body_com[w, b] = pos + wp.quat_rotate(rot, m.body_ipos[b])
@@ -86,10 +86,10 @@ def fk_world(m: ModelArrays, s: StateArrays, w: int):
     origin = s.body_pos[w, 0]
     for d in range(m.nv):
         if dof_is_translation(m, d) == 0:
-            sm = s.dof_motion[w, d]
+            sm = s.dof_motion[d, w]
             a = wp.spatial_top(sm)
             r = wp.spatial_bottom(sm) - origin
-            s.dof_motion[w, d] = wp.spatial_vector(a, wp.cross(r, a))
+            s.dof_motion[d, w] = wp.spatial_vector(a, wp.cross(r, a))
 
 
 @wp.func
@@ -101,7 +101,7 @@ def velocity_world(m: ModelArrays, s: StateArrays, w: int):
         parent = m.body_parent[b]
         v = wp.spatial_vector()
         if parent >= 0:
-            v = s.body_vel[w, parent]
+            v = s.body_vel[parent, w]
         j0 = m.body_jnt_adr[b]
         for j in range(j0, j0 + m.body_jnt_num[b]):
             da = m.jnt_dof_adr[j]
@@ -110,13 +110,13 @@ def velocity_world(m: ModelArrays, s: StateArrays, w: int):
                 # translation group first, then the rotation group on top of it
                 v_before = v
                 for k in range(3):
-                    sq = s.dof_motion[w, da + k] * s.qvel[w, da + k]
-                    s.dof_bias_acc[w, da + k] = motion_cross(v_before, sq)
+                    sq = s.dof_motion[da + k, w] * s.qvel[w, da + k]
+                    s.dof_bias_acc[da + k, w] = motion_cross(v_before, sq)
                     v = v + sq
                 v_before = v
                 for k in range(3, 6):
-                    sq = s.dof_motion[w, da + k] * s.qvel[w, da + k]
-                    s.dof_bias_acc[w, da + k] = motion_cross(v_before, sq)
+                    sq = s.dof_motion[da + k, w] * s.qvel[w, da + k]
+                    s.dof_bias_acc[da + k, w] = motion_cross(v_before, sq)
                     v = v + sq
             else:
                 n = 1
@@ -124,10 +124,10 @@ def velocity_world(m: ModelArrays, s: StateArrays, w: int):
                     n = 3
                 v_before = v
                 for k in range(n):
-                    sq = s.dof_motion[w, da + k] * s.qvel[w, da + k]
-                    s.dof_bias_acc[w, da + k] = motion_cross(v_before, sq)
+                    sq = s.dof_motion[da + k, w] * s.qvel[w, da + k]
+                    s.dof_bias_acc[da + k, w] = motion_cross(v_before, sq)
                     v = v + sq
-        s.body_vel[w, b] = v
+        s.body_vel[b, w] = v
         s.body_ang_vel[w, b] = wp.spatial_top(v)
         s.body_lin_vel[w, b] = point_velocity(v, s.body_pos[w, b] - origin)
 

@@ -22,7 +22,7 @@ def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactS
     """qacc of one implicit physics step of world w, with torque clamp and contact active sets.
     Needs fk_world and velocity_world of the current state."""
     for d in range(m.nv):
-        s.dof_saturated[w, d] = 0
+        s.dof_saturated[d, w] = 0
     if contacts != 0:
         detect_contacts(m, cm, s, cs, w)
         init_contact_modes(cm, s, cs, w, dt)

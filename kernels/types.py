@@ -2,7 +2,8 @@
 
 Field meanings are those of ``warp_sim.model.Model`` (host side); here they are device arrays,
 with per-actuator data folded onto dofs where the step needs it. Batched arrays are indexed
-[world, item]. Everything is allocated once by ``warp_sim.Simulator``.
+[world, item], except the solver scratch, which is [item, world]. Everything is allocated
+once by ``warp_sim.Simulator``.
 """
 
 import warp as wp
@@ -77,7 +78,7 @@ class StateArrays:
     body_lin_vel: wp.array2d(dtype=wp.vec3)  # velocity of the body frame origin, world
     body_ang_vel: wp.array2d(dtype=wp.vec3)  # angular velocity, world
 
-    # per-dof kinematics and solver scratch (world, dof)
+    # per-dof kinematics and solver scratch, indexed [dof, world] (coalesced across a warp)
     dof_motion: wp.array2d(dtype=wp.spatial_vector)  # motion subspace S about the reference point
     dof_bias_acc: wp.array2d(dtype=wp.spatial_vector)  # velocity-product acceleration c
     dof_U: wp.array2d(dtype=wp.spatial_vector)
@@ -87,7 +88,7 @@ class StateArrays:
     dof_implicit: wp.array2d(dtype=float)  # dt*damping + dt^2*stiffness folded into D
     dof_saturated: wp.array2d(dtype=int)  # -1/+1: the actuator on this dof hit its torque clamp
 
-    # per-body solver scratch (world, body)
+    # per-body solver scratch, indexed [body, world]
     body_vel: wp.array2d(dtype=wp.spatial_vector)  # spatial velocity about the reference point
     body_IA: wp.array2d(dtype=wp.spatial_matrix)  # articulated inertia
     body_pA: wp.array2d(dtype=wp.spatial_vector)  # articulated bias force
