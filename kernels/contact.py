@@ -199,58 +199,100 @@ def normal_force_at_rest_acc(cm: ContactModel, depth: float, vn: float, dt: floa
 
 
 @wp.func
-def _apply_row(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, a: int, b: int,
-               f: wp.spatial_vector, lam0: float, k_implicit: float):
-    """Add one implicit row: force lam0 - K f.A along f on a, the opposite on b.
+def _row_scale(cm: ContactModel, other: int, k_implicit: float) -> float:
+    """Against static geometry a row is exact. Between two moving bodies each side is solved
+    with the other replaced by a free point mass of inverse mass w (its body mass): the spring
+    in series with that mass has lam0 / (1 + K w) and K / (1 + K w), so a light body cannot
+    stop a heavy one and the heavy one does not crush the light one."""
+    scale = float(1.0)
+    if other >= 0:
+        scale = 1.0 / (1.0 + k_implicit * cm.body_inv_mass[other])
+    return scale
 
-    Against static geometry this is exact. Between two moving bodies each side is solved with
-    the other replaced by a free point mass of inverse mass w (its body mass): the spring in
-    series with that mass has lam0 / (1 + K w) and K / (1 + K w), so a light body cannot stop
-    a heavy one and the heavy one does not crush the light one."""
+
+@wp.func
+def _row_inertia(f: wp.spatial_vector, k_implicit: float, scale: float) -> wp.spatial_matrix:
+    """What one implicit row (force lam0 - K f.A along f) adds to the body's spatial inertia."""
+    return wp.outer(f * (k_implicit * scale), f)
+
+
+@wp.func
+def _row_bias(m: ModelArrays, f: wp.spatial_vector, lam0: float, k_implicit: float,
+              scale: float) -> wp.spatial_vector:
+    """What the row adds to the side's bias force for a force +f on it (body_acc carries the
+    -g base offset, hence the a_base term)."""
     a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
-    scale_a = float(1.0)
+    return -f * (lam0 * scale + wp.dot(f * (k_implicit * scale), a_base))
+
+
+@wp.func
+def _apply_row_to_b(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, a: int, b: int,
+                    f: wp.spatial_vector, lam0: float, k_implicit: float):
+    """The opposite side of a body-body row: force -(lam0 + K f.A_b) f on b (a held still)."""
     if b >= 0:
-        scale_a = 1.0 / (1.0 + k_implicit * cm.body_inv_mass[b])
-    kf = f * (k_implicit * scale_a)
-    s.body_IA[a, w] = s.body_IA[a, w] + wp.outer(kf, f)
-    s.body_pA[a, w] = s.body_pA[a, w] - f * (lam0 * scale_a + wp.dot(kf, a_base))
-    if b >= 0:
-        scale_b = 1.0 / (1.0 + k_implicit * cm.body_inv_mass[a])
-        kf = f * (k_implicit * scale_b)
-        s.body_IA[b, w] = s.body_IA[b, w] + wp.outer(kf, f)
-        s.body_pA[b, w] = s.body_pA[b, w] + f * (lam0 * scale_b - wp.dot(kf, a_base))
+        scale = _row_scale(cm, a, k_implicit)
+        a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+        s.body_IA[b, w] = s.body_IA[b, w] + _row_inertia(f, k_implicit, scale)
+        s.body_pA[b, w] = s.body_pA[b, w] + f * (lam0 * scale - wp.dot(f * (k_implicit * scale), a_base))
 
 
 @wp.func
 def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, dt: float):
     """Fold every active contact into the body inertias / bias forces (after
-    body_inertias_and_bias, before aba_solve)."""
+    body_inertias_and_bias, before aba_solve).
+
+    Contacts of one body are consecutive (they are generated geom by geom), so the rows of a
+    run of contacts on the same body a are summed in registers and written to body_IA once per
+    run instead of once per row."""
     origin = s.body_pos[w, 0]
     base = w * cm.max_contacts
     kn = (cm.stiffness * dt + cm.damping) * dt
     kt = cm.friction_damping * dt
+    run_body = int(-1)
+    run_ia = wp.spatial_matrix()
+    run_pa = wp.spatial_vector()
     for c in range(cs.count[w]):
         mode = cs.mode[w, c]
         if mode != CONTACT_OFF:
             a = cs.body_a[w, c]
             b = cs.body_b[w, c]
+            if a != run_body:
+                if run_body >= 0:
+                    s.body_IA[run_body, w] = s.body_IA[run_body, w] + run_ia
+                    s.body_pA[run_body, w] = s.body_pA[run_body, w] + run_pa
+                run_body = a
+                run_ia = wp.spatial_matrix()
+                run_pa = wp.spatial_vector()
             n = cs.normal[base + c]
             p = cs.pos[base + c] - origin
             v = relative_velocity(s, w, a, b)
             fn = row_force(p, n)
             vn = wp.dot(fn, v)
             lam0 = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt)
-            _apply_row(m, cm, s, w, a, b, fn, lam0, kn)
+            scale_n = _row_scale(cm, b, kn)
+            run_ia = run_ia + _row_inertia(fn, kn, scale_n)
+            run_pa = run_pa + _row_bias(m, fn, lam0, kn, scale_n)
+            _apply_row_to_b(m, cm, s, w, a, b, fn, lam0, kn)
             t1, t2 = tangent_basis(n)
             f1 = row_force(p, t1)
             f2 = row_force(p, t2)
             if mode == CONTACT_STICK:
-                _apply_row(m, cm, s, w, a, b, f1, -cm.friction_damping * wp.dot(f1, v), kt)
-                _apply_row(m, cm, s, w, a, b, f2, -cm.friction_damping * wp.dot(f2, v), kt)
+                scale_t = _row_scale(cm, b, kt)
+                lam1 = -cm.friction_damping * wp.dot(f1, v)
+                lam2 = -cm.friction_damping * wp.dot(f2, v)
+                run_ia = run_ia + _row_inertia(f1, kt, scale_t) + _row_inertia(f2, kt, scale_t)
+                run_pa = run_pa + _row_bias(m, f1, lam1, kt, scale_t) + _row_bias(m, f2, lam2, kt, scale_t)
+                _apply_row_to_b(m, cm, s, w, a, b, f1, lam1, kt)
+                _apply_row_to_b(m, cm, s, w, a, b, f2, lam2, kt)
             else:
+                # sliding: explicit Coulomb force, no implicit part
                 sf = cs.slide_force[w, c]
-                _apply_row(m, cm, s, w, a, b, f1, wp.dot(sf, t1), 0.0)
-                _apply_row(m, cm, s, w, a, b, f2, wp.dot(sf, t2), 0.0)
+                run_pa = run_pa - f1 * wp.dot(sf, t1) - f2 * wp.dot(sf, t2)
+                _apply_row_to_b(m, cm, s, w, a, b, f1, wp.dot(sf, t1), 0.0)
+                _apply_row_to_b(m, cm, s, w, a, b, f2, wp.dot(sf, t2), 0.0)
+    if run_body >= 0:
+        s.body_IA[run_body, w] = s.body_IA[run_body, w] + run_ia
+        s.body_pA[run_body, w] = s.body_pA[run_body, w] + run_pa
 
 
 @wp.func
