@@ -131,10 +131,18 @@ def aba_solve(m: ModelArrays, s: StateArrays, w: int):
     """qacc of world w from dof_tau / dof_implicit. Needs kinematics, velocities and
     body_inertias_and_bias. Overwrites the articulated inertias (call the bias step again
     before a second solve)."""
-    # backward pass: articulated inertias, tip to root
+    # backward pass: articulated inertias, tip to root. Bodies are in depth-first order, so a
+    # body's parent is very often the next body processed (b - 1): its share is then carried
+    # in registers instead of being added to the parent's inertia in memory.
+    carry_ia = wp.spatial_matrix()
+    carry_pa = wp.spatial_vector()
+    carry_to = int(-1)
     for b in range(m.nbody - 1, -1, -1):
         ia = s.body_IA[b, w]
         pa = s.body_pA[b, w]
+        if carry_to == b:
+            ia = ia + carry_ia
+            pa = pa + carry_pa
         d0 = m.body_dof_adr[b]
         for d in range(d0 + m.body_dof_num[b] - 1, d0 - 1, -1):
             sm = s.dof_motion[d, w]
@@ -147,17 +155,26 @@ def aba_solve(m: ModelArrays, s: StateArrays, w: int):
             ia = ia - wp.outer(u_vec, u_vec) / dd
             pa = pa + ia * s.dof_bias_acc[d, w] + u_vec * (u / dd)
         parent = m.body_parent[b]
-        if parent >= 0:
+        carry_to = -1
+        if parent == b - 1:
+            carry_ia = ia
+            carry_pa = pa
+            carry_to = parent
+        elif parent >= 0:
             s.body_IA[parent, w] = s.body_IA[parent, w] + ia
             s.body_pA[parent, w] = s.body_pA[parent, w] + pa
 
     # forward pass: accelerations, root to tip; gravity enters as a base acceleration -g
     a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+    a_prev = a_base
     for b in range(m.nbody):
         parent = m.body_parent[b]
         a = a_base
         if parent >= 0:
-            a = s.body_acc[parent, w]
+            if parent == b - 1:
+                a = a_prev  # the previous body's acceleration is still in registers
+            else:
+                a = s.body_acc[parent, w]
         d0 = m.body_dof_adr[b]
         for d in range(d0, d0 + m.body_dof_num[b]):
             a = a + s.dof_bias_acc[d, w]
@@ -165,6 +182,7 @@ def aba_solve(m: ModelArrays, s: StateArrays, w: int):
             s.qacc[w, d] = qdd
             a = a + s.dof_motion[d, w] * qdd
         s.body_acc[b, w] = a
+        a_prev = a
 
 
 @wp.func
