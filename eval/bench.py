@@ -245,6 +245,8 @@ def main(argv=None) -> int:
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
                    help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
+    p.add_argument("--cuda-output", choices=["ptx", "cubin"], default=None,
+                   help="Warp's CUDA output format (cubin: use kernels precompiled for this arch)")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
 
@@ -254,6 +256,8 @@ def main(argv=None) -> int:
     from warp_sim.humanoid import ASSET
 
     wp.config.quiet = True
+    if args.cuda_output:
+        wp.config.cuda_output = args.cuda_output
     wp.init()
     mjcf = args.mjcf or str(ASSET)
     results = []
