@@ -96,6 +96,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         wp.capture_launch(graph)
         wp.synchronize_device(sim.device)
         graph_matches = bool(torch.equal(sim.qpos, q_plain))
+    solves0 = sim.solve_count.sum().item()
     t0 = time.perf_counter()
     for _ in range(steps):
         if graph is not None:
@@ -104,6 +105,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
             sim.step()
     wp.synchronize_device(sim.device)
     elapsed = time.perf_counter() - t0
+    solves = (sim.solve_count.sum().item() - solves0) / (num_worlds * steps * substeps)
     finite = bool(torch.isfinite(sim.qpos).all().item())
     diverged = int(sim.diverged.sum().item())
     out = {
@@ -111,7 +113,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "elapsed_s": elapsed, "finite": finite, "diverged_worlds": diverged,
         "root_z_mean": float(sim.qpos[:, 2].mean().item()) if model.nq >= 3 else None,
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
-        "contacts_on": sim.contacts, "block_dim": block_dim,
+        "contacts_on": sim.contacts, "block_dim": block_dim, "solves_per_step": solves,
     }
     if graph is not None:
         out["cuda_graph"] = True

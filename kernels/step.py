@@ -32,6 +32,7 @@ def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactS
         if contacts != 0:
             add_contact_rows(m, cm, s, cs, w, dt)
         aba_solve(m, s, w)
+        s.solve_count[w] = s.solve_count[w] + 1
         changes = mark_saturated_actuators(m, s, w, dt)
         if contacts != 0:
             changes += update_contact_modes(m, cm, s, cs, w, dt)

@@ -97,3 +97,4 @@ class StateArrays:
 
     # health flags (world)
     diverged: wp.array(dtype=int)
+    solve_count: wp.array(dtype=int)  # (world,) articulated-body solves so far (a cost counter)

@@ -141,6 +141,7 @@ def state_arrays(model: Model, num_worlds: int, device) -> StateArrays:
     s.body_acc = z(nb, W, dtype=wp.spatial_vector)
     s.body_f_ext = z(W, nb, dtype=wp.spatial_vector)
     s.diverged = z(W, dtype=int)
+    s.solve_count = z(W, dtype=int)
     return s
 
 
@@ -325,6 +326,7 @@ class Simulator:
         self.body_ang_vel = t(s.body_ang_vel)
         self.body_f_ext = t(s.body_f_ext)  # (W, nbody, 6): torque then force about the COM, world
         self.diverged = t(s.diverged)
+        self.solve_count = t(s.solve_count)  # solves per world so far (active-set rounds)
         self._qpos0 = torch.as_tensor(model.qpos0, dtype=torch.float32, device=self.qpos.device)
         cs = self._cs
         self.contact_count = t(cs.count)  # (W,) contacts found in the last physics step
