@@ -65,14 +65,15 @@ def _prepare_model(model, scenario: str):
     return model
 
 
-def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=256):
+def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=256,
+               self_collision=False):
     import torch
     import warp as wp
 
     from warp_sim import Simulator
 
     sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps,
-                    contacts=scenario != "pd-air", block_dim=block_dim)
+                    contacts=scenario != "pd-air", block_dim=block_dim, self_collision=self_collision)
     qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
     sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
@@ -113,7 +114,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "elapsed_s": elapsed, "finite": finite, "diverged_worlds": diverged,
         "root_z_mean": float(sim.qpos[:, 2].mean().item()) if model.nq >= 3 else None,
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
-        "contacts_on": sim.contacts, "block_dim": block_dim, "solves_per_step": solves,
+        "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
     }
     if graph is not None:
         out["cuda_graph"] = True
@@ -247,6 +248,9 @@ def main(argv=None) -> int:
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
                    help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
+    p.add_argument("--self-collision", action="store_true",
+                   help="ours: also collide the humanoid's own bodies (MuJoCo does by default: the "
+                        "MJCF sets no contype/conaffinity, only excludes)")
     p.add_argument("--cuda-output", choices=["ptx", "cubin"], default=None,
                    help="Warp's CUDA output format (cubin: use kernels precompiled for this arch)")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
@@ -275,7 +279,8 @@ def main(argv=None) -> int:
         for W in args.worlds:
             model = _prepare_model(_load(mjcf), scenario)
             for bd in args.block_dims:
-                r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd)
+                r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd,
+                               args.self_collision)
                 emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
             if "mujoco-warp" in args.vs:
                 try:
