@@ -38,6 +38,7 @@ class ContactModel:
     damping: float  # N s/m per contact point
     friction_damping: float  # N s/m: viscous friction below the Coulomb limit ("stick")
     slip_speed: float  # m/s: a contact slipping faster than this starts a step sliding
+    pair_max_depth: float  # m: body-body penetration beyond this adds no spring force
 
     geom_type: wp.array(dtype=int)
     geom_body: wp.array(dtype=int)
@@ -192,10 +193,15 @@ def relative_acceleration(m: ModelArrays, s: StateArrays, w: int, a: int, b: int
 
 
 @wp.func
-def normal_force_at_rest_acc(cm: ContactModel, depth: float, vn: float, dt: float) -> float:
+def normal_force_at_rest_acc(cm: ContactModel, depth: float, vn: float, dt: float, b: int) -> float:
     """lambda0 of the normal row: the end-of-step spring-damper force before the acceleration
-    term, k (depth - dt vn) - d vn."""
-    return cm.stiffness * depth - (cm.stiffness * dt + cm.damping) * vn
+    term, k (depth - dt vn) - d vn. Between two bodies (b >= 0) the spring stops growing at
+    pair_max_depth: poses taken from mocap can start with limbs deep inside each other, and
+    the full spring would throw them apart in one step."""
+    d_spring = depth
+    if b >= 0:
+        d_spring = wp.min(depth, cm.pair_max_depth)
+    return cm.stiffness * d_spring - (cm.stiffness * dt + cm.damping) * vn
 
 
 @wp.func
@@ -268,7 +274,7 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
             v = relative_velocity(s, w, a, b)
             fn = row_force(p, n)
             vn = wp.dot(fn, v)
-            lam0 = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt)
+            lam0 = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt, b)
             scale_n = _row_scale(cm, b, kn)
             run_ia = run_ia + _row_inertia(fn, kn, scale_n)
             run_pa = run_pa + _row_bias(m, fn, lam0, kn, scale_n)
@@ -345,7 +351,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
         acc = relative_acceleration(m, s, w, a, b)
         fn = row_force(p, n)
         vn = wp.dot(fn, v)
-        lam = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt) - kn * wp.dot(fn, acc)
+        lam = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc)
         mode = cs.mode[w, c]
         if mode == CONTACT_OFF:
             if lam > 0.0 and cs.depth[base + c] - dt * (vn + dt * wp.dot(fn, acc)) > 0.0:

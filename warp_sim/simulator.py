@@ -154,6 +154,7 @@ class ContactParams:
     friction_damping: float = 2.0e4  # N s/m: viscous "stick" below the Coulomb limit
     slip_speed: float = 0.1  # m/s: above, a contact starts a step in Coulomb sliding
     margin: float = 0.05  # m: contacts are generated before touching (~ 6 m/s * dt at 120 Hz)
+    pair_max_depth: float = 0.01  # m: body-body spring force stops growing beyond this depth
     max_contacts: int = 64  # per world; extra contacts are dropped and counted in contact_overflow
 
 
@@ -203,6 +204,7 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     cm.damping = float(params.damping)
     cm.friction_damping = float(params.friction_damping)
     cm.slip_speed = float(params.slip_speed)
+    cm.pair_max_depth = float(params.pair_max_depth)
     cm.geom_type = _i32(model.geom_type, device)
     cm.body_inv_mass = _f32(1.0 / np.maximum(model.body_mass, 1e-9), float, device)
     cm.geom_body = _i32(model.geom_body, device)

@@ -133,6 +133,32 @@ def test_box_on_slope(mu, slides):
         assert speed < 1e-3, f"creep {speed * 1000:.3f} mm/s"
 
 
+def test_deep_body_body_penetration_is_resolved_gently():
+    # a ball starting 5 cm deep in a free crate: the body-body spring stops growing at
+    # pair_max_depth (1 cm), so it is pushed out slowly and comes to rest on top
+    from warp_sim.simulator import ContactParams
+
+    model = load_ours(ASSETS / "contact_drop.xml")
+    ball_z = model.jnt_qpos_adr[model.joint_index("ball")] + 2
+
+    def run(params):
+        sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4, contact_params=params)
+        q = sim.qpos.clone()
+        q[0, ball_z] = 0.30 + 0.06 - 0.05
+        sim.reset([0], q, torch.zeros(1, model.nv))
+        top_speed = 0.0
+        for _ in range(30):
+            sim.step()
+            top_speed = max(top_speed, torch.linalg.norm(sim.qvel[0, -6:-3]).item())
+        return top_speed, sim.qpos[0, ball_z].item()
+
+    capped, z_capped = run(ContactParams())
+    uncapped, _ = run(ContactParams(pair_max_depth=10.0))
+    assert capped < 0.5, f"ball thrown out at {capped:.2f} m/s"
+    assert capped < 0.5 * uncapped, (capped, uncapped)
+    assert abs(z_capped - 0.36) < 0.01, f"ball rests at {z_capped:.3f} m, crate top + radius 0.36 m"
+
+
 def test_sphere_does_not_tunnel_into_box_object_or_stairs():
     # a ball dropped 1.2 m onto a free crate: it must end on top of the crate
     model = load_ours(ASSETS / "contact_drop.xml")
