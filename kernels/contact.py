@@ -349,9 +349,21 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
         p = cs.pos[base + c] - origin
         v = relative_velocity(s, w, a, b)
         acc = relative_acceleration(m, s, w, a, b)
+        # Forces are evaluated as the solve applied them. Against static geometry that is the
+        # relative acceleration. A body-body row was solved on each side with the other body
+        # held still (_row_scale), so the force a received follows from a's own acceleration;
+        # the relative one (which the solve never saw) fed back through the sliding force and
+        # drove deep self-penetrations to tens of kN within one step.
+        acc_force = acc
+        scale_n = float(1.0)
+        scale_t = float(1.0)
+        if b >= 0:
+            acc_force = s.body_acc[a, w] - wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+            scale_n = _row_scale(cm, b, kn)
+            scale_t = _row_scale(cm, b, kt)
         fn = row_force(p, n)
         vn = wp.dot(fn, v)
-        lam = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc)
+        lam = scale_n * (normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc_force))
         mode = cs.mode[w, c]
         if mode == CONTACT_OFF:
             if lam > 0.0 and cs.depth[base + c] - dt * (vn + dt * wp.dot(fn, acc)) > 0.0:
@@ -372,8 +384,8 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
                 t1, t2 = tangent_basis(n)
                 f1 = row_force(p, t1)
                 f2 = row_force(p, t2)
-                phi1 = -cm.friction_damping * wp.dot(f1, v) - kt * wp.dot(f1, acc)
-                phi2 = -cm.friction_damping * wp.dot(f2, v) - kt * wp.dot(f2, acc)
+                phi1 = scale_t * (-cm.friction_damping * wp.dot(f1, v) - kt * wp.dot(f1, acc_force))
+                phi2 = scale_t * (-cm.friction_damping * wp.dot(f2, v) - kt * wp.dot(f2, acc_force))
                 friction = t1 * phi1 + t2 * phi2
                 mag = wp.length(friction)
                 if mag > limit:

@@ -159,6 +159,28 @@ def test_deep_body_body_penetration_is_resolved_gently():
     assert abs(z_capped - 0.36) < 0.01, f"ball rests at {z_capped:.3f} m, crate top + radius 0.36 m"
 
 
+def test_self_collision_from_interpenetrating_legs_stays_bounded():
+    # The benchmark's ragdoll poses (random hip angles, dropped from 1 m) cross the legs: these
+    # four start with the ankles and toes 4-8 cm inside each other. With self-collision on, a
+    # limp humanoid must push them apart without blowing up (before the body-body rows were
+    # evaluated as the solve applied them, two of these diverged with contact forces of 1 MN).
+    from eval.bench import _prepare_model, initial_state
+
+    model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")  # kp 0, kd 2
+    q, _, _ = initial_state(model, 64, "ragdoll")
+    rows = [3, 20, 26, 63]
+    sim = Simulator(model, len(rows), device="cpu", dt=DT, substeps=4, self_collision=True)
+    sim.reset(list(range(len(rows))), torch.as_tensor(q[rows], dtype=torch.float32))
+    max_force = max_speed = 0.0
+    for _ in range(30):  # 1 s: through the landing
+        sim.step()
+        max_force = max(max_force, sim.contact_force.norm(dim=-1).max().item())
+        max_speed = max(max_speed, sim.body_lin_vel.norm(dim=-1).max().item())
+    assert sim.diverged.sum() == 0 and torch.isfinite(sim.qpos).all()
+    assert max_force < 1.0e4, f"contact force {max_force:.0f} N"  # weight is 665 N
+    assert max_speed < 10.0, f"a body reached {max_speed:.1f} m/s (free fall from 1 m: 4.4 m/s)"
+
+
 def test_sphere_does_not_tunnel_into_box_object_or_stairs():
     # a ball dropped 1.2 m onto a free crate: it must end on top of the crate
     model = load_ours(ASSETS / "contact_drop.xml")
