@@ -353,7 +353,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
         # relative acceleration. A body-body row was solved on each side with the other body
         # held still (_row_scale), so the force a received follows from a's own acceleration;
         # the relative one (which the solve never saw) fed back through the sliding force and
-        # drove deep self-penetrations to tens of kN within one step.
+        # drove deep self-penetrations to 100 kN and more within one step.
         acc_force = acc
         scale_n = float(1.0)
         scale_t = float(1.0)
