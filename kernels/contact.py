@@ -358,7 +358,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
         scale_n = float(1.0)
         scale_t = float(1.0)
         if b >= 0:
-            acc_force = s.body_acc[a, w] - wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+            acc_force = relative_acceleration(m, s, w, a, -1)  # a against the static world
             scale_n = _row_scale(cm, b, kn)
             scale_t = _row_scale(cm, b, kt)
         fn = row_force(p, n)
