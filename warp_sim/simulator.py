@@ -290,6 +290,10 @@ class Simulator:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
+        if model.nbody == 0:
+            # the kernels index body 0 unconditionally; an empty worldbody would crash them
+            raise ValueError(f"{model.source}: the model has no bodies (empty <worldbody>); "
+                             "Simulator needs at least one moving body")
         self.model = model
         self.num_worlds = int(num_worlds)
         self.device = wp.get_device(device)
@@ -362,20 +366,48 @@ class Simulator:
 
     def reset(self, world_ids, qpos=None, qvel=None) -> None:
         """Set the state of the listed worlds (default: the model's qpos0 at rest) and clear
-        their divergence flags."""
-        ids = torch.as_tensor(world_ids, dtype=torch.int32, device=self.qpos.device).reshape(-1)
-        n = ids.numel()
-        if n == 0:
+        their divergence flags.
+
+        ``world_ids``: 1-D integers in [0, num_worlds); ``qpos`` (n, nq) and ``qvel`` (n, nv),
+        finite (a single id also takes a flat (nq,) / (nv,) state). Anything else raises
+        ValueError: the kernel writes wherever the ids point, so they are checked here, on the
+        host, once per call (the env's masked reset kernel is the hot path, not this).
+        """
+        dev = self.qpos.device
+        ids = torch.as_tensor(np.asarray(world_ids) if not torch.is_tensor(world_ids) else world_ids)
+        if ids.numel() == 0:
             return
-        if qpos is None:
-            qpos = self._qpos0.expand(n, -1)
-        if qvel is None:
-            qvel = torch.zeros(n, self.model.nv, device=self.qpos.device)
-        qpos = torch.as_tensor(qpos, dtype=torch.float32, device=self.qpos.device).reshape(n, self.model.nq).contiguous()
-        qvel = torch.as_tensor(qvel, dtype=torch.float32, device=self.qpos.device).reshape(n, self.model.nv).contiguous()
+        if ids.dtype.is_floating_point or ids.dtype.is_complex or ids.dtype == torch.bool:
+            raise ValueError(f"reset: world ids must be integers, got dtype {ids.dtype}")
+        if ids.ndim != 1:
+            raise ValueError(f"reset: world ids must be 1-D, got shape {tuple(ids.shape)}")
+        ids_host = ids.cpu()
+        lo, hi = int(ids_host.min()), int(ids_host.max())
+        if lo < 0 or hi >= self.num_worlds:
+            bad = lo if lo < 0 else hi
+            raise ValueError(f"reset: world id {bad} is outside [0, {self.num_worlds})")
+        n = ids.numel()
+        ids = ids.to(device=dev, dtype=torch.int32).contiguous()
+        qpos = self._reset_state("qpos", qpos, n, self.model.nq,
+                                 None if qpos is not None else self._qpos0.expand(n, -1))
+        qvel = self._reset_state("qvel", qvel, n, self.model.nv,
+                                 None if qvel is not None else torch.zeros(n, self.model.nv, device=dev))
         wp.launch(reset_kernel, dim=n,
                   inputs=[self._m, wp.from_torch(ids), wp.from_torch(qpos), wp.from_torch(qvel), self._s],
                   device=self.device)
+
+    def _reset_state(self, name, value, n, width, default):
+        if default is not None:
+            return default.contiguous()
+        t = torch.as_tensor(value, dtype=torch.float32, device=self.qpos.device)
+        if n == 1 and t.shape == (width,):
+            t = t.reshape(1, width)
+        if t.shape != (n, width):
+            raise ValueError(f"reset: {name} must have shape ({n}, {width}) for {n} world id(s), "
+                             f"got {tuple(t.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"reset: {name} has non-finite values (NaN or inf); it must be finite")
+        return t.contiguous()
 
     # --- name lookups -----------------------------------------------------------------------
     def body_index(self, name: str) -> int:

@@ -1,0 +1,59 @@
+"""Argument checks and writable views of warp_sim.Simulator (bad input raises a clear error)."""
+
+import numpy as np
+import pytest
+import torch
+
+from oracle import ASSETS, load_ours
+from warp_sim import Simulator
+from warp_sim.mjcf import MJCFError, load_mjcf_string
+
+
+@pytest.fixture(scope="module")
+def chain():
+    return load_ours(ASSETS / "hinge_chain.xml")
+
+
+@pytest.fixture(scope="module")
+def sim3(chain):
+    return Simulator(chain, 3, device="cpu", contacts=False)
+
+
+@pytest.mark.parametrize("ids, match", [
+    ([3], "world id"), ([1 << 40], "world id"), ([-1], "world id"),
+    ([0.0], "integer"), (np.array([1.5]), "integer"), ([[0, 1]], "1-D"),
+])
+def test_reset_rejects_bad_world_ids(sim3, ids, match):
+    before = sim3.qpos.clone()
+    with pytest.raises(ValueError, match=match):
+        sim3.reset(ids)
+    assert torch.equal(sim3.qpos, before)
+
+
+def test_reset_rejects_bad_state_shapes_and_values(sim3, chain):
+    nq, nv = chain.nq, chain.nv
+    with pytest.raises(ValueError, match=r"qpos must have shape \(2, 5\)"):
+        sim3.reset([0, 1], torch.zeros(nq, 2))  # transposed
+    with pytest.raises(ValueError, match="qvel must have shape"):
+        sim3.reset([0, 1], torch.zeros(2, nq), torch.zeros(2 * nv))
+    with pytest.raises(ValueError, match="qpos.*finite"):
+        sim3.reset([0], torch.full((1, nq), float("nan")))
+    with pytest.raises(ValueError, match="qvel.*finite"):
+        sim3.reset([0], None, torch.full((1, nv), float("inf")))
+
+
+def test_reset_accepts_valid_ids_and_one_flat_state(sim3, chain):
+    q = torch.arange(chain.nq, dtype=torch.float32) * 0.1
+    sim3.reset(torch.tensor([2]), q)  # (nq,) for a single id
+    assert torch.allclose(sim3.qpos[2], q)
+    sim3.reset(np.array([0, 1], np.int64), q.expand(2, -1), torch.ones(2, chain.nv))
+    assert torch.allclose(sim3.qpos[:2], q.expand(2, -1)) and torch.all(sim3.qvel[:2] == 1)
+    sim3.reset(range(3))
+    assert torch.allclose(sim3.qpos, torch.as_tensor(chain.qpos0, dtype=torch.float32).expand(3, -1))
+    sim3.reset([])  # nothing to do
+
+
+def test_empty_worldbody_raises_at_simulator_construction():
+    model = load_mjcf_string('<mujoco><worldbody><geom type="plane" size="1 1 1"/></worldbody></mujoco>')
+    with pytest.raises(ValueError, match="no bodies"):
+        Simulator(model, 1, device="cpu")
