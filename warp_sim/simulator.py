@@ -266,6 +266,38 @@ def contact_state(model: Model, num_worlds: int, max_contacts: int, device) -> C
     return cs
 
 
+class _View:
+    """A torch view of a state array as a Simulator attribute. Assigning to a writable view
+    (``sim.ctrl = t``) copies into it, so the kernels see the new values; rebinding the name
+    would silently leave the kernels reading the old array. Read-only views refuse assignment."""
+
+    def __init__(self, writable: bool):
+        self.writable = writable
+
+    def __set_name__(self, owner, name):
+        self.name = name
+        self.slot = "_view_" + name
+
+    def __get__(self, sim, owner=None):
+        if sim is None:
+            return self
+        return getattr(sim, self.slot)
+
+    def __set__(self, sim, value):
+        if self.slot not in sim.__dict__:  # first binding, in __init__
+            sim.__dict__[self.slot] = value
+            return
+        if not self.writable:
+            raise AttributeError(f"Simulator.{self.name} is a result of the step; it cannot be assigned "
+                                 f"(write the inputs qpos, qvel, ctrl, qfrc_applied, body_f_ext)")
+        view = sim.__dict__[self.slot]
+        t = torch.as_tensor(value, dtype=view.dtype, device=view.device)
+        if t.ndim > 0 and t.shape != view.shape:
+            raise ValueError(f"Simulator.{self.name} must have shape {tuple(view.shape)}, "
+                             f"got {tuple(t.shape)}")
+        view.copy_(t)
+
+
 class Simulator:
     """Batched simulation of ``num_worlds`` copies of ``model``.
 
@@ -277,7 +309,35 @@ class Simulator:
     position targets of position actuators, controls of motors), ``qfrc_applied``,
     ``qfrc_actuator``, ``body_pos``, ``body_quat`` (xyzw), ``body_com``, ``body_lin_vel``
     (velocity of the body frame origin), ``body_ang_vel``, ``diverged`` (int32, 1 = flagged).
+    The inputs ``qpos``, ``qvel``, ``ctrl``/``pd_target``, ``qfrc_applied`` and ``body_f_ext``
+    may be written in place (``sim.ctrl[:] = t``, ``sim.ctrl.copy_(t)``) or assigned
+    (``sim.ctrl = t``: copied into the view after a shape check, scalars broadcast); the results
+    (``qacc``, ``qfrc_actuator``, ``body_*``) refuse assignment.
     """
+
+    # writable inputs: assignment copies into the kernels' arrays (zero-copy views stay valid)
+    qpos = _View(True)
+    qvel = _View(True)
+    ctrl = _View(True)
+    qfrc_applied = _View(True)
+    body_f_ext = _View(True)
+    # results of a step: assignment raises (write into them with [:] if you really mean to)
+    qacc = _View(False)
+    qfrc_actuator = _View(False)
+    body_pos = _View(False)
+    body_quat = _View(False)
+    body_com = _View(False)
+    body_lin_vel = _View(False)
+    body_ang_vel = _View(False)
+
+    @property
+    def pd_target(self) -> torch.Tensor:
+        """Alias of ``ctrl`` (joint position targets of position actuators)."""
+        return self.ctrl
+
+    @pd_target.setter
+    def pd_target(self, value) -> None:
+        self.ctrl = value
 
     def __init__(self, model: Model, num_worlds: int = 1, device: str | None = None,
                  dt: float | None = None, substeps: int = 1, *, joint_limits: bool = False,
@@ -322,7 +382,6 @@ class Simulator:
         self.qvel = t(s.qvel)
         self.qacc = t(s.qacc)
         self.ctrl = t(s.ctrl)
-        self.pd_target = self.ctrl
         self.qfrc_applied = t(s.qfrc_applied)
         self.qfrc_actuator = t(s.qfrc_actuator)
         self.body_pos = t(s.body_pos)

@@ -57,3 +57,28 @@ def test_empty_worldbody_raises_at_simulator_construction():
     model = load_mjcf_string('<mujoco><worldbody><geom type="plane" size="1 1 1"/></worldbody></mujoco>')
     with pytest.raises(ValueError, match="no bodies"):
         Simulator(model, 1, device="cpu")
+
+
+def test_assigning_a_view_copies_into_it(chain):
+    sim = Simulator(chain, 2, device="cpu", contacts=False)
+    ctrl_view = sim.ctrl
+    target = torch.full((2, chain.nu), 0.25)
+    sim.ctrl = target
+    assert sim.ctrl is ctrl_view and torch.equal(ctrl_view, target)
+    sim.pd_target = target * 2  # alias of ctrl
+    assert torch.equal(ctrl_view, target * 2)
+    sim.ctrl = 0.5  # a scalar broadcasts
+    assert torch.all(ctrl_view == 0.5)
+    sim.qfrc_applied = torch.ones(2, chain.nv)
+    sim.qpos = torch.zeros(2, chain.nq)
+    sim.qvel = torch.ones(2, chain.nv)
+    assert torch.all(sim.qfrc_applied == 1) and torch.all(sim.qpos == 0) and torch.all(sim.qvel == 1)
+    with pytest.raises(ValueError, match=r"ctrl must have shape \(2, 3\)"):
+        sim.ctrl = torch.zeros(3, 2)
+    with pytest.raises(AttributeError):
+        sim.body_pos = torch.zeros_like(sim.body_pos)  # read-only result
+    # in-place writes stay zero-copy
+    sim.ctrl[:] = 0.125
+    sim.ctrl.copy_(torch.full((2, chain.nu), 0.375))
+    assert torch.all(ctrl_view == 0.375)
+    assert ctrl_view.data_ptr() == sim._s.ctrl.ptr  # still the kernels' array
