@@ -229,13 +229,15 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
         cm.terrain_heights = wp.array(heights, dtype=float, device=device)
         cm.terrain_origin = wp.vec2(float(terrain.origin_xy[0]), float(terrain.origin_xy[1]))
         cm.terrain_spacing = float(terrain.spacing)
-        cm.terrain_friction = float(getattr(terrain, "friction", 1.0))
+        cm.terrain_friction = float(terrain.friction)
         cm.terrain_geoms = _i32(np.array(body_geoms, dtype=np.int32), device)
         wt = np.zeros(num_worlds, np.int32) if world_terrain is None else np.asarray(world_terrain, np.int32)
         if wt.shape != (num_worlds,) or wt.min() < 0 or wt.max() >= heights.shape[0]:
             raise ValueError(f"world_terrain must be ({num_worlds},) indices into {heights.shape[0]} terrains")
         cm.world_terrain = _i32(wt, device)
     else:
+        if world_terrain is not None:
+            raise ValueError("world_terrain was given without a terrain; pass terrain= as well")
         cm.has_terrain = 0
         cm.terrain_heights = wp.zeros((1, 2, 2), dtype=float, device=device)
         cm.terrain_origin = wp.vec2(0.0, 0.0)

@@ -26,11 +26,15 @@ class Heightfield:
     heights: np.ndarray  # (ny, nx) float32, m
     origin_xy: np.ndarray  # (2,) world xy of node (0, 0)
     spacing: float  # m between nodes, both directions
+    friction: float = 1.0  # sliding friction coefficient (contacts use the max with the geom's)
 
     def __post_init__(self):
         self.heights = np.ascontiguousarray(self.heights, dtype=np.float32)
         self.origin_xy = np.asarray(self.origin_xy, dtype=np.float64).reshape(2)
         self.spacing = float(self.spacing)
+        self.friction = float(self.friction)
+        if not (np.isfinite(self.friction) and self.friction >= 0.0):
+            raise ValueError(f"Heightfield.friction must be finite and >= 0, got {self.friction}")
         if self.heights.ndim != 2 or min(self.heights.shape) < 2:
             raise ValueError(f"Heightfield.heights must be (ny, nx) with nx, ny >= 2, "
                              f"got shape {self.heights.shape}")

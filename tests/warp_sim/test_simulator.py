@@ -82,3 +82,36 @@ def test_assigning_a_view_copies_into_it(chain):
     sim.ctrl.copy_(torch.full((2, chain.nu), 0.375))
     assert torch.all(ctrl_view == 0.375)
     assert ctrl_view.data_ptr() == sim._s.ctrl.ptr  # still the kernels' array
+
+
+def test_world_terrain_without_terrain_raises(chain):
+    with pytest.raises(ValueError, match="world_terrain"):
+        Simulator(chain, 2, device="cpu", world_terrain=[0, 0])
+
+
+BOX_ON_TERRAIN = """<mujoco><option timestep="0.008333333333333333"/><worldbody>
+  <body name="box" pos="0 0 0.05"><freejoint/>
+    <geom type="box" size="0.2 0.2 0.05" mass="2" friction="0.2 0.005 0.0001"/></body>
+</worldbody></mujoco>"""
+
+
+def test_heightfield_friction_reaches_the_contacts():
+    from warp_sim.terrain import Heightfield
+
+    model = load_mjcf_string(BOX_ON_TERRAIN)
+    travelled = {}
+    for mu in (1.0, 0.2):
+        field = Heightfield(np.zeros((5, 5), np.float32), (-10.0, -10.0), 5.0, friction=mu)
+        sim = Simulator(model, 1, device="cpu", dt=1 / 120, substeps=1, terrain=field)
+        assert sim._cm.terrain_friction == pytest.approx(mu)
+        v = torch.zeros(model.nv)
+        v[0] = 3.0
+        sim.reset([0], torch.as_tensor(model.qpos0, dtype=torch.float32), v)
+        for _ in range(60):  # 0.5 s
+            sim.step()
+        travelled[mu] = sim.qpos[0, 0].item()
+    # mu = max(box 0.2, terrain) at 3 m/s: 1.0 stops the box within ~0.46 m, 0.2 lets it slide
+    # ~1.25 m in 0.5 s (the default 1.0 for every terrain made both equal)
+    assert travelled[0.2] > travelled[1.0] + 0.5, travelled
+    with pytest.raises(ValueError, match="friction"):
+        Heightfield(np.zeros((2, 2)), (0, 0), 1.0, friction=-1.0)
