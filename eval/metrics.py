@@ -101,6 +101,11 @@ class ImitationMetrics:
         self.num_steps = steps.clamp(min=0)
         mask = default_eval_body_mask() if eval_body_mask is None else torch.as_tensor(eval_body_mask)
         self.eval_body_mask = mask.to(device=self.device, dtype=torch.bool)
+        # weights instead of boolean indexing: a masked select would sync with the host on CUDA
+        mask_cpu = mask.detach().cpu().bool()
+        if not bool(mask_cpu.any()):
+            raise ValueError("ImitationMetrics: eval_body_mask selects no body")
+        self._eval_weight = (mask_cpu.float() / float(mask_cpu.sum())).to(self.device)
         self.fail_distance = float(fail_distance)
         self.pa_mpjpe = bool(pa_mpjpe)
         self._reset()
@@ -149,7 +154,7 @@ class ImitationMetrics:
 
         dist = torch.linalg.norm(p - q, dim=-1)  # (W, B)
         # success rule on the eval bodies only; the first exceeding step is kept
-        mean_eval = dist[:, self.eval_body_mask].mean(dim=1)
+        mean_eval = dist @ self._eval_weight
         newly = active & ~self.failed & (mean_eval > self.fail_distance)
         self.fail_step = torch.where(newly, torch.full_like(self.fail_step, k), self.fail_step)
         self.failed = self.failed | newly

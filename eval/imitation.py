@@ -1,0 +1,218 @@
+"""Imitation evaluation of a trained policy (PHC / PULSE protocol, facts section 8).
+
+    python -m eval.imitation --ckpt CKPT --motions motions.npz [--split train|test|all]
+                             [--device cpu|cuda:0] [--out metrics.json] [--worlds N]
+
+Every clip of the split runs once from frame 0 (reference state), with the deterministic
+policy, in the evaluation config (no heading randomisation, no fail-state starts, no auto reset).
+Clips are sorted by length (descending) and run in batches of up to N worlds, one clip per
+world; the last batch is padded with copies of its shortest clip, whose results are dropped.
+Metrics are those of ``eval.metrics`` (frame 0 is the start state, steps 1 .. N-1 are scored).
+The JSON holds ``summary`` (successful clips; ``all_*`` over all clips), ``per_clip`` rows,
+``failed_clips``, and the run's inputs and wall time; a table is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from eval.metrics import ImitationMetrics, concat_per_clip, per_clip_errors, summarize
+
+
+# --- the three things this CLI takes from other packages (tests replace them) -----------------
+
+def _load_policy(path: str, device: str):
+    from train.policy import load_policy
+
+    return load_policy(path, device)
+
+
+def _load_library(path: str, device: str, split: str | None):
+    from warp_sim.data.library import MotionLibrary
+
+    return MotionLibrary.load(path, device, split=split)
+
+
+def _make_env(library, num_worlds: int, device: str, config):
+    from warp_sim.envs import ImitationEnv
+
+    return ImitationEnv(library, num_worlds=num_worlds, device=device, config=config)
+
+
+def _eval_config(env_config: dict):
+    from warp_sim.envs.config import ImitationConfig, eval_config
+
+    return eval_config(ImitationConfig.from_dict(dict(env_config or {})))
+
+
+# --- evaluation --------------------------------------------------------------------------------
+
+def clip_steps(clip_len: np.ndarray, clip_fps: np.ndarray | None, control_dt: float) -> np.ndarray:
+    """Control steps that cover each clip: N - 1 at 30 fps and 30 Hz; (N - 1) / fps / dt otherwise."""
+    clip_len = np.asarray(clip_len, dtype=np.int64)
+    if clip_fps is None:
+        return np.maximum(clip_len - 1, 0)
+    duration = (clip_len - 1).clip(min=0) / np.asarray(clip_fps, dtype=np.float64)
+    # small tolerance: 1/30 s steps over a 30 fps clip must give exactly N - 1
+    return np.floor(duration / control_dt + 1e-6).astype(np.int64)
+
+
+def evaluate(policy, library, make_env, num_worlds: int, device, fail_distance: float = 0.5,
+             control_dt: float = 1.0 / 30.0, log=None) -> dict:
+    """Run every clip of ``library`` once; returns {"summary", "per_clip", "failed_clips"}.
+
+    ``make_env(n)`` builds an env of n worlds with ``start_clips``, ``step``,
+    ``current_body_pos`` and ``current_ref_body_pos``; ``policy(obs)`` gives actions.
+    """
+    clip_len = np.asarray(library.data.clip_len, dtype=np.int64)
+    clip_fps = getattr(library.data, "clip_fps", None)
+    steps_all = clip_steps(clip_len, clip_fps, control_dt)
+    names = list(library.clip_names)
+    num_clips = len(clip_len)
+    if num_clips == 0:
+        raise ValueError("evaluate: the motion set has no clips")
+    order = np.argsort(-clip_len, kind="stable")  # longest first, as PHC does
+    n = int(min(num_worlds, num_clips))
+    if n < 1:
+        raise ValueError(f"evaluate: --worlds must be >= 1, got {num_worlds}")
+    env = make_env(n)
+
+    parts, takes, evaluated = [], [], []
+    for b in range(0, num_clips, n):
+        ids = order[b:b + n]
+        real = len(ids)
+        # pad with the batch's shortest clip so padding never lengthens the batch
+        ids = np.concatenate([ids, np.full(n - real, ids[-1], dtype=ids.dtype)])
+        steps = steps_all[ids]
+        ids_t = torch.as_tensor(ids, dtype=torch.long, device=device)
+        with torch.inference_mode():
+            obs = env.start_clips(ids_t)
+            m = ImitationMetrics(n, torch.as_tensor(steps), device, fail_distance=fail_distance)
+            m.begin(env.current_body_pos, env.current_ref_body_pos)
+            for _ in range(int(steps.max())):
+                obs, _reward, _done, info = env.step(policy(obs))
+                m.update(info["body_pos"], info["ref_body_pos"])
+            parts.append(m.per_clip())
+        takes.append(real)
+        evaluated.extend(int(c) for c in ids[:real])
+        if log is not None:
+            log(f"batch {b // n + 1}/{math.ceil(num_clips / n)}: {real} clips, {int(steps.max())} steps")
+
+    per_clip = concat_per_clip(parts, takes)
+    summary = summarize(per_clip)
+    errs = per_clip_errors(per_clip)
+    rows = []
+    for i, c in enumerate(evaluated):
+        row = {"name": names[c], "clip_id": c, "frames": int(clip_len[c]),
+               "success": not bool(per_clip["failed"][i]), "fail_step": int(per_clip["fail_step"][i])}
+        row.update({k: v[i] for k, v in errs.items()})
+        rows.append(row)
+    return {"summary": summary, "per_clip": rows,
+            "failed_clips": [r["name"] for r in rows if not r["success"]]}
+
+
+# --- output ------------------------------------------------------------------------------------
+
+def _fmt(x, spec=".2f"):
+    return "-" if x is None else format(x, spec)
+
+
+def format_table(summary: dict) -> str:
+    cols = ("e_g_mpjpe", "e_mpjpe", "e_pa_mpjpe", "e_acc", "e_vel")
+    head = f"{'':6}{'succ %':>8}" + "".join(f"{c:>12}" for c in cols) + f"{'clips':>8}{'frames':>9}"
+    ok_clips = summary["num_clips"] - summary["num_failed"]
+    succ = f"{'Succ':6}{100 * summary['succ']:8.2f}" + "".join(f"{_fmt(summary.get(c)):>12}" for c in cols) \
+        + f"{ok_clips:>8}{summary['num_frames']:>9}"
+    all_ = f"{'All':6}{100 * summary['succ']:8.2f}" + "".join(f"{_fmt(summary.get('all_' + c)):>12}" for c in cols) \
+        + f"{summary['num_clips']:>8}{summary['all_num_frames']:>9}"
+    return "\n".join([head, succ, all_, "(mm; acc mm/frame^2, vel mm/frame; Succ = successful clips only)"])
+
+
+def _json_clean(x):
+    # JSON has no NaN: undefined numbers become null
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_clean(v) for v in x]
+    return x
+
+
+def write_json_atomic(path: str, obj) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".metrics-", suffix=".json.tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(_json_clean(obj), f, indent=1, allow_nan=False)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m eval.imitation", description=__doc__.split("\n\n")[0])
+    p.add_argument("--ckpt", required=True, help="policy checkpoint written by a trainer")
+    p.add_argument("--motions", required=True, help="motion library cache (.npz)")
+    p.add_argument("--split", default="test", choices=("train", "test", "all"))
+    p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 if available)")
+    p.add_argument("--out", default=None, help="JSON file to write")
+    p.add_argument("--worlds", type=int, default=512, help="worlds per batch (one clip per world)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    if args.worlds < 1:
+        raise SystemExit(f"--worlds must be >= 1, got {args.worlds}")
+    for flag, path in (("--ckpt", args.ckpt), ("--motions", args.motions)):
+        if not os.path.isfile(path):
+            raise SystemExit(f"{flag}: no such file {path}")
+    device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
+    t0 = time.perf_counter()
+    policy = _load_policy(args.ckpt, device)
+    config = _eval_config(getattr(policy, "env_config", None))
+    library = _load_library(args.motions, device, None if args.split == "all" else args.split)
+
+    def make_env(n):
+        env = _make_env(library, n, device, config)
+        env_obs = getattr(env, "obs_dim", None)
+        if env_obs is not None and getattr(policy, "obs_dim", env_obs) != env_obs:
+            raise SystemExit(f"{args.ckpt}: policy obs_dim {policy.obs_dim} != env obs_dim {env_obs}")
+        return env
+
+    t1 = time.perf_counter()
+    result = evaluate(policy, library, make_env, args.worlds, device,
+                      fail_distance=config.eval_distance, control_dt=config.control_dt,
+                      log=lambda s: print(s, file=sys.stderr, flush=True))
+    t2 = time.perf_counter()
+    out = {"summary": result["summary"], "per_clip": result["per_clip"], "failed_clips": result["failed_clips"],
+           "ckpt": args.ckpt, "motions": args.motions, "split": args.split, "device": device,
+           "worlds": int(min(args.worlds, len(result["per_clip"]))),
+           "wall_time_s": t2 - t0, "eval_time_s": t2 - t1, "env_config": config.to_dict()}
+    print(format_table(result["summary"]))
+    if result["failed_clips"]:
+        shown = result["failed_clips"][:20]
+        more = len(result["failed_clips"]) - len(shown)
+        print("failed: " + ", ".join(shown) + (f" (+{more} more)" if more > 0 else ""))
+    print(f"{len(result['per_clip'])} clips ({args.split}) on {device} in {t2 - t0:.1f} s")
+    if args.out:
+        write_json_atomic(args.out, out)
+        print(f"wrote {args.out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
