@@ -1,0 +1,106 @@
+"""Configuration of the imitation environment. Defaults follow the public PHC+ code (the
+paper's alternatives are options); see README "Choices where the paper and the public code
+differ"."""
+
+from __future__ import annotations
+
+import dataclasses
+
+# Bodies (simulation order) whose distance to the reference ends a training episode:
+# all but the ankles and toes ("relaxed early termination": feet may deviate).
+TERMINATION_EXCLUDE = ("L_Ankle", "L_Toe", "R_Ankle", "R_Toe")
+# Bodies whose mean distance decides evaluation success (the 0.5 m rule): all but toes and hands.
+EVAL_EXCLUDE = ("L_Toe", "R_Toe", "L_Hand", "R_Hand")
+
+
+@dataclasses.dataclass
+class ImitationConfig:
+    # timing: physics at 120 Hz, the policy at 30 Hz
+    physics_dt: float = 1.0 / 120.0
+    substeps: int = 4
+
+    # actions -> PD targets. "phc": q* = pi * a (knee flexion 5 * a), a clipped to [-1, 1];
+    # "direct": q* = a (the paper's writing).
+    action_mode: str = "phc"
+    clip_actions: bool = True
+    self_collision: bool = True
+
+    # goal observation: tracked bodies (None = all 24; e.g. ("Head", "L_Hand", "R_Hand") for
+    # VR tracking) and the form: "full" (obs v6, 24 per body) or "keypoints" (obs v7, 9 per body)
+    tracked_bodies: tuple[str, ...] | None = None
+    goal_form: str = "full"
+
+    # imitation reward r = sum_i w_i exp(-k_i * e_i). "mse": e = mean over bodies of the mean
+    # squared component error (public code); "norm": e = mean over bodies of the error norm (paper).
+    reward_form: str = "mse"
+    w_pos: float = 0.5
+    w_rot: float = 0.3
+    w_vel: float = 0.1
+    w_ang_vel: float = 0.1
+    k_pos: float = 100.0
+    k_rot: float = 10.0
+    k_vel: float = 0.1
+    k_ang_vel: float = 0.1
+    # energy penalty: "abs_power" = -c * sum |tau * qdot| (code), "squared" = -c * sum (tau * qdot)^2 (paper)
+    energy_form: str = "abs_power"
+    energy_coef: float = 5.0e-4
+    energy_skip_steps: int = 3  # no penalty in the first steps of an episode
+    task_reward_weight: float = 1.0  # 0.5 when mixed with an AMP reward (PHC+ issue)
+
+    # starts and ends
+    random_heading: bool = True  # training clips turned about z at each reset
+    termination_distance: float = 0.25  # m, any termination body farther ends the episode
+    eval_distance: float = 0.5  # m, mean over the eval bodies (evaluation rule)
+    use_eval_rule: bool = False  # terminate with the 0.5 m mean rule instead (evaluation)
+    max_episode_steps: int = 0  # 0: episodes end at the clip's end; >0: also truncate after this
+    start_time_quantum: float = 1.0 / 30.0  # s, reference-init start times are floored to this
+
+    # AMP observation history (discriminator issue trains on it)
+    amp_steps: int = 10
+    compute_amp_obs: bool = False
+
+    # fail-state starts (PHC+ issue switches them on)
+    recovery_episode_prob: float = 0.0
+    fall_init_prob: float = 0.0
+    recovery_steps: int = 90
+    fall_pool_size: int = 0
+    zero_out_far: bool = False
+    close_distance: float = 0.25
+    far_distance: float = 3.0
+
+    def __post_init__(self):
+        if self.action_mode not in ("phc", "direct"):
+            raise ValueError(f"ImitationConfig.action_mode must be 'phc' or 'direct', got {self.action_mode!r}")
+        if self.goal_form not in ("full", "keypoints"):
+            raise ValueError(f"ImitationConfig.goal_form must be 'full' or 'keypoints', got {self.goal_form!r}")
+        if self.reward_form not in ("mse", "norm"):
+            raise ValueError(f"ImitationConfig.reward_form must be 'mse' or 'norm', got {self.reward_form!r}")
+        if self.energy_form not in ("abs_power", "squared"):
+            raise ValueError(f"ImitationConfig.energy_form must be 'abs_power' or 'squared', got {self.energy_form!r}")
+        if self.substeps < 1 or not self.physics_dt > 0:
+            raise ValueError("ImitationConfig: physics_dt must be > 0 and substeps >= 1")
+
+    @property
+    def control_dt(self) -> float:
+        return self.physics_dt * self.substeps
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ImitationConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"ImitationConfig: unknown fields {unknown}")
+        d = dict(d)
+        if d.get("tracked_bodies") is not None:
+            d["tracked_bodies"] = tuple(d["tracked_bodies"])
+        return cls(**d)
+
+
+def eval_config(base: ImitationConfig | None = None) -> ImitationConfig:
+    """The evaluation protocol: no heading randomisation, the 0.5 m mean rule, no fail-state starts."""
+    base = base or ImitationConfig()
+    return dataclasses.replace(base, random_heading=False, use_eval_rule=True, recovery_episode_prob=0.0,
+                               fall_init_prob=0.0, zero_out_far=False, max_episode_steps=0)

@@ -1,0 +1,442 @@
+"""The motion-imitation environment: the humanoid tracks reference clips of a motion library.
+
+One control step (30 Hz) is: actions -> PD targets, ``substeps`` physics steps, the reference
+at the current time (reward, episode ends), masked resets of the worlds that ended, the
+reference of the next control step, observations. Every stage is a Warp kernel or a torch op on
+the device; nothing synchronises with the host, so the step can be captured in a CUDA graph.
+The contract with the trainers is ``warp_sim/envs/protocol.py``; the observation and reward
+formulas are in ``kernels/observations.py`` and ``kernels/rewards.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import torch
+import warp as wp
+
+from kernels.episodes import (action_to_target_kernel, begin_episodes_kernel, place_reference_kernel,
+                              reset_to_reference_kernel)
+from kernels.motion import motion_state_kernel
+from kernels.observations import GOAL_FULL, GOAL_KEYPOINTS, amp_features_kernel, goal_obs_kernel, self_obs_kernel
+from kernels.rewards import (ENERGY_ABS_POWER, ENERGY_SQUARED, NUM_TERMS, REWARD_MSE, REWARD_NORM, EndParams,
+                             RewardParams, imitation_reward_kernel)
+from warp_sim.envs.config import EVAL_EXCLUDE, TERMINATION_EXCLUDE, ImitationConfig
+
+REWARD_TERM_NAMES = ("pos", "rot", "vel", "ang_vel", "imitation", "energy")
+# AMP features: joints without hands and toes, and four key bodies (public PHC code)
+AMP_EXCLUDE = ("Pelvis", "L_Hand", "R_Hand", "L_Toe", "R_Toe")
+AMP_KEY_BODIES = ("R_Ankle", "L_Ankle", "R_Wrist", "L_Wrist")
+KNEE_FLEXION_SCALE = 5.0  # the public code's "stronger knee": knee y targets are 5 a, not pi a
+
+
+class _Reference:
+    """Device buffers of one reference query (clip frame and placed in the world)."""
+
+    def __init__(self, W: int, nb: int, nd: int, dev):
+        z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        self.clip = dict(root_pos=z(W, dtype=wp.vec3), root_quat=z(W, dtype=wp.quat),
+                         root_lin_vel=z(W, dtype=wp.vec3), root_ang_vel=z(W, dtype=wp.vec3),
+                         dof_pos=z(W, nd), dof_vel=z(W, nd), body_pos=z(W, nb, dtype=wp.vec3),
+                         body_quat=z(W, nb, dtype=wp.quat), body_lin_vel=z(W, nb, dtype=wp.vec3),
+                         body_ang_vel=z(W, nb, dtype=wp.vec3))
+        self.pos = z(W, nb, dtype=wp.vec3)
+        self.quat = z(W, nb, dtype=wp.quat)
+        self.lin_vel = z(W, nb, dtype=wp.vec3)
+        self.ang_vel = z(W, nb, dtype=wp.vec3)
+
+
+class ImitationEnv:
+    """Batched motion imitation on the Simulator (see the module docstring and protocol.py).
+
+    ``motions``: a motion-cache path or a ``MotionLibrary`` (on the same device).
+    ``config.tracked_bodies`` picks the goal bodies; ``config.goal_form`` the goal variant.
+    """
+
+    def __init__(self, motions, num_worlds: int, device: str | None = None,
+                 config: ImitationConfig | None = None, seed: int = 0, model=None,
+                 auto_reset: bool | None = None, **sim_options):
+        import warp_sim
+        from warp_sim.data.library import MotionLibrary
+
+        self.config = cfg = config or ImitationConfig()
+        if num_worlds < 1:
+            raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
+        self.model = model if model is not None else warp_sim.smpl_humanoid()
+        self.sim = warp_sim.Simulator(self.model, num_worlds, device=device, dt=cfg.physics_dt,
+                                      substeps=cfg.substeps, self_collision=cfg.self_collision, **sim_options)
+        sim = self.sim
+        self.wp_device = sim.device
+        self.device = sim.qpos.device
+        if isinstance(motions, (str, os.PathLike)):
+            motions = MotionLibrary.load(motions, device=str(sim.device))
+        self.motions = motions
+        if str(wp.get_device(motions.device)) != str(sim.device):
+            raise ValueError(f"motion library is on {motions.device}, the env on {sim.device}")
+        m = self.model
+        if motions.num_bodies != m.nbody or motions.num_dofs != m.nv - 6:
+            raise ValueError(f"motion library has {motions.num_bodies} bodies / {motions.num_dofs} dofs, "
+                             f"the model {m.nbody} / {m.nv - 6}")
+        self.num_worlds = W = int(num_worlds)
+        self.auto_reset = (not cfg.use_eval_rule) if auto_reset is None else bool(auto_reset)
+        nb, nd, dev = m.nbody, m.nv - 6, self.wp_device
+        self.num_bodies = nb
+        self.act_dim = m.nu
+        self._gen = torch.Generator(device=self.device)
+        self._gen.manual_seed(int(seed))
+
+        # --- layout -------------------------------------------------------------------------
+        names = list(m.body_name)
+        if cfg.tracked_bodies is None:
+            tracked = list(range(nb))
+        else:
+            unknown = [b for b in cfg.tracked_bodies if b not in names]
+            if unknown:
+                raise ValueError(f"ImitationConfig.tracked_bodies: unknown bodies {unknown}; bodies are {names}")
+            tracked = [names.index(b) for b in cfg.tracked_bodies]
+        self.tracked_bodies = tracked
+        per_body = 24 if cfg.goal_form == "full" else 9
+        self.self_obs_dim = 1 + 3 * (nb - 1) + 12 * nb
+        self.goal_obs_dim = per_body * len(tracked)
+        self.obs_dim = self.self_obs_dim + self.goal_obs_dim
+        self.obs_layout = {"self": slice(0, self.self_obs_dim), "goal": slice(self.self_obs_dim, self.obs_dim)}
+        if cfg.tracked_bodies is None:
+            term_mask = [0 if n in TERMINATION_EXCLUDE else 1 for n in names]
+        else:
+            term_mask = [1 if b in tracked else 0 for b in range(nb)]
+        eval_mask = [0 if n in EVAL_EXCLUDE else 1 for n in names]
+        i32 = lambda a: wp.array(np.asarray(a, np.int32), dtype=int, device=dev)  # noqa: E731
+        self._tracked = i32(tracked)
+        self._term_mask = i32(term_mask)
+        self._eval_mask = i32(eval_mask)
+
+        # action scale: pi on every hinge (knee flexion 5) in "phc" mode, 1 in "direct" mode
+        scale = np.ones(m.nu, np.float32)
+        if cfg.action_mode == "phc":
+            scale[:] = math.pi
+            for knee in ("L_Knee_y", "R_Knee_y"):
+                if knee in m.actuator_name:
+                    scale[m.actuator_name.index(knee)] = KNEE_FLEXION_SCALE
+        self._action_scale = wp.array(scale, dtype=float, device=dev)
+
+        # --- per-world episode state -----------------------------------------------------------
+        z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        self._clip_id = z(W, dtype=int)
+        self._start_time = z(W)
+        self._progress = z(W, dtype=int)
+        self._turn_angle = z(W)
+        self._ref_turn = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (W, 1)).astype(np.float32), dtype=wp.quat, device=dev)
+        self._ref_shift = z(W, dtype=wp.vec3)
+        self._recovery_left = z(W, dtype=int)
+        self._query_clip = z(W, dtype=wp.int32)
+        self._query_time = z(W, dtype=wp.float32)
+        self._ref_now = _Reference(W, nb, nd, dev)  # reference of the current time (reward)
+        self._ref_start = _Reference(W, nb, nd, dev)  # reference at new episodes' start
+        self._ref_next = _Reference(W, nb, nd, dev)  # reference of the next step (goal)
+        self._clip_duration = wp.from_torch(motions.clip_durations.to(torch.float32).contiguous())
+        # --- outputs ----------------------------------------------------------------------------
+        self._obs = z(W, self.obs_dim)
+        self._reward = z(W)
+        self._terms = z(W, NUM_TERMS)
+        self._terminated = z(W, dtype=wp.bool)
+        self._truncated = z(W, dtype=wp.bool)
+        self._done = z(W, dtype=wp.bool)
+        self._reset_mask = z(W, dtype=wp.bool)
+        self._new_clip = z(W, dtype=int)
+        self._u_time = z(W)
+        self._new_turn = z(W)
+        t = wp.to_torch
+        self.obs = t(self._obs)
+        self._t = dict(clip_id=t(self._clip_id), start_time=t(self._start_time), progress=t(self._progress),
+                       turn_angle=t(self._turn_angle), ref_turn=t(self._ref_turn), ref_shift=t(self._ref_shift),
+                       recovery_left=t(self._recovery_left), query_clip=t(self._query_clip),
+                       query_time=t(self._query_time), reward=t(self._reward), terms=t(self._terms),
+                       terminated=t(self._terminated), truncated=t(self._truncated), done=t(self._done),
+                       reset=t(self._reset_mask), new_clip=t(self._new_clip), u_time=t(self._u_time),
+                       new_turn=t(self._new_turn))
+        self._body_pos_before_reset = torch.zeros(W, nb, 3, device=self.device)
+        self._clip_id_before_reset = torch.zeros(W, dtype=torch.long, device=self.device)
+        self._episode_length = torch.zeros(W, dtype=torch.int32, device=self.device)
+        self._diverged_out = torch.zeros(W, dtype=torch.bool, device=self.device)
+        self._last_ref = self._ref_start
+
+        rp = RewardParams()
+        rp.form = REWARD_MSE if cfg.reward_form == "mse" else REWARD_NORM
+        rp.w_pos, rp.w_rot, rp.w_vel, rp.w_ang_vel = cfg.w_pos, cfg.w_rot, cfg.w_vel, cfg.w_ang_vel
+        rp.k_pos, rp.k_rot, rp.k_vel, rp.k_ang_vel = cfg.k_pos, cfg.k_rot, cfg.k_vel, cfg.k_ang_vel
+        rp.energy_form = ENERGY_ABS_POWER if cfg.energy_form == "abs_power" else ENERGY_SQUARED
+        rp.energy_coef = float(cfg.energy_coef)
+        rp.energy_skip_steps = int(cfg.energy_skip_steps)
+        rp.task_weight = float(cfg.task_reward_weight)
+        rp.dof_start = 6
+        self._reward_params = rp
+        ep = EndParams()
+        ep.termination_distance = float(cfg.termination_distance)
+        ep.eval_distance = float(cfg.eval_distance)
+        ep.use_eval_rule = int(cfg.use_eval_rule)
+        ep.max_episode_steps = int(cfg.max_episode_steps)
+        ep.control_dt = float(cfg.control_dt)
+        self._end_params = ep
+
+        # --- AMP history (newest frame first after `amp_obs`) ----------------------------------
+        self.amp_obs_dim = 0
+        if cfg.compute_amp_obs:
+            self._amp_joints = i32([b for b in range(nb) if names[b] not in AMP_EXCLUDE])
+            self._amp_keys = i32([names.index(n) for n in AMP_KEY_BODIES])
+            J, K = self._amp_joints.shape[0], self._amp_keys.shape[0]
+            self.amp_obs_dim = 13 + 9 * J + 3 * K
+            self._amp_ring = z(W, cfg.amp_steps * self.amp_obs_dim)
+            self._amp_ref_ring = z(W, cfg.amp_steps * self.amp_obs_dim)
+            self._amp_slot = z(W, dtype=int)
+            self._body_parent = i32(m.body_parent)
+            self._amp_head = 0
+        self._started = False
+
+    # --- protocol ----------------------------------------------------------------------------
+    def reset(self) -> torch.Tensor:
+        """Every world starts a new episode (reference state init); returns the observations."""
+        self._t["reset"].fill_(True)
+        self._begin_episodes(random=True)
+        self._observe()
+        self._started = True
+        return self.obs
+
+    def start_clips(self, clip_ids) -> torch.Tensor:
+        """Evaluation start: world i at frame 0 of clip clip_ids[i], no heading turn."""
+        ids = torch.as_tensor(clip_ids, device=self.device).reshape(-1)
+        if ids.numel() != self.num_worlds:
+            raise ValueError(f"start_clips needs {self.num_worlds} clip ids, got {ids.numel()}")
+        if ids.dtype.is_floating_point:
+            raise ValueError("start_clips: clip ids must be integers")
+        if int(ids.min()) < 0 or int(ids.max()) >= self.motions.num_clips:
+            raise ValueError(f"start_clips: clip ids must be in [0, {self.motions.num_clips})")
+        self._t["reset"].fill_(True)
+        self._t["new_clip"].copy_(ids.to(torch.int32))
+        self._t["new_turn"].zero_()
+        self._launch_begin(random_start=0)
+        self._reset_state()
+        self._observe()
+        self._started = True
+        return self.obs
+
+    def step(self, actions: torch.Tensor):
+        if not self._started:
+            raise RuntimeError("call env.reset() (or env.start_clips) before env.step()")
+        if actions.shape != (self.num_worlds, self.act_dim):
+            raise ValueError(f"actions must be ({self.num_worlds}, {self.act_dim}), got {tuple(actions.shape)}")
+        sim, W, nb, dev = self.sim, self.num_worlds, self.num_bodies, self.wp_device
+        actions = actions.detach().to(device=self.device, dtype=torch.float32).contiguous()
+        wp.launch(action_to_target_kernel, dim=(W, self.act_dim),
+                  inputs=[wp.from_torch(actions), self._action_scale, int(self.config.clip_actions)],
+                  outputs=[sim._s.ctrl], device=dev)
+        sim.step()
+        t = self._t
+        t["progress"].add_(1)
+        rec = t["recovery_left"]
+        rec.sub_(1).clamp_(min=0)
+        # reference of the current time: reward and episode ends
+        self._query(self._ref_now, 0)
+        rn = self._ref_now
+        s = sim._s
+        wp.launch(imitation_reward_kernel, dim=W,
+                  inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, s.qvel, s.qfrc_actuator,
+                          s.diverged, rn.pos, rn.quat, rn.lin_vel, rn.ang_vel, self._progress, self._query_time,
+                          self._clip_id, self._clip_duration, self._recovery_left, self._term_mask,
+                          self._eval_mask, self._reward_params, self._end_params],
+                  outputs=[self._reward, self._terms, self._terminated, self._truncated, self._done], device=dev)
+        self._body_pos_before_reset.copy_(sim.body_pos)
+        self._clip_id_before_reset.copy_(t["clip_id"])
+        done = t["done"]
+        self._episode_length.copy_(torch.where(done, t["progress"], torch.zeros_like(t["progress"])))
+        self._diverged_out.copy_(sim.diverged)  # read before the reset clears the flags
+        self._last_ref = self._ref_now
+        if self.config.compute_amp_obs:
+            self._record_amp()
+        if self.auto_reset:
+            t["reset"].copy_(done)
+            self._begin_episodes(random=True)
+        self._observe()
+        info = {
+            "terminated": t["terminated"], "truncated": t["truncated"], "diverged": self._diverged_out,
+            "reward_terms": {n: t["terms"][:, i] for i, n in enumerate(REWARD_TERM_NAMES)},
+            "clip_id": self._clip_id_before_reset, "episode_length": self._episode_length,
+            "body_pos": self._body_pos_before_reset, "ref_body_pos": wp.to_torch(rn.pos),
+        }
+        if self.config.compute_amp_obs:
+            info["amp_obs"] = self.amp_obs
+            info["amp_obs_ref"] = self.amp_obs_ref
+        return self.obs, t["reward"], done, info
+
+    # --- views for evaluation and inspection -----------------------------------------------
+    @property
+    def current_body_pos(self) -> torch.Tensor:
+        """(W, nbody, 3) simulated body positions now."""
+        return self.sim.body_pos
+
+    @property
+    def current_ref_body_pos(self) -> torch.Tensor:
+        """(W, nbody, 3) reference body positions at the current time (after a start: the start
+        frame; after a step: that step's time, before any reset)."""
+        return wp.to_torch(self._last_ref.pos)
+
+    @property
+    def clip_id(self) -> torch.Tensor:
+        return self._t["clip_id"]
+
+    @property
+    def motion_time(self) -> torch.Tensor:
+        """(W,) reference time of the current step (s)."""
+        t = self._t
+        return t["start_time"] + t["progress"].float() * self.config.control_dt
+
+    def set_clip_weights(self, weights: torch.Tensor) -> None:
+        """Sampling weights of the clips for new episodes (hard-negative mining)."""
+        w = torch.as_tensor(weights, dtype=torch.float32, device=self.device)
+        if w.shape != (self.motions.num_clips,):
+            raise ValueError(f"clip weights must be ({self.motions.num_clips},), got {tuple(w.shape)}")
+        self.motions.weights.copy_(w)
+
+    # --- AMP -------------------------------------------------------------------------------
+    @property
+    def amp_obs(self) -> torch.Tensor:
+        """(W, amp_steps * amp_obs_dim): the humanoid's last frames, newest first."""
+        return self._amp_ordered(self._amp_ring)
+
+    @property
+    def amp_obs_ref(self) -> torch.Tensor:
+        """The same features of the reference motion over the same times (the discriminator's real side)."""
+        return self._amp_ordered(self._amp_ref_ring)
+
+    def _amp_ordered(self, ring):
+        n, d = self.config.amp_steps, self.amp_obs_dim
+        r = wp.to_torch(ring).view(self.num_worlds, n, d)
+        idx = (self._amp_head - torch.arange(n, device=self.device)) % n
+        return r[:, idx].reshape(self.num_worlds, n * d)
+
+    def _record_amp(self, fill: bool = False):
+        s, rn, dev = self.sim._s, self._ref_now, self.wp_device
+        steps = self.config.amp_steps if fill else 1
+        for _ in range(steps):
+            if not fill:
+                self._amp_head = (self._amp_head + 1) % self.config.amp_steps
+            wp.to_torch(self._amp_slot).fill_(self._amp_head)
+            common = [self._body_parent, self._amp_joints, self._amp_keys, self._amp_slot, self.amp_obs_dim]
+            wp.launch(amp_features_kernel, dim=self.num_worlds,
+                      inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, s.qvel, 6] + common,
+                      outputs=[self._amp_ring], device=dev)
+            wp.launch(amp_features_kernel, dim=self.num_worlds,
+                      inputs=[rn.pos, rn.quat, rn.lin_vel, rn.ang_vel, rn.clip["dof_vel"], 0] + common,
+                      outputs=[self._amp_ref_ring], device=dev)
+            if fill:
+                self._amp_head = (self._amp_head + 1) % self.config.amp_steps
+
+    # --- internals ---------------------------------------------------------------------------
+    def _query(self, ref: _Reference, steps_ahead: int) -> None:
+        """Reference of every world at start_time + (progress + steps_ahead) * control_dt."""
+        t = self._t
+        t["query_clip"].copy_(t["clip_id"])
+        torch.add(t["start_time"], (t["progress"] + steps_ahead).float(), alpha=self.config.control_dt,
+                  out=t["query_time"])
+        lib, W, dev = self.motions, self.num_worlds, self.wp_device
+        c = ref.clip
+        wp.launch(motion_state_kernel, dim=(W, max(lib.num_dofs, lib.num_bodies)),
+                  inputs=[lib._clip_start, lib._clip_len, lib._clip_fps, lib._dof_pos, lib._dof_vel,
+                          lib._body_pos, lib._body_quat, lib._body_lin_vel, lib._body_ang_vel,
+                          self._query_clip, self._query_time],
+                  outputs=[c["root_pos"], c["root_quat"], c["root_lin_vel"], c["root_ang_vel"], c["dof_pos"],
+                           c["dof_vel"], c["body_pos"], c["body_quat"], c["body_lin_vel"], c["body_ang_vel"]],
+                  device=dev)
+        wp.launch(place_reference_kernel, dim=(W, self.num_bodies),
+                  inputs=[c["body_pos"], c["body_quat"], c["body_lin_vel"], c["body_ang_vel"], self._ref_turn,
+                          self._ref_shift],
+                  outputs=[ref.pos, ref.quat, ref.lin_vel, ref.ang_vel], device=dev)
+
+    def _begin_episodes(self, random: bool) -> None:
+        """New episodes in the worlds of the reset mask: clip by weight, start time, heading."""
+        t, W = self._t, self.num_worlds
+        t["new_clip"].copy_(torch.multinomial(self.motions.weights, W, replacement=True, generator=self._gen))
+        t["u_time"].copy_(torch.rand(W, device=self.device, generator=self._gen))
+        turn = torch.rand(W, device=self.device, generator=self._gen) * (2.0 * math.pi) - math.pi
+        if not self.config.random_heading:
+            turn.zero_()
+        t["new_turn"].copy_(turn)
+        self._launch_begin(random_start=1 if random else 0)
+        self._reset_state()
+
+    def _launch_begin(self, random_start: int) -> None:
+        wp.launch(begin_episodes_kernel, dim=self.num_worlds,
+                  inputs=[self._reset_mask, self._new_clip, self._u_time, self._new_turn, self._clip_duration,
+                          float(self.config.start_time_quantum), int(random_start)],
+                  outputs=[self._clip_id, self._start_time, self._progress, self._turn_angle],
+                  device=self.wp_device)
+
+    def _reset_state(self) -> None:
+        self._last_ref = self._ref_start
+        self._query(self._ref_start, 0)
+        c = self._ref_start.clip
+        wp.launch(reset_to_reference_kernel, dim=self.num_worlds,
+                  inputs=[self.sim._m, self._reset_mask, c["root_pos"], c["root_quat"], c["root_lin_vel"],
+                          c["root_ang_vel"], c["dof_pos"], c["dof_vel"], self._turn_angle],
+                  outputs=[self._ref_turn, self._ref_shift, self.sim._s], device=self.wp_device)
+        # the start reference placed with the new turns (evaluation reads it at frame 0)
+        wp.launch(place_reference_kernel, dim=(self.num_worlds, self.num_bodies),
+                  inputs=[c["body_pos"], c["body_quat"], c["body_lin_vel"], c["body_ang_vel"], self._ref_turn,
+                          self._ref_shift],
+                  outputs=[self._ref_start.pos, self._ref_start.quat, self._ref_start.lin_vel,
+                           self._ref_start.ang_vel], device=self.wp_device)
+        if self.config.compute_amp_obs and not self._started:
+            self._ref_now, saved = self._ref_start, self._ref_now
+            self._record_amp(fill=True)
+            self._ref_now = saved
+
+    def _observe(self) -> None:
+        s, W, dev = self.sim._s, self.num_worlds, self.wp_device
+        self._query(self._ref_next, 1)
+        rn = self._ref_next
+        cfg = self.config
+        wp.launch(self_obs_kernel, dim=(W, self.num_bodies),
+                  inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel], outputs=[self._obs], device=dev)
+        wp.launch(goal_obs_kernel, dim=(W, len(self.tracked_bodies)),
+                  inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, rn.pos, rn.quat, rn.lin_vel,
+                          rn.ang_vel, self._tracked, GOAL_FULL if cfg.goal_form == "full" else GOAL_KEYPOINTS,
+                          self.self_obs_dim, int(cfg.zero_out_far), float(cfg.close_distance),
+                          float(cfg.far_distance)],
+                  outputs=[self._obs], device=dev)
+
+    # --- checkpointing -----------------------------------------------------------------------
+    _STATE_KEYS = ("clip_id", "start_time", "progress", "turn_angle", "ref_turn", "ref_shift", "recovery_left")
+
+    def state_dict(self) -> dict:
+        """Every per-world state a resumed run needs to continue to the same numbers."""
+        d = {k: self._t[k].clone() for k in self._STATE_KEYS}
+        sim = self.sim
+        d.update(qpos=sim.qpos.clone(), qvel=sim.qvel.clone(), ctrl=sim.ctrl.clone(),
+                 diverged=sim.diverged.clone(), obs=self.obs.clone(), generator=self._gen.get_state(),
+                 clip_weights=self.motions.weights.clone(), started=self._started)
+        if self.config.compute_amp_obs:
+            d.update(amp_ring=wp.to_torch(self._amp_ring).clone(), amp_ref_ring=wp.to_torch(self._amp_ref_ring).clone(),
+                     amp_head=self._amp_head)
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        for k in self._STATE_KEYS:
+            if tuple(d[k].shape) != tuple(self._t[k].shape):
+                raise ValueError(f"env state {k!r}: shape {tuple(d[k].shape)} != {tuple(self._t[k].shape)} "
+                                 "(a different num_worlds?)")
+            self._t[k].copy_(d[k])
+        sim = self.sim
+        sim.qpos.copy_(d["qpos"])
+        sim.qvel.copy_(d["qvel"])
+        sim.ctrl.copy_(d["ctrl"])
+        sim.diverged.copy_(d["diverged"])
+        sim.kinematics()
+        self.obs.copy_(d["obs"])
+        self._gen.set_state(d["generator"].cpu() if hasattr(d["generator"], "cpu") else d["generator"])
+        self.motions.weights.copy_(d["clip_weights"])
+        self._started = bool(d["started"])
+        if self.config.compute_amp_obs and "amp_ring" in d:
+            wp.to_torch(self._amp_ring).copy_(d["amp_ring"])
+            wp.to_torch(self._amp_ref_ring).copy_(d["amp_ref_ring"])
+            self._amp_head = int(d["amp_head"])
