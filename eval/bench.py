@@ -11,6 +11,8 @@ Scenarios:
   pd-air    humanoid lifted 1 m, contacts off, PD actuators tracking random targets (issue 2)
   pd-stand  standing on the floor, PD holding the rest pose, contacts on
   ragdoll   zero gains, dropped from 1 m onto the floor, contacts on
+  imitation the imitation env (eval/env_bench.py): env control-steps/s with the cost of each
+            stage, next to the physics-only figure of the same worlds; needs --motions
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import time
 
 import numpy as np
 
-SCENARIOS = ("pd-air", "pd-stand", "ragdoll")
+SCENARIOS = ("pd-air", "pd-stand", "ragdoll", "imitation")
 RAGDOLL_KV = 2.0  # N m s/rad
 # control steps before timing: the ragdoll is timed once it has landed (1 m drop ~ 0.45 s)
 WARMUP = {"pd-air": 3, "pd-stand": 3, "ragdoll": 30}
@@ -253,8 +255,11 @@ def main(argv=None) -> int:
                         "MJCF sets no contype/conaffinity, only excludes)")
     p.add_argument("--cuda-output", choices=["ptx", "cubin"], default=None,
                    help="Warp's CUDA output format (cubin: use kernels precompiled for this arch)")
+    p.add_argument("--motions", default=None, help="motion cache (.npz) of the imitation scenario")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
+    if "imitation" in args.scenario and not args.motions:
+        p.error("--scenario imitation needs --motions (a cache from python -m warp_sim.data build)")
 
     import warp as wp
 
@@ -276,6 +281,14 @@ def main(argv=None) -> int:
         print(json.dumps(rec), flush=True)
 
     for scenario in args.scenario:
+        if scenario == "imitation":
+            from eval.env_bench import bench_imitation
+
+            for W in args.worlds:
+                for bd in args.block_dims:
+                    emit({"engine": "ours", **bench_imitation(args.motions, W, args.device, args.steps,
+                                                              block_dim=bd)})
+            continue
         for W in args.worlds:
             model = _prepare_model(_load(mjcf), scenario)
             for bd in args.block_dims:

@@ -226,48 +226,61 @@ class ImitationEnv:
             raise RuntimeError("call env.reset() (or env.start_clips) before env.step()")
         if actions.shape != (self.num_worlds, self.act_dim):
             raise ValueError(f"actions must be ({self.num_worlds}, {self.act_dim}), got {tuple(actions.shape)}")
-        sim, W, nb, dev = self.sim, self.num_worlds, self.num_bodies, self.wp_device
-        actions = actions.detach().to(device=self.device, dtype=torch.float32).contiguous()
-        wp.launch(action_to_target_kernel, dim=(W, self.act_dim),
-                  inputs=[wp.from_torch(actions), self._action_scale, int(self.config.clip_actions)],
-                  outputs=[sim._s.ctrl], device=dev)
-        sim.step()
-        t = self._t
-        t["progress"].add_(1)
-        rec = t["recovery_left"]
-        rec.sub_(1).clamp_(min=0)
-        # reference of the current time: reward and episode ends
-        self._query(self._ref_now, 0)
-        rn = self._ref_now
-        s = sim._s
-        wp.launch(imitation_reward_kernel, dim=W,
-                  inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, s.qvel, s.qfrc_actuator,
-                          s.diverged, rn.pos, rn.quat, rn.lin_vel, rn.ang_vel, self._progress, self._query_time,
-                          self._clip_id, self._clip_duration, self._recovery_left, self._term_mask,
-                          self._eval_mask, self._reward_params, self._end_params],
-                  outputs=[self._reward, self._terms, self._terminated, self._truncated, self._done], device=dev)
-        self._body_pos_before_reset.copy_(sim.body_pos)
-        self._clip_id_before_reset.copy_(t["clip_id"])
-        done = t["done"]
-        self._episode_length.copy_(torch.where(done, t["progress"], torch.zeros_like(t["progress"])))
-        self._diverged_out.copy_(sim.diverged)  # read before the reset clears the flags
-        self._last_ref = self._ref_now
-        if self.config.compute_amp_obs:
-            self._record_amp()
-        if self.auto_reset:
-            t["reset"].copy_(done)
-            self._begin_episodes(random=True)
+        self.step_physics(actions)
+        self.step_rewards()
+        self.step_resets()
         self._observe()
+        t = self._t
         info = {
             "terminated": t["terminated"], "truncated": t["truncated"], "diverged": self._diverged_out,
             "reward_terms": {n: t["terms"][:, i] for i, n in enumerate(REWARD_TERM_NAMES)},
             "clip_id": self._clip_id_before_reset, "episode_length": self._episode_length,
-            "body_pos": self._body_pos_before_reset, "ref_body_pos": wp.to_torch(rn.pos),
+            "body_pos": self._body_pos_before_reset, "ref_body_pos": wp.to_torch(self._ref_now.pos),
         }
         if self.config.compute_amp_obs:
             info["amp_obs"] = self.amp_obs
             info["amp_obs_ref"] = self.amp_obs_ref
-        return self.obs, t["reward"], done, info
+        return self.obs, t["reward"], t["done"], info
+
+    # the stages of a step, separately callable so that the benchmark can time each
+    def step_physics(self, actions: torch.Tensor) -> None:
+        """Actions -> PD targets, then ``substeps`` physics steps."""
+        sim = self.sim
+        actions = actions.detach().to(device=self.device, dtype=torch.float32).contiguous()
+        wp.launch(action_to_target_kernel, dim=(self.num_worlds, self.act_dim),
+                  inputs=[wp.from_torch(actions), self._action_scale, int(self.config.clip_actions)],
+                  outputs=[sim._s.ctrl], device=self.wp_device)
+        sim.step()
+
+    def step_rewards(self) -> None:
+        """The reference of the current time, rewards and episode ends."""
+        sim, t = self.sim, self._t
+        t["progress"].add_(1)
+        t["recovery_left"].sub_(1).clamp_(min=0)
+        self._query(self._ref_now, 0)
+        rn, s = self._ref_now, sim._s
+        wp.launch(imitation_reward_kernel, dim=self.num_worlds,
+                  inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, s.qvel, s.qfrc_actuator,
+                          s.diverged, rn.pos, rn.quat, rn.lin_vel, rn.ang_vel, self._progress, self._query_time,
+                          self._clip_id, self._clip_duration, self._recovery_left, self._term_mask,
+                          self._eval_mask, self._reward_params, self._end_params],
+                  outputs=[self._reward, self._terms, self._terminated, self._truncated, self._done],
+                  device=self.wp_device)
+        # what evaluation and the trainer read of this step, before resets overwrite it
+        self._body_pos_before_reset.copy_(sim.body_pos)
+        self._clip_id_before_reset.copy_(t["clip_id"])
+        done = t["done"]
+        torch.mul(t["progress"], done, out=self._episode_length)
+        self._diverged_out.copy_(sim.diverged)
+        self._last_ref = self._ref_now
+        if self.config.compute_amp_obs:
+            self._record_amp()
+
+    def step_resets(self) -> None:
+        """New episodes (reference state init) in the worlds that ended."""
+        if self.auto_reset:
+            self._t["reset"].copy_(self._t["done"])
+            self._begin_episodes(random=True)
 
     # --- views for evaluation and inspection -----------------------------------------------
     @property
@@ -390,6 +403,10 @@ class ImitationEnv:
             self._ref_now, saved = self._ref_start, self._ref_now
             self._record_amp(fill=True)
             self._ref_now = saved
+
+    def step_observations(self) -> None:
+        """Observations of the current state against the reference of the next step."""
+        self._observe()
 
     def _observe(self) -> None:
         s, W, dev = self.sim._s, self.num_worlds, self.wp_device
