@@ -1,0 +1,106 @@
+"""Typed configuration of a training run. Defaults follow the public PHC+ code
+(docs: ../shared/reference/facts.md section 5) except where a field's comment says otherwise."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from warp_sim.envs.config import ImitationConfig
+
+
+@dataclasses.dataclass
+class PPOConfig:
+    gamma: float = 0.99
+    lam: float = 0.95  # GAE lambda ("tau" in rl_games)
+    clip_ratio: float = 0.2
+    # Clipped value loss (the PHC code has it off; issue #17 asks for it).
+    clip_value: bool = True
+    value_clip: float = 0.2
+    horizon: int = 32  # control steps per world per iteration
+    minibatch_size: int = 16384  # samples per gradient step
+    mini_epochs: int = 6
+    action_log_std: float = -2.9  # fixed, not learned (sigma ~ 0.055)
+    critic_coef: float = 5.0
+    bounds_loss_coef: float = 10.0
+    bounds_soft_limit: float = 1.0  # penalty on |mu| beyond this
+    entropy_coef: float = 0.0  # the std is fixed, so entropy is a constant; kept for completeness
+    max_grad_norm: float = 50.0
+    # 2e-5 as in the PHC code; our sample budget is small, so runs will likely raise it.
+    learning_rate: float = 2e-5
+    adam_eps: float = 1e-8
+    normalize_obs: bool = True
+    normalize_value: bool = True
+    normalize_advantage: bool = True  # per batch (mean/std over the whole rollout)
+
+    def __post_init__(self):
+        if self.horizon < 1 or self.minibatch_size < 1 or self.mini_epochs < 1:
+            raise ValueError("PPOConfig: horizon, minibatch_size and mini_epochs must be >= 1")
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.lam <= 1.0:
+            raise ValueError(f"PPOConfig: gamma must be in (0, 1] and lam in [0, 1], got {self.gamma}, {self.lam}")
+
+
+@dataclasses.dataclass
+class NetworkConfig:
+    actor_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)
+    critic_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)
+    activation: str = "silu"  # "silu" | "relu"
+
+    def __post_init__(self):
+        if self.activation not in ("silu", "relu"):
+            raise ValueError(f"NetworkConfig.activation must be 'silu' or 'relu', got {self.activation!r}")
+        self.actor_hidden = tuple(int(h) for h in self.actor_hidden)
+        self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
+
+
+@dataclasses.dataclass
+class RunConfig:
+    num_worlds: int = 4096
+    device: str = "cuda:0"
+    seed: int = 0
+    max_iterations: int = 0  # 0: no limit
+    max_samples: int = 0  # 0: no limit
+    time_limit: float = 0.0  # seconds of wall clock for this process; 0: no limit
+    checkpoint_every: int = 100  # iterations
+    log_every: int = 1  # iterations
+    out: str = "runs/imitate"
+    resume: bool = False
+    precision: str = "bf16"  # "bf16" (autocast + TF32) | "tf32" | "fp32"
+    compile: bool = False  # torch.compile of the networks (off: not needed for MLPs this size)
+
+    def __post_init__(self):
+        if self.precision not in ("bf16", "fp32", "tf32"):
+            raise ValueError(f"RunConfig.precision must be 'bf16', 'fp32' or 'tf32', got {self.precision!r}")
+        if self.num_worlds < 1:
+            raise ValueError("RunConfig.num_worlds must be >= 1")
+        if self.checkpoint_every < 0 or self.log_every < 1:
+            raise ValueError("RunConfig: checkpoint_every must be >= 0 and log_every >= 1")
+
+
+@dataclasses.dataclass
+class ImitateConfig:
+    motions: str = ""  # a motion-cache .npz path
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    run: RunConfig = dataclasses.field(default_factory=RunConfig)
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ImitateConfig":
+        def build(kind, values, where):
+            names = {f.name for f in dataclasses.fields(kind)}
+            unknown = sorted(set(values) - names)
+            if unknown:
+                raise ValueError(f"{where}: unknown fields {unknown}")
+            return kind(**values)
+
+        d = dict(d)
+        return cls(
+            motions=d.get("motions", ""),
+            ppo=build(PPOConfig, d.get("ppo", {}), "ImitateConfig.ppo"),
+            network=build(NetworkConfig, d.get("network", {}), "ImitateConfig.network"),
+            run=build(RunConfig, d.get("run", {}), "ImitateConfig.run"),
+            env=ImitationConfig.from_dict(d.get("env", {})),
+        )

@@ -1,0 +1,53 @@
+"""Running mean / variance normalizer (facts.md 2.3): float64 buffers, y = (x - mean) /
+sqrt(var + eps) clamped to [-clip, clip]. Statistics change only in `update` / `merge`, which the
+trainer calls once per rollout, so they stay frozen during an update."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class RunningNormalizer(nn.Module):
+    def __init__(self, dim: int, eps: float = 1e-5, clip: float = 5.0, device=None):
+        super().__init__()
+        self.dim, self.eps, self.clip = dim, eps, clip
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64, device=device))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64, device=device))
+        # A float count avoids an int -> float conversion in the merge; starts at eps like rl_games,
+        # so the first batch fully replaces the initial (0, 1) statistics.
+        self.register_buffer("count", torch.full((), 1e-4, dtype=torch.float64, device=device))
+
+    @torch.no_grad()
+    def merge(self, batch_count: torch.Tensor, batch_sum: torch.Tensor, batch_sumsq: torch.Tensor) -> None:
+        """Merge the statistics of a batch given as count, sum and sum of squares (float64,
+        possibly accumulated on device over many steps). Chan et al.'s parallel update."""
+        batch_count = batch_count.to(torch.float64)
+        batch_mean = batch_sum / batch_count
+        batch_var = (batch_sumsq / batch_count - batch_mean**2).clamp_min(0.0)
+        total = self.count + batch_count
+        delta = batch_mean - self.mean
+        new_mean = self.mean + delta * (batch_count / total)
+        m2 = self.var * self.count + batch_var * batch_count + delta**2 * (self.count * batch_count / total)
+        self.mean.copy_(new_mean)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge a batch x (..., dim)."""
+        x64 = x.reshape(-1, self.dim).to(torch.float64)
+        self.merge(torch.tensor(float(x64.shape[0]), dtype=torch.float64, device=x.device),
+                   x64.sum(0), (x64 * x64).sum(0))
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        std = torch.sqrt(self.var + self.eps)
+        y = (x - self.mean.to(x.dtype)) / std.to(x.dtype)
+        return y.clamp(-self.clip, self.clip)
+
+    def denormalize(self, y: torch.Tensor) -> torch.Tensor:
+        std = torch.sqrt(self.var + self.eps)
+        return y.clamp(-self.clip, self.clip) * std.to(y.dtype) + self.mean.to(y.dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.normalize(x)

@@ -1,0 +1,270 @@
+"""PPO with a fixed action std (the PHC+ recipe, facts.md section 5), in the rsl_rl shape:
+
+    actions = ppo.act(obs)                       # stores obs, actions, log-probs, values
+    obs, reward, done, info = env.step(actions)
+    ppo.process_step(reward, done, info)         # stores rewards, episode ends
+    ...                                          # horizon times
+    ppo.compute_returns(obs)                     # GAE; merges the rollout's normalizer statistics
+    losses = ppo.update()                        # dict of 0-d device tensors
+
+Nothing in act / process_step reads a value back to the host, so a rollout never waits on the GPU.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from train.config import NetworkConfig, PPOConfig
+from train.networks import Actor, Critic
+from train.normalizer import RunningNormalizer
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+# ---------------------------------------------------------------------------- pure functions
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, log_std: float) -> torch.Tensor:
+    """Log-density of a diagonal Gaussian with one fixed log-std, summed over the last dim."""
+    z = (actions - mean) * math.exp(-log_std)
+    return -0.5 * (z * z).sum(-1) - actions.shape[-1] * (log_std + 0.5 * LOG_2PI)
+
+
+def compute_gae(rewards: torch.Tensor, values: torch.Tensor, episode_end: torch.Tensor,
+                last_values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation over a (H, W) rollout.
+
+    rewards already include the time-out bootstrap (gamma * V(s_t) where truncated), so any
+    episode end cuts the recursion: episode_end (H, W) is 1.0 where step t ended its episode.
+    last_values (W,) = V of the obs after the last step. Returns (advantages, returns), (H, W)."""
+    horizon = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    running = torch.zeros_like(last_values)
+    for t in reversed(range(horizon)):
+        next_values = last_values if t == horizon - 1 else values[t + 1]
+        not_end = 1.0 - episode_end[t]
+        delta = rewards[t] + gamma * next_values * not_end - values[t]
+        running = delta + gamma * lam * not_end * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+def clipped_surrogate_loss(log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantages: torch.Tensor,
+                           clip_ratio: float) -> torch.Tensor:
+    ratio = torch.exp(log_prob - old_log_prob)
+    unclipped = -advantages * ratio
+    clipped = -advantages * ratio.clamp(1.0 - clip_ratio, 1.0 + clip_ratio)
+    return torch.maximum(unclipped, clipped).mean()
+
+
+def value_loss(values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor,
+               value_clip: float | None) -> torch.Tensor:
+    """0.5 * mean squared error (the 0.5 of rl_games' a2c loss); with value_clip, the PPO2 clipped
+    form: the worse of the new prediction and the prediction kept within value_clip of the old."""
+    error_sq = (values - returns) ** 2
+    if value_clip is not None:
+        values_clipped = old_values + (values - old_values).clamp(-value_clip, value_clip)
+        error_sq = torch.maximum(error_sq, (values_clipped - returns) ** 2)
+    return 0.5 * error_sq.mean()
+
+
+def bounds_loss(mean: torch.Tensor, soft_limit: float = 1.0) -> torch.Tensor:
+    """Squared excess of the action mean beyond +-soft_limit, summed over action dims, batch mean."""
+    high = (mean - soft_limit).clamp_min(0.0) ** 2
+    low = (mean + soft_limit).clamp_max(0.0) ** 2
+    return (high + low).sum(-1).mean()
+
+
+def configure_precision(precision: str, device: torch.device) -> bool:
+    """Set TF32 matmuls for "bf16"/"tf32" on CUDA. Returns whether to autocast to bf16."""
+    if device.type == "cuda":
+        torch.set_float32_matmul_precision("high" if precision in ("bf16", "tf32") else "highest")
+    return precision == "bf16"
+
+
+# ---------------------------------------------------------------------------- storage
+class RolloutStorage:
+    """Preallocated (horizon, num_worlds, ...) tensors of one rollout, on the training device."""
+
+    def __init__(self, horizon: int, num_worlds: int, obs_dim: int, act_dim: int, device: torch.device):
+        def zeros(*shape):
+            return torch.zeros(horizon, num_worlds, *shape, device=device)
+
+        self.horizon, self.num_worlds = horizon, num_worlds
+        self.obs_norm = zeros(obs_dim)  # normalized with the statistics the actor saw
+        self.actions = zeros(act_dim)
+        self.log_prob = zeros()
+        self.values = zeros()  # V(s_t) in return units (denormalized)
+        self.rewards = zeros()  # env reward + gamma * V(s_t) on time-outs
+        self.episode_end = zeros()  # 1.0 where step t ended the episode
+        self.advantages = zeros()
+        self.returns = zeros()
+        self.step = 0
+
+
+# ---------------------------------------------------------------------------- algorithm
+class PPO:
+    def __init__(self, obs_dim: int, act_dim: int, num_worlds: int, cfg: PPOConfig, network: NetworkConfig,
+                 device: str | torch.device = "cpu", precision: str = "fp32"):
+        self.cfg, self.network_cfg = cfg, network
+        self.obs_dim, self.act_dim, self.num_worlds = obs_dim, act_dim, num_worlds
+        self.device = torch.device(device)
+        self.use_bf16 = configure_precision(precision, self.device)
+
+        self.actor = Actor(obs_dim, act_dim, network.actor_hidden, network.activation).to(self.device)
+        self.critic = Critic(obs_dim, network.critic_hidden, network.activation).to(self.device)
+        self.obs_normalizer = RunningNormalizer(obs_dim, device=self.device)
+        self.value_normalizer = RunningNormalizer(1, device=self.device)
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.optimizer = torch.optim.Adam(params, lr=cfg.learning_rate, eps=cfg.adam_eps,
+                                          fused=True if self.device.type == "cuda" else None)
+        self.storage = RolloutStorage(cfg.horizon, num_worlds, obs_dim, act_dim, self.device)
+        self.action_std = math.exp(cfg.action_log_std)
+        # Sums of this rollout's raw observations, merged into the normalizer after the rollout.
+        self._obs_sum = torch.zeros(obs_dim, dtype=torch.float64, device=self.device)
+        self._obs_sumsq = torch.zeros(obs_dim, dtype=torch.float64, device=self.device)
+
+    # -- helpers
+    def _autocast(self):
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.use_bf16)
+
+    def normalize_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.obs_normalizer.normalize(obs) if self.cfg.normalize_obs else obs
+
+    def _values(self, obs_norm: torch.Tensor) -> torch.Tensor:
+        """Critic output in return units."""
+        with self._autocast():
+            values_norm = self.critic(obs_norm).float()
+        if self.cfg.normalize_value:
+            return self.value_normalizer.denormalize(values_norm.unsqueeze(-1)).squeeze(-1)
+        return values_norm
+
+    # -- rollout
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """Sample actions (W, act_dim) for obs (W, obs_dim) and record the step's inputs."""
+        s, t = self.storage, self.storage.step
+        if t >= s.horizon:
+            raise RuntimeError("PPO.act: rollout storage is full; call compute_returns and update first")
+        if self.cfg.normalize_obs:
+            obs64 = obs.to(torch.float64)
+            self._obs_sum += obs64.sum(0)
+            self._obs_sumsq += (obs64 * obs64).sum(0)
+        obs_norm = self.normalize_obs(obs)
+        with self._autocast():
+            action_mean = self.actor(obs_norm).float()
+        actions = action_mean + self.action_std * torch.randn_like(action_mean)
+        s.obs_norm[t].copy_(obs_norm)
+        s.actions[t].copy_(actions)
+        s.log_prob[t].copy_(gaussian_log_prob(actions, action_mean, self.cfg.action_log_std))
+        s.values[t].copy_(self._values(obs_norm))
+        return actions
+
+    @torch.no_grad()
+    def process_step(self, reward: torch.Tensor, done: torch.Tensor, info: dict) -> None:
+        """Record the env's answer to the last act(). Time-outs bootstrap as in rsl_rl: the value of
+        the state the action was taken in stands in for the unseen value after the time-out."""
+        s, t = self.storage, self.storage.step
+        ended = done
+        diverged = info.get("diverged")
+        if diverged is not None:  # a diverged world was reset: its episode ended, with nothing to bootstrap
+            ended = ended | diverged
+        bootstrap = info["truncated"] & ~info["terminated"]
+        if diverged is not None:
+            bootstrap = bootstrap & ~diverged
+        s.rewards[t].copy_(reward + self.cfg.gamma * s.values[t] * bootstrap.float())
+        s.episode_end[t].copy_(ended.float())
+        s.step = t + 1
+
+    @torch.no_grad()
+    def compute_returns(self, last_obs: torch.Tensor) -> None:
+        s = self.storage
+        if s.step != s.horizon:
+            raise RuntimeError(f"PPO.compute_returns: rollout has {s.step} of {s.horizon} steps")
+        last_values = self._values(self.normalize_obs(last_obs))
+        advantages, returns = compute_gae(s.rewards, s.values, s.episode_end, last_values,
+                                          self.cfg.gamma, self.cfg.lam)
+        s.advantages.copy_(advantages)
+        s.returns.copy_(returns)
+        # The new statistics apply from the next rollout on; the update uses the stored inputs.
+        if self.cfg.normalize_obs:
+            count = torch.tensor(float(s.horizon * s.num_worlds), dtype=torch.float64, device=self.device)
+            self.obs_normalizer.merge(count, self._obs_sum, self._obs_sumsq)
+            self._obs_sum.zero_()
+            self._obs_sumsq.zero_()
+        if self.cfg.normalize_value:
+            self.value_normalizer.update(returns.reshape(-1, 1))
+
+    # -- update
+    def update(self) -> dict[str, torch.Tensor]:
+        """Mini-epochs of minibatch gradient steps over the stored rollout. Returns means over all
+        gradient steps as 0-d device tensors (read them when logging)."""
+        cfg, s = self.cfg, self.storage
+        num_samples = s.horizon * s.num_worlds
+        obs_norm = s.obs_norm.reshape(num_samples, self.obs_dim)
+        actions = s.actions.reshape(num_samples, self.act_dim)
+        old_log_prob = s.log_prob.reshape(num_samples)
+        advantages = s.advantages.reshape(num_samples)
+        if cfg.normalize_advantage:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        old_values, returns = s.values.reshape(num_samples), s.returns.reshape(num_samples)
+        if cfg.normalize_value:  # the critic is trained in normalized units
+            old_values = self.value_normalizer.normalize(old_values.unsqueeze(-1)).squeeze(-1)
+            returns = self.value_normalizer.normalize(returns.unsqueeze(-1)).squeeze(-1)
+
+        minibatch = min(cfg.minibatch_size, num_samples)
+        num_minibatches = num_samples // minibatch
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        zero = torch.zeros((), device=self.device)
+        sums = {k: zero.clone() for k in ("loss", "surrogate", "value", "bounds", "approx_kl", "clip_fraction",
+                                          "grad_norm")}
+        for _ in range(cfg.mini_epochs):
+            order = torch.randperm(num_samples, device=self.device)
+            for i in range(num_minibatches):
+                idx = order[i * minibatch:(i + 1) * minibatch]
+                with self._autocast():
+                    action_mean = self.actor(obs_norm[idx]).float()
+                    values = self.critic(obs_norm[idx]).float()
+                log_prob = gaussian_log_prob(actions[idx], action_mean, cfg.action_log_std)
+                surrogate = clipped_surrogate_loss(log_prob, old_log_prob[idx], advantages[idx], cfg.clip_ratio)
+                v_loss = value_loss(values, old_values[idx], returns[idx], cfg.value_clip if cfg.clip_value else None)
+                b_loss = bounds_loss(action_mean, cfg.bounds_soft_limit)
+                loss = surrogate + cfg.critic_coef * v_loss + cfg.bounds_loss_coef * b_loss
+                if cfg.entropy_coef:  # the std is fixed: the entropy is a constant with no gradient
+                    entropy = self.act_dim * (cfg.action_log_std + 0.5 * (1.0 + LOG_2PI))
+                    loss = loss - cfg.entropy_coef * entropy
+
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                self.optimizer.step()
+
+                with torch.no_grad():
+                    log_ratio = log_prob - old_log_prob[idx]
+                    sums["loss"] += loss.detach()
+                    sums["surrogate"] += surrogate.detach()
+                    sums["value"] += v_loss.detach()
+                    sums["bounds"] += b_loss.detach()
+                    sums["approx_kl"] += ((log_ratio.exp() - 1.0) - log_ratio).mean()
+                    sums["clip_fraction"] += ((log_ratio.exp() - 1.0).abs() > cfg.clip_ratio).float().mean()
+                    sums["grad_norm"] += grad_norm.detach()
+        s.step = 0
+        steps = cfg.mini_epochs * num_minibatches
+        return {k: v / steps for k, v in sums.items()}
+
+    # -- persistence
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "obs_normalizer": self.obs_normalizer.state_dict(),
+            "value_normalizer": self.value_normalizer.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.actor.load_state_dict(d["actor"])
+        self.critic.load_state_dict(d["critic"])
+        self.obs_normalizer.load_state_dict(d["obs_normalizer"])
+        self.value_normalizer.load_state_dict(d["value_normalizer"])
+        self.optimizer.load_state_dict(d["optimizer"])

@@ -1,0 +1,324 @@
+"""The training loop: rollout -> update -> logging -> checkpoint, with exact resume and a
+wall-clock limit. The env is anything that follows warp_sim/envs/protocol.py; if it also has
+state_dict() / load_state_dict(), its state travels in the checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import subprocess
+import tempfile
+import time
+
+import torch
+
+from train.ppo import PPO
+
+CHECKPOINT_KIND = "warp-humanoid-ppo-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+# ---------------------------------------------------------------------------- file helpers
+def atomic_write_bytes(path: pathlib.Path, write) -> None:
+    """Call write(file_object) on a temp file in path's folder, then os.replace it onto path."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: pathlib.Path, text: str) -> None:
+    atomic_write_bytes(path, lambda f: f.write(text.encode()))
+
+
+def git_revision() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=pathlib.Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def checkpoint_name(iteration: int) -> str:
+    return f"ckpt_{iteration:06d}.pt"
+
+
+def _to_plain(x):
+    """Dataclass config -> dict of JSON-able values."""
+    if dataclasses.is_dataclass(x):
+        return {k: _to_plain(v) for k, v in dataclasses.asdict(x).items()}
+    if isinstance(x, dict):
+        return {k: _to_plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_to_plain(v) for v in x]
+    return x
+
+
+# ---------------------------------------------------------------------------- episode statistics
+class EpisodeStats:
+    """Per-iteration sums kept on device (no host reads during the rollout)."""
+
+    def __init__(self, num_worlds: int, device: torch.device):
+        self.device = device
+        self.episode_return = torch.zeros(num_worlds, device=device)  # running return of each world
+        self.reward_term_names: list[str] | None = None
+        self.clear()
+
+    def clear(self):
+        z = lambda: torch.zeros((), dtype=torch.float64, device=self.device)  # noqa: E731
+        self.reward_sum, self.steps = z(), 0
+        self.finished, self.truncated, self.length_sum, self.return_sum = z(), z(), z(), z()
+        self.term_sums: dict[str, torch.Tensor] = {}
+
+    @torch.no_grad()
+    def add(self, reward: torch.Tensor, done: torch.Tensor, info: dict) -> None:
+        ended = done | info["diverged"] if "diverged" in info else done
+        ended_f = ended.to(torch.float64)
+        self.reward_sum += reward.sum(dtype=torch.float64)
+        self.steps += reward.shape[0]
+        self.episode_return += reward
+        self.return_sum += (self.episode_return.to(torch.float64) * ended_f).sum()
+        self.episode_return *= ~ended
+        self.finished += ended_f.sum()
+        # success = the episode ran out of time (or clip) rather than failing
+        success = info["truncated"] & ~info["terminated"] & ended
+        if "diverged" in info:
+            success = success & ~info["diverged"]
+        self.truncated += success.to(torch.float64).sum()
+        if "episode_length" in info:
+            self.length_sum += info["episode_length"].to(torch.float64).sum()
+        for name, term in info.get("reward_terms", {}).items():
+            if name not in self.term_sums:
+                self.term_sums[name] = torch.zeros((), dtype=torch.float64, device=self.device)
+            self.term_sums[name] += term.sum(dtype=torch.float64)
+
+    def read(self) -> dict:
+        """One host read for everything of this iteration."""
+        names = sorted(self.term_sums)
+        packed = torch.stack([self.reward_sum, self.finished, self.truncated, self.length_sum, self.return_sum]
+                             + [self.term_sums[n] for n in names]).cpu().tolist()
+        reward_sum, finished, truncated, length_sum, return_sum = packed[:5]
+        steps = max(self.steps, 1)
+        out = {
+            "mean_reward": reward_sum / steps,
+            "episodes": int(finished),
+            # NaN when no episode ended in this iteration
+            "mean_episode_length": length_sum / finished if finished else float("nan"),
+            "mean_episode_return": return_sum / finished if finished else float("nan"),
+            "success": truncated / finished if finished else float("nan"),
+        }
+        for n, v in zip(names, packed[5:]):
+            out[f"reward_terms/{n}"] = v / steps
+        return out
+
+
+# ---------------------------------------------------------------------------- runner
+class Runner:
+    """Owns the loop. cfg has .ppo (PPOConfig), .network (NetworkConfig), .run (RunConfig) and
+    optionally .env (a config with to_dict(), stored for export) and .to_dict()."""
+
+    def __init__(self, env, cfg, out_dir: str | os.PathLike | None = None):
+        self.start_time = time.monotonic()
+        self.env, self.cfg = env, cfg
+        self.run_cfg = cfg.run
+        self.out_dir = pathlib.Path(out_dir if out_dir is not None else cfg.run.out)
+        self.device = torch.device(cfg.run.device)
+        torch.manual_seed(cfg.run.seed)
+        self.ppo = PPO(env.obs_dim, env.act_dim, env.num_worlds, cfg.ppo, cfg.network, device=self.device,
+                       precision=cfg.run.precision)
+        if cfg.run.compile:
+            self.ppo.actor = torch.compile(self.ppo.actor)
+            self.ppo.critic = torch.compile(self.ppo.critic)
+        self.stats = EpisodeStats(env.num_worlds, self.device)
+        self.iteration, self.samples = 0, 0
+        self.samples_per_iteration = cfg.ppo.horizon * env.num_worlds
+        self.iteration_seconds: list[float] = []
+        self.obs = None
+        self._writer = None
+
+    # -- config record
+    def config_dict(self) -> dict:
+        return _to_plain(self.cfg.to_dict() if hasattr(self.cfg, "to_dict") else self.cfg)
+
+    def env_config_dict(self) -> dict:
+        env_cfg = getattr(self.cfg, "env", None)
+        if env_cfg is None:
+            return {}
+        return _to_plain(env_cfg.to_dict() if hasattr(env_cfg, "to_dict") else env_cfg)
+
+    # -- checkpoints
+    def checkpoint(self) -> dict:
+        rng = {"torch_cpu": torch.get_rng_state()}
+        if torch.cuda.is_available() and torch.cuda.is_initialized():
+            rng["torch_cuda"] = torch.cuda.get_rng_state_all()
+        ckpt = {
+            "kind": CHECKPOINT_KIND,
+            "version": CHECKPOINT_VERSION,
+            "iteration": self.iteration,
+            "samples": self.samples,
+            "obs_dim": self.env.obs_dim,
+            "act_dim": self.env.act_dim,
+            "ppo": self.ppo.state_dict(),
+            "network": _to_plain(self.cfg.network),
+            "ppo_config": _to_plain(self.cfg.ppo),
+            "config": self.config_dict(),
+            "env_config": self.env_config_dict(),
+            "rng": rng,
+            "obs": self.obs.detach().clone() if self.obs is not None else None,
+            "episode_return": self.stats.episode_return.clone(),
+        }
+        if hasattr(self.env, "state_dict"):
+            ckpt["env"] = self.env.state_dict()
+        return ckpt
+
+    def save(self) -> pathlib.Path:
+        """Write ckpt_<iteration>.pt and latest.pt, each atomically."""
+        ckpt = self.checkpoint()
+        path = self.out_dir / checkpoint_name(self.iteration)
+        atomic_write_bytes(path, lambda f: torch.save(ckpt, f))
+        atomic_write_bytes(self.out_dir / "latest.pt", lambda f: torch.save(ckpt, f))
+        return path
+
+    def load(self, path: str | os.PathLike) -> None:
+        from train.policy import read_checkpoint  # validates and names the file on errors
+
+        ckpt = read_checkpoint(path, map_location=self.device)
+        for key in ("optimizer", "critic", "value_normalizer"):
+            if key not in ckpt["ppo"]:
+                raise ValueError(f"{path}: field 'ppo.{key}' missing: not a resumable training checkpoint")
+        if ckpt["obs_dim"] != self.env.obs_dim or ckpt["act_dim"] != self.env.act_dim:
+            raise ValueError(f"{path}: field 'obs_dim'/'act_dim' is {ckpt['obs_dim']}/{ckpt['act_dim']}, "
+                             f"the env has {self.env.obs_dim}/{self.env.act_dim}")
+        self.ppo.load_state_dict(ckpt["ppo"])
+        self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
+        if "env" in ckpt and hasattr(self.env, "load_state_dict"):
+            self.env.load_state_dict(ckpt["env"])
+        self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
+        self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
+        # RNG last: everything above may have drawn random numbers.
+        torch.set_rng_state(ckpt["rng"]["torch_cpu"].cpu())
+        if "torch_cuda" in ckpt["rng"] and torch.cuda.is_available():
+            states = ckpt["rng"]["torch_cuda"]
+            if len(states) == torch.cuda.device_count():
+                torch.cuda.set_rng_state_all([s.cpu() for s in states])
+            else:
+                print(f"[runner] note: {path} holds {len(states)} CUDA RNG states, this machine has "
+                      f"{torch.cuda.device_count()} devices; CUDA RNG not restored")
+
+    # -- logging
+    def _open_logs(self) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.out_dir / "config.json", json.dumps(self.config_dict(), indent=2) + "\n")
+        atomic_write_text(self.out_dir / "git.txt", git_revision() + "\n")
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            print("[runner] note: tensorboard is not installed; writing metrics.jsonl only")
+        else:
+            self._writer = SummaryWriter(str(self.out_dir / "tb"))
+
+    def _log(self, record: dict) -> None:
+        with open(self.out_dir / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        if self._writer is not None:
+            for k, v in record.items():
+                if isinstance(v, (int, float)) and k not in ("iteration",):
+                    self._writer.add_scalar(k, v, record["samples"])
+            self._writer.flush()
+        print(f"it {record['iteration']:6d} | samples {record['samples']:.3e} | "
+              f"{record['samples_per_s']:9.0f} samples/s (rollout {record['rollout_s']:.2f} s, "
+              f"update {record['update_s']:.2f} s) | reward {record['mean_reward']:.4f} | "
+              f"ep len {record['mean_episode_length']:.1f} | success {record['success']:.3f} | "
+              f"loss {record['loss/loss']:.4f} (surr {record['loss/surrogate']:.4f}, "
+              f"value {record['loss/value']:.4f}, bounds {record['loss/bounds']:.4f})", flush=True)
+
+    # -- loop
+    def _sync(self) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    def _should_stop(self) -> str | None:
+        run = self.run_cfg
+        if run.max_iterations and self.iteration >= run.max_iterations:
+            return "max_iterations"
+        if run.max_samples and self.samples >= run.max_samples:
+            return "max_samples"
+        if run.time_limit and self.iteration_seconds:
+            # the next iteration plus a checkpoint must fit: estimate both from the slowest recent one
+            estimate = 1.25 * max(self.iteration_seconds[-5:]) + self._save_seconds
+            if time.monotonic() - self.start_time + estimate > run.time_limit:
+                return "time_limit"
+        return None
+
+    def learn(self) -> dict:
+        """Train until a limit is reached; returns the last logged record (plus 'stop_reason')."""
+        run = self.run_cfg
+        latest = self.out_dir / "latest.pt"
+        if run.resume:
+            if not latest.exists():
+                raise ValueError(f"{latest}: no checkpoint to resume from")
+            self.env.reset()  # let the env initialise itself; load() then overwrites its state
+            self.load(latest)
+            print(f"[runner] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
+        else:
+            self.obs = self.env.reset()
+        self._open_logs()
+        self._save_seconds = 0.0
+        record: dict = {}
+        stop = self._should_stop()
+        while stop is None:
+            t0 = time.perf_counter()
+            obs = self.obs
+            with torch.no_grad():
+                for _ in range(self.ppo.cfg.horizon):
+                    actions = self.ppo.act(obs)
+                    obs, reward, done, info = self.env.step(actions)
+                    self.ppo.process_step(reward, done, info)
+                    self.stats.add(reward, done, info)
+                self.ppo.compute_returns(obs)
+            self.obs = obs
+            self._sync()
+            t1 = time.perf_counter()
+            losses = self.ppo.update()
+            self._sync()
+            t2 = time.perf_counter()
+            self.iteration += 1
+            self.samples += self.samples_per_iteration
+            self.iteration_seconds.append(t2 - t0)
+
+            if self.iteration % run.log_every == 0 or self._should_stop() is not None:
+                record = {"iteration": self.iteration, "samples": self.samples,
+                          "samples_per_s": self.samples_per_iteration / (t2 - t0),
+                          "rollout_s": t1 - t0, "update_s": t2 - t1,
+                          "wall_s": time.monotonic() - self.start_time}
+                record.update(self.stats.read())
+                loss_values = torch.stack(list(losses.values())).float().cpu().tolist()
+                record.update({f"loss/{k}": v for k, v in zip(losses, loss_values)})
+                self._log(record)
+                self.stats.clear()
+            if run.checkpoint_every and self.iteration % run.checkpoint_every == 0:
+                ts = time.perf_counter()
+                self.save()
+                self._save_seconds = max(self._save_seconds, time.perf_counter() - ts)
+            stop = self._should_stop()
+        # the final state is always on disk (a no-op rewrite if the last iteration just saved)
+        if not (run.checkpoint_every and self.iteration % run.checkpoint_every == 0 and self.iteration_seconds):
+            self.save()
+        if self._writer is not None:
+            self._writer.close()
+        print(f"[runner] stopped ({stop}) at iteration {self.iteration}, {self.samples} samples")
+        record = dict(record)
+        record["stop_reason"] = stop
+        return record
