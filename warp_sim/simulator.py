@@ -8,6 +8,7 @@ synchronisation, so it can be captured in a CUDA graph by the caller.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import torch
@@ -315,6 +316,11 @@ class Simulator:
     may be written in place (``sim.ctrl[:] = t``, ``sim.ctrl.copy_(t)``) or assigned
     (``sim.ctrl = t``: copied into the view after a shape check, scalars broadcast); the results
     (``qacc``, ``qfrc_actuator``, ``body_*``) refuse assignment.
+
+    Contacts: ``contact_count`` (W,), ``contact_overflow`` (W,) candidates dropped in the last
+    physics step because ``ContactParams.max_contacts`` was full (see
+    ``check_contact_overflow``), ``contact_pos``/``contact_normal``/``contact_depth``/
+    ``contact_force`` (W, max_contacts, ...), ``body_contact_force`` (W, nbody, 3).
     """
 
     # writable inputs: assignment copies into the kernels' arrays (zero-copy views stay valid)
@@ -469,6 +475,21 @@ class Simulator:
         if not bool(torch.isfinite(t).all()):
             raise ValueError(f"reset: {name} has non-finite values (NaN or inf); it must be finite")
         return t.contiguous()
+
+    def check_contact_overflow(self, warn: bool = True) -> int:
+        """Contacts dropped for lack of room (``max_contacts`` per world) in the last physics
+        step: returns the worst world's count and, if any and ``warn``, issues a RuntimeWarning
+        naming that world. It reads ``contact_overflow`` on the host (one sync), so call it
+        every so many steps, not every step; ``contact_overflow`` itself is the (W,) view."""
+        overflow = self.contact_overflow.cpu()
+        worst = int(overflow.argmax()) if overflow.numel() else 0
+        count = int(overflow[worst]) if overflow.numel() else 0
+        if count > 0 and warn:
+            warnings.warn(f"contact overflow: world {worst} dropped {count} contact candidate(s) in the "
+                          f"last physics step ({int((overflow > 0).sum())} of {self.num_worlds} worlds "
+                          f"overflowed); raise ContactParams.max_contacts "
+                          f"(now {self.contact_params.max_contacts})", RuntimeWarning, stacklevel=2)
+        return count
 
     # --- name lookups -----------------------------------------------------------------------
     def body_index(self, name: str) -> int:
