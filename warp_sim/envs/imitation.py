@@ -192,6 +192,9 @@ class ImitationEnv:
             self._amp_slot = z(W, dtype=int)
             self._body_parent = i32(m.body_parent)
             self._amp_head = 0
+        self._fall_pool = None
+        if cfg.fall_init_prob > 0.0:
+            self.build_fall_pool(cfg.fall_pool_size or min(1024, 4 * W), seed=seed)
         self._started = False
 
     # --- protocol ----------------------------------------------------------------------------
@@ -255,7 +258,8 @@ class ImitationEnv:
     def step_rewards(self) -> None:
         """The reference of the current time, rewards and episode ends."""
         sim, t = self.sim, self._t
-        t["progress"].add_(1)
+        # a recovery episode holds its reference still (progress frozen) while termination is off
+        t["progress"].add_((t["recovery_left"] <= 0).to(torch.int32))
         t["recovery_left"].sub_(1).clamp_(min=0)
         self._query(self._ref_now, 0)
         rn, s = self._ref_now, sim._s
@@ -278,9 +282,17 @@ class ImitationEnv:
 
     def step_resets(self) -> None:
         """New episodes (reference state init) in the worlds that ended."""
-        if self.auto_reset:
-            self._t["reset"].copy_(self._t["done"])
-            self._begin_episodes(random=True)
+        if not self.auto_reset:
+            return
+        t, cfg = self._t, self.config
+        t["reset"].copy_(t["done"])
+        if cfg.recovery_episode_prob > 0.0:
+            # some failed worlds go on from where they fell, with termination off for a while
+            u = torch.rand(self.num_worlds, device=self.device, generator=self._gen)
+            recover = t["terminated"] & ~self._diverged_out & (u < cfg.recovery_episode_prob)
+            t["reset"].logical_and_(~recover)
+            t["recovery_left"].masked_fill_(recover, cfg.recovery_steps)
+        self._begin_episodes(random=True)
 
     # --- views for evaluation and inspection -----------------------------------------------
     @property
@@ -377,6 +389,54 @@ class ImitationEnv:
         t["new_turn"].copy_(turn)
         self._launch_begin(random_start=1 if random else 0)
         self._reset_state()
+        t["recovery_left"].masked_fill_(t["reset"], 0)
+        if self.config.fall_init_prob > 0.0 and self._fall_pool is not None:
+            self._start_fallen()
+
+    # --- fail-state starts -------------------------------------------------------------------
+    def build_fall_pool(self, size: int, seed: int = 0, hold_steps: int = 150) -> torch.Tensor:
+        """Fallen poses made in the simulator (as the public PHC code makes them): a random root
+        orientation 1 m up, zero joint angles, a random action in [-0.5, 0.5] held for
+        ``hold_steps`` physics steps; velocities are zeroed. Returns the (size, nq) pool."""
+        import warp_sim
+
+        sim = warp_sim.Simulator(self.model, size, device=str(self.wp_device), dt=self.config.physics_dt,
+                                 substeps=self.config.substeps, self_collision=self.config.self_collision)
+        g = torch.Generator(device=self.device)
+        g.manual_seed(seed)
+        q = sim.qpos.clone()
+        quat = torch.randn(size, 4, device=self.device, generator=g)
+        q[:, 3:7] = quat / quat.norm(dim=1, keepdim=True)
+        q[:, 2] = 1.0
+        q[:, 7:] = 0.0
+        sim.qpos.copy_(q)
+        sim.qvel.zero_()
+        scale = wp.to_torch(self._action_scale)
+        sim.ctrl.copy_((torch.rand(size, self.act_dim, device=self.device, generator=g) - 0.5) * scale)
+        sim.kinematics()
+        for _ in range(max(1, round(hold_steps / self.config.substeps))):
+            sim.step()
+        ok = ~sim.diverged.bool() & torch.isfinite(sim.qpos).all(dim=1)
+        pool = sim.qpos[ok].clone()
+        if pool.shape[0] == 0:
+            raise RuntimeError("build_fall_pool: every fallen pose diverged")
+        self._fall_pool = pool
+        return pool
+
+    def _start_fallen(self) -> None:
+        """Some new episodes start from a pooled fallen pose under the reference's root."""
+        t, W, cfg = self._t, self.num_worlds, self.config
+        u = torch.rand(W, device=self.device, generator=self._gen)
+        pick = torch.randint(0, self._fall_pool.shape[0], (W,), device=self.device, generator=self._gen)
+        fallen = t["reset"] & (u < cfg.fall_init_prob)
+        q = self._fall_pool[pick]
+        ref_root = wp.to_torch(self._ref_start.pos)[:, 0]
+        q[:, 0:2] = q[:, 0:2] + ref_root[:, 0:2]
+        sim = self.sim
+        sim.qpos.copy_(torch.where(fallen[:, None], q, sim.qpos))
+        sim.qvel.masked_fill_(fallen[:, None], 0.0)
+        t["recovery_left"].masked_fill_(fallen, cfg.recovery_steps)
+        sim.kinematics()
 
     def _launch_begin(self, random_start: int) -> None:
         wp.launch(begin_episodes_kernel, dim=self.num_worlds,
