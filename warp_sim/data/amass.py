@@ -22,6 +22,7 @@ neutral body, in the model frame; the root rotation pivots about it).
 from __future__ import annotations
 
 import os
+import zipfile
 
 import numpy as np
 
@@ -47,12 +48,17 @@ class AMASSError(ValueError):
     pass
 
 
+MIN_FPS, MAX_FPS = 1.0, 1000.0  # accepted source frame rates
+
+
 def _framerate(data, path: str) -> float:
     for key in ("mocap_framerate", "mocap_frame_rate"):
         if key in data:
             fr = float(np.asarray(data[key]).reshape(-1)[0])
-            if not np.isfinite(fr) or fr <= 0:
-                raise AMASSError(f"{path}: field {key} must be a positive frame rate, got {fr}")
+            # outside this range resampling would allocate absurd frame counts (1e-9 fps: 1e10)
+            if not (np.isfinite(fr) and MIN_FPS <= fr <= MAX_FPS):
+                raise AMASSError(f"{path}: field {key} must be a frame rate between {MIN_FPS:g} and "
+                                 f"{MAX_FPS:g} fps, got {fr:g}")
             return fr
     raise AMASSError(f"{path}: no mocap_framerate / mocap_frame_rate field (keys: {sorted(data.keys())})")
 
@@ -106,15 +112,20 @@ def read_amass(path: str | os.PathLike, fps: float = 30.0) -> tuple[np.ndarray, 
     path = str(path)
     try:
         data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise AMASSError(f"{path}: cannot read npz: {e}") from None
-    with data:
-        for key in ("poses", "trans"):
-            if key not in data:
-                raise AMASSError(f"{path}: missing field {key!r} (keys: {sorted(data.keys())})")
-        poses = np.asarray(data["poses"], dtype=np.float64)
-        trans = np.asarray(data["trans"], dtype=np.float64)
-        fr = _framerate(data, path)
+        if not isinstance(data, np.lib.npyio.NpzFile):  # an .npy under an .npz name
+            raise ValueError("not an npz archive (a single .npy array?)")
+        with data:
+            for key in ("poses", "trans"):
+                if key not in data:
+                    raise AMASSError(f"{path}: missing field {key!r} (keys: {sorted(data.keys())})")
+            poses = np.asarray(data["poses"], dtype=np.float64)
+            trans = np.asarray(data["trans"], dtype=np.float64)
+            fr = _framerate(data, path)
+    except AMASSError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        # empty, truncated or bad-CRC archives surface as any of these
+        raise AMASSError(f"{path}: cannot read npz: {type(e).__name__}: {e}") from None
     if poses.ndim != 2 or poses.shape[1] < 66:
         raise AMASSError(f"{path}: field poses must be (N, >= 66), got {poses.shape}")
     if trans.shape != (poses.shape[0], 3):

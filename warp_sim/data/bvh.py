@@ -301,8 +301,10 @@ def parse_bvh(text: str, path: str = "<string>", scale: float = 1.0, up: str = "
         frame_time = float(ft_txt)
     except ValueError:
         raise BVHError(path, motion_line + 3, f"bad Frame Time {ft_txt!r}") from None
-    if not np.isfinite(frame_time) or frame_time <= 0:
-        raise BVHError(path, motion_line + 3, f"Frame Time must be positive, got {ft_txt!r}")
+    # 1 to 1000 fps: beyond, resampling would allocate absurd frame counts (Frame Time 1e6)
+    if not np.isfinite(frame_time) or not 1e-3 <= frame_time <= 1.0:
+        raise BVHError(path, motion_line + 3, f"Frame Time must be 0.001 to 1 s (1 to 1000 fps), "
+                                              f"got {ft_txt!r}")
 
     # --- MOTION data: one numpy conversion over the whole block ------------------------------
     first = motion_line + 3  # 0-based index of the first data line

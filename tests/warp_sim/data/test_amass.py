@@ -105,3 +105,39 @@ def test_reader_errors(tmp_path, case, msg):
     with pytest.raises(amass.AMASSError, match=msg) as ei:
         amass.read_amass(path)
     assert str(path) in str(ei.value)
+
+
+@pytest.mark.parametrize("rate", [1e-9, 0.5, 1e6])
+def test_absurd_frame_rate_is_rejected_before_resampling(tmp_path, rate):
+    # 1e-9 fps would resample 4 frames into ~1e10 output frames (tens of GiB)
+    path = tmp_path / "rate.npz"
+    np.savez(path, poses=np.zeros((4, 156)), trans=np.zeros((4, 3)), mocap_framerate=np.array(rate))
+    with pytest.raises(amass.AMASSError, match=r"mocap_framerate .*between 1 and 1000") as ei:
+        amass.read_amass(path)
+    assert str(path) in str(ei.value)
+
+
+def _good_npz_bytes(tmp_path):
+    p = tmp_path / "good.npz"
+    np.savez(p, poses=np.zeros((40, 156)), trans=np.zeros((40, 3)), mocap_framerate=np.array(30.0))
+    return p.read_bytes()
+
+
+@pytest.mark.parametrize("case", ["empty", "truncated", "bad_crc", "npy_renamed"])
+def test_damaged_npz_gives_amass_error(tmp_path, case):
+    raw = _good_npz_bytes(tmp_path)
+    path = tmp_path / f"{case}.npz"
+    if case == "empty":
+        raw = b""
+    elif case == "truncated":
+        raw = raw[: len(raw) // 2]
+    elif case == "bad_crc":
+        i = raw.index(b"poses.npy") + 200  # inside the stored (uncompressed) member data
+        raw = raw[:i] + bytes([raw[i] ^ 0xFF]) + raw[i + 1:]
+    else:
+        np.save(tmp_path / "a.npy", np.zeros((4, 156)))
+        raw = (tmp_path / "a.npy").read_bytes()
+    path.write_bytes(raw)
+    with pytest.raises(amass.AMASSError) as ei:
+        amass.read_amass(path)
+    assert str(path) in str(ei.value)

@@ -203,7 +203,7 @@ def test_malformed_files_name_file_and_line(tmp_path, case):
         line, msg = _line_of(text, "Frame Time"), "bad Frame Time"
     elif case == "zero_frame_time":
         text = text.replace("Frame Time: 0.0333333", "Frame Time: 0")
-        line, msg = _line_of(text, "Frame Time"), "must be positive"
+        line, msg = _line_of(text, "Frame Time"), "Frame Time must be 0.001 to 1 s"
     elif case == "unclosed_joint":
         text = text.replace("  }\n}\nMOTION", "  }\nMOTION")
         line, msg = _line_of(text, "MOTION") - 1, "unexpected end of file"
@@ -239,3 +239,13 @@ def test_long_file_parses(tmp_path, rng):
     assert r.num_frames == 20000
     np.testing.assert_allclose(r.local_pos[:, 0], m.local_pos[:, 0], atol=1e-4)
     assert _quat_close(r.local_quat[-1], m.local_quat[-1], 1e-5)
+
+
+@pytest.mark.parametrize("frame_time", ["1e6", "1e-9"])
+def test_absurd_frame_time_is_rejected(tmp_path, frame_time):
+    # resampling a 2-frame clip written with Frame Time 1e6 to 30 fps would need 6e7 frames
+    path = tmp_path / "slow.bvh"
+    path.write_text(GOOD.replace("Frame Time: 0.0333333", f"Frame Time: {frame_time}"))
+    with pytest.raises(bvh.BVHError, match=r"Frame Time .*1 to 1000 fps") as ei:
+        bvh.read_bvh(path)
+    assert str(path) in str(ei.value)
