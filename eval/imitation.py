@@ -67,7 +67,7 @@ def clip_steps(clip_len: np.ndarray, clip_fps: np.ndarray | None, control_dt: fl
 
 
 def evaluate(policy, library, make_env, num_worlds: int, device, fail_distance: float = 0.5,
-             control_dt: float = 1.0 / 30.0, log=None) -> dict:
+             control_dt: float = 1.0 / 30.0, pa_mpjpe: bool = False, log=None) -> dict:
     """Run every clip of ``library`` once; returns {"summary", "per_clip", "failed_clips"}.
 
     ``make_env(n)`` builds an env of n worlds with ``start_clips``, ``step``,
@@ -96,7 +96,8 @@ def evaluate(policy, library, make_env, num_worlds: int, device, fail_distance: 
         ids_t = torch.as_tensor(ids, dtype=torch.long, device=device)
         with torch.inference_mode():
             obs = env.start_clips(ids_t)
-            m = ImitationMetrics(n, torch.as_tensor(steps), device, fail_distance=fail_distance)
+            m = ImitationMetrics(n, torch.as_tensor(steps), device, fail_distance=fail_distance,
+                                  pa_mpjpe=pa_mpjpe)
             m.begin(env.current_body_pos, env.current_ref_body_pos)
             for _ in range(int(steps.max())):
                 obs, _reward, _done, info = env.step(policy(obs))
@@ -127,7 +128,7 @@ def _fmt(x, spec=".2f"):
 
 
 def format_table(summary: dict) -> str:
-    cols = ("e_g_mpjpe", "e_mpjpe", "e_pa_mpjpe", "e_acc", "e_vel")
+    cols = tuple(c for c in ("e_g_mpjpe", "e_mpjpe", "e_pa_mpjpe", "e_acc", "e_vel") if c in summary)
     head = f"{'':6}{'succ %':>8}" + "".join(f"{c:>12}" for c in cols) + f"{'clips':>8}{'frames':>9}"
     ok_clips = summary["num_clips"] - summary["num_failed"]
     succ = f"{'Succ':6}{100 * summary['succ']:8.2f}" + "".join(f"{_fmt(summary.get(c)):>12}" for c in cols) \
@@ -170,6 +171,8 @@ def parse_args(argv=None):
     p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 if available)")
     p.add_argument("--out", default=None, help="JSON file to write")
     p.add_argument("--worlds", type=int, default=512, help="worlds per batch (one clip per world)")
+    p.add_argument("--pa-mpjpe", action="store_true",
+                   help="also PA-MPJPE (an SVD per step; synchronises a CUDA device each step)")
     return p.parse_args(argv)
 
 
@@ -195,7 +198,7 @@ def main(argv=None) -> dict:
 
     t1 = time.perf_counter()
     result = evaluate(policy, library, make_env, args.worlds, device,
-                      fail_distance=config.eval_distance, control_dt=config.control_dt,
+                      fail_distance=config.eval_distance, control_dt=config.control_dt, pa_mpjpe=args.pa_mpjpe,
                       log=lambda s: print(s, file=sys.stderr, flush=True))
     t2 = time.perf_counter()
     out = {"summary": result["summary"], "per_clip": result["per_clip"], "failed_clips": result["failed_clips"],

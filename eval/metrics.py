@@ -12,6 +12,8 @@ frame ``k``. Per clip:
 - E_g-mpjpe, E_mpjpe, PA-MPJPE: one sample per step k = 1 .. S (S samples), each the mean over
   all 24 bodies of the world-frame error, the error after subtracting the pelvis (body 0) from
   both, and the error after a similarity Procrustes fit of the simulated bodies to the reference.
+  PA-MPJPE is off by default (``pa_mpjpe=True`` turns it on): it needs a batched 3x3 SVD per step,
+  and torch's SVD synchronises a CUDA device with the host.
 - E_vel: velocities ``v_j = p_{j+1} - p_j`` for j = 0 .. S-1, i.e. frame 0 enters as ``p_0``
   (S samples, the same count as the position errors); sample = mean over bodies of
   ``||v_j - v_ref_j||``.
@@ -21,7 +23,8 @@ frame ``k``. Per clip:
 Per-clip sums (metres) and sample counts are kept, so summaries are frame-weighted over clips:
 ``summarize`` gives mm (E_vel mm/frame, E_acc mm/frame^2) over successful clips (the reported
 line) and over all clips. Everything is torch on the caller's device; ``update`` does no host
-synchronisation (the step index is a Python int).
+synchronisation (the step index is a Python int; the eval-body mean is a weighted sum, not a
+boolean select) unless PA-MPJPE is on.
 
     m = ImitationMetrics(W, clip_len - 1, device)
     m.begin(body_pos_sim0, body_pos_ref0)           # frame 0, (W, 24, 3)
@@ -91,7 +94,7 @@ class ImitationMetrics:
     """
 
     def __init__(self, num_worlds: int, num_steps_per_world, device=None, eval_body_mask=None,
-                 fail_distance: float = FAIL_DISTANCE, pa_mpjpe: bool = True):
+                 fail_distance: float = FAIL_DISTANCE, pa_mpjpe: bool = False):
         self.num_worlds = int(num_worlds)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         steps = torch.as_tensor(num_steps_per_world, dtype=torch.long, device=self.device).reshape(-1)

@@ -102,6 +102,7 @@ def test_evaluate_orders_pads_and_scores():
         assert by[f"clip{c}"]["e_mpjpe"] == pytest.approx(0.0, abs=1e-3)
     assert not by["clip3"]["success"] and by["clip3"]["fail_step"] == 2
     assert res["failed_clips"] == ["clip3"]
+    assert "e_pa_mpjpe" not in res["summary"]  # off unless asked for
     s = res["summary"]
     assert s["succ"] == pytest.approx(0.8) and s["num_clips"] == 5
     # frame-weighted over the successful clips: (5*20 + 3*50 + 2*10 + 1*30) / 11 steps
@@ -142,7 +143,7 @@ def test_main_writes_json(tmp_path, monkeypatch, capsys):
     ckpt.write_bytes(b"x")
     motions.write_bytes(b"x")
     imitation.main(["--ckpt", str(ckpt), "--motions", str(motions), "--split", "all", "--device", "cpu",
-                    "--out", str(out), "--worlds", "2"])
+                    "--out", str(out), "--worlds", "2", "--pa-mpjpe"])
     assert seen["split"] is None
     # the eval protocol was applied to the checkpoint's env config
     assert seen["config"].use_eval_rule and not seen["config"].random_heading and seen["config"].substeps == 4
@@ -152,6 +153,7 @@ def test_main_writes_json(tmp_path, monkeypatch, capsys):
     assert set(d["summary"]) >= {"succ", "e_g_mpjpe", "e_mpjpe", "e_acc", "e_vel", "all_e_g_mpjpe",
                                  "all_e_acc", "num_clips", "num_failed"}
     assert d["summary"]["succ"] == pytest.approx(2 / 3)
+    assert d["summary"]["e_pa_mpjpe"] == pytest.approx(0.0, abs=1e-2)
     assert [r["name"] for r in d["per_clip"]] == ["clip1", "clip2", "clip0"]
     assert set(d["per_clip"][0]) >= {"name", "frames", "success", "fail_step", "e_g_mpjpe", "e_mpjpe",
                                      "e_acc", "e_vel"}

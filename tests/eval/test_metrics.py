@@ -15,6 +15,7 @@ def run(sim, ref, steps, **kw):
     """sim, ref: (T, W, 24, 3) with frame 0 first; returns the per_clip dict."""
     sim = torch.as_tensor(np.asarray(sim), dtype=torch.float32)
     ref = torch.as_tensor(np.asarray(ref), dtype=torch.float32)
+    kw.setdefault("pa_mpjpe", True)
     m = M.ImitationMetrics(sim.shape[1], torch.as_tensor(steps), "cpu", **kw)
     m.begin(sim[0], ref[0])
     for t in range(1, sim.shape[0]):
@@ -169,6 +170,15 @@ def test_pa_mpjpe_ignores_similarity_transform(rng):
     mirrored = ref * np.array([1.0, -1.0, 1.0])
     pc = run(mirrored, ref, [2, 2])
     assert float(pc["pa_mpjpe_sum"].min()) > 1e-3
+
+
+def test_pa_mpjpe_off_by_default():
+    m = M.ImitationMetrics(1, torch.tensor([1]), "cpu")
+    m.begin(torch.zeros(1, NB, 3), torch.zeros(1, NB, 3))
+    m.update(torch.ones(1, NB, 3), torch.zeros(1, NB, 3))
+    pc = m.per_clip()
+    assert "pa_mpjpe_sum" not in pc and "e_pa_mpjpe" not in M.summarize(pc)
+    assert M.summarize(pc)["all_e_g_mpjpe"] == pytest.approx(1000 * 3 ** 0.5, abs=1e-3)
 
 
 def test_bad_calls():
