@@ -15,7 +15,7 @@ $(STAMP): setup.cfg pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m warp_sim.demo
+	$(PY) -m eval.demo
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -307,6 +307,11 @@ class ImitationEnv:
         return wp.to_torch(self._last_ref.pos)
 
     @property
+    def current_ref_body_quat(self) -> torch.Tensor:
+        """(W, nbody, 4) xyzw reference body orientations of the same time as current_ref_body_pos."""
+        return wp.to_torch(self._last_ref.quat)
+
+    @property
     def clip_id(self) -> torch.Tensor:
         return self._t["clip_id"]
 

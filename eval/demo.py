@@ -1,0 +1,138 @@
+"""`make demo`: the main job on the embedded data, on the CPU.
+
+1. build a motion library from the shipped Bandai Namco clips (data/bandai-namco, CC BY-NC 4.0,
+   Bandai Namco Research Inc.): BVH -> retarget -> clean -> cache;
+2. simulate 4 humanoids on the ground (physics 120 Hz, control 30 Hz, self-collision on), each
+   tracking one clip from its first frame with the shipped imitation policy
+   (checkpoints/imitator/policy.safetensors) in the evaluation protocol: deterministic actions,
+   success = the mean body distance to the reference never exceeds 0.5 m;
+   without a checkpoint (``--ckpt none``), the PD controllers replay the reference joint angles
+   open loop and the humanoids fall;
+3. print per-world success and tracking errors, and write a USD stage and an MP4 (simulated
+   humanoid next to the reference ghost).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DEFAULT_CKPT = ROOT / "checkpoints" / "imitator" / "policy.safetensors"
+CREDIT = ("Motion data: Bandai Namco Research Motion Dataset, (c) Bandai Namco Research Inc., CC BY-NC 4.0 "
+          "(https://creativecommons.org/licenses/by-nc/4.0/), unmodified BVH, retargeted here.")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", default=str(ROOT / "data" / "bandai-namco"))
+    p.add_argument("--out", default=str(ROOT / "out"))
+    p.add_argument("--ckpt", default=str(DEFAULT_CKPT), help="policy file, or 'none' for open-loop PD")
+    p.add_argument("--worlds", type=int, default=4)
+    p.add_argument("--device", default="cpu")
+    args = p.parse_args(argv)
+
+    import numpy as np
+    import torch
+
+    from eval.metrics import ImitationMetrics, per_clip_errors
+    from warp_sim.data.__main__ import main as build_main
+    from warp_sim.data.library import MotionLibrary
+    from warp_sim.envs import ImitationConfig, ImitationEnv, eval_config
+    from warp_sim.export import Rollout, write_usd, write_video
+
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    motions = out / "demo_motions.npz"
+    print(f"[1/3] motion library from {args.data}", flush=True)
+    rc = build_main(["build", "--src", args.data, "--out", str(motions), "--report", str(out / "demo_report.json"),
+                     "--test-fraction", "0"])
+    if rc != 0:
+        return rc
+    lib = MotionLibrary.load(motions, device=args.device)
+    names = lib.clip_names
+    # the longest clips, one per world
+    order = np.argsort(-lib.data.clip_len, kind="stable")
+    clip_ids = [int(order[i % len(order)]) for i in range(args.worlds)]
+
+    policy = None
+    if args.ckpt.lower() != "none":
+        if not pathlib.Path(args.ckpt).is_file():
+            print(f"error: no policy at {args.ckpt} (pass --ckpt none for open-loop PD)", file=sys.stderr)
+            return 2
+        from train.policy import load_policy
+
+        policy = load_policy(args.ckpt, device=args.device)
+        env_cfg = eval_config(ImitationConfig.from_dict(policy.env_config))
+    else:
+        env_cfg = eval_config(ImitationConfig(action_mode="direct", clip_actions=False))
+    W = len(clip_ids)
+    mode = "the shipped imitation policy" if policy is not None else "open-loop PD (no policy)"
+    print(f"[2/3] {W} worlds tracking their clips with {mode} (physics 120 Hz, control 30 Hz, "
+          f"self-collision {'on' if env_cfg.self_collision else 'off'})", flush=True)
+    env = ImitationEnv(lib, W, device=args.device, config=env_cfg)
+    if policy is not None and policy.obs_dim != env.obs_dim:
+        print(f"error: {args.ckpt}: policy takes {policy.obs_dim} observations, the env gives {env.obs_dim}",
+              file=sys.stderr)
+        return 2
+    ids = torch.tensor(clip_ids, device=env.device)
+    steps_per_world = (lib.data.clip_len[clip_ids] - 1).astype(np.int64)
+    steps = int(steps_per_world.max())
+    metrics = ImitationMetrics(W, torch.as_tensor(steps_per_world), env.device)
+    sim_pos, sim_quat, ref_pos, ref_quat = [], [], [], []
+    t0 = time.perf_counter()
+    with torch.inference_mode():
+        obs = env.start_clips(ids)
+        metrics.begin(env.current_body_pos, env.current_ref_body_pos)
+        for _ in range(steps):
+            if policy is not None:
+                actions = policy(obs)
+            else:  # the reference joint angles of the next frame as PD targets
+                actions = wp_to_torch_dof_pos(env)
+            obs, _, _, info = env.step(actions)
+            metrics.update(info["body_pos"], info["ref_body_pos"])
+            sim_pos.append(info["body_pos"].cpu().clone())
+            sim_quat.append(env.sim.body_quat.cpu().clone())
+            ref_pos.append(info["ref_body_pos"].cpu().clone())
+            ref_quat.append(env.current_ref_body_quat.cpu().clone())
+    wall = time.perf_counter() - t0
+    per_clip = {k: v.cpu() for k, v in metrics.per_clip().items()}
+    errs = per_clip_errors(per_clip)
+    summary = {
+        "policy": str(args.ckpt) if policy is not None else None, "worlds": W, "control_steps": steps,
+        "wall_s": round(wall, 2), "device": str(env.sim.device),
+        "env_control_steps_per_s": round(W * steps / wall, 1),
+        "per_world": [
+            {"clip": names[c], "frames": int(lib.data.clip_len[c]),
+             "success": not bool(per_clip["failed"][w]),
+             "fail_step": int(per_clip["fail_step"][w]) if bool(per_clip["failed"][w]) else None,
+             "e_g_mpjpe_mm": round(errs["e_g_mpjpe"][w], 1), "e_mpjpe_mm": round(errs["e_mpjpe"][w], 1)}
+            for w, c in enumerate(clip_ids)],
+    }
+    summary["success_rate"] = sum(r["success"] for r in summary["per_world"]) / W
+    print(json.dumps(summary, indent=1))
+
+    print("[3/3] export", flush=True)
+    rollout = Rollout(body_pos=torch.stack(sim_pos).numpy(), body_quat=torch.stack(sim_quat).numpy(),
+                      fps=1.0 / env_cfg.control_dt, ref_body_pos=torch.stack(ref_pos).numpy(),
+                      ref_body_quat=torch.stack(ref_quat).numpy(), model_name=env.model.name)
+    usd_path = write_usd(out / "demo.usdc", env.model, rollout, worlds=list(range(W)))
+    n = write_video(out / "demo.mp4", env.model, rollout, world=0)
+    print(f"USD stage: {usd_path}")
+    print(f"video ({n} frames, world 0: {names[clip_ids[0]]}): {out / 'demo.mp4'}")
+    print(CREDIT)
+    return 0
+
+
+def wp_to_torch_dof_pos(env):
+    """Reference hinge angles of the next control step (the open-loop PD targets)."""
+    import warp as wp
+
+    return wp.to_torch(env._ref_next.clip["dof_pos"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
