@@ -179,32 +179,40 @@ def _real_env_or_skip():
         pytest.skip(f"train.policy not available yet ({e})")
 
 
-def test_real_env_zero_policy(tmp_path):
+def test_real_env_and_policy_end_to_end(tmp_path):
     _real_env_or_skip()
+    from safetensors.torch import save_file
+
+    from train.networks import Actor
+    from train.policy import POLICY_KIND
     from warp_sim.data import library as L
     from warp_sim.humanoid import smpl_humanoid, standing_qpos
 
     model = smpl_humanoid()
     q = standing_qpos(model)
     clips = [{"name": f"stand{n}", "qpos": np.repeat(q[None], n, axis=0), "fps": 30.0} for n in (4, 6, 3)]
-    path = tmp_path / "m.npz"
-    L.build_motion_data(model, clips).save(path)
-    lib = L.MotionLibrary.load(path, "cpu")
-    config = imitation._eval_config({})
+    motions = tmp_path / "m.npz"
+    L.build_motion_data(model, clips).save(motions)
+    # the policy's dimensions are the env's
+    lib = L.MotionLibrary.load(motions, "cpu")
+    probe = imitation._make_env(lib, 1, "cpu", imitation._eval_config({}))
+    obs_dim, act_dim = probe.obs_dim, probe.act_dim
+    del probe
+    actor = Actor(obs_dim, act_dim, (16,), "silu")  # near-zero actions: hold the rest pose
+    tensors = {f"actor.{k}": v.contiguous() for k, v in actor.state_dict().items()}
+    tensors["obs_mean"], tensors["obs_var"] = torch.zeros(obs_dim), torch.ones(obs_dim)
+    meta = {"kind": POLICY_KIND, "obs_dim": obs_dim, "act_dim": act_dim, "actor_hidden": [16],
+            "activation": "silu", "normalize_obs": True, "env_config": {}, "samples": 0, "iteration": 0}
+    ckpt = tmp_path / "policy.safetensors"
+    save_file(tensors, str(ckpt), metadata={"policy": json.dumps(meta)})
 
-    class Zero:
-        def __call__(self, obs):
-            return torch.zeros(obs.shape[0], env_box[0].act_dim)
-
-    env_box = []
-
-    def make_env(n):
-        env_box.append(imitation._make_env(lib, n, "cpu", config))
-        return env_box[0]
-
-    res = imitation.evaluate(Zero(), lib, make_env, num_worlds=2, device="cpu",
-                             fail_distance=config.eval_distance, control_dt=config.control_dt)
-    assert [r["name"] for r in res["per_clip"]] == ["stand6", "stand4", "stand3"]
-    for r in res["per_clip"]:
-        # a standing reference and zero actions: no failure within 5 steps, finite errors
-        assert r["success"] and r["e_g_mpjpe"] is not None and 0.0 <= r["e_g_mpjpe"] < 500.0
+    out = tmp_path / "metrics.json"
+    imitation.main(["--ckpt", str(ckpt), "--motions", str(motions), "--split", "all", "--device", "cpu",
+                    "--worlds", "2", "--out", str(out)])
+    d = json.loads(out.read_text())
+    assert [r["name"] for r in d["per_clip"]] == ["stand6", "stand4", "stand3"]
+    for r in d["per_clip"]:
+        # a standing reference and a still policy: no failure within 5 steps, small finite errors
+        assert r["success"] and r["fail_step"] == -1
+        assert r["e_g_mpjpe"] is not None and 0.0 <= r["e_g_mpjpe"] < 200.0
+    assert d["summary"]["succ"] == 1.0 and d["summary"]["num_frames"] == 5 + 3 + 2
