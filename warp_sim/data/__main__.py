@@ -83,12 +83,20 @@ def build(args: argparse.Namespace) -> int:
                 qpos, body_pos, body_quat = retarget.ground_qpos(model, qpos, device=args.device)
                 err_mean = err_max = mpjpe = float("nan")
                 kind = "amass"
-        except (BVHError, amass.AMASSError, ValueError, KeyError) as e:
+        except Exception as e:  # noqa: BLE001 - one bad clip (damaged zip, MemoryError, ...) never aborts the build
+            expected = isinstance(e, (BVHError, amass.AMASSError, ValueError, KeyError))
             rejected.append({"name": name, "source": path, "reasons": [
-                {"kind": "read_error", "detail": str(e), "frames": []}]})
+                {"kind": "read_error", "detail": str(e) if expected else f"{type(e).__name__}: {e}",
+                 "frames": []}]})
             _progress(i, len(sources), name, "read error")
             continue
-        issues = clean.check_clip(model, qpos, body_pos, body_quat, args.fps, cfg)
+        try:
+            issues = clean.check_clip(model, qpos, body_pos, body_quat, args.fps, cfg)
+        except Exception as e:  # noqa: BLE001
+            rejected.append({"name": name, "source": path, "reasons": [
+                {"kind": "check_error", "detail": f"{type(e).__name__}: {e}", "frames": []}]})
+            _progress(i, len(sources), name, "check error")
+            continue
         if issues:
             rejected.append({"name": name, "source": path, "frames": int(qpos.shape[0]),
                              "reasons": [x.to_json() for x in issues]})

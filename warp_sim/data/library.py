@@ -29,6 +29,7 @@ import dataclasses
 import hashlib
 import os
 import tempfile
+import zipfile
 
 import numpy as np
 
@@ -153,9 +154,46 @@ class MotionData:
     def load(cls, path: str | os.PathLike) -> "MotionData":
         path = str(path)
         try:
+            data = cls._read(path)
+        except ValueError:
+            raise
+        except (OSError, EOFError, zipfile.BadZipFile) as e:  # empty, truncated, bad CRC
+            raise ValueError(f"{path}: cannot read motion cache: {type(e).__name__}: {e}") from None
+        data._check(path)
+        return data
+
+    def _check(self, path: str) -> None:
+        """Every field's shape against the clip table and the frame count (the kernels index
+        with clip_start + frame, unchecked)."""
+        C, F = self.num_clips, self.qpos.shape[0] if self.qpos.ndim == 2 else -1
+        if self.qpos.ndim != 2 or self.qpos.shape[1] < 7:
+            raise ValueError(f"{path}: motion cache field qpos has shape {self.qpos.shape}, expected (F, 7 + ndof)")
+        nd = self.qpos.shape[1] - 7
+        nb = self.body_pos.shape[1] if self.body_pos.ndim == 3 else -1
+        expect = {"clip_fps": (C,), "clip_start": (C,), "clip_len": (C,), "clip_split": (C,),
+                  "clip_error": (C,), "body_pos": (F, nb, 3), "body_quat": (F, nb, 4),
+                  "body_lin_vel": (F, nb, 3), "body_ang_vel": (F, nb, 3), "dof_vel": (F, nd)}
+        for field, shape in expect.items():
+            got = np.shape(getattr(self, field))
+            if got != shape or nb < 1:
+                raise ValueError(f"{path}: motion cache field {field} has shape {got}, expected {shape} "
+                                 f"({C} clips, {F} frames, qpos {self.qpos.shape[1]} wide, body_pos {self.body_pos.shape})")
+        if len(self.clip_source) != C:
+            raise ValueError(f"{path}: motion cache field clip_source has {len(self.clip_source)} entries, expected {C}")
+        if C and (self.clip_len.min() < 1 or not np.array_equal(
+                self.clip_start, np.concatenate([[0], np.cumsum(self.clip_len)[:-1]]))):
+            raise ValueError(f"{path}: motion cache fields clip_start/clip_len are not back-to-back clips of >= 1 frame")
+        if not np.all(np.isfinite(self.clip_fps) & (self.clip_fps >= 1.0) & (self.clip_fps <= 1000.0)):
+            raise ValueError(f"{path}: motion cache field clip_fps must be finite frame rates of 1 to 1000 fps")
+
+    @classmethod
+    def _read(cls, path: str) -> "MotionData":
+        try:
             z = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as e:
             raise ValueError(f"{path}: cannot read motion cache: {e}") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path}: cannot read motion cache: not an npz archive")
         with z:
             need = ["version", "clip_names", "clip_fps", "clip_start", "clip_len", "clip_split", "qpos",
                     "body_pos", "body_quat", "body_lin_vel", "body_ang_vel", "dof_vel"]
@@ -280,6 +318,7 @@ class MotionLibrary:
         self.clip_durations = (self.clip_lengths.float() - 1.0).clamp(min=0.0) / self.clip_fps
         self.weights = torch.ones(data.num_clips, dtype=torch.float32, device=tdev)
         self._n = -1
+        self._buffers: dict = {}  # query size -> its preallocated outputs
         self._torch_device = tdev
 
     # --- construction ------------------------------------------------------------------------
@@ -309,13 +348,20 @@ class MotionLibrary:
 
         return torch.multinomial(self.weights, n, replacement=True, generator=generator)
 
-    def sample_times(self, clip_ids, generator=None, truncate: float = 0.0):
-        """Uniform start times in [0, duration - truncate] of each clip (s), floored to 1/30 s."""
+    def sample_times(self, clip_ids, generator=None, truncate: float = 0.0,
+                     quantum: float | None = 1.0 / 30.0):
+        """Uniform start times in [0, duration - truncate] of each clip (s), floored to a
+        multiple of ``quantum`` seconds (default 1/30 s, the usual control step; None = no
+        flooring, e.g. for clips or controls at other rates)."""
         import torch
 
         u = torch.rand(clip_ids.shape[0], generator=generator, device=self._torch_device)
         span = (self.clip_durations[clip_ids] - truncate).clamp(min=0.0)
-        return torch.floor(u * span * 30.0) / 30.0
+        if quantum is None:
+            return u * span
+        if not quantum > 0.0:
+            raise ValueError(f"sample_times: quantum must be > 0 s or None, got {quantum}")
+        return torch.floor(u * span / quantum) * quantum
 
     # --- interpolated states -----------------------------------------------------------------
     def _alloc(self, n: int) -> None:
@@ -336,12 +382,15 @@ class MotionLibrary:
         self._q_clip_t = wp.to_torch(self._q_clip)
         self._q_time_t = wp.to_torch(self._q_time)
         self._n = n
+        self._buffers[n] = (self._out, self._q_clip, self._q_time, self.state, self._q_clip_t, self._q_time_t)
 
     def get_state(self, clip_ids, times) -> MotionState:
         """Reference state at (clip_ids[i], times[i]) for all i in one kernel launch.
 
         clip_ids: int tensor (N,), times: float tensor (N,) seconds (clamped to the clip).
-        Returns torch views of preallocated buffers, valid until the next call.
+        Returns torch views of buffers preallocated once per query size N (a dict keyed by N):
+        they stay valid until the next call with the same N, so an env may hold the views of
+        an all-worlds query while it queries a subset for resets.
         """
         import warp as wp
 
@@ -349,7 +398,12 @@ class MotionLibrary:
 
         n = int(clip_ids.shape[0])
         if n != self._n:
-            self._alloc(n)
+            if n in self._buffers:
+                (self._out, self._q_clip, self._q_time, self.state, self._q_clip_t,
+                 self._q_time_t) = self._buffers[n]
+                self._n = n
+            else:
+                self._alloc(n)
         self._q_clip_t.copy_(clip_ids)
         self._q_time_t.copy_(times)
         o = self._out

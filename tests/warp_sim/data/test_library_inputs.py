@@ -1,0 +1,116 @@
+"""Motion library against bad input: per-clip failures in the build, damaged or inconsistent
+caches, query buffers of several sizes, the time quantum of sample_times."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from warp_sim.data import library
+from warp_sim.data.__main__ import main as cli_main
+
+
+def _tiny_data(C=2, T=5, nb=3, nd=4):
+    F = C * T
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(F, nb, 4))
+    return library.MotionData(
+        clip_names=[f"c{i}" for i in range(C)], clip_fps=np.full(C, 30.0, np.float32),
+        clip_start=np.arange(C, dtype=np.int32) * T, clip_len=np.full(C, T, np.int32),
+        clip_split=np.zeros(C, np.int8), clip_source=[""] * C, clip_error=np.zeros(C, np.float32),
+        qpos=rng.normal(size=(F, 7 + nd)).astype(np.float32),
+        body_pos=rng.normal(size=(F, nb, 3)).astype(np.float32),
+        body_quat=(q / np.linalg.norm(q, axis=-1, keepdims=True)).astype(np.float32),
+        body_lin_vel=np.zeros((F, nb, 3), np.float32), body_ang_vel=np.zeros((F, nb, 3), np.float32),
+        dof_vel=np.zeros((F, nd), np.float32))
+
+
+def test_cli_build_rejects_every_bad_clip_and_goes_on(tmp_path, shipped_clips, monkeypatch):
+    from warp_sim.data import amass
+
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(shipped_clips[0], src / shipped_clips[0].name)
+    np.save(tmp_path / "x.npy", np.zeros((4, 156)))
+    shutil.copy(tmp_path / "x.npy", src / "renamed.npz")
+    (src / "empty.npz").write_bytes(b"")
+    np.savez(src / "hungry.npz", poses=np.zeros((4, 156)), trans=np.zeros((4, 3)), mocap_framerate=np.array(30.0))
+    real = amass.read_amass
+
+    def read(path, fps=30.0):
+        if str(path).endswith("hungry.npz"):
+            raise MemoryError("simulated")
+        return real(path, fps)
+    monkeypatch.setattr(amass, "read_amass", read)
+    out, rep = tmp_path / "m.npz", tmp_path / "r.json"
+    assert cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep)]) == 0
+    rejected = {r["name"]: r["reasons"][0] for r in json.loads(rep.read_text())["rejected"]}
+    assert set(rejected) == {"src/renamed", "src/empty", "src/hungry"}
+    assert "MemoryError" in rejected["src/hungry"]["detail"]
+    assert library.MotionLibrary.load(out).num_clips == 1
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("qpos", lambda d: d.qpos[:, :10], "qpos"),
+    ("body_pos", lambda d: d.body_pos[:-2], "body_pos"),
+    ("body_quat", lambda d: d.body_quat[:, :2], "body_quat"),
+    ("dof_vel", lambda d: d.dof_vel[:, :3], "dof_vel"),
+    ("clip_fps", lambda d: d.clip_fps[:1], "clip_fps"),
+    ("clip_start", lambda d: d.clip_start + 1, "clip_start"),
+])
+def test_load_checks_every_field(tmp_path, field, value, match):
+    d = _tiny_data()
+    setattr(d, field, value(d))
+    path = tmp_path / "bad.npz"
+    d.save(path)
+    with pytest.raises(ValueError, match=match) as ei:
+        library.MotionLibrary.load(path)
+    assert str(path) in str(ei.value)
+
+
+@pytest.mark.parametrize("case", ["empty", "truncated", "bad_crc", "npy"])
+def test_damaged_cache_names_the_file(tmp_path, case):
+    path = tmp_path / "c.npz"
+    _tiny_data().save(path)
+    raw = path.read_bytes()
+    if case == "empty":
+        raw = b""
+    elif case == "truncated":
+        raw = raw[: len(raw) // 2]
+    elif case == "bad_crc":
+        i = len(raw) // 3
+        raw = raw[:i] + bytes([raw[i] ^ 0xFF]) + raw[i + 1:]
+    else:
+        np.save(tmp_path / "a.npy", np.zeros(3))
+        raw = (tmp_path / "a.npy").read_bytes()
+    path.write_bytes(raw)
+    with pytest.raises(ValueError, match="motion cache") as ei:
+        library.MotionData.load(path)
+    assert str(path) in str(ei.value)
+
+
+def test_views_of_other_query_sizes_stay_valid():
+    lib = library.MotionLibrary(_tiny_data(), device="cpu")
+    all_ids = torch.tensor([0, 1, 1], dtype=torch.long)
+    s_all = lib.get_state(all_ids, torch.tensor([0.0, 0.05, 0.1]))
+    keep = s_all.body_pos.clone()
+    s_sub = lib.get_state(torch.tensor([0]), torch.tensor([0.1]))  # a subset reset
+    assert s_all.body_pos.shape[0] == 3 and s_sub.body_pos.shape[0] == 1
+    assert torch.equal(s_all.body_pos, keep)
+    again = lib.get_state(all_ids, torch.tensor([0.0, 0.05, 0.1]))
+    assert again.body_pos.data_ptr() == s_all.body_pos.data_ptr()  # same buffers per size
+
+
+def test_sample_times_quantum():
+    lib = library.MotionLibrary(_tiny_data(T=50), device="cpu")
+    ids = torch.zeros(400, dtype=torch.long)
+    g = torch.Generator().manual_seed(0)
+    t30 = lib.sample_times(ids, generator=g)
+    assert torch.allclose(t30 * 30, torch.round(t30 * 30), atol=1e-3)
+    t10 = lib.sample_times(ids, generator=g, quantum=0.1)
+    assert torch.allclose(t10 * 10, torch.round(t10 * 10), atol=1e-3)
+    free = lib.sample_times(ids, generator=g, quantum=None)
+    assert not torch.allclose(free * 30, torch.round(free * 30), atol=1e-3)
+    assert torch.all(free >= 0) and torch.all(free <= lib.clip_durations[0])
