@@ -75,6 +75,8 @@ def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: i
                 calls[name]()
                 stage_s[name] += time.perf_counter() - t
 
+    graph = _try_graph(env, policy, steps) if dev.type == "cuda" else {"cuda_graph": "not on cpu"}
+
     # physics only, same worlds and states
     sim = env.sim
     _sync(dev)
@@ -93,5 +95,41 @@ def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: i
         "stage_ns_per_world_control_step": {k: 1e9 * v / n for k, v in stage_s.items()},
         "episodes_ended_per_control_step": float(dones.item()) / n,
         "contacts_mean": float(sim.contact_count.float().mean().item()),
-        "obs_finite": finite, "diverged_worlds_now": int(sim.diverged.sum().item()),
+        "obs_finite": finite, "diverged_worlds_now": int(sim.diverged.sum().item()), **graph,
     }
+
+
+def _try_graph(env, policy, steps: int) -> dict:
+    """Capture one whole env step (torch and Warp work on one stream) in a CUDA graph and time
+    its replays; reports the failure instead when capture is not possible."""
+    import torch
+    import warp as wp
+
+    dev = env.device
+    try:
+        stream = torch.cuda.Stream(dev)
+        actions = policy().clone()
+        with torch.cuda.stream(stream), wp.ScopedStream(wp.stream_from_torch(stream)):
+            for _ in range(3):
+                env.step(actions)
+            torch.cuda.synchronize(dev)
+            g = torch.cuda.CUDAGraph()
+            if hasattr(g, "register_generator_state"):
+                g.register_generator_state(env._gen)
+            with torch.cuda.graph(g, stream=stream):
+                wp.capture_begin(device=env.wp_device, stream=wp.stream_from_torch(stream), external=True)
+                env.step(actions)
+                wp.capture_end(device=env.wp_device, stream=wp.stream_from_torch(stream))
+            g.replay()
+            torch.cuda.synchronize(dev)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                actions.uniform_(-0.5, 0.5)
+                g.replay()
+            torch.cuda.synchronize(dev)
+            el = time.perf_counter() - t0
+        ok = bool(torch.isfinite(env.obs).all().item())
+        return {"cuda_graph": "captured", "graph_env_control_steps_per_s": env.num_worlds * steps / el,
+                "graph_obs_finite": ok}
+    except Exception as e:  # report and go on: the plain launches are measured above
+        return {"cuda_graph": "failed", "cuda_graph_error": repr(e)[:300]}
