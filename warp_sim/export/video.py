@@ -475,12 +475,28 @@ def write_video(path: str | os.PathLike, model: Model, rollout: Rollout, world: 
                                         macro_block_size=2, ffmpeg_log_level="error",
                                         quality=None, output_params=["-crf", "20"])
             try:
-                for img in images():
-                    writer.append_data(img)
-            finally:
-                writer.close()
+                try:
+                    for img in images():
+                        writer.append_data(img)
+                finally:
+                    writer.close()
+            except (OSError, RuntimeError, BrokenPipeError) as e:  # ffmpeg died (full disk, ...)
+                raise OSError(f"{path}: writing the MP4 failed ({type(e).__name__}: {e}); "
+                              "the previous file, if any, is unchanged") from e
+            _check_written(path, tmp_path, b"ftyp", 4)
         else:
             # GIF frame delays are in ms; loop=0 repeats forever.
             imageio.mimwrite(tmp_path, list(images()), format="GIF", duration=1000.0 / out_fps,
                              loop=0)
+            _check_written(path, tmp_path, b"GIF8", 0)
     return len(frames)
+
+
+def _check_written(path: str, tmp_path: str, magic: bytes, offset: int) -> None:
+    """The writer may return without an error although its output is empty or cut (ffmpeg on a
+    full disk): check the file's header before it replaces ``path``."""
+    with open(tmp_path, "rb") as fh:
+        head = fh.read(offset + len(magic))
+    if head[offset:] != magic:
+        raise OSError(f"{path}: the video writer produced no valid file ({os.path.getsize(tmp_path)} "
+                      "bytes); the previous file, if any, is unchanged")
