@@ -81,3 +81,17 @@ class FakeTrackingEnv:
         self.pos, self.phase, self.time = d["pos"].clone(), d["phase"].clone(), d["time"].clone()
         self.steps = d["steps"].clone()
         self.max_steps = int(d["max_steps"])
+
+
+def tiny_config(out_dir, num_worlds: int = 256, lr: float = 1e-3, log_std: float = -1.0, **run_fields):
+    """An ImitateConfig with small networks and batches that train on FakeTrackingEnv in seconds."""
+    from train.config import ImitateConfig, NetworkConfig, PPOConfig, RunConfig
+
+    run = dict(num_worlds=num_worlds, device="cpu", precision="fp32", checkpoint_every=0, log_every=1,
+               out=str(out_dir))
+    run.update(run_fields)
+    return ImitateConfig(
+        ppo=PPOConfig(horizon=16, minibatch_size=1024, mini_epochs=4, learning_rate=lr, action_log_std=log_std),
+        network=NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)),
+        run=RunConfig(**run),
+    )

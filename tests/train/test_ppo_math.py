@@ -1,0 +1,91 @@
+"""PPO's pieces against hand-computed values: GAE with a termination and a time-out, the three
+losses, the Gaussian log-density, and the running normalizer against numpy."""
+
+import math
+
+import numpy as np
+import torch
+
+from train.config import NetworkConfig, PPOConfig
+from train.normalizer import RunningNormalizer
+from train.ppo import PPO, bounds_loss, clipped_surrogate_loss, compute_gae, gaussian_log_prob, value_loss
+
+
+def test_gae_termination_and_timeout_through_process_step():
+    # Two worlds, 3 steps, V(s_t) = 1, 2, 3 in both, raw rewards 1, V(last obs) = 4, gamma 0.9, lam 0.8.
+    # World 0 terminates at t=1 (no bootstrap); world 1 times out at t=0 (reward += gamma * V(s_0)).
+    ppo = PPO(obs_dim=2, act_dim=1, num_worlds=2, cfg=PPOConfig(horizon=3, gamma=0.9, lam=0.8),
+              network=NetworkConfig(actor_hidden=(4,), critic_hidden=(4,)))
+    s = ppo.storage
+    s.values.copy_(torch.tensor([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]))
+    terminated = [[False, False], [True, False], [False, False]]
+    truncated = [[False, True], [False, False], [False, False]]
+    for t in range(3):
+        term, trunc = torch.tensor(terminated[t]), torch.tensor(truncated[t])
+        info = {"terminated": term, "truncated": trunc, "diverged": torch.zeros(2, dtype=torch.bool)}
+        ppo.process_step(torch.ones(2), term | trunc, info)
+    assert torch.allclose(s.rewards[:, 1], torch.tensor([1.9, 1.0, 1.0]))  # 1 + 0.9 * V(s_0)
+    assert torch.allclose(s.rewards[:, 0], torch.tensor([1.0, 1.0, 1.0]))
+    adv, ret = compute_gae(s.rewards, s.values, s.episode_end, torch.tensor([4.0, 4.0]), 0.9, 0.8)
+    # by hand: world 0: A2 = 1 + .9*4 - 3 = 1.6; A1 = 1 - 2 = -1 (ends); A0 = 1 + .9*2 - 1 + .72*(-1) = 1.08
+    #          world 1: A2 = 1.6; A1 = 1 + .9*3 - 2 + .72*1.6 = 2.852; A0 = 1.9 - 1 = 0.9 (ends)
+    expected_adv = torch.tensor([[1.08, 0.9], [-1.0, 2.852], [1.6, 1.6]])
+    assert torch.allclose(adv, expected_adv, atol=1e-6)
+    assert torch.allclose(ret, expected_adv + s.values, atol=1e-6)
+
+
+def test_diverged_world_ends_episode_without_bootstrap():
+    ppo = PPO(obs_dim=2, act_dim=1, num_worlds=1, cfg=PPOConfig(horizon=1, gamma=0.9),
+              network=NetworkConfig(actor_hidden=(4,), critic_hidden=(4,)))
+    ppo.storage.values.fill_(2.0)
+    no, yes = torch.tensor([False]), torch.tensor([True])
+    ppo.process_step(torch.ones(1), yes, {"terminated": no, "truncated": yes, "diverged": yes})
+    assert ppo.storage.rewards.item() == 1.0 and ppo.storage.episode_end.item() == 1.0
+
+
+def test_clipped_surrogate_hand_computed():
+    log_prob = torch.log(torch.tensor([1.5, 0.5, 1.1]))
+    adv = torch.tensor([1.0, -1.0, 2.0])
+    # ratios 1.5, 0.5, 1.1; per sample max(-A r, -A clip(r)): -1.2, 0.8, -2.2
+    loss = clipped_surrogate_loss(log_prob, torch.zeros(3), adv, 0.2)
+    assert abs(loss.item() - (-1.2 + 0.8 - 2.2) / 3) < 1e-6
+
+
+def test_value_loss_clipped_and_unclipped():
+    values, old, returns = torch.tensor([1.5, 0.0]), torch.tensor([1.0, 0.0]), torch.tensor([2.0, 1.0])
+    # clipped: sample 0 prediction kept at 1.2 -> (1.2 - 2)^2 = 0.64 > 0.25; sample 1: 1.0
+    assert abs(value_loss(values, old, returns, 0.2).item() - 0.5 * (0.64 + 1.0) / 2) < 1e-6
+    assert abs(value_loss(values, old, returns, None).item() - 0.5 * (0.25 + 1.0) / 2) < 1e-6
+
+
+def test_bounds_loss_hand_computed():
+    mean = torch.tensor([[1.5, -2.0], [0.5, 0.0]])
+    # row 0: 0.5^2 + 1.0^2 = 1.25; row 1: inside the bounds
+    assert abs(bounds_loss(mean, 1.0).item() - 0.625) < 1e-6
+
+
+def test_gaussian_log_prob_matches_torch_distributions():
+    g = torch.Generator().manual_seed(0)
+    mean, actions = torch.randn(5, 3, generator=g), torch.randn(5, 3, generator=g)
+    ref = torch.distributions.Normal(mean, math.exp(-2.9)).log_prob(actions).sum(-1)
+    assert torch.allclose(gaussian_log_prob(actions, mean, -2.9), ref, rtol=1e-5, atol=1e-3)
+
+
+def test_normalizer_matches_numpy(rng):
+    a = rng.normal(3.0, 2.0, size=(500, 4))
+    b = rng.normal(-1.0, 0.5, size=(700, 4))
+    norm = RunningNormalizer(4)
+    norm.update(torch.from_numpy(a).float())
+    norm.update(torch.from_numpy(b).float())
+    both = np.concatenate([a, b]).astype(np.float32).astype(np.float64)
+    # the 1e-4 prior count (rl_games) shifts the result by ~1e-7 relative
+    assert np.allclose(norm.mean.numpy(), both.mean(0), rtol=1e-6, atol=1e-6)
+    assert np.allclose(norm.var.numpy(), both.var(0), rtol=1e-6, atol=1e-6)
+    assert norm.mean.dtype == torch.float64
+    x = torch.tensor([[100.0, 3.0, -1.0, 0.0]])
+    y = norm.normalize(x)
+    expected = (x.double() - norm.mean) / torch.sqrt(norm.var + 1e-5)
+    assert y[0, 0].item() == 5.0  # clamped
+    assert torch.allclose(y[0, 1:].double(), expected[0, 1:].clamp(-5, 5), atol=1e-5)
+    inside = torch.full((1, 4), 3.0)  # within 5 std of every dim's mean: round trip is exact
+    assert torch.allclose(norm.denormalize(norm.normalize(inside)), inside, atol=1e-5)
