@@ -34,6 +34,9 @@ MJ_MINVAL = 1e-15  # mjMINVAL: minimum mass/inertia of a moving body
 _DEG = math.pi / 180.0
 
 
+MAX_REAL = 1e10  # largest magnitude accepted for a real attribute (MuJoCo's mjMAXVAL)
+
+
 class MJCFError(ValueError):
     """Bad or unsupported MJCF input. The message starts with ``FILE:LINE:``."""
 
@@ -535,7 +538,13 @@ class _Loader:
             if not regex.match(tok):
                 what = "an integer" if kind == "int" else "a finite number"
                 self.fail(elem, f"{tok!r} is not {what} (in {text!r})", name)
-            vals.append(int(tok) if kind == "int" else float(tok))
+            val = int(tok) if kind == "int" else float(tok)
+            if kind != "int" and abs(val) > MAX_REAL:
+                # float32 overflows at 3.4e38 and mass/inertia grow as size^5: a world built from
+                # such a value diverges on its first step
+                self.fail(elem, f"{tok!r} is out of range (|value| <= {MAX_REAL:g}, MuJoCo's "
+                                f"mjMAXVAL)", name)
+            vals.append(val)
         if spec.n == 1:
             return vals[0]
         if len(vals) < spec.n:  # partially given arrays keep the inherited tail (MuJoCo semantics)
