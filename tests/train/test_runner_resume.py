@@ -1,0 +1,68 @@
+"""Runner: run-dir files, checkpoints, exact resume, and the wall-clock limit."""
+
+import json
+import time
+
+import torch
+
+from fake_tracking_env import FakeTrackingEnv, tiny_config
+from train.runner import Runner
+
+
+def _train(out_dir, iterations, resume=False, checkpoint_every=2):
+    torch.manual_seed(123)  # the env is built before the runner seeds, as in the CLI
+    env = FakeTrackingEnv(64)
+    cfg = tiny_config(out_dir, num_worlds=64, max_iterations=iterations, resume=resume,
+                      checkpoint_every=checkpoint_every)
+    runner = Runner(env, cfg)
+    runner.learn()
+    return runner
+
+
+def test_run_dir_contents(tmp_path):
+    _train(tmp_path, 3)
+    for name in ("config.json", "git.txt", "metrics.jsonl", "ckpt_000002.pt", "ckpt_000003.pt", "latest.pt"):
+        assert (tmp_path / name).is_file(), name
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["run"]["max_iterations"] == 3 and config["ppo"]["horizon"] == 16
+    assert config["env"]["k_pos"] == 100.0  # the env config travels with the run
+    assert len((tmp_path / "git.txt").read_text().strip()) > 0
+    assert not list(tmp_path.glob("*.tmp"))  # atomic writes leave no temp files
+    ckpt = torch.load(tmp_path / "latest.pt", weights_only=True)
+    assert ckpt["iteration"] == 3 and ckpt["samples"] == 3 * 16 * 64
+    assert set(ckpt["env"]) >= {"pos", "phase", "time", "steps"}
+
+
+def test_resume_continues_to_the_same_numbers(tmp_path):
+    straight = _train(tmp_path / "straight", 4)
+    _train(tmp_path / "split", 2)
+    resumed = _train(tmp_path / "split", 4, resume=True)
+    assert resumed.iteration == 4 and resumed.samples == straight.samples
+    for (name, a), b in zip(straight.ppo.actor.state_dict().items(), resumed.ppo.actor.state_dict().values()):
+        assert torch.equal(a, b), name
+    for a, b in zip(straight.ppo.critic.state_dict().values(), resumed.ppo.critic.state_dict().values()):
+        assert torch.equal(a, b)
+    assert torch.equal(straight.ppo.obs_normalizer.mean, resumed.ppo.obs_normalizer.mean)
+    assert torch.equal(straight.ppo.value_normalizer.var, resumed.ppo.value_normalizer.var)
+    assert torch.equal(straight.env.pos, resumed.env.pos)
+    m_straight = [json.loads(x) for x in (tmp_path / "straight" / "metrics.jsonl").read_text().splitlines()]
+    m_split = [json.loads(x) for x in (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in m_split] == [1, 2, 3, 4]
+    assert [r["mean_reward"] for r in m_split] == [r["mean_reward"] for r in m_straight]
+    assert [r["loss/loss"] for r in m_split] == [r["loss/loss"] for r in m_straight]
+
+
+def test_time_limit_stops_with_a_checkpoint(tmp_path):
+    limit = 3.0
+    t0 = time.monotonic()
+    env = FakeTrackingEnv(64)
+    runner = Runner(env, tiny_config(tmp_path, num_worlds=64, max_iterations=100000, time_limit=limit,
+                                     checkpoint_every=0))
+    record = runner.learn()
+    elapsed = time.monotonic() - t0
+    assert record["stop_reason"] == "time_limit"
+    assert runner.iteration >= 2
+    # the runner predicts the next iteration; allow scheduling noise of the shared machine
+    assert elapsed < limit + 1.0, elapsed
+    ckpt = torch.load(tmp_path / "latest.pt", weights_only=True)
+    assert ckpt["iteration"] == runner.iteration
