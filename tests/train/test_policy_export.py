@@ -1,0 +1,121 @@
+"""Act-only export (safetensors, bf16 actor) and loading, and the errors for bad files."""
+
+import json
+
+import pytest
+import torch
+
+from fake_tracking_env import FakeTrackingEnv, tiny_config
+from train.policy import export_policy, load_policy
+from train.runner import Runner
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    torch.manual_seed(0)
+    env = FakeTrackingEnv(128)
+    runner = Runner(env, tiny_config(out, num_worlds=128, max_iterations=8))
+    runner.learn()
+    return runner, out / "latest.pt"
+
+
+def _obs(n=64):
+    return torch.randn(n, 4, generator=torch.Generator().manual_seed(7))
+
+
+def test_checkpoint_policy_matches_training_actor(trained):
+    runner, ckpt = trained
+    policy = load_policy(ckpt, expect_obs_dim=4)
+    assert (policy.obs_dim, policy.act_dim) == (4, 2)
+    assert policy.env_config["k_pos"] == 100.0 and policy.meta["kind"] == "ppo-mlp"
+    obs = _obs()
+    with torch.no_grad():
+        ref = runner.ppo.actor(runner.ppo.normalize_obs(obs))
+    out = policy(obs)
+    assert out.dtype == torch.float32 and out.shape == (64, 2)
+    assert torch.allclose(out, ref, atol=1e-6)
+
+
+def test_export_round_trip_bf16_close_to_fp32(trained, tmp_path):
+    _, ckpt = trained
+    path = export_policy(ckpt, tmp_path / "policy.safetensors")
+    assert not list(tmp_path.glob("*.tmp"))
+    exported = load_policy(path, expect_obs_dim=4)
+    fp32 = load_policy(ckpt)
+    assert exported.meta["samples"] == fp32.meta["samples"] > 0
+    assert exported.meta["actor_hidden"] == [64, 64]
+    obs = _obs()
+    a_bf16, a_fp32 = exported(obs), fp32(obs)
+    assert a_bf16.dtype == torch.float32
+    # bf16 keeps 8 mantissa bits (relative rounding 2^-9 per weight); through two hidden layers
+    # the output error stays below 2 % of the output scale
+    scale = a_fp32.abs().max().item()
+    assert scale > 0.05
+    assert (a_bf16 - a_fp32).abs().max().item() < 0.02 * scale
+    assert not torch.equal(a_bf16, a_fp32)  # the weights really were rounded
+    fp32_export = load_policy(export_policy(ckpt, tmp_path / "fp32.safetensors", dtype=torch.float32))
+    assert torch.allclose(fp32_export(obs), a_fp32, atol=1e-5)
+
+
+def test_obs_size_mismatch_names_file_and_field(trained, tmp_path):
+    _, ckpt = trained
+    path = export_policy(ckpt, tmp_path / "p.safetensors")
+    for p in (ckpt, path):
+        with pytest.raises(ValueError, match=r"obs_dim.*934") as err:
+            load_policy(p, expect_obs_dim=934)
+        assert p.name in str(err.value)
+
+
+def test_truncated_and_corrupt_files_name_the_file(trained, tmp_path):
+    _, ckpt = trained
+    data = ckpt.read_bytes()
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(data[: len(data) // 2])
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint at all")
+    export = export_policy(ckpt, tmp_path / "good.safetensors").read_bytes()
+    cut = tmp_path / "cut.safetensors"
+    cut.write_bytes(export[: len(export) - 100])
+    for p in (truncated, garbage, cut):
+        with pytest.raises(ValueError) as err:
+            load_policy(p)
+        assert p.name in str(err.value)
+    with pytest.raises(ValueError, match="garbage.pt"):
+        export_policy(garbage, tmp_path / "x.safetensors")
+
+
+def test_missing_fields_and_foreign_files(trained, tmp_path):
+    _, ckpt_path = trained
+    ckpt = torch.load(ckpt_path, weights_only=True)
+    not_ckpt = tmp_path / "tensor.pt"
+    torch.save({"weights": torch.zeros(3)}, not_ckpt)
+    with pytest.raises(ValueError, match=r"tensor\.pt.*'kind'"):
+        load_policy(not_ckpt)
+    del ckpt["ppo"]["obs_normalizer"]
+    no_norm = tmp_path / "no_norm.pt"
+    torch.save(ckpt, no_norm)
+    with pytest.raises(ValueError, match=r"no_norm\.pt.*ppo\.obs_normalizer"):
+        load_policy(no_norm)
+
+    from safetensors.torch import save_file
+
+    good = load_policy(ckpt_path)
+    tensors = {f"actor.{k}": v for k, v in good.actor.state_dict().items()}
+    tensors.pop("actor.net.2.weight")
+    meta = dict(good.meta)
+    tensors["obs_mean"], tensors["obs_var"] = torch.zeros(4), torch.ones(4)
+    missing = tmp_path / "missing.safetensors"
+    save_file(tensors, str(missing), metadata={"policy": json.dumps(meta)})
+    with pytest.raises(ValueError, match=r"missing\.safetensors.*actor\.net\.2\.weight"):
+        load_policy(missing)
+    no_meta = tmp_path / "no_meta.safetensors"
+    save_file({"obs_mean": torch.zeros(4)}, str(no_meta))
+    with pytest.raises(ValueError, match=r"no_meta\.safetensors.*'policy'"):
+        load_policy(no_meta)
+    wrong_norm = tmp_path / "wrong_norm.safetensors"
+    tensors = {f"actor.{k}": v for k, v in good.actor.state_dict().items()}
+    tensors["obs_mean"], tensors["obs_var"] = torch.zeros(5), torch.ones(5)
+    save_file(tensors, str(wrong_norm), metadata={"policy": json.dumps(meta)})
+    with pytest.raises(ValueError, match=r"wrong_norm\.safetensors.*obs_mean"):
+        load_policy(wrong_norm)
