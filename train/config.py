@@ -15,7 +15,7 @@ class PPOConfig:
     clip_ratio: float = 0.2
     # Clipped value loss (the PHC code has it off; issue #17 asks for it).
     clip_value: bool = True
-    value_clip: float = 0.2
+    value_clip: float = 0.2  # max change of the (normalized) value prediction per update
     horizon: int = 32  # control steps per world per iteration
     minibatch_size: int = 16384  # samples per gradient step
     mini_epochs: int = 6
@@ -23,7 +23,7 @@ class PPOConfig:
     critic_coef: float = 5.0
     bounds_loss_coef: float = 10.0
     bounds_soft_limit: float = 1.0  # penalty on |mu| beyond this
-    entropy_coef: float = 0.0  # the std is fixed, so entropy is a constant; kept for completeness
+    entropy_coef: float = 0.0  # the std is fixed, so the entropy term has no gradient
     max_grad_norm: float = 50.0
     # 2e-5 as in the PHC code; our sample budget is small, so runs will likely raise it.
     learning_rate: float = 2e-5

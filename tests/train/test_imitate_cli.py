@@ -1,0 +1,43 @@
+"""The imitate CLI: typed overrides, and a full run (env replaced by the fake one) with export."""
+
+import json
+
+import torch
+
+import warp_sim.envs
+from fake_tracking_env import FakeTrackingEnv
+from train import imitate
+from train.policy import load_policy
+
+
+def test_cli_overrides_reach_the_config():
+    args = imitate.tyro.cli(imitate.ImitateArgs, args=[
+        "--motions", "m.npz", "--out", "runs/x", "--num-worlds", "8", "--time-limit", "60", "--resume",
+        "--ppo.learning-rate", "1e-4", "--ppo.no-clip-value", "--network.actor-hidden", "32", "16",
+        "--env.k-pos", "50"])
+    cfg = args.config()
+    assert cfg.motions == "m.npz" and cfg.run.out == "runs/x" and cfg.run.num_worlds == 8
+    assert cfg.run.time_limit == 60.0 and cfg.run.resume
+    assert cfg.ppo.learning_rate == 1e-4 and not cfg.ppo.clip_value
+    assert cfg.network.actor_hidden == (32, 16) and cfg.env.k_pos == 50.0
+
+
+def test_main_trains_and_exports(tmp_path, monkeypatch):
+    built = {}
+
+    def fake_env(motions, num_worlds, device, config, seed):
+        built.update(motions=motions, num_worlds=num_worlds, k_pos=config.k_pos, seed=seed)
+        return FakeTrackingEnv(num_worlds, device=device)
+
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", fake_env)
+    out, export = tmp_path / "run", tmp_path / "policy.safetensors"
+    imitate.main(["--motions", "m.npz", "--out", str(out), "--num-worlds", "32", "--device", "cpu",
+                  "--precision", "fp32", "--max-iterations", "2", "--ppo.horizon", "4", "--ppo.minibatch-size", "64",
+                  "--ppo.mini-epochs", "1", "--network.actor-hidden", "16", "--network.critic-hidden", "16",
+                  "--env.k-pos", "50", "--export", str(export)])
+    assert built == {"motions": "m.npz", "num_worlds": 32, "k_pos": 50.0, "seed": 0}
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
+    assert json.loads((out / "config.json").read_text())["network"]["actor_hidden"] == [16]
+    policy = load_policy(export, expect_obs_dim=4)
+    assert policy.env_config["k_pos"] == 50.0
+    assert policy(torch.zeros(3, 4)).shape == (3, 2)

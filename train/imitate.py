@@ -1,0 +1,58 @@
+"""Train the PHC+ imitation policy with PPO.
+
+    python -m train.imitate --motions motions.npz --out runs/NAME [overrides]
+    python -m train.imitate --motions motions.npz --out runs/NAME --resume          # continue latest.pt
+    python -m train.imitate --motions motions.npz --out runs/NAME --time-limit 3500 --export policy.safetensors
+
+Run settings (--num-worlds, --device, --seed, --max-iterations, --max-samples, --time-limit,
+--checkpoint-every, --log-every, --out, --resume, --precision, --compile) have no prefix; PPO,
+network and env settings are --ppo.*, --network.*, --env.* (see --help).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Annotated
+
+import torch
+import tyro
+
+from train.config import ImitateConfig, ImitationConfig, NetworkConfig, PPOConfig, RunConfig
+
+
+@dataclasses.dataclass
+class ImitateArgs:
+    motions: str  # motion-cache .npz path
+    run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = dataclasses.field(default_factory=RunConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
+    export: str | None = None  # after training, write the act-only policy (.safetensors) here
+
+    def config(self) -> ImitateConfig:
+        return ImitateConfig(motions=self.motions, ppo=self.ppo, network=self.network, run=self.run, env=self.env)
+
+
+def train(cfg: ImitateConfig, export: str | None = None) -> dict:
+    from warp_sim.envs import ImitationEnv  # lazy: the trainer itself never needs the simulator
+
+    from train.policy import export_policy
+    from train.runner import Runner
+
+    torch.manual_seed(cfg.run.seed)
+    env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
+    runner = Runner(env, cfg)
+    record = runner.learn()
+    if export:
+        path = export_policy(runner.out_dir / "latest.pt", export)
+        print(f"[imitate] wrote {path}")
+    return record
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = tyro.cli(ImitateArgs, args=argv, description=__doc__)
+    train(args.config(), export=args.export)
+
+
+if __name__ == "__main__":
+    main()
