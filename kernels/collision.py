@@ -4,18 +4,18 @@ Every ``collide_<a>_<b>`` function tests geom A (a body geom: sphere, capsule or
 as world position + xyzw quaternion, size per ``warp_sim.model`` layout: sphere ``(r, 0, 0)``,
 capsule ``(r, half length, 0)`` along its local z, box half extents) against B (plane,
 heightfield or another primitive) and writes at most ``MAX_CONTACTS[(a, b)]`` contacts into the
-caller's arrays at slots ``base, base + 1, ...``; it returns the number ``n`` written (slots past
+caller's :class:`ContactOut` arrays at slots ``base, base + 1, ...``; it returns the number ``n`` written (slots past
 ``base + n - 1`` are left untouched). The caller must have room for the pair's maximum at
 ``base``. Contacts are packed: only those with ``depth > -margin`` are written.
 
-Contact semantics (world frame):
+Contact semantics (world frame), for ``out: ContactOut``:
 
-* ``out_pos[k]``: witness point on A's surface (A's deepest point into B); for the end-sphere
+* ``out.pos[k]``: witness point on A's surface (A's deepest point into B); for the end-sphere
   contacts of capsule-box it is on the end sphere, which can lie just inside the capsule.
-* ``out_normal[k]``: unit normal pointing from B into A (the direction A must move to separate).
-* ``out_depth[k]``: penetration along the normal, ``> 0`` when penetrating, in ``(-margin, 0]``
+* ``out.normal[k]``: unit normal pointing from B into A (the direction A must move to separate).
+* ``out.depth[k]``: penetration along the normal, ``> 0`` when penetrating, in ``(-margin, 0]``
   when within the margin but separated. The matching witness on B is
-  ``out_pos[k] + out_normal[k] * out_depth[k]``; ``swap_contacts`` turns an (A, B) result into a
+  ``out.pos[k] + out.normal[k] * out.depth[k]``; ``swap_contacts`` turns an (A, B) result into a
   (B, A) one in place.
 
 Quaternions must be unit. Planes are infinite (given by a point and a normal, which need not
@@ -29,16 +29,11 @@ from __future__ import annotations
 
 import warp as wp
 
+from kernels.layout import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE
 from kernels.terrain import hfield_query
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
 
-# geom types (values of warp_sim.model.GEOM_*, repeated because kernels/ cannot import warp_sim)
-GEOM_PLANE = wp.constant(0)
-GEOM_HFIELD = wp.constant(1)
-GEOM_SPHERE = wp.constant(2)
-GEOM_CAPSULE = wp.constant(3)
-GEOM_BOX = wp.constant(6)
 
 # maximum contacts written per pair (A, B)
 MAX_CONTACTS = {
@@ -51,6 +46,17 @@ MAX_CONTACTS_PRIMITIVE_PAIR = wp.constant(8)  # max over collide_geoms pairs
 MAX_CONTACTS_PLANE = wp.constant(8)  # max over collide_geom_plane
 MAX_CONTACTS_HFIELD = wp.constant(13)  # max over collide_geom_hfield
 
+
+
+@wp.struct
+class ContactOut:
+    """Where the narrow phase writes its contacts (flat slots, world frame)."""
+
+    pos: wp.array(dtype=wp.vec3)  # witness point on A
+    normal: wp.array(dtype=wp.vec3)  # unit, from B into A
+    depth: wp.array(dtype=float)  # penetration along normal, > 0 when penetrating
+
+
 _EPS = wp.constant(1.0e-9)
 _GOLDEN_ITERS = wp.constant(24)  # golden-section steps for capsule-box: bracket 0.618^24 ~ 1e-5
 
@@ -60,12 +66,11 @@ _GOLDEN_ITERS = wp.constant(24)  # golden-section steps for capsule-box: bracket
 # --------------------------------------------------------------------------------------------
 @wp.func
 def _emit(pos: wp.vec3, normal: wp.vec3, depth: float, margin: float, slot: int,
-          out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-          out_depth: wp.array(dtype=float)) -> int:
+          out: ContactOut) -> int:
     if depth > -margin:
-        out_pos[slot] = pos
-        out_normal[slot] = normal
-        out_depth[slot] = depth
+        out.pos[slot] = pos
+        out.normal[slot] = normal
+        out.depth[slot] = depth
         return 1
     return 0
 
@@ -87,14 +92,13 @@ def _mat_col(m: wp.mat33, i: int) -> wp.vec3:
 
 
 @wp.func
-def swap_contacts(base: int, n: int, out_pos: wp.array(dtype=wp.vec3),
-                  out_normal: wp.array(dtype=wp.vec3), out_depth: wp.array(dtype=float)):
+def swap_contacts(base: int, n: int, out: ContactOut):
     """Turn n contacts of pair (A, B) at base into contacts of pair (B, A), in place."""
     for k in range(n):
         s = base + k
-        nrm = out_normal[s]
-        out_pos[s] = out_pos[s] + nrm * out_depth[s]
-        out_normal[s] = -nrm
+        nrm = out.normal[s]
+        out.pos[s] = out.pos[s] + nrm * out.depth[s]
+        out.normal[s] = -nrm
 
 
 @wp.func
@@ -178,36 +182,33 @@ def _box_closest_local(p: wp.vec3, h: wp.vec3):
 @wp.func
 def collide_sphere_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plane_pos: wp.vec3,
                          plane_normal: wp.vec3, margin: float, base: int,
-                         out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                         out_depth: wp.array(dtype=float)) -> int:
+                         out: ContactOut) -> int:
     """Sphere vs infinite plane: 1 contact."""
     n = wp.normalize(plane_normal)
     r = a_size[0]
     depth = r - wp.dot(a_pos - plane_pos, n)
-    return _emit(a_pos - n * r, n, depth, margin, base, out_pos, out_normal, out_depth)
+    return _emit(a_pos - n * r, n, depth, margin, base, out)
 
 
 @wp.func
 def collide_capsule_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plane_pos: wp.vec3,
                           plane_normal: wp.vec3, margin: float, base: int,
-                          out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                          out_depth: wp.array(dtype=float)) -> int:
+                          out: ContactOut) -> int:
     """Capsule vs infinite plane: up to 2 contacts (its two end spheres; exact for a plane)."""
     n = wp.normalize(plane_normal)
     r = a_size[0]
     e0, e1 = _capsule_ends(a_pos, a_quat, a_size[1])
     k = _emit(e0 - n * r, n, r - wp.dot(e0 - plane_pos, n), margin, base,
-              out_pos, out_normal, out_depth)
+              out)
     k += _emit(e1 - n * r, n, r - wp.dot(e1 - plane_pos, n), margin, base + k,
-               out_pos, out_normal, out_depth)
+               out)
     return k
 
 
 @wp.func
 def collide_box_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plane_pos: wp.vec3,
                       plane_normal: wp.vec3, margin: float, base: int,
-                      out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                      out_depth: wp.array(dtype=float)) -> int:
+                      out: ContactOut) -> int:
     """Box vs infinite plane: up to 8 contacts, the corners within margin (exact for a plane)."""
     n = wp.normalize(plane_normal)
     k = int(0)
@@ -216,7 +217,7 @@ def collide_box_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plane_po
                         a_size[2] * float(((i >> 2) & 1) * 2 - 1))
         corner = a_pos + wp.quat_rotate(a_quat, local)
         k += _emit(corner, n, -wp.dot(corner - plane_pos, n), margin, base + k,
-                   out_pos, out_normal, out_depth)
+                   out)
     return k
 
 
@@ -226,20 +227,18 @@ def collide_box_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plane_po
 @wp.func
 def _sphere_hfield_point(center: wp.vec3, r: float, heights: wp.array3d(dtype=float), terrain: int,
                          origin: wp.vec2, spacing: float, margin: float, slot: int,
-                         out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                         out_depth: wp.array(dtype=float)) -> int:
+                         out: ContactOut) -> int:
     # plane of the triangle under the centre; distance along that plane's normal
     h, n = hfield_query(heights, terrain, origin, spacing, center[0], center[1])
     dist = (center[2] - h) * n[2]
-    return _emit(center - n * r, n, r - dist, margin, slot, out_pos, out_normal, out_depth)
+    return _emit(center - n * r, n, r - dist, margin, slot, out)
 
 
 @wp.func
 def collide_sphere_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
                           heights: wp.array3d(dtype=float), terrain: int, origin: wp.vec2,
                           spacing: float, margin: float, base: int,
-                          out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                          out_depth: wp.array(dtype=float)) -> int:
+                          out: ContactOut) -> int:
     """Sphere vs heightfield: 1 contact, the centre against the plane of the triangle under it
     (depth = radius - signed distance of the centre to that plane, normal = its normal).
 
@@ -253,24 +252,23 @@ def collide_sphere_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
     through. Use spacing <= radius (0.05 m for humanoid feet and hands).
     """
     return _sphere_hfield_point(a_pos, a_size[0], heights, terrain, origin, spacing, margin, base,
-                                out_pos, out_normal, out_depth)
+                                out)
 
 
 @wp.func
 def collide_capsule_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
                            heights: wp.array3d(dtype=float), terrain: int, origin: wp.vec2,
                            spacing: float, margin: float, base: int,
-                           out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                           out_depth: wp.array(dtype=float)) -> int:
+                           out: ContactOut) -> int:
     """Capsule vs heightfield: up to 3 contacts, spheres at both ends and at the middle."""
     r = a_size[0]
     e0, e1 = _capsule_ends(a_pos, a_quat, a_size[1])
     k = _sphere_hfield_point(e0, r, heights, terrain, origin, spacing, margin, base,
-                             out_pos, out_normal, out_depth)
+                             out)
     k += _sphere_hfield_point(a_pos, r, heights, terrain, origin, spacing, margin, base + k,
-                              out_pos, out_normal, out_depth)
+                              out)
     k += _sphere_hfield_point(e1, r, heights, terrain, origin, spacing, margin, base + k,
-                              out_pos, out_normal, out_depth)
+                              out)
     return k
 
 
@@ -278,8 +276,7 @@ def collide_capsule_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
 def collide_box_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
                        heights: wp.array3d(dtype=float), terrain: int, origin: wp.vec2,
                        spacing: float, margin: float, base: int,
-                       out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                       out_depth: wp.array(dtype=float)) -> int:
+                       out: ContactOut) -> int:
     """Box vs heightfield: up to 13 point contacts.
 
     Samples: the 8 corners, plus the centre and the 4 edge midpoints of the bottom-most face
@@ -307,7 +304,7 @@ def collide_box_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
             local[t] = a_size[t] * float((m & 1) * 2 - 1)
         p = a_pos + wp.quat_rotate(a_quat, local)
         h, n = hfield_query(heights, terrain, origin, spacing, p[0], p[1])
-        k += _emit(p, n, -(p[2] - h) * n[2], margin, base + k, out_pos, out_normal, out_depth)
+        k += _emit(p, n, -(p[2] - h) * n[2], margin, base + k, out)
     return k
 
 
@@ -316,40 +313,36 @@ def collide_box_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
 # --------------------------------------------------------------------------------------------
 @wp.func
 def _spheres(ca: wp.vec3, ra: float, cb: wp.vec3, rb: float, margin: float, slot: int,
-             out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-             out_depth: wp.array(dtype=float)) -> int:
+             out: ContactOut) -> int:
     d = ca - cb
     dist = wp.length(d)
     # coincident centres: any direction is valid, pick world +z
     n = wp.where(dist > _EPS, d / wp.max(dist, _EPS), wp.vec3(0.0, 0.0, 1.0))
-    return _emit(ca - n * ra, n, ra + rb - dist, margin, slot, out_pos, out_normal, out_depth)
+    return _emit(ca - n * ra, n, ra + rb - dist, margin, slot, out)
 
 
 @wp.func
 def collide_sphere_sphere(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.vec3,
                           b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                          out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                          out_depth: wp.array(dtype=float)) -> int:
+                          out: ContactOut) -> int:
     """Sphere vs sphere: 1 contact (exact)."""
-    return _spheres(a_pos, a_size[0], b_pos, b_size[0], margin, base, out_pos, out_normal, out_depth)
+    return _spheres(a_pos, a_size[0], b_pos, b_size[0], margin, base, out)
 
 
 @wp.func
 def collide_sphere_capsule(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.vec3,
                            b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                           out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                           out_depth: wp.array(dtype=float)) -> int:
+                           out: ContactOut) -> int:
     """Sphere vs capsule: 1 contact (exact)."""
     b0, b1 = _capsule_ends(b_pos, b_quat, b_size[1])
     cb = closest_point_segment(a_pos, b0, b1)
-    return _spheres(a_pos, a_size[0], cb, b_size[0], margin, base, out_pos, out_normal, out_depth)
+    return _spheres(a_pos, a_size[0], cb, b_size[0], margin, base, out)
 
 
 @wp.func
 def collide_capsule_capsule(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.vec3,
                             b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                            out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                            out_depth: wp.array(dtype=float)) -> int:
+                            out: ContactOut) -> int:
     """Capsule vs capsule: 1 contact at the closest points of the axes, 2 when the axes are
     parallel (angle below ~3e-4 rad) and overlap along their length: at both ends of the
     overlap, so a capsule lying along another is supported without rocking.
@@ -375,39 +368,36 @@ def collide_capsule_capsule(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_
         pa0 = a0 + da * lo
         pa1 = a0 + da * hi
         k = _spheres(pa0, ra, closest_point_segment(pa0, b0, b1), rb, margin, base,
-                     out_pos, out_normal, out_depth)
+                     out)
         k += _spheres(pa1, ra, closest_point_segment(pa1, b0, b1), rb, margin, base + k,
-                      out_pos, out_normal, out_depth)
+                      out)
         return k
     ca, cb = closest_points_segments(a0, a1, b0, b1)
-    return _spheres(ca, ra, cb, rb, margin, base, out_pos, out_normal, out_depth)
+    return _spheres(ca, ra, cb, rb, margin, base, out)
 
 
 @wp.func
 def _sphere_box(center: wp.vec3, r: float, b_pos: wp.vec3, b_quat: wp.quat, b_size: wp.vec3,
-                margin: float, slot: int, out_pos: wp.array(dtype=wp.vec3),
-                out_normal: wp.array(dtype=wp.vec3), out_depth: wp.array(dtype=float)) -> int:
+                margin: float, slot: int, out: ContactOut) -> int:
     local = wp.quat_rotate_inv(b_quat, center - b_pos)
     sd, n_local = _box_closest_local(local, b_size)
     n = wp.quat_rotate(b_quat, n_local)
-    return _emit(center - n * r, n, r - sd, margin, slot, out_pos, out_normal, out_depth)
+    return _emit(center - n * r, n, r - sd, margin, slot, out)
 
 
 @wp.func
 def collide_sphere_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.vec3,
                        b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                       out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                       out_depth: wp.array(dtype=float)) -> int:
+                       out: ContactOut) -> int:
     """Sphere vs box: 1 contact (exact; a centre inside the box uses the nearest face)."""
     return _sphere_box(a_pos, a_size[0], b_pos, b_quat, b_size, margin, base,
-                       out_pos, out_normal, out_depth)
+                       out)
 
 
 @wp.func
 def collide_capsule_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.vec3,
                         b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                        out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                        out_depth: wp.array(dtype=float)) -> int:
+                        out: ContactOut) -> int:
     """Capsule vs box: up to 2 contacts.
 
     The deepest axis point is found by golden-section search of the box's signed distance along
@@ -448,14 +438,14 @@ def collide_capsule_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos:
     sd1 = _box_sdf_local(l1, b_size)
     sd_end = wp.min(sd0, sd1)
     if sd_mid >= sd_end - 1.0e-5 - 1.0e-3 * r:
-        k = _sphere_box(a0, r, b_pos, b_quat, b_size, margin, base, out_pos, out_normal, out_depth)
+        k = _sphere_box(a0, r, b_pos, b_quat, b_size, margin, base, out)
         k += _sphere_box(a1, r, b_pos, b_quat, b_size, margin, base + k,
-                         out_pos, out_normal, out_depth)
+                         out)
         return k
     pm = a0 + (a1 - a0) * t
-    k = _sphere_box(pm, r, b_pos, b_quat, b_size, margin, base, out_pos, out_normal, out_depth)
+    k = _sphere_box(pm, r, b_pos, b_quat, b_size, margin, base, out)
     pe = wp.where(sd0 <= sd1, a0, a1)
-    k += _sphere_box(pe, r, b_pos, b_quat, b_size, margin, base + k, out_pos, out_normal, out_depth)
+    k += _sphere_box(pe, r, b_pos, b_quat, b_size, margin, base + k, out)
     return k
 
 
@@ -468,22 +458,20 @@ def _box_radius(axes: wp.mat33, h: wp.vec3, l: wp.vec3) -> float:
 
 @wp.func
 def _face_point(p: wp.vec3, nr: wp.vec3, ref_offset: float, ref_is_b: bool, margin: float,
-                base: int, k: int, out_pos: wp.array(dtype=wp.vec3),
-                out_normal: wp.array(dtype=wp.vec3), out_depth: wp.array(dtype=float)) -> int:
+                base: int, k: int, out: ContactOut) -> int:
     """Emit point p of the incident face against the reference face plane dot(nr, x) = offset."""
     if k >= 8:
         return 0
     depth = ref_offset - wp.dot(nr, p)
     pos = wp.where(ref_is_b, p, p + nr * depth)
     normal = wp.where(ref_is_b, nr, -nr)
-    return _emit(pos, normal, depth, margin, base + k, out_pos, out_normal, out_depth)
+    return _emit(pos, normal, depth, margin, base + k, out)
 
 
 @wp.func
 def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.vec3,
                     b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                    out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                    out_depth: wp.array(dtype=float)) -> int:
+                    out: ContactOut) -> int:
     """Box vs box: separating-axis test over the 15 axes, then up to 8 contacts.
 
     The axis of least overlap (for two boxes, the minimum translation direction) gives the
@@ -560,7 +548,7 @@ def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.
         ha = _mat_col(ra, best_i) * a_size[best_i]
         hb = _mat_col(rb, best_j) * b_size[best_j]
         pa, pb = closest_points_segments(ea - ha, ea + ha, eb - hb, eb + hb)
-        return _emit(pa, nba, wp.dot(pb - pa, nba), margin, base, out_pos, out_normal, out_depth)
+        return _emit(pa, nba, wp.dot(pb - pa, nba), margin, base, out)
 
     # reference box R (owner of the face), incident box I
     ref_is_b = best_kind == 0
@@ -600,7 +588,7 @@ def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.
         p = fi + tu * su + tv * sv
         if wp.abs(wp.dot(p - fr, u)) <= eu + eps and wp.abs(wp.dot(p - fr, v)) <= ev + eps:
             k += _face_point(p, nr, ref_offset, ref_is_b, margin, base, k,
-                             out_pos, out_normal, out_depth)
+                             out)
     # reference corners inside the incident face (projected along nr onto its plane)
     denom = wp.dot(ni, nr)
     for c in range(4):
@@ -611,7 +599,7 @@ def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.
         if (wp.abs(wp.dot(p - fi, _mat_col(i_rot, ju))) < i_size[ju] - eps
                 and wp.abs(wp.dot(p - fi, _mat_col(i_rot, jv))) < i_size[jv] - eps):
             k += _face_point(p, nr, ref_offset, ref_is_b, margin, base, k,
-                             out_pos, out_normal, out_depth)
+                             out)
     # incident edges crossing the rectangle's edges (strictly inside both)
     for c in range(4):
         su0 = wp.where(c == 1 or c == 2, 1.0, -1.0)
@@ -636,7 +624,7 @@ def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.
                 other_lim = wp.where(along_u, ev, eu)
                 if wp.abs(other) < other_lim - eps:
                     k += _face_point(p0 + (p1 - p0) * t, nr, ref_offset, ref_is_b, margin, base,
-                                     k, out_pos, out_normal, out_depth)
+                                     k, out)
     return k
 
 
@@ -646,63 +634,60 @@ def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.
 @wp.func
 def _collide_ordered(type_a: int, a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, type_b: int,
                      b_pos: wp.vec3, b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                     out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                     out_depth: wp.array(dtype=float)) -> int:
+                     out: ContactOut) -> int:
     # requires type_a <= type_b (sphere < capsule < box)
     if type_a == GEOM_SPHERE:
         if type_b == GEOM_SPHERE:
             return collide_sphere_sphere(a_pos, a_quat, a_size, b_pos, b_quat, b_size, margin, base,
-                                         out_pos, out_normal, out_depth)
+                                         out)
         if type_b == GEOM_CAPSULE:
             return collide_sphere_capsule(a_pos, a_quat, a_size, b_pos, b_quat, b_size, margin,
-                                          base, out_pos, out_normal, out_depth)
+                                          base, out)
         if type_b == GEOM_BOX:
             return collide_sphere_box(a_pos, a_quat, a_size, b_pos, b_quat, b_size, margin, base,
-                                      out_pos, out_normal, out_depth)
+                                      out)
     if type_a == GEOM_CAPSULE:
         if type_b == GEOM_CAPSULE:
             return collide_capsule_capsule(a_pos, a_quat, a_size, b_pos, b_quat, b_size, margin,
-                                           base, out_pos, out_normal, out_depth)
+                                           base, out)
         if type_b == GEOM_BOX:
             return collide_capsule_box(a_pos, a_quat, a_size, b_pos, b_quat, b_size, margin, base,
-                                       out_pos, out_normal, out_depth)
+                                       out)
     if type_a == GEOM_BOX and type_b == GEOM_BOX:
         return collide_box_box(a_pos, a_quat, a_size, b_pos, b_quat, b_size, margin, base,
-                               out_pos, out_normal, out_depth)
+                               out)
     return 0
 
 
 @wp.func
 def collide_geoms(type_a: int, a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, type_b: int,
                   b_pos: wp.vec3, b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
-                  out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                  out_depth: wp.array(dtype=float)) -> int:
+                  out: ContactOut) -> int:
     """Any pair of sphere/capsule/box geoms (either order): up to MAX_CONTACTS_PRIMITIVE_PAIR
     contacts, witness on A and normal from B into A. Unsupported types give 0."""
     if type_a <= type_b:
         return _collide_ordered(type_a, a_pos, a_quat, a_size, type_b, b_pos, b_quat, b_size,
-                                margin, base, out_pos, out_normal, out_depth)
+                                margin, base, out)
     n = _collide_ordered(type_b, b_pos, b_quat, b_size, type_a, a_pos, a_quat, a_size, margin,
-                         base, out_pos, out_normal, out_depth)
-    swap_contacts(base, n, out_pos, out_normal, out_depth)
+                         base, out)
+    swap_contacts(base, n, out)
     return n
 
 
 @wp.func
 def collide_geom_plane(type_a: int, a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
                        plane_pos: wp.vec3, plane_normal: wp.vec3, margin: float, base: int,
-                       out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                       out_depth: wp.array(dtype=float)) -> int:
+                       out: ContactOut) -> int:
     """Sphere/capsule/box vs plane: up to MAX_CONTACTS_PLANE contacts."""
     if type_a == GEOM_SPHERE:
         return collide_sphere_plane(a_pos, a_quat, a_size, plane_pos, plane_normal, margin, base,
-                                    out_pos, out_normal, out_depth)
+                                    out)
     if type_a == GEOM_CAPSULE:
         return collide_capsule_plane(a_pos, a_quat, a_size, plane_pos, plane_normal, margin, base,
-                                     out_pos, out_normal, out_depth)
+                                     out)
     if type_a == GEOM_BOX:
         return collide_box_plane(a_pos, a_quat, a_size, plane_pos, plane_normal, margin, base,
-                                 out_pos, out_normal, out_depth)
+                                 out)
     return 0
 
 
@@ -710,16 +695,15 @@ def collide_geom_plane(type_a: int, a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.
 def collide_geom_hfield(type_a: int, a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
                         heights: wp.array3d(dtype=float), terrain: int, origin: wp.vec2,
                         spacing: float, margin: float, base: int,
-                        out_pos: wp.array(dtype=wp.vec3), out_normal: wp.array(dtype=wp.vec3),
-                        out_depth: wp.array(dtype=float)) -> int:
+                        out: ContactOut) -> int:
     """Sphere/capsule/box vs heightfield: up to MAX_CONTACTS_HFIELD contacts."""
     if type_a == GEOM_SPHERE:
         return collide_sphere_hfield(a_pos, a_quat, a_size, heights, terrain, origin, spacing,
-                                     margin, base, out_pos, out_normal, out_depth)
+                                     margin, base, out)
     if type_a == GEOM_CAPSULE:
         return collide_capsule_hfield(a_pos, a_quat, a_size, heights, terrain, origin, spacing,
-                                      margin, base, out_pos, out_normal, out_depth)
+                                      margin, base, out)
     if type_a == GEOM_BOX:
         return collide_box_hfield(a_pos, a_quat, a_size, heights, terrain, origin, spacing,
-                                  margin, base, out_pos, out_normal, out_depth)
+                                  margin, base, out)
     return 0

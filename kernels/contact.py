@@ -18,7 +18,8 @@ body-body contact).
 
 import warp as wp
 
-from kernels.collision import collide_geom_hfield, collide_geom_plane, collide_geoms
+from kernels.collision import (MAX_CONTACTS_HFIELD, MAX_CONTACTS_PLANE, MAX_CONTACTS_PRIMITIVE_PAIR, ContactOut,
+                               collide_geom_hfield, collide_geom_plane, collide_geoms)
 from kernels.types import ModelArrays, StateArrays
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
@@ -69,9 +70,7 @@ class ContactModel:
 class ContactState:
     count: wp.array(dtype=int)  # (world,) contacts found this substep
     overflow: wp.array(dtype=int)  # (world,) contacts dropped for lack of room
-    pos: wp.array(dtype=wp.vec3)  # flat (world * max_contacts): witness point on body a
-    normal: wp.array(dtype=wp.vec3)  # from b into a
-    depth: wp.array(dtype=float)
+    points: ContactOut  # flat (world * max_contacts): witness point on body a, normal from b into a, depth
     body_a: wp.array2d(dtype=int)  # (world, contact)
     body_b: wp.array2d(dtype=int)  # -1: static scene
     mu: wp.array2d(dtype=float)
@@ -113,15 +112,15 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
     base = w * cap
     count = int(0)
     cs.overflow[w] = 0
-    # Per-pair maxima are at most 13 contacts; a pair is tested only with room for its maximum
-    # so the narrow phase never writes past this world's slots.
+    # A pair is tested only with room for its maximum (collision.MAX_CONTACTS_*) so the
+    # narrow phase never writes past this world's slots.
     for p in range(cm.plane_pos.shape[0]):
         for i in range(cm.plane_geoms.shape[0]):
             g = cm.plane_geoms[i]
-            if count + 8 <= cap:
+            if count + MAX_CONTACTS_PLANE <= cap:
                 gp, gq = geom_world_pose(m, cm, s, w, g)
                 n = collide_geom_plane(cm.geom_type[g], gp, gq, cm.geom_size[g], cm.plane_pos[p],
-                                       cm.plane_normal[p], cm.margin, base + count, cs.pos, cs.normal, cs.depth)
+                                       cm.plane_normal[p], cm.margin, base + count, cs.points)
                 mu = wp.max(cm.geom_friction[g], cm.plane_friction[p])
                 count += _label(cs, w, base, count, n, cap - count, cm.geom_body[g], -1, mu)
             else:
@@ -130,11 +129,11 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
         t = cm.world_terrain[w]
         for i in range(cm.terrain_geoms.shape[0]):
             g = cm.terrain_geoms[i]
-            if count + 13 <= cap:
+            if count + MAX_CONTACTS_HFIELD <= cap:
                 gp, gq = geom_world_pose(m, cm, s, w, g)
                 n = collide_geom_hfield(cm.geom_type[g], gp, gq, cm.geom_size[g], cm.terrain_heights, t,
                                         cm.terrain_origin, cm.terrain_spacing, cm.margin, base + count,
-                                        cs.pos, cs.normal, cs.depth)
+                                        cs.points)
                 mu = wp.max(cm.geom_friction[g], cm.terrain_friction)
                 count += _label(cs, w, base, count, n, cap - count, cm.geom_body[g], -1, mu)
             else:
@@ -142,7 +141,7 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
     for i in range(cm.pair_geom_a.shape[0]):
         ga = cm.pair_geom_a[i]
         gb = cm.pair_geom_b[i]
-        if count + 8 <= cap:
+        if count + MAX_CONTACTS_PRIMITIVE_PAIR <= cap:
             pa, qa = geom_world_pose(m, cm, s, w, ga)
             pb, qb = geom_world_pose(m, cm, s, w, gb)
             # cheap bounding-sphere reject before the narrow phase
@@ -150,7 +149,7 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
             rb = wp.length(cm.geom_size[gb])
             if wp.length(pa - pb) < ra + rb:
                 n = collide_geoms(cm.geom_type[ga], pa, qa, cm.geom_size[ga], cm.geom_type[gb], pb, qb,
-                                  cm.geom_size[gb], cm.margin, base + count, cs.pos, cs.normal, cs.depth)
+                                  cm.geom_size[gb], cm.margin, base + count, cs.points)
                 mu = wp.max(cm.geom_friction[ga], cm.geom_friction[gb])
                 count += _label(cs, w, base, count, n, cap - count, cm.geom_body[ga], cm.geom_body[gb], mu)
         else:
@@ -269,12 +268,12 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
                 run_body = a
                 run_ia = wp.spatial_matrix()
                 run_pa = wp.spatial_vector()
-            n = cs.normal[base + c]
-            p = cs.pos[base + c] - origin
+            n = cs.points.normal[base + c]
+            p = cs.points.pos[base + c] - origin
             v = relative_velocity(s, w, a, b)
             fn = row_force(p, n)
             vn = wp.dot(fn, v)
-            lam0 = normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt, b)
+            lam0 = normal_force_at_rest_acc(cm, cs.points.depth[base + c], vn, dt, b)
             scale_n = _row_scale(cm, b, kn)
             run_ia = run_ia + _row_inertia(fn, kn, scale_n)
             run_pa = run_pa + _row_bias(m, fn, lam0, kn, scale_n)
@@ -317,12 +316,12 @@ def init_contact_modes(cm: ContactModel, s: StateArrays, cs: ContactState, w: in
     for c in range(cs.count[w]):
         a = cs.body_a[w, c]
         b = cs.body_b[w, c]
-        n = cs.normal[base + c]
-        p = cs.pos[base + c] - origin
+        n = cs.points.normal[base + c]
+        p = cs.points.pos[base + c] - origin
         v = relative_velocity(s, w, a, b)
         vn = wp.dot(row_force(p, n), v)
         cs.slide_force[w, c] = wp.vec3(0.0)
-        if cs.depth[base + c] - dt * vn > 0.0:
+        if cs.points.depth[base + c] - dt * vn > 0.0:
             if wp.length(tangential_velocity(n, p, v)) > cm.slip_speed:
                 cs.mode[w, c] = CONTACT_SLIDE
             else:
@@ -345,8 +344,8 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
     for c in range(cs.count[w]):
         a = cs.body_a[w, c]
         b = cs.body_b[w, c]
-        n = cs.normal[base + c]
-        p = cs.pos[base + c] - origin
+        n = cs.points.normal[base + c]
+        p = cs.points.pos[base + c] - origin
         v = relative_velocity(s, w, a, b)
         acc = relative_acceleration(m, s, w, a, b)
         # Forces are evaluated as the solve applied them. Against static geometry that is the
@@ -363,10 +362,10 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
             scale_t = _row_scale(cm, b, kt)
         fn = row_force(p, n)
         vn = wp.dot(fn, v)
-        lam = scale_n * (normal_force_at_rest_acc(cm, cs.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc_force))
+        lam = scale_n * (normal_force_at_rest_acc(cm, cs.points.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc_force))
         mode = cs.mode[w, c]
         if mode == CONTACT_OFF:
-            if lam > 0.0 and cs.depth[base + c] - dt * (vn + dt * wp.dot(fn, acc)) > 0.0:
+            if lam > 0.0 and cs.points.depth[base + c] - dt * (vn + dt * wp.dot(fn, acc)) > 0.0:
                 cs.mode[w, c] = CONTACT_STICK
                 if wp.length(tangential_velocity(n, p, v)) > cm.slip_speed:
                     cs.mode[w, c] = CONTACT_SLIDE

@@ -17,14 +17,12 @@ Generalized forces per dof (``assemble_forces``):
 
 import warp as wp
 
-from kernels.kinematics import JOINT_BALL, JOINT_FREE, JOINT_HINGE, JOINT_SLIDE
+from kernels.layout import ACT_MOTOR, ACT_POSITION, JOINT_BALL, JOINT_FREE, JOINT_HINGE, JOINT_SLIDE
 from kernels.spatial import force_cross, rotated_inertia, spatial_inertia
 from kernels.types import ModelArrays, StateArrays
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
 
-ACT_MOTOR = wp.constant(0)
-ACT_POSITION = wp.constant(1)
 
 
 @wp.func

@@ -2,7 +2,7 @@
 
 import warp as wp
 
-from kernels.kinematics import JOINT_BALL, JOINT_FREE
+from kernels.layout import JOINT_BALL, JOINT_FREE
 from kernels.spatial import quat_exp_step
 from kernels.types import ModelArrays, StateArrays
 

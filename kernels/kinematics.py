@@ -7,15 +7,12 @@ the body frame as rotated by the joints before it; a free joint sets the body po
 
 import warp as wp
 
+from kernels.layout import JOINT_BALL, JOINT_FREE, JOINT_HINGE, JOINT_SLIDE
 from kernels.spatial import motion_cross, point_velocity
 from kernels.types import ModelArrays, StateArrays
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
 
-JOINT_FREE = wp.constant(0)
-JOINT_BALL = wp.constant(1)
-JOINT_SLIDE = wp.constant(2)
-JOINT_HINGE = wp.constant(3)
 
 
 @wp.func
@@ -39,8 +36,8 @@ def fk_world(m: ModelArrays, s: StateArrays, w: int):
     """Body poses, COMs and the dof motion subspaces (about the root origin) of world w."""
     for b in range(m.nbody):
         parent = m.body_parent[b]
-        pos = m.body_pos[b]
-        rot = m.body_quat[b]
+        pos = m.body_offset_pos[b]
+        rot = m.body_offset_quat[b]
         if parent >= 0:
             ppos = s.body_pos[w, parent]
             prot = s.body_quat[w, parent]

@@ -8,57 +8,23 @@ once by ``warp_sim.Simulator``.
 
 import warp as wp
 
+from kernels.layout import device_struct_annotations
+
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
 
 
-@wp.struct
-class ModelArrays:
-    nbody: int
-    njnt: int
-    nq: int
-    nv: int
-    nu: int
-    gravity: wp.vec3
+def _model_arrays_struct():
+    # Generated from kernels.layout.MODEL_FIELDS so that the table is the one declaration.
+    cls = type("ModelArrays", (), {
+        "__annotations__": device_struct_annotations(),
+        "__module__": __name__,
+        "__doc__": "Read-only model on the device: the sizes, every MODEL_FIELDS row with a device "
+                   "dtype (indexed [item]) and the DERIVED_DEVICE_FIELDS; see kernels/layout.py.",
+    })
+    return wp.struct(cls)
 
-    body_parent: wp.array(dtype=int)
-    body_pos: wp.array(dtype=wp.vec3)
-    body_quat: wp.array(dtype=wp.quat)
-    body_mass: wp.array(dtype=float)
-    body_ipos: wp.array(dtype=wp.vec3)
-    body_iquat: wp.array(dtype=wp.quat)
-    body_inertia: wp.array(dtype=wp.vec3)
-    body_jnt_adr: wp.array(dtype=int)
-    body_jnt_num: wp.array(dtype=int)
-    body_dof_adr: wp.array(dtype=int)
-    body_dof_num: wp.array(dtype=int)
-    qpos0: wp.array(dtype=float)
 
-    jnt_type: wp.array(dtype=int)
-    jnt_qpos_adr: wp.array(dtype=int)
-    jnt_dof_adr: wp.array(dtype=int)
-    jnt_pos: wp.array(dtype=wp.vec3)
-    jnt_axis: wp.array(dtype=wp.vec3)
-    jnt_stiffness: wp.array(dtype=float)
-    jnt_springref: wp.array(dtype=float)
-    jnt_limited: wp.array(dtype=int)
-    jnt_range: wp.array(dtype=wp.vec2)
-
-    dof_jnt: wp.array(dtype=int)
-    dof_damping: wp.array(dtype=float)
-    dof_armature: wp.array(dtype=float)
-    dof_limit_stiffness: wp.array(dtype=float)  # 0 where the joint is unlimited or limits are off
-    dof_limit_damping: wp.array(dtype=float)
-    dof_actuator: wp.array(dtype=int)  # the position actuator driving this dof, or -1
-
-    actuator_type: wp.array(dtype=int)
-    actuator_dof: wp.array(dtype=int)
-    actuator_gear: wp.array(dtype=float)
-    actuator_ctrllimited: wp.array(dtype=int)
-    actuator_ctrlrange: wp.array(dtype=wp.vec2)
-    actuator_forcelimited: wp.array(dtype=int)
-    actuator_forcerange: wp.array(dtype=wp.vec2)
-    actuator_kp: wp.array(dtype=float)
-    actuator_kv: wp.array(dtype=float)
+ModelArrays = _model_arrays_struct()
 
 
 @wp.struct

@@ -77,7 +77,7 @@ def model_from_mujoco(mj: mujoco.MjModel, name: str = "mujoco") -> Model:
         timestep=float(mj.opt.timestep), gravity=np.array(mj.opt.gravity, np.float64),
         body_name=names(mujoco.mjtObj.mjOBJ_BODY, mj.nbody)[1:],
         body_parent=(mj.body_parentid[1:] - 1).astype(np.int32),
-        body_pos=mj.body_pos[1:].copy(), body_quat=wxyz_to_xyzw(mj.body_quat[1:]),
+        body_offset_pos=mj.body_pos[1:].copy(), body_offset_quat=wxyz_to_xyzw(mj.body_quat[1:]),
         body_mass=mj.body_mass[1:].copy(), body_ipos=mj.body_ipos[1:].copy(),
         body_iquat=wxyz_to_xyzw(mj.body_iquat[1:]), body_inertia=mj.body_inertia[1:].copy(),
         body_jnt_adr=body_jnt_adr, body_jnt_num=mj.body_jntnum[1:].astype(np.int32),

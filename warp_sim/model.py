@@ -1,6 +1,8 @@
-"""The one declaration of a model's arrays and their layout.
+"""The host model: one articulated system plus its static scene geometry, as numpy arrays.
 
-A :class:`Model` is a host-side (numpy) description of one articulated system plus its static
+Its fields are declared once, in ``kernels.layout.MODEL_FIELDS`` (name, shape axes, dtype,
+default, meaning); :class:`Model` is generated from that table and ``validate`` checks shapes
+against it. A :class:`Model` is a host-side (numpy) description of one articulated system plus its static
 scene geometry. ``warp_sim.mjcf`` fills it from an MJCF file; ``warp_sim.Simulator`` uploads it
 once to the device and batches it over ``num_worlds`` identical worlds.
 
@@ -27,106 +29,42 @@ import dataclasses
 
 import numpy as np
 
-# Joint types (values match MuJoCo's mjtJoint).
-JOINT_FREE = 0
-JOINT_BALL = 1
-JOINT_SLIDE = 2
-JOINT_HINGE = 3
-JOINT_TYPE_NAMES = {JOINT_FREE: "free", JOINT_BALL: "ball", JOINT_SLIDE: "slide", JOINT_HINGE: "hinge"}
-JOINT_NQ = {JOINT_FREE: 7, JOINT_BALL: 4, JOINT_SLIDE: 1, JOINT_HINGE: 1}
-JOINT_NV = {JOINT_FREE: 6, JOINT_BALL: 3, JOINT_SLIDE: 1, JOINT_HINGE: 1}
+from kernels.layout import (ACT_MOTOR, ACT_POSITION, ACT_TYPE_NAMES, GEOM_BOX, GEOM_CAPSULE,  # noqa: F401
+                            GEOM_HFIELD, GEOM_PLANE, GEOM_SPHERE, GEOM_TYPE_NAMES, JOINT_BALL,
+                            JOINT_FREE, JOINT_HINGE, JOINT_NQ, JOINT_NV, JOINT_SLIDE,
+                            JOINT_TYPE_NAMES, MODEL_FIELDS, SIZES, Field)
 
-# Geom types (values match MuJoCo's mjtGeom for the ones we support).
-GEOM_PLANE = 0
-GEOM_HFIELD = 1
-GEOM_SPHERE = 2
-GEOM_CAPSULE = 3
-GEOM_BOX = 6
-GEOM_TYPE_NAMES = {GEOM_PLANE: "plane", GEOM_HFIELD: "hfield", GEOM_SPHERE: "sphere",
-                   GEOM_CAPSULE: "capsule", GEOM_BOX: "box"}
-
-# Actuator types.
-ACT_MOTOR = 0  # force = gear * ctrl, ctrl clamped to ctrlrange
-ACT_POSITION = 1  # force = kp * (ctrl - q) - kv * qdot (implicit "stable" PD in Simulator.step)
-ACT_TYPE_NAMES = {ACT_MOTOR: "motor", ACT_POSITION: "position"}
+_HOST_DTYPE = {"float": np.float64, "int": np.int32, "bool": bool}
+_FIELDS_BY_NAME = {f.name: f for f in MODEL_FIELDS}
 
 
-@dataclasses.dataclass
-class Model:
-    """Host-side arrays of one model. Shapes use nbody, njnt, nq, nv, ngeom, nu."""
+class _ModelBase:
+    """Methods of :class:`Model`; its fields are the rows of ``kernels.layout.MODEL_FIELDS``."""
 
-    name: str
-    source: str  # file the model came from (for error messages), or "<string>"
+    source: str
 
-    # --- options --------------------------------------------------------------------------
-    timestep: float  # s, from <option timestep>; Simulator may override
-    gravity: np.ndarray  # (3,) m/s^2
+    def __post_init__(self):
+        # Omitted fields that have a default are filled per element, once the sizes are known.
+        sizes = None
+        for f in MODEL_FIELDS:
+            if getattr(self, f.name) is not None:
+                continue
+            if f.default is None:
+                raise TypeError(f"{self.source}: model field {f.name} is required")
+            sizes = sizes or self.sizes()
+            shape = tuple(sizes.get(a, 0) if isinstance(a, str) else a for a in f.axes)
+            setattr(self, f.name, np.full(shape, f.default, dtype=_HOST_DTYPE[f.kind]))
 
-    # --- bodies (nbody) --------------------------------------------------------------------
-    body_name: list[str]
-    body_parent: np.ndarray  # (nbody,) int32, -1 = world
-    body_pos: np.ndarray  # (nbody, 3) body frame origin in parent frame at qpos0 (before joints)
-    body_quat: np.ndarray  # (nbody, 4) xyzw, body frame orientation in parent frame
-    body_mass: np.ndarray  # (nbody,) kg
-    body_ipos: np.ndarray  # (nbody, 3) centre of mass in body frame
-    body_iquat: np.ndarray  # (nbody, 4) xyzw, principal inertia frame in body frame
-    body_inertia: np.ndarray  # (nbody, 3) principal moments about the COM, kg m^2
-    body_jnt_adr: np.ndarray  # (nbody,) int32, first joint of the body (njnt if none)
-    body_jnt_num: np.ndarray  # (nbody,) int32
-    body_dof_adr: np.ndarray  # (nbody,) int32, first dof of the body (nv if none)
-    body_dof_num: np.ndarray  # (nbody,) int32
+    def __getattr__(self, name):
+        # Model.body_pos / body_quat were renamed so that they cannot be read as world poses.
+        if name in ("body_pos", "body_quat"):
+            raise AttributeError(f"Model.{name} was renamed body_offset_{name[5:]} (the offset in the "
+                                 "parent frame); world poses are the Simulator's body_pos/body_quat")
+        raise AttributeError(name)
 
-    # --- joints (njnt) ---------------------------------------------------------------------
-    jnt_name: list[str]
-    jnt_type: np.ndarray  # (njnt,) int32, JOINT_*
-    jnt_body: np.ndarray  # (njnt,) int32
-    jnt_qpos_adr: np.ndarray  # (njnt,) int32
-    jnt_dof_adr: np.ndarray  # (njnt,) int32
-    jnt_pos: np.ndarray  # (njnt, 3) anchor in body frame
-    jnt_axis: np.ndarray  # (njnt, 3) unit axis in body frame (hinge, slide)
-    jnt_limited: np.ndarray  # (njnt,) bool
-    jnt_range: np.ndarray  # (njnt, 2) rad or m (hinge/slide); ball: (0, max angle)
-    jnt_stiffness: np.ndarray  # (njnt,) N m/rad (hinge/slide only)
-    jnt_springref: np.ndarray  # (njnt,) spring rest position (hinge/slide)
-
-    # --- dofs (nv) -------------------------------------------------------------------------
-    dof_jnt: np.ndarray  # (nv,) int32
-    dof_body: np.ndarray  # (nv,) int32
-    dof_damping: np.ndarray  # (nv,) N m s/rad, passive joint damping
-    dof_armature: np.ndarray  # (nv,) kg m^2, rotor inertia added to the mass matrix diagonal
-
-    # --- qpos0 (nq) ------------------------------------------------------------------------
-    qpos0: np.ndarray  # (nq,) default configuration (free: body pos/quat; ball: identity)
-
-    # --- geoms (ngeom) ---------------------------------------------------------------------
-    geom_name: list[str]
-    geom_type: np.ndarray  # (ngeom,) int32, GEOM_*
-    geom_body: np.ndarray  # (ngeom,) int32, -1 = world (static)
-    geom_pos: np.ndarray  # (ngeom, 3) in body frame
-    geom_quat: np.ndarray  # (ngeom, 4) xyzw in body frame; a capsule's axis is its local z
-    geom_size: np.ndarray  # (ngeom, 3) sphere (r,0,0); capsule (r, half length, 0);
-    #                         box half extents; plane (half x, half y, grid spacing)
-    geom_friction: np.ndarray  # (ngeom, 3) sliding, torsional, rolling
-    geom_contype: np.ndarray  # (ngeom,) int32 bitmask
-    geom_conaffinity: np.ndarray  # (ngeom,) int32 bitmask
-    geom_rgba: np.ndarray  # (ngeom, 4) display colour
-
-    # --- actuators (nu) --------------------------------------------------------------------
-    actuator_name: list[str]
-    actuator_type: np.ndarray  # (nu,) int32, ACT_*
-    actuator_dof: np.ndarray  # (nu,) int32, the hinge/slide dof driven
-    actuator_gear: np.ndarray  # (nu,) force = gear * (actuator output)
-    actuator_ctrllimited: np.ndarray  # (nu,) bool
-    actuator_ctrlrange: np.ndarray  # (nu, 2)
-    actuator_forcelimited: np.ndarray  # (nu,) bool
-    actuator_forcerange: np.ndarray  # (nu, 2) N m, the torque clamp
-    actuator_kp: np.ndarray  # (nu,) position actuators: N m/rad
-    actuator_kv: np.ndarray  # (nu,) position actuators: N m s/rad
-
-    # --- contact filtering (optional) ------------------------------------------------------
-    # (nexclude, 2) int32 body index pairs (lo, hi), -1 = world, from <contact><exclude>:
-    # contacts between these two bodies are never generated.
-    exclude_pairs: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int32))
+    def sizes(self) -> dict[str, int]:
+        """{"nbody": .., "njnt": .., "nv": .., "nq": .., "ngeom": .., "nu": ..}"""
+        return {size: len(getattr(self, field)) for size, field in SIZES.items()}
 
     # --- derived sizes ---------------------------------------------------------------------
     @property
@@ -170,33 +108,25 @@ class Model:
     def total_mass(self) -> float:
         return float(self.body_mass.sum())
 
+    def expected_shape(self, field: Field, sizes: dict[str, int] | None = None) -> tuple:
+        """The shape ``field`` must have in this model (a free axis takes the array's length)."""
+        sizes = sizes or self.sizes()
+        got = np.shape(getattr(self, field.name))
+        return tuple(sizes[a] if a in sizes else (got[i] if i < len(got) else -1) if isinstance(a, str) else a
+                     for i, a in enumerate(field.axes))
+
     def validate(self) -> None:
-        """Check array shapes and index invariants; raises ValueError naming the field."""
-        nb, nj, nv, ng, nu = self.nbody, self.njnt, self.nv, self.ngeom, self.nu
-        expect = {
-            "gravity": (3,), "body_parent": (nb,), "body_pos": (nb, 3), "body_quat": (nb, 4),
-            "body_mass": (nb,), "body_ipos": (nb, 3), "body_iquat": (nb, 4),
-            "body_inertia": (nb, 3), "body_jnt_adr": (nb,), "body_jnt_num": (nb,),
-            "body_dof_adr": (nb,), "body_dof_num": (nb,),
-            "jnt_type": (nj,), "jnt_body": (nj,), "jnt_qpos_adr": (nj,), "jnt_dof_adr": (nj,),
-            "jnt_pos": (nj, 3), "jnt_axis": (nj, 3), "jnt_limited": (nj,), "jnt_range": (nj, 2),
-            "jnt_stiffness": (nj,), "jnt_springref": (nj,),
-            "dof_jnt": (nv,), "dof_body": (nv,), "dof_damping": (nv,), "dof_armature": (nv,),
-            "geom_type": (ng,), "geom_body": (ng,), "geom_pos": (ng, 3), "geom_quat": (ng, 4),
-            "geom_size": (ng, 3), "geom_friction": (ng, 3), "geom_contype": (ng,),
-            "geom_conaffinity": (ng,), "geom_rgba": (ng, 4),
-            "actuator_type": (nu,), "actuator_dof": (nu,), "actuator_gear": (nu,),
-            "actuator_ctrllimited": (nu,), "actuator_ctrlrange": (nu, 2),
-            "actuator_forcelimited": (nu,), "actuator_forcerange": (nu, 2),
-            "actuator_kp": (nu,), "actuator_kv": (nu,),
-        }
-        for field, shape in expect.items():
-            got = np.shape(getattr(self, field))
+        """Check array shapes (from MODEL_FIELDS) and index invariants; raises ValueError
+        naming the field."""
+        sizes = self.sizes()
+        for f in MODEL_FIELDS:
+            got = np.shape(getattr(self, f.name))
+            shape = self.expected_shape(f, sizes)
             if got != shape:
-                raise ValueError(f"{self.source}: model field {field} has shape {got}, expected {shape}")
+                raise ValueError(f"{self.source}: model field {f.name} has shape {got}, expected {shape} "
+                                 f"{f.axes}")
+        nb, nv = sizes["nbody"], sizes["nv"]
         ex = np.asarray(self.exclude_pairs)
-        if ex.ndim != 2 or ex.shape[1] != 2:
-            raise ValueError(f"{self.source}: model field exclude_pairs has shape {ex.shape}, expected (n, 2)")
         if ex.size and (ex.min() < -1 or ex.max() >= nb):
             raise ValueError(f"{self.source}: model field exclude_pairs has a body index outside [-1, {nb})")
         for b in range(nb):
@@ -205,6 +135,45 @@ class Model:
                                  f"{self.body_parent[b]}, bodies must be in depth-first order")
         if nb and int(self.body_dof_num.sum()) != nv:
             raise ValueError(f"{self.source}: body_dof_num sums to {self.body_dof_num.sum()}, nv is {nv}")
+
+
+def _field_type(f: Field):
+    return list[str] if f.kind == "str" else np.ndarray
+
+
+# The host model: name, source, timestep, then one keyword field per MODEL_FIELDS row
+# (numpy arrays; a row with a default may be omitted). Shapes use nbody, njnt, nq, nv, ngeom, nu.
+Model = dataclasses.make_dataclass(
+    "Model",
+    [("name", str), ("source", str), ("timestep", float)]
+    + [(f.name, _field_type(f), dataclasses.field(default=None)) for f in MODEL_FIELDS],
+    bases=(_ModelBase,), kw_only=True,
+)
+Model.__module__ = __name__
+Model.__doc__ = ("Host-side arrays of one model: ``name``, ``source`` (the file, for error messages), "
+                 "``timestep`` (s) and the fields of ``kernels.layout.MODEL_FIELDS``.")
+
+
+def append_rows(model, size: str, count: int, **values) -> None:
+    """Append ``count`` elements along ``size`` ("nbody", "njnt", "nv", "ngeom", ...) to every
+    field indexed by it, in place: ``values[field]`` is the new element (repeated ``count``
+    times), fields left out take their MODEL_FIELDS default. Callers validate afterwards."""
+    unknown = set(values) - set(_FIELDS_BY_NAME)
+    if unknown:
+        raise KeyError(f"not model fields: {sorted(unknown)}")
+    for f in MODEL_FIELDS:
+        if not f.axes or f.axes[0] != size:
+            continue
+        value = values.get(f.name, f.default)
+        if value is None:
+            raise ValueError(f"{model.source}: append_rows({size!r}) needs a value for {f.name}")
+        old = getattr(model, f.name)
+        if f.kind == "str":
+            setattr(model, f.name, list(old) + [value] * count)
+        else:
+            row = np.broadcast_to(np.asarray(value, dtype=_HOST_DTYPE[f.kind]), f.axes[1:])
+            new = np.repeat(row[None], count, axis=0)
+            setattr(model, f.name, np.concatenate([np.asarray(old).astype(new.dtype, copy=False), new]))
 
 
 def _lookup(names: list[str], name: str, kind: str, source: str) -> int:

@@ -11,7 +11,7 @@ import copy
 
 import numpy as np
 
-from warp_sim.model import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE, JOINT_FREE, Model
+from warp_sim.model import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE, JOINT_FREE, Model, append_rows
 
 _GEOMS = {"sphere": GEOM_SPHERE, "capsule": GEOM_CAPSULE, "box": GEOM_BOX}
 
@@ -55,47 +55,17 @@ def add_free_body(model: Model, name: str, geom: str, size, mass: float, pos,
     b, j, d, q = m.nbody, m.njnt, m.nv, m.nq
     quat = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
 
-    def app(field, value):
-        setattr(m, field, np.concatenate([getattr(m, field), np.asarray(value)[None]]))
-
-    m.body_name = m.body_name + [name]
-    app("body_parent", np.int32(-1))
-    app("body_pos", np.asarray(pos, dtype=np.float64))
-    app("body_quat", quat)
-    app("body_mass", mass)
-    app("body_ipos", np.zeros(3))
-    app("body_iquat", np.array([0.0, 0.0, 0.0, 1.0]))
-    app("body_inertia", inertia)
-    app("body_jnt_adr", np.int32(j))
-    app("body_jnt_num", np.int32(1))
-    app("body_dof_adr", np.int32(d))
-    app("body_dof_num", np.int32(6))
-    m.jnt_name = m.jnt_name + [name]
-    app("jnt_type", np.int32(JOINT_FREE))
-    app("jnt_body", np.int32(b))
-    app("jnt_qpos_adr", np.int32(q))
-    app("jnt_dof_adr", np.int32(d))
-    app("jnt_pos", np.zeros(3))
-    app("jnt_axis", np.array([0.0, 0.0, 1.0]))
-    app("jnt_limited", False)
-    app("jnt_range", np.zeros(2))
-    app("jnt_stiffness", 0.0)
-    app("jnt_springref", 0.0)
-    for _ in range(6):
-        app("dof_jnt", np.int32(j))
-        app("dof_body", np.int32(b))
-        app("dof_damping", 0.0)
-        app("dof_armature", 0.0)
+    # every field indexed by the new body / joint / dofs / geom gets one element: the values
+    # named here, the MODEL_FIELDS default for the rest
+    append_rows(m, "nbody", 1, body_name=name, body_parent=-1, body_offset_pos=pos, body_offset_quat=quat,
+                body_mass=mass, body_ipos=np.zeros(3), body_iquat=(0.0, 0.0, 0.0, 1.0), body_inertia=inertia,
+                body_jnt_adr=j, body_jnt_num=1, body_dof_adr=d, body_dof_num=6)
+    append_rows(m, "njnt", 1, jnt_name=name, jnt_type=JOINT_FREE, jnt_body=b, jnt_qpos_adr=q, jnt_dof_adr=d,
+                jnt_axis=(0.0, 0.0, 1.0))
+    append_rows(m, "nv", 6, dof_jnt=j, dof_body=b)
     m.qpos0 = np.concatenate([m.qpos0, np.asarray(pos, dtype=np.float64), quat])
-    m.geom_name = m.geom_name + [name]
-    app("geom_type", np.int32(_GEOMS[geom]))
-    app("geom_body", np.int32(b))
-    app("geom_pos", np.zeros(3))
-    app("geom_quat", np.array([0.0, 0.0, 0.0, 1.0]))
-    app("geom_size", size3)
-    app("geom_friction", np.array([friction, 0.005, 0.0001]))
-    app("geom_contype", np.int32(1))
-    app("geom_conaffinity", np.int32(1))
-    app("geom_rgba", np.asarray(rgba, dtype=np.float64))
+    append_rows(m, "ngeom", 1, geom_name=name, geom_type=_GEOMS[geom], geom_body=b,
+                geom_quat=(0.0, 0.0, 0.0, 1.0), geom_size=size3, geom_friction=(friction, 0.005, 0.0001),
+                geom_rgba=rgba)
     m.validate()
     return m

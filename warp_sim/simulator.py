@@ -14,9 +14,11 @@ import numpy as np
 import torch
 import warp as wp
 
+from kernels.collision import ContactOut
 from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_batch_kernel, kinematics_kernel
 from kernels.step import forward_kernel, reset_kernel, step_kernel
+from kernels.layout import DEVICE_SIZES, MODEL_FIELDS
 from kernels.types import ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
                             JOINT_SLIDE, Model)
@@ -45,32 +47,18 @@ def model_arrays(model: Model, device, joint_limits: bool = False,
     """Upload a host Model into the device struct the kernels read."""
     model.validate()
     m = ModelArrays()
-    m.nbody, m.njnt, m.nq, m.nv, m.nu = model.nbody, model.njnt, model.nq, model.nv, model.nu
-    m.gravity = wp.vec3(*[float(g) for g in model.gravity])
-    m.body_parent = _i32(model.body_parent, device)
-    m.body_pos = _f32(model.body_pos, wp.vec3, device)
-    m.body_quat = _f32(model.body_quat, wp.quat, device)
-    m.body_mass = _f32(model.body_mass, float, device)
-    m.body_ipos = _f32(model.body_ipos, wp.vec3, device)
-    m.body_iquat = _f32(model.body_iquat, wp.quat, device)
-    m.body_inertia = _f32(model.body_inertia, wp.vec3, device)
-    m.body_jnt_adr = _i32(model.body_jnt_adr, device)
-    m.body_jnt_num = _i32(model.body_jnt_num, device)
-    m.body_dof_adr = _i32(model.body_dof_adr, device)
-    m.body_dof_num = _i32(model.body_dof_num, device)
-    m.qpos0 = _f32(model.qpos0, float, device)
-    m.jnt_type = _i32(model.jnt_type, device)
-    m.jnt_qpos_adr = _i32(model.jnt_qpos_adr, device)
-    m.jnt_dof_adr = _i32(model.jnt_dof_adr, device)
-    m.jnt_pos = _f32(model.jnt_pos.reshape(-1, 3), wp.vec3, device)
-    m.jnt_axis = _f32(model.jnt_axis.reshape(-1, 3), wp.vec3, device)
-    m.jnt_stiffness = _f32(model.jnt_stiffness, float, device)
-    m.jnt_springref = _f32(model.jnt_springref, float, device)
-    m.jnt_limited = _i32(model.jnt_limited.astype(np.int32), device)
-    m.jnt_range = _f32(model.jnt_range.reshape(-1, 2), wp.vec2, device)
-    m.dof_jnt = _i32(model.dof_jnt, device)
-    m.dof_damping = _f32(model.dof_damping, float, device)
-    m.dof_armature = _f32(model.dof_armature, float, device)
+    for size in DEVICE_SIZES:
+        setattr(m, size, getattr(model, size))
+    for f in MODEL_FIELDS:
+        if f.device is None:
+            continue
+        value = getattr(model, f.name)
+        if not any(isinstance(a, str) for a in f.axes):  # one value (gravity)
+            setattr(m, f.name, f.device(*[float(x) for x in value]))
+        elif f.kind == "float":
+            setattr(m, f.name, _f32(value, f.device, device))
+        else:
+            setattr(m, f.name, _i32(np.asarray(value).astype(np.int32), device))
 
     nv = model.nv
     lim_k = np.zeros(nv, np.float32)
@@ -97,16 +85,6 @@ def model_arrays(model: Model, device, joint_limits: bool = False,
                                  f"{model.jnt_name[j]!r}; the implicit PD supports one per joint")
             dof_act[d] = a
     m.dof_actuator = _i32(dof_act, device)
-
-    m.actuator_type = _i32(model.actuator_type, device)
-    m.actuator_dof = _i32(model.actuator_dof, device)
-    m.actuator_gear = _f32(model.actuator_gear, float, device)
-    m.actuator_ctrllimited = _i32(model.actuator_ctrllimited.astype(np.int32), device)
-    m.actuator_ctrlrange = _f32(model.actuator_ctrlrange.reshape(-1, 2), wp.vec2, device)
-    m.actuator_forcelimited = _i32(model.actuator_forcelimited.astype(np.int32), device)
-    m.actuator_forcerange = _f32(model.actuator_forcerange.reshape(-1, 2), wp.vec2, device)
-    m.actuator_kp = _f32(model.actuator_kp, float, device)
-    m.actuator_kv = _f32(model.actuator_kv, float, device)
     return m
 
 
@@ -256,9 +234,10 @@ def contact_state(model: Model, num_worlds: int, max_contacts: int, device) -> C
     cs = ContactState()
     cs.count = wp.zeros(W, dtype=int, device=device)
     cs.overflow = wp.zeros(W, dtype=int, device=device)
-    cs.pos = wp.zeros(W * C, dtype=wp.vec3, device=device)
-    cs.normal = wp.zeros(W * C, dtype=wp.vec3, device=device)
-    cs.depth = wp.zeros(W * C, dtype=float, device=device)
+    cs.points = ContactOut()
+    cs.points.pos = wp.zeros(W * C, dtype=wp.vec3, device=device)
+    cs.points.normal = wp.zeros(W * C, dtype=wp.vec3, device=device)
+    cs.points.depth = wp.zeros(W * C, dtype=float, device=device)
     cs.body_a = wp.zeros((W, C), dtype=int, device=device)
     cs.body_b = wp.zeros((W, C), dtype=int, device=device)
     cs.mu = wp.zeros((W, C), dtype=float, device=device)
@@ -406,9 +385,9 @@ class Simulator:
         self.contact_overflow = t(cs.overflow)  # (W,) candidates dropped for lack of room
         self.body_contact_force = t(cs.body_force)  # (W, nbody, 3) N, world: sum on each body
         C = self.contact_params.max_contacts
-        self.contact_pos = t(cs.pos).view(self.num_worlds, C, 3)
-        self.contact_normal = t(cs.normal).view(self.num_worlds, C, 3)
-        self.contact_depth = t(cs.depth).view(self.num_worlds, C)
+        self.contact_pos = t(cs.points.pos).view(self.num_worlds, C, 3)
+        self.contact_normal = t(cs.points.normal).view(self.num_worlds, C, 3)
+        self.contact_depth = t(cs.points.depth).view(self.num_worlds, C)
         self.contact_body = t(cs.body_a)  # (W, C) body index of side a
         self.contact_mode = t(cs.mode)  # 0 off, 1 stick, 2 slide
         self.contact_force = t(cs.force)  # (W, C, 3) force on body a, N

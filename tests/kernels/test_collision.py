@@ -20,8 +20,7 @@ def _pair_kernel(pair: wp.array(dtype=int), type_a: wp.array(dtype=int),
                  b_pos: wp.array(dtype=wp.vec3), b_quat: wp.array(dtype=wp.quat),
                  b_size: wp.array(dtype=wp.vec3), heights: wp.array3d(dtype=float),
                  terrain: wp.array(dtype=int), origin: wp.vec2, spacing: float,
-                 margin: wp.array(dtype=float), out_pos: wp.array(dtype=wp.vec3),
-                 out_normal: wp.array(dtype=wp.vec3), out_depth: wp.array(dtype=float),
+                 margin: wp.array(dtype=float), out: col.ContactOut,
                  out_n: wp.array(dtype=int)):
     i = wp.tid()
     base = i * SLOTS
@@ -37,36 +36,35 @@ def _pair_kernel(pair: wp.array(dtype=int), type_a: wp.array(dtype=int),
     n = int(0)
     # plane pairs: b_pos = point on the plane, b_size = its normal
     if p == 0:
-        n = col.collide_sphere_plane(pa, qa, sa, pb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_sphere_plane(pa, qa, sa, pb, sb, m, base, out)
     elif p == 1:
-        n = col.collide_capsule_plane(pa, qa, sa, pb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_capsule_plane(pa, qa, sa, pb, sb, m, base, out)
     elif p == 2:
-        n = col.collide_box_plane(pa, qa, sa, pb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_box_plane(pa, qa, sa, pb, sb, m, base, out)
     elif p == 3:
         n = col.collide_sphere_hfield(pa, qa, sa, heights, t, origin, spacing, m, base,
-                                      out_pos, out_normal, out_depth)
+                                      out)
     elif p == 4:
         n = col.collide_capsule_hfield(pa, qa, sa, heights, t, origin, spacing, m, base,
-                                       out_pos, out_normal, out_depth)
+                                       out)
     elif p == 5:
         n = col.collide_box_hfield(pa, qa, sa, heights, t, origin, spacing, m, base,
-                                   out_pos, out_normal, out_depth)
+                                   out)
     elif p == 6:
-        n = col.collide_sphere_sphere(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_sphere_sphere(pa, qa, sa, pb, qb, sb, m, base, out)
     elif p == 7:
-        n = col.collide_sphere_capsule(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_sphere_capsule(pa, qa, sa, pb, qb, sb, m, base, out)
     elif p == 8:
-        n = col.collide_capsule_capsule(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal,
-                                        out_depth)
+        n = col.collide_capsule_capsule(pa, qa, sa, pb, qb, sb, m, base, out)
     elif p == 9:
-        n = col.collide_sphere_box(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_sphere_box(pa, qa, sa, pb, qb, sb, m, base, out)
     elif p == 10:
-        n = col.collide_capsule_box(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_capsule_box(pa, qa, sa, pb, qb, sb, m, base, out)
     elif p == 11:
-        n = col.collide_box_box(pa, qa, sa, pb, qb, sb, m, base, out_pos, out_normal, out_depth)
+        n = col.collide_box_box(pa, qa, sa, pb, qb, sb, m, base, out)
     else:
         n = col.collide_geoms(type_a[i], pa, qa, sa, type_b[i], pb, qb, sb, m, base,
-                              out_pos, out_normal, out_depth)
+                              out)
     out_n[i] = n
 
 
@@ -127,20 +125,21 @@ def run(cases):
         return wp.array(np.array([c[key] for c in cases]), dtype=dtype, device=dev)
 
     nc = len(cases)
-    out_pos = wp.zeros(nc * SLOTS, dtype=wp.vec3, device=dev)
-    out_normal = wp.zeros(nc * SLOTS, dtype=wp.vec3, device=dev)
-    out_depth = wp.zeros(nc * SLOTS, dtype=float, device=dev)
+    out = col.ContactOut()
+    out.pos = wp.zeros(nc * SLOTS, dtype=wp.vec3, device=dev)
+    out.normal = wp.zeros(nc * SLOTS, dtype=wp.vec3, device=dev)
+    out.depth = wp.zeros(nc * SLOTS, dtype=float, device=dev)
     out_n = wp.zeros(nc, dtype=int, device=dev)
     wp.launch(_pair_kernel, dim=nc, device=dev, inputs=[
         arr("pair", int), arr("type_a", int), arr("a_pos", wp.vec3), arr("a_quat", wp.quat),
         arr("a_size", wp.vec3), arr("type_b", int), arr("b_pos", wp.vec3), arr("b_quat", wp.quat),
         arr("b_size", wp.vec3), wp.array(heights, dtype=float, device=dev), arr("terrain", int),
         wp.vec2(*origin), _SPACING, arr("margin", float),
-        out_pos, out_normal, out_depth, out_n])
+        out, out_n])
     n = out_n.numpy()
-    pos = out_pos.numpy().reshape(nc, SLOTS, 3)
-    nrm = out_normal.numpy().reshape(nc, SLOTS, 3)
-    dep = out_depth.numpy().reshape(nc, SLOTS)
+    pos = out.pos.numpy().reshape(nc, SLOTS, 3)
+    nrm = out.normal.numpy().reshape(nc, SLOTS, 3)
+    dep = out.depth.numpy().reshape(nc, SLOTS)
     return [(pos[i, :n[i]], nrm[i, :n[i]], dep[i, :n[i]]) for i in range(nc)]
 
 
@@ -570,11 +569,15 @@ def test_box_hfield_bottom_face_samples_follow_orientation():
     np.testing.assert_allclose(sort_by(pos)[0], sort_by(expect)[0], atol=TOL)
 
 
-def test_geom_type_constants_match_model():
-    from warp_sim import model
+def test_type_enums_match_mujoco_and_contact_limits_match_table():
+    mujoco = pytest.importorskip("mujoco")
+    from kernels import layout
 
-    assert (col.GEOM_PLANE, col.GEOM_HFIELD, col.GEOM_SPHERE, col.GEOM_CAPSULE, col.GEOM_BOX) == (
-        model.GEOM_PLANE, model.GEOM_HFIELD, model.GEOM_SPHERE, model.GEOM_CAPSULE, model.GEOM_BOX)
+    G, J = mujoco.mjtGeom, mujoco.mjtJoint
+    assert (layout.GEOM_PLANE, layout.GEOM_HFIELD, layout.GEOM_SPHERE, layout.GEOM_CAPSULE, layout.GEOM_BOX) == (
+        int(G.mjGEOM_PLANE), int(G.mjGEOM_HFIELD), int(G.mjGEOM_SPHERE), int(G.mjGEOM_CAPSULE), int(G.mjGEOM_BOX))
+    assert (layout.JOINT_FREE, layout.JOINT_BALL, layout.JOINT_SLIDE, layout.JOINT_HINGE) == (
+        int(J.mjJNT_FREE), int(J.mjJNT_BALL), int(J.mjJNT_SLIDE), int(J.mjJNT_HINGE))
     assert col.MAX_CONTACTS_PRIMITIVE_PAIR == max(
         v for (a, b), v in col.MAX_CONTACTS.items() if b not in ("plane", "hfield"))
     assert col.MAX_CONTACTS_PLANE == max(v for (a, b), v in col.MAX_CONTACTS.items() if b == "plane")

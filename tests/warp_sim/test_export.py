@@ -45,7 +45,7 @@ def make_model(geoms, body_names, body_parent, name="tiny") -> Model:
         name=name, source="<test_export>", timestep=1.0 / 240.0,
         gravity=np.array([0, 0, -9.81], f32),
         body_name=list(body_names), body_parent=np.asarray(body_parent, i32),
-        body_pos=np.tile(np.array([0, 0, 0.3], f32), (nb, 1)), body_quat=ident.copy(),
+        body_offset_pos=np.tile(np.array([0, 0, 0.3], f32), (nb, 1)), body_offset_quat=ident.copy(),
         body_mass=np.ones(nb, f32), body_ipos=np.zeros((nb, 3), f32), body_iquat=ident.copy(),
         body_inertia=np.full((nb, 3), 0.01, f32), body_jnt_adr=np.arange(nb, dtype=i32),
         body_jnt_num=np.ones(nb, i32), body_dof_adr=dof_adr, body_dof_num=np.asarray(dof_num, i32),
@@ -187,7 +187,7 @@ def test_rollout_validation_names_the_field():
     with pytest.raises(ValueError, match="object_geoms"):
         Rollout(r.body_pos, r.body_quat, 30.0, object_pos=r.body_pos[:, :, :2],
                 object_quat=r.body_quat[:, :, :2], object_geoms=[(GEOM_SPHERE, [0.1])])
-    with pytest.raises(ValueError, match="terrain.heights"):
+    with pytest.raises(ValueError, match="heights"):
         TerrainGrid(np.zeros(5), (0, 0), 0.1)
 
 

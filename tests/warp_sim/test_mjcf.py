@@ -73,8 +73,8 @@ def assert_matches_mujoco(m: Model, mj: mujoco.MjModel):
     close(m.timestep, mj.opt.timestep, "timestep")
     # bodies
     np.testing.assert_array_equal(m.body_parent, mj.body_parentid[1:] - 1)
-    close(m.body_pos, mj.body_pos[1:], "body_pos")
-    assert_quat_close(m.body_quat, mj.body_quat[1:], "body_quat")
+    close(m.body_offset_pos, mj.body_pos[1:], "body_offset_pos")
+    assert_quat_close(m.body_offset_quat, mj.body_quat[1:], "body_offset_quat")
     close(m.body_mass, mj.body_mass[1:], "body_mass")
     close(m.body_ipos, mj.body_ipos[1:], "body_ipos")
     # principal frames are ambiguous for equal moments: compare the tensor in the body frame
@@ -193,7 +193,7 @@ def test_ball_chain_exercises_the_features_it_is_meant_to():
     assert m.jnt_type.tolist() == [JOINT_FREE, JOINT_BALL, 3, JOINT_BALL, 3, JOINT_BALL]
     root = m.jnt_qpos_adr[0]
     assert m.qpos0[root:root + 3].tolist() == [0.1, -0.2, 1.5]
-    np.testing.assert_allclose(m.qpos0[root + 3:root + 7], m.body_quat[0], atol=1e-15)
+    np.testing.assert_allclose(m.qpos0[root + 3:root + 7], m.body_offset_quat[0], atol=1e-15)
     shoulder = m.jnt_qpos_adr[m.joint_index("shoulder")]
     assert m.qpos0[shoulder:shoulder + 4].tolist() == [0, 0, 0, 1]  # identity, xyzw
     hand = m.body_index("hand")

@@ -14,8 +14,7 @@ def _query_kernel(h2: wp.array2d(dtype=float), h3: wp.array3d(dtype=float), terr
                   origin: wp.vec2, spacing: float, pts: wp.array(dtype=wp.vec3), radius: float,
                   out_h2: wp.array(dtype=float), out_h3: wp.array(dtype=float),
                   out_n2: wp.array(dtype=wp.vec3), out_n3: wp.array(dtype=wp.vec3),
-                  c_pos: wp.array(dtype=wp.vec3), c_normal: wp.array(dtype=wp.vec3),
-                  c_depth: wp.array(dtype=float), c_n: wp.array(dtype=int)):
+                  c_out: col.ContactOut, c_n: wp.array(dtype=int)):
     i = wp.tid()
     p = pts[i]
     out_h2[i] = hfield_height(h2, origin, spacing, p[0], p[1])
@@ -23,7 +22,7 @@ def _query_kernel(h2: wp.array2d(dtype=float), h3: wp.array3d(dtype=float), terr
     out_n2[i] = hfield_normal(h2, origin, spacing, p[0], p[1])
     out_n3[i] = hfield_normal(h3, terrain, origin, spacing, p[0], p[1])
     c_n[i] = col.collide_sphere_hfield(p, wp.quat_identity(), wp.vec3(radius, 0.0, 0.0), h3,
-                                       terrain, origin, spacing, 0.0, i, c_pos, c_normal, c_depth)
+                                       terrain, origin, spacing, 0.0, i, c_out)
 
 
 def query(field, pts, radius=0.1, others=()):
@@ -39,8 +38,14 @@ def query(field, pts, radius=0.1, others=()):
             wp.zeros(n, dtype=float), wp.zeros(n, dtype=int)]
     wp.launch(_query_kernel, dim=n, device="cpu",
               inputs=[h2, h3, len(others), origin, spacing, wp.array(pts, dtype=wp.vec3), radius],
-              outputs=outs)
+              outputs=outs[:4] + [contact_out(*outs[4:7]), outs[7]])
     return [o.numpy() for o in outs]
+
+
+def contact_out(pos, normal, depth):
+    c = col.ContactOut()
+    c.pos, c.normal, c.depth = pos, normal, depth
+    return c
 
 
 def test_queries_match_numpy_reference_with_clamping():

@@ -235,7 +235,7 @@ def world_to_qpos(model, root_pos: np.ndarray, body_quat_world: np.ndarray) -> n
     parents = np.asarray(model.body_parent)
     inv_parent = rot.quat_conj(body_quat_world[:, parents[1:]])
     local = rot.quat_mul(inv_parent, body_quat_world[:, 1:])
-    rest = np.asarray(model.body_quat[1:], dtype=np.float64)  # body frame in parent at qpos0
+    rest = np.asarray(model.body_offset_quat[1:], dtype=np.float64)  # body frame in parent at qpos0
     local = rot.quat_mul(rot.quat_conj(rest)[None], local)
     return qpos_from_rotations(root_pos, body_quat_world[:, 0], local)
 
@@ -258,8 +258,8 @@ def rest_body_pos(model) -> np.ndarray:
     quat = rot.quat_identity((model.nbody,))
     for b in range(1, model.nbody):
         p = parents[b]
-        pos[b] = pos[p] + rot.quat_rotate(quat[p], model.body_pos[b])
-        quat[b] = rot.quat_mul(quat[p], model.body_quat[b])
+        pos[b] = pos[p] + rot.quat_rotate(quat[p], model.body_offset_pos[b])
+        quat[b] = rot.quat_mul(quat[p], model.body_offset_quat[b])
     return pos
 
 
@@ -357,8 +357,8 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
     nb = len(names)
     parents = np.asarray(model.body_parent)
     children = _children(parents)
-    if not np.allclose(model.body_quat, [0, 0, 0, 1], atol=1e-6):
-        raise ValueError(f"{model.source}: retargeting assumes parent-aligned body frames (body_quat = identity)")
+    if not np.allclose(model.body_offset_quat, [0, 0, 0, 1], atol=1e-6):
+        raise ValueError(f"{model.source}: retargeting assumes parent-aligned body frames (body_offset_quat = identity)")
 
     # --- source: skip added frames, project frame, target rate, world FK ---------------------
     m = motion

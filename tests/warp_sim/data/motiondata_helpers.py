@@ -25,6 +25,6 @@ def numpy_fk(model, qpos):
         a = qpos[:, 7 + 3 * (b - 1): 7 + 3 * b]
         local = rot.quat_mul(rot.quat_from_axis("x", a[:, 0]),
                              rot.quat_mul(rot.quat_from_axis("y", a[:, 1]), rot.quat_from_axis("z", a[:, 2])))
-        pos[:, b] = pos[:, p] + rot.quat_rotate(quat[:, p], np.broadcast_to(model.body_pos[b], (T, 3)))
-        quat[:, b] = rot.quat_mul(rot.quat_mul(quat[:, p], np.broadcast_to(model.body_quat[b], (T, 4))), local)
+        pos[:, b] = pos[:, p] + rot.quat_rotate(quat[:, p], np.broadcast_to(model.body_offset_pos[b], (T, 3)))
+        quat[:, b] = rot.quat_mul(rot.quat_mul(quat[:, p], np.broadcast_to(model.body_offset_quat[b], (T, 4))), local)
     return pos, quat

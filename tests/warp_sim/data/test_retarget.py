@@ -46,7 +46,7 @@ def _humanoid_as_bvh(model, qpos):
     names = [f"src_{n}" for n in model.body_name]
     rp, rq, lq = retarget.rotations_from_qpos(qpos)
     local_quat = np.concatenate([rq[:, None], lq], axis=1)
-    offsets = np.array(model.body_pos, dtype=np.float64)
+    offsets = np.array(model.body_offset_pos, dtype=np.float64)
     offsets[0] = 0
     local_pos = np.broadcast_to(offsets, (T, 24, 3)).copy()
     local_pos[:, 0] = rp
