@@ -4,8 +4,16 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
-from warp_sim.envs.config import ImitationConfig
+if TYPE_CHECKING:  # imported lazily: PPO, the runner and the benches must not need warp_sim (nor warp)
+    from warp_sim.envs.config import ImitationConfig
+
+
+def _default_env_config() -> "ImitationConfig":
+    from warp_sim.envs.config import ImitationConfig
+
+    return ImitationConfig()
 
 
 @dataclasses.dataclass
@@ -82,13 +90,15 @@ class ImitateConfig:
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
-    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
+    env: ImitationConfig = dataclasses.field(default_factory=_default_env_config)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ImitateConfig":
+        from warp_sim.envs.config import ImitationConfig
+
         def build(kind, values, where):
             names = {f.name for f in dataclasses.fields(kind)}
             unknown = sorted(set(values) - names)

@@ -17,7 +17,8 @@ from typing import Annotated
 import torch
 import tyro
 
-from train.config import ImitateConfig, ImitationConfig, NetworkConfig, PPOConfig, RunConfig
+from train.config import ImitateConfig, NetworkConfig, PPOConfig, RunConfig
+from warp_sim.envs.config import ImitationConfig  # the config dataclass; the env is built only in train()
 
 
 @dataclasses.dataclass
