@@ -317,10 +317,9 @@ def main(argv=None) -> int:
     text = json.dumps(summary, indent=1)
     print(text)
     if args.out:
-        tmp = args.out + ".tmp"
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, args.out)
+        from warp_sim.io_atomic import atomic_write_text
+
+        atomic_write_text(args.out, text)
     return 0
 
 

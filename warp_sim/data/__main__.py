@@ -151,7 +151,7 @@ def build(args: argparse.Namespace) -> int:
                                 "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None,
                                 "scaled_mpjpe_m": c["mpjpe"] if np.isfinite(c["mpjpe"]) else None}
                                for c in accepted]}
-        from warp_sim.data.bvh import atomic_write_text
+        from warp_sim.io_atomic import atomic_write_text
 
         atomic_write_text(args.report, json.dumps(report, indent=1) + "\n")
 

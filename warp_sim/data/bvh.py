@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 
 import numpy as np
 
+from ..io_atomic import atomic_write_text
 from . import rotations as rot
 
 CM_SCALE = 0.01
@@ -445,17 +445,3 @@ def write_bvh(path: str | os.PathLike, motion: BVHMotion, scale: float = 1.0,
     atomic_write_text(path, "\n".join(out) + "\n" + body + "\n")
 
 
-def atomic_write_text(path: str, text: str) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp creates 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

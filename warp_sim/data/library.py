@@ -28,22 +28,16 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
-import tempfile
 import zipfile
 
 import numpy as np
 
+from ..io_atomic import atomic_open
 from . import rotations as rot
 
 CACHE_VERSION = 1
 SPLIT_TRAIN = 0
 SPLIT_TEST = 1
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def is_test_clip(name: str, test_fraction: float) -> bool:
@@ -137,17 +131,8 @@ class MotionData:
             body_ang_vel=self.body_ang_vel.astype(np.float16),
             dof_vel=self.dof_vel.astype(np.float16),
         )
-        d = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual mode
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_open(path, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
         return os.path.getsize(path)
 
     @classmethod

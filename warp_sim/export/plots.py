@@ -8,7 +8,7 @@ import numbers
 import os
 import warnings
 
-from ._atomic import atomic_output
+from ..io_atomic import atomic_output
 
 PNG_SUFFIXES = (".png",)
 X_KEY = "samples"
