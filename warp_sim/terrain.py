@@ -23,6 +23,10 @@ import numpy as np
 
 @dataclasses.dataclass
 class Heightfield:
+    """The project's one heightfield type (simulation, curriculum tiling, rollouts, USD/video
+    export): ``heights[iy, ix]`` is the ground height (m) at world
+    ``(origin_xy[0] + ix * spacing, origin_xy[1] + iy * spacing)``."""
+
     heights: np.ndarray  # (ny, nx) float32, m
     origin_xy: np.ndarray  # (2,) world xy of node (0, 0)
     spacing: float  # m between nodes, both directions
@@ -42,6 +46,8 @@ class Heightfield:
             raise ValueError(f"Heightfield.spacing must be > 0, got {self.spacing}")
         if not np.all(np.isfinite(self.heights)):
             raise ValueError("Heightfield.heights contains non-finite values")
+        if not np.all(np.isfinite(self.origin_xy)):
+            raise ValueError(f"Heightfield.origin_xy has non-finite values: {self.origin_xy}")
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -53,6 +59,25 @@ class Heightfield:
         ny, nx = self.heights.shape
         x0, y0 = self.origin_xy
         return x0, x0 + (nx - 1) * self.spacing, y0, y0 + (ny - 1) * self.spacing
+
+    def vertices_world(self) -> np.ndarray:
+        """(ny * nx, 3) float64 grid points in world frame, row-major over (iy, ix)."""
+        ny, nx = self.heights.shape
+        xs = self.origin_xy[0] + self.spacing * np.arange(nx)
+        ys = self.origin_xy[1] + self.spacing * np.arange(ny)
+        gx, gy = np.meshgrid(xs, ys)  # (ny, nx)
+        return np.stack([gx.ravel(), gy.ravel(), self.heights.astype(np.float64).ravel()], axis=1)
+
+    def triangles(self) -> np.ndarray:
+        """(2 * (ny-1) * (nx-1), 3) int64 vertex indices, counter-clockwise seen from +z; the
+        diagonal runs from node (ix, iy) to (ix + 1, iy + 1), as in the kernels."""
+        ny, nx = self.heights.shape
+        idx = np.arange(ny * nx).reshape(ny, nx)
+        v00, v10 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()  # v10 = +x neighbour
+        v01, v11 = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()  # v01 = +y neighbour
+        lower = np.stack([v00, v10, v11], axis=1)
+        upper = np.stack([v00, v11, v01], axis=1)
+        return np.concatenate([lower, upper], axis=0)
 
     def to_warp(self, device=None):
         """Device arrays for the kernels: (heights (1, ny, nx) wp.array3d, origin wp.vec2,

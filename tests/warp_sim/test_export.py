@@ -13,7 +13,7 @@ import pytest
 
 from warp_sim.model import (GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_FREE,
                             JOINT_HINGE, Model)
-from warp_sim.export import (Rollout, RolloutRecorder, TerrainGrid, load_rollout, plot_per_clip_errors,
+from warp_sim.export import (Heightfield, Rollout, RolloutRecorder, load_rollout, plot_per_clip_errors,
                              plot_training_curves, render_frame, save_rollout, write_usd,
                              write_video)
 from warp_sim.export.video import Renderer
@@ -128,7 +128,7 @@ def make_rollout(T=12, W=3, nbody=3, fps=30.0, ref=True, shift=(0.0, 0.0, 0.0)) 
 
 
 def test_rollout_roundtrip(tmp_path):
-    terrain = TerrainGrid(np.arange(12, dtype=np.float32).reshape(3, 4) * 0.01, (-1.0, -2.0), 0.5)
+    terrain = Heightfield(np.arange(12, dtype=np.float32).reshape(3, 4) * 0.01, (-1.0, -2.0), 0.5)
     r = make_rollout()
     r.terrain = terrain
     r.object_pos = r.body_pos[:, :, :1] + 1.0
@@ -144,7 +144,7 @@ def test_rollout_roundtrip(tmp_path):
                   "object_quat"):
         np.testing.assert_array_equal(getattr(back, field), getattr(r, field), err_msg=field)
     np.testing.assert_array_equal(back.terrain.heights, terrain.heights)
-    assert back.terrain.origin_xy == (-1.0, -2.0) and back.terrain.spacing == 0.5
+    assert tuple(back.terrain.origin_xy) == (-1.0, -2.0) and back.terrain.spacing == 0.5
     assert back.object_geoms[0][0] == GEOM_BOX
     np.testing.assert_allclose(back.object_geoms[0][1], [0.1, 0.2, 0.3], rtol=1e-6)
 
@@ -188,7 +188,7 @@ def test_rollout_validation_names_the_field():
         Rollout(r.body_pos, r.body_quat, 30.0, object_pos=r.body_pos[:, :, :2],
                 object_quat=r.body_quat[:, :, :2], object_geoms=[(GEOM_SPHERE, [0.1])])
     with pytest.raises(ValueError, match="heights"):
-        TerrainGrid(np.zeros(5), (0, 0), 0.1)
+        Heightfield(np.zeros(5), (0, 0), 0.1)
 
 
 def test_load_rollout_errors(tmp_path):
@@ -392,7 +392,7 @@ def test_usd_text_formats(tmp_path, tiny_model):
 def test_usd_terrain_and_objects(tmp_path, tiny_model):
     r = make_rollout(T=6, W=1)
     heights = np.random.default_rng(1).uniform(0, 0.1, (4, 5)).astype(np.float32)
-    r.terrain = TerrainGrid(heights, (-1.0, -0.5), 0.25)
+    r.terrain = Heightfield(heights, (-1.0, -0.5), 0.25)
     r.object_pos = np.broadcast_to([2.0, 0.0, 0.1], (6, 1, 1, 3)).copy()
     r.object_pos[:, 0, 0, 0] += np.arange(6) * 0.1
     r.object_quat = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (6, 1, 1, 4)).copy()
@@ -487,7 +487,7 @@ def test_render_frame_terrain_and_objects(tiny_model):
     bare = render_frame(tiny_model, r, 0, overlay_text=False)
     gx = np.arange(40) * 0.1 - 2.0
     heights = np.where(gx > 0.8, 0.4, 0.0)[None, :].repeat(30, axis=0)  # a 0.4 m step ahead
-    r.terrain = TerrainGrid(heights.astype(np.float32), (-2.0, -1.5), 0.1)
+    r.terrain = Heightfield(heights.astype(np.float32), (-2.0, -1.5), 0.1)
     r.validate()
     terrain = render_frame(tiny_model, r, 0, overlay_text=False)
     assert (terrain != bare).any(axis=-1).sum() > 2000

@@ -12,51 +12,14 @@ import os
 
 import numpy as np
 
-from ._atomic import atomic_output
+from ..io_atomic import atomic_output
+from ..terrain import Heightfield
 
 ROLLOUT_FORMAT_VERSION = 1
 
 
-@dataclasses.dataclass
-class TerrainGrid:
-    """A heightfield: ``heights[iy, ix]`` is the ground height (m) at world
-    ``(origin_xy[0] + ix * spacing, origin_xy[1] + iy * spacing)``."""
-
-    heights: np.ndarray  # (ny, nx) float32, m
-    origin_xy: tuple[float, float]  # world xy of heights[0, 0], m
-    spacing: float  # grid step in x and y, m
-
-    def __post_init__(self):
-        self.heights = np.asarray(self.heights, dtype=np.float32)
-        self.origin_xy = (float(self.origin_xy[0]), float(self.origin_xy[1]))
-        self.spacing = float(self.spacing)
-        if self.heights.ndim != 2 or min(self.heights.shape) < 2:
-            raise ValueError(f"terrain.heights has shape {self.heights.shape}, expected (ny, nx) "
-                             "with ny, nx >= 2")
-        if not np.isfinite(self.heights).all():
-            raise ValueError("terrain.heights has non-finite values")
-        if not (np.isfinite(self.spacing) and self.spacing > 0):
-            raise ValueError(f"terrain.spacing must be a positive number, got {self.spacing}")
-        if not np.isfinite(self.origin_xy).all():
-            raise ValueError(f"terrain.origin_xy has non-finite values: {self.origin_xy}")
-
-    def vertices_world(self) -> np.ndarray:
-        """(ny * nx, 3) float64 grid points in world frame, row-major over (iy, ix)."""
-        ny, nx = self.heights.shape
-        xs = self.origin_xy[0] + self.spacing * np.arange(nx)
-        ys = self.origin_xy[1] + self.spacing * np.arange(ny)
-        gx, gy = np.meshgrid(xs, ys)  # (ny, nx)
-        return np.stack([gx.ravel(), gy.ravel(), self.heights.astype(np.float64).ravel()], axis=1)
-
-    def triangles(self) -> np.ndarray:
-        """(2 * (ny-1) * (nx-1), 3) int64 vertex indices, counter-clockwise seen from +z."""
-        ny, nx = self.heights.shape
-        idx = np.arange(ny * nx).reshape(ny, nx)
-        v00, v10 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()  # v10 = +x neighbour
-        v01, v11 = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()  # v01 = +y neighbour
-        lower = np.stack([v00, v10, v11], axis=1)
-        upper = np.stack([v00, v11, v01], axis=1)
-        return np.concatenate([lower, upper], axis=0)
+# The rollout's terrain is the simulator's heightfield type; TerrainGrid is its old name here.
+TerrainGrid = Heightfield
 
 
 @dataclasses.dataclass
@@ -72,7 +35,7 @@ class Rollout:
     fps: float  # control frames per second
     ref_body_pos: np.ndarray | None = None  # (T, W, nbody, 3) reference motion ("ghost")
     ref_body_quat: np.ndarray | None = None  # (T, W, nbody, 4) xyzw
-    terrain: TerrainGrid | None = None
+    terrain: Heightfield | None = None
     object_pos: np.ndarray | None = None  # (T, W, nobj, 3) world frame
     object_quat: np.ndarray | None = None  # (T, W, nobj, 4) xyzw
     object_geoms: list[tuple[int, np.ndarray]] | None = None  # nobj x (GEOM_* type, size (3,))
@@ -163,14 +126,9 @@ class Rollout:
                                  f"object_pos has {nobj} objects")
             self.object_geoms = geoms
 
-        if self.terrain is not None and not isinstance(self.terrain, TerrainGrid):
-            # Accept any heightfield with the same three fields (e.g. warp_sim.terrain.Heightfield).
-            if not all(hasattr(self.terrain, a) for a in ("heights", "origin_xy", "spacing")):
-                raise ValueError(f"rollout field terrain must be a TerrainGrid (heights, "
-                                 f"origin_xy, spacing), got {type(self.terrain).__name__}")
-            t = self.terrain
-            self.terrain = TerrainGrid(np.asarray(t.heights), tuple(np.asarray(t.origin_xy)),
-                                       float(t.spacing))
+        if self.terrain is not None and not isinstance(self.terrain, Heightfield):
+            raise ValueError(f"rollout field terrain must be a warp_sim.terrain.Heightfield, "
+                             f"got {type(self.terrain).__name__}")
 
 
 def _to_host(value) -> np.ndarray:
@@ -216,7 +174,7 @@ class RolloutRecorder:
                 arr = arr[self.worlds]
             self._frames.setdefault(field, []).append(arr)
 
-    def to_rollout(self, terrain: TerrainGrid | None = None,
+    def to_rollout(self, terrain: Heightfield | None = None,
                    object_geoms: list | None = None, model_name: str | None = None) -> Rollout:
         if not len(self):
             raise ValueError("rollout field body_pos is empty: nothing was recorded")
@@ -295,7 +253,7 @@ def load_rollout(path: str | os.PathLike) -> Rollout:
 
         terrain = None
         if "terrain_heights" in data.files:
-            terrain = TerrainGrid(data["terrain_heights"], tuple(data["terrain_origin_xy"]),
+            terrain = Heightfield(data["terrain_heights"], data["terrain_origin_xy"],
                                   float(data["terrain_spacing"]))
         object_geoms = None
         if "object_geom_type" in data.files:

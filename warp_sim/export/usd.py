@@ -27,9 +27,10 @@ import warnings
 import numpy as np
 
 from ..model import GEOM_BOX, GEOM_CAPSULE, GEOM_HFIELD, GEOM_PLANE, GEOM_SPHERE, Model
-from ._atomic import atomic_output, check_output_path
+from ..io_atomic import atomic_output, check_output_path
 from warp_sim.data.rotations import quat_normalize
-from .rollout import Rollout, TerrainGrid, check_rollout_matches_model
+from ..terrain import Heightfield
+from .rollout import Rollout, check_rollout_matches_model
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 GHOST_RGB = (0.25, 0.6, 1.0)
@@ -298,14 +299,14 @@ def _define_plane(stage, prim_path: str, model: Model, g: int):
                          float(model.geom_rgba[g, 3]), label=f"geom {_geom_label(model, g)!r}")
 
 
-def terrain_trimesh(terrain: TerrainGrid):
+def terrain_trimesh(terrain: Heightfield):
     """The heightfield as a ``trimesh.Trimesh`` (world frame, triangles CCW seen from +z)."""
     import trimesh
     return trimesh.Trimesh(vertices=terrain.vertices_world(), faces=terrain.triangles(),
                            process=False)
 
 
-def _heightfield_normals(terrain: TerrainGrid) -> np.ndarray:
+def _heightfield_normals(terrain: Heightfield) -> np.ndarray:
     """(ny * nx, 3) float32 unit vertex normals from the height gradient (central differences);
     computed here because trimesh's vertex normals need scipy."""
     dh_dy, dh_dx = np.gradient(terrain.heights.astype(np.float64), terrain.spacing)
@@ -313,7 +314,7 @@ def _heightfield_normals(terrain: TerrainGrid) -> np.ndarray:
     return np.ascontiguousarray(n / np.linalg.norm(n, axis=1, keepdims=True), dtype=np.float32)
 
 
-def _define_terrain(stage, prim_path: str, terrain: TerrainGrid):
+def _define_terrain(stage, prim_path: str, terrain: Heightfield):
     from pxr import UsdGeom, Vt
     tm = terrain_trimesh(terrain)
     verts = np.ascontiguousarray(tm.vertices, dtype=np.float32)
