@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from warp_sim import model as _m
+from warp_sim.inertia import geom_inertia, geom_volume
 
 __all__ = ["MJCFError", "MJCFWarning", "load_mjcf", "load_mjcf_string"]
 
@@ -1030,7 +1031,7 @@ class _Loader:
                           and not any(c.tag == "inertial" for c in body.elem.children)))
                  and self.inertiagrouprange[0] <= group <= self.inertiagrouprange[1])
         if infer:
-            volume = self.geom_volume(gtype, size)
+            volume = geom_volume(gtype, size)
             density = g("density")
             if "mass" in a:
                 m = a["mass"].value
@@ -1039,48 +1040,16 @@ class _Loader:
                 elif volume > MJ_EPS:
                     density = m / volume
                     mass_ = m
-                    inertia = self.geom_inertia(gtype, size, mass_)
+                    inertia = geom_inertia(gtype, size, mass_)
             elif density != 0:
                 mass_ = density * volume
-                inertia = self.geom_inertia(gtype, size, mass_)
+                inertia = geom_inertia(gtype, size, mass_)
             if mass_ < 0 or density < 0 or np.any(inertia < 0):
                 bad = a.get("mass") or a.get("density")
                 self.fail_v(bad, "mass, inertia or density are negative", elem)
         return _Geom(elem, g("name") or "", gtype, pos, quat, size, np.array(g("friction"), float),
                      int(g("contype")), int(g("conaffinity")), np.array(g("rgba"), float),
                      float(mass_), inertia, group)
-
-    @staticmethod
-    def geom_volume(gtype: int, size: np.ndarray) -> float:
-        if gtype == _m.GEOM_SPHERE:
-            return 4 * math.pi * size[0] ** 3 / 3
-        if gtype == _m.GEOM_CAPSULE:
-            r, h = size[0], 2 * size[1]
-            return math.pi * (r * r * h + 4 * r ** 3 / 3)
-        if gtype == _m.GEOM_BOX:
-            return 8 * size[0] * size[1] * size[2]
-        return 0.0
-
-    @staticmethod
-    def geom_inertia(gtype: int, size: np.ndarray, mass: float) -> np.ndarray:
-        """Diagonal inertia about the geom centre, in the geom frame (mjCGeom::SetInertia)."""
-        if gtype == _m.GEOM_SPHERE:
-            return np.full(3, 2 * mass * size[0] ** 2 / 5)
-        if gtype == _m.GEOM_CAPSULE:
-            r, h = size[0], 2 * size[1]
-            m_sph = mass * 4 * r / (4 * r + 3 * h)  # mass share of the two hemispheres
-            m_cyl = mass - m_sph
-            ixy = m_cyl * (3 * r * r + h * h) / 12
-            iz = m_cyl * r * r / 2
-            # hemispheres: own inertia + parallel-axis shift of their centres along z
-            i_sph = 2 * m_sph * r * r / 5
-            ixy += i_sph + m_sph * h * (3 * r + 2 * h) / 8
-            iz += i_sph
-            return np.array([ixy, ixy, iz])
-        if gtype == _m.GEOM_BOX:
-            s = size ** 2
-            return mass * np.array([s[1] + s[2], s[0] + s[2], s[0] + s[1]]) / 3
-        return np.zeros(3)
 
     def compute_body_inertia(self, body: _Body, inertial: _Elem | None) -> None:
         """mjCBody::Compile's inertial part: explicit inertial, geom inertia, bounds, checks."""

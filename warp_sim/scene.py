@@ -11,6 +11,7 @@ import copy
 
 import numpy as np
 
+from warp_sim.inertia import geom_inertia
 from warp_sim.model import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE, JOINT_FREE, Model, append_rows
 
 _GEOMS = {"sphere": GEOM_SPHERE, "capsule": GEOM_CAPSULE, "box": GEOM_BOX}
@@ -18,24 +19,9 @@ _GEOMS = {"sphere": GEOM_SPHERE, "capsule": GEOM_CAPSULE, "box": GEOM_BOX}
 
 def solid_inertia(geom: str, size, mass: float) -> np.ndarray:
     """Principal moments (about the COM, geom axes) of a uniform solid; size as in model.py."""
-    size = np.asarray(size, dtype=np.float64)
-    if geom == "sphere":
-        r = size[0]
-        return np.full(3, 0.4 * mass * r * r)
-    if geom == "box":
-        x, y, z = size
-        return mass / 3.0 * np.array([y * y + z * z, x * x + z * z, x * x + y * y])
-    if geom == "capsule":
-        r, h = size[0], size[1]  # radius, half length of the cylinder
-        v_cyl = np.pi * r * r * 2.0 * h
-        v_sph = 4.0 / 3.0 * np.pi * r ** 3
-        m_cyl = mass * v_cyl / (v_cyl + v_sph)
-        m_hemi = 0.5 * mass * v_sph / (v_cyl + v_sph)
-        iz = 0.5 * m_cyl * r * r + 2.0 * 0.4 * m_hemi * r * r
-        # each hemisphere: 83/320 m r^2 about its own COM, which sits 3r/8 beyond the cylinder end
-        ix = m_cyl * (3.0 * r * r + 4.0 * h * h) / 12.0 + 2.0 * m_hemi * (83.0 / 320.0 * r * r + (h + 3.0 * r / 8.0) ** 2)
-        return np.array([ix, ix, iz])
-    raise ValueError(f"unsupported object geom {geom!r}; use one of {sorted(_GEOMS)}")
+    if geom not in _GEOMS:
+        raise ValueError(f"unsupported object geom {geom!r}; use one of {sorted(_GEOMS)}")
+    return geom_inertia(_GEOMS[geom], np.asarray(size, dtype=np.float64), mass)
 
 
 def add_free_body(model: Model, name: str, geom: str, size, mass: float, pos,
