@@ -41,14 +41,10 @@ import os
 
 import numpy as np
 
+from ..humanoid import BODY_NAMES as HUMANOID_BODY_NAMES
 from . import rotations as rot
 from .bvh import CM_SCALE, CMU_SCALE, BVHMotion
 
-HUMANOID_BODY_NAMES = [
-    "Pelvis", "L_Hip", "L_Knee", "L_Ankle", "L_Toe", "R_Hip", "R_Knee", "R_Ankle", "R_Toe",
-    "Torso", "Spine", "Chest", "Neck", "Head", "L_Thorax", "L_Shoulder", "L_Elbow", "L_Wrist",
-    "L_Hand", "R_Thorax", "R_Shoulder", "R_Elbow", "R_Wrist", "R_Hand",
-]
 # Child that defines a body's bone direction where there are several.
 PRIMARY_CHILD = {"Pelvis": "Torso", "Chest": "Neck"}
 
