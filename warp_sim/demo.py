@@ -20,14 +20,6 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def quat_rotate_inverse_xyzw(q, v):
-    import torch
-
-    xyz, w = q[..., :3], q[..., 3:4]
-    t = 2.0 * torch.cross(xyz, v, dim=-1)
-    return v - w * t + torch.cross(xyz, t, dim=-1)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=str(ROOT / "data" / "bandai-namco"))
@@ -42,6 +34,7 @@ def main(argv=None) -> int:
     from warp_sim.data.__main__ import main as build_main
     from warp_sim.data.library import MotionLibrary
     from warp_sim.export import Rollout, write_usd, write_video
+    from warp_sim.rotations_torch import quat_rotate_inverse
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +67,7 @@ def main(argv=None) -> int:
     t0_clip = t.cpu().tolist()
     ref = lib.get_state(ids, t)
     qpos = torch.cat([ref.root_pos, ref.root_quat, ref.dof_pos], dim=1)
-    qvel = torch.cat([ref.root_lin_vel, quat_rotate_inverse_xyzw(ref.root_quat, ref.root_ang_vel), ref.dof_vel], dim=1)
+    qvel = torch.cat([ref.root_lin_vel, quat_rotate_inverse(ref.root_quat, ref.root_ang_vel), ref.dof_vel], dim=1)
     sim.reset(torch.arange(W), qpos, qvel)
     steps = int(round(args.seconds / control_dt))
     sim_pos, sim_quat, ref_pos, ref_quat = [], [], [], []
