@@ -12,6 +12,7 @@ network and env settings are --ppo.*, --network.*, --env.* (see --help).
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Annotated
 
 import torch
@@ -34,7 +35,7 @@ class ImitateArgs:
         return ImitateConfig(motions=self.motions, ppo=self.ppo, network=self.network, run=self.run, env=self.env)
 
 
-def train(cfg: ImitateConfig, export: str | None = None) -> dict:
+def train(cfg: ImitateConfig, export: str | None = None, start_time: float | None = None) -> dict:
     from warp_sim.envs import ImitationEnv  # lazy: the trainer itself never needs the simulator
 
     from train.policy import export_policy
@@ -42,7 +43,7 @@ def train(cfg: ImitateConfig, export: str | None = None) -> dict:
 
     torch.manual_seed(cfg.run.seed)
     env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
-    runner = Runner(env, cfg)
+    runner = Runner(env, cfg, start_time=start_time)
     record = runner.learn()
     if export:
         path = export_policy(runner.out_dir / "latest.pt", export)
@@ -51,8 +52,9 @@ def train(cfg: ImitateConfig, export: str | None = None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
+    start_time = time.monotonic()  # --time-limit counts from here (env construction included)
     args = tyro.cli(ImitateArgs, args=argv, description=__doc__)
-    train(args.config(), export=args.export)
+    train(args.config(), export=args.export, start_time=start_time)
 
 
 if __name__ == "__main__":

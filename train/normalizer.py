@@ -19,10 +19,11 @@ class RunningNormalizer(nn.Module):
         self.register_buffer("count", torch.full((), 1e-4, dtype=torch.float64, device=device))
 
     @torch.no_grad()
-    def merge(self, batch_count: torch.Tensor, batch_sum: torch.Tensor, batch_sumsq: torch.Tensor) -> None:
-        """Merge the statistics of a batch given as count, sum and sum of squares (float64,
-        possibly accumulated on device over many steps). Chan et al.'s parallel update."""
-        batch_count = batch_count.to(torch.float64)
+    def merge(self, batch_count: float, batch_sum: torch.Tensor, batch_sumsq: torch.Tensor) -> None:
+        """Merge the statistics of a batch given as count (a python number: no host-to-device
+        copy), sum and sum of squares (float64, possibly accumulated on device over many steps).
+        Chan et al.'s parallel update."""
+        batch_count = float(batch_count)
         batch_mean = batch_sum / batch_count
         batch_var = (batch_sumsq / batch_count - batch_mean**2).clamp_min(0.0)
         total = self.count + batch_count
@@ -37,8 +38,7 @@ class RunningNormalizer(nn.Module):
     def update(self, x: torch.Tensor) -> None:
         """Merge a batch x (..., dim)."""
         x64 = x.reshape(-1, self.dim).to(torch.float64)
-        self.merge(torch.tensor(float(x64.shape[0]), dtype=torch.float64, device=x.device),
-                   x64.sum(0), (x64 * x64).sum(0))
+        self.merge(x64.shape[0], x64.sum(0), (x64 * x64).sum(0))
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         std = torch.sqrt(self.var + self.eps)

@@ -188,8 +188,7 @@ class PPO:
         s.returns.copy_(returns)
         # The new statistics apply from the next rollout on; the update uses the stored inputs.
         if self.cfg.normalize_obs:
-            count = torch.tensor(float(s.horizon * s.num_worlds), dtype=torch.float64, device=self.device)
-            self.obs_normalizer.merge(count, self._obs_sum, self._obs_sumsq)
+            self.obs_normalizer.merge(s.horizon * s.num_worlds, self._obs_sum, self._obs_sumsq)
             self._obs_sum.zero_()
             self._obs_sumsq.zero_()
         if self.cfg.normalize_value:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import pathlib
 import subprocess
@@ -129,8 +130,10 @@ class Runner:
     """Owns the loop. cfg has .ppo (PPOConfig), .network (NetworkConfig), .run (RunConfig) and
     optionally .env (a config with to_dict(), stored for export) and .to_dict()."""
 
-    def __init__(self, env, cfg, out_dir: str | os.PathLike | None = None):
-        self.start_time = time.monotonic()
+    def __init__(self, env, cfg, out_dir: str | os.PathLike | None = None, start_time: float | None = None):
+        # start_time (time.monotonic()) is when the time limit's clock started: the CLI passes its
+        # own start so that building the env counts too.
+        self.start_time = time.monotonic() if start_time is None else start_time
         self.env, self.cfg = env, cfg
         self.run_cfg = cfg.run
         self.out_dir = pathlib.Path(out_dir if out_dir is not None else cfg.run.out)
@@ -138,15 +141,16 @@ class Runner:
         torch.manual_seed(cfg.run.seed)
         self.ppo = PPO(env.obs_dim, env.act_dim, env.num_worlds, cfg.ppo, cfg.network, device=self.device,
                        precision=cfg.run.precision)
-        if cfg.run.compile:
-            self.ppo.actor = torch.compile(self.ppo.actor)
-            self.ppo.critic = torch.compile(self.ppo.critic)
+        if cfg.run.compile:  # in place, so state_dict keys stay those of the plain modules
+            self.ppo.actor.compile()
+            self.ppo.critic.compile()
         self.stats = EpisodeStats(env.num_worlds, self.device)
         self.iteration, self.samples = 0, 0
         self.samples_per_iteration = cfg.ppo.horizon * env.num_worlds
         self.iteration_seconds: list[float] = []
         self.obs = None
         self._writer = None
+        self._save_seconds = 0.0  # the slowest checkpoint write so far
 
     # -- config record
     def config_dict(self) -> dict:
@@ -230,11 +234,13 @@ class Runner:
             self._writer = SummaryWriter(str(self.out_dir / "tb"))
 
     def _log(self, record: dict) -> None:
+        # NaN (no episode ended) is written as null: strict JSON readers reject NaN
+        plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
         with open(self.out_dir / "metrics.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
+            f.write(json.dumps(plain) + "\n")
         if self._writer is not None:
-            for k, v in record.items():
-                if isinstance(v, (int, float)) and k not in ("iteration",):
+            for k, v in plain.items():
+                if isinstance(v, (int, float)) and k != "iteration":
                     self._writer.add_scalar(k, v, record["samples"])
             self._writer.flush()
         print(f"it {record['iteration']:6d} | samples {record['samples']:.3e} | "
@@ -257,7 +263,8 @@ class Runner:
             return "max_samples"
         if run.time_limit and self.iteration_seconds:
             # the next iteration plus a checkpoint must fit: estimate both from the slowest recent one
-            estimate = 1.25 * max(self.iteration_seconds[-5:]) + self._save_seconds
+            # (before any checkpoint was timed, allow one second for it)
+            estimate = 1.25 * max(self.iteration_seconds[-5:]) + (self._save_seconds or 1.0)
             if time.monotonic() - self.start_time + estimate > run.time_limit:
                 return "time_limit"
         return None
@@ -275,8 +282,8 @@ class Runner:
         else:
             self.obs = self.env.reset()
         self._open_logs()
-        self._save_seconds = 0.0
         record: dict = {}
+        last_log_time, last_log_samples = time.perf_counter(), self.samples
         stop = self._should_stop()
         while stop is None:
             t0 = time.perf_counter()
@@ -299,8 +306,10 @@ class Runner:
             self.iteration_seconds.append(t2 - t0)
 
             if self.iteration % run.log_every == 0 or self._should_stop() is not None:
+                now = time.perf_counter()
+                # end to end since the last log line (logging and checkpoints included)
                 record = {"iteration": self.iteration, "samples": self.samples,
-                          "samples_per_s": self.samples_per_iteration / (t2 - t0),
+                          "samples_per_s": (self.samples - last_log_samples) / (now - last_log_time),
                           "rollout_s": t1 - t0, "update_s": t2 - t1,
                           "wall_s": time.monotonic() - self.start_time}
                 record.update(self.stats.read())
@@ -308,6 +317,7 @@ class Runner:
                 record.update({f"loss/{k}": v for k, v in zip(losses, loss_values)})
                 self._log(record)
                 self.stats.clear()
+                last_log_time, last_log_samples = time.perf_counter(), self.samples
             if run.checkpoint_every and self.iteration % run.checkpoint_every == 0:
                 ts = time.perf_counter()
                 self.save()
