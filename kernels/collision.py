@@ -67,6 +67,7 @@ _GOLDEN_ITERS = wp.constant(24)  # golden-section steps for capsule-box: bracket
 @wp.func
 def _emit(pos: wp.vec3, normal: wp.vec3, depth: float, margin: float, slot: int,
           out: ContactOut) -> int:
+    """Write one contact into out at slot if depth > -margin; returns 1 if written."""
     if depth > -margin:
         out.pos[slot] = pos
         out.normal[slot] = normal
@@ -77,17 +78,20 @@ def _emit(pos: wp.vec3, normal: wp.vec3, depth: float, margin: float, slot: int,
 
 @wp.func
 def _sign(x: float) -> float:
+    """+1 for x >= 0, else -1."""
     return wp.where(x >= 0.0, 1.0, -1.0)
 
 
 @wp.func
 def _capsule_ends(pos: wp.vec3, quat: wp.quat, half_length: float):
+    """World centres of a capsule's two end spheres."""
     axis = wp.quat_rotate(quat, wp.vec3(0.0, 0.0, half_length))
     return pos - axis, pos + axis
 
 
 @wp.func
 def _mat_col(m: wp.mat33, i: int) -> wp.vec3:
+    """Column i of m."""
     return wp.vec3(m[0, i], m[1, i], m[2, i])
 
 
@@ -228,6 +232,7 @@ def collide_box_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plane_po
 def _sphere_hfield_point(center: wp.vec3, r: float, heights: wp.array3d(dtype=float), terrain: int,
                          origin: wp.vec2, spacing: float, margin: float, slot: int,
                          out: ContactOut) -> int:
+    """One sphere (centre, r) against the heightfield plane under it; writes at most 1 contact into out."""
     # plane of the triangle under the centre; distance along that plane's normal
     h, n = hfield_query(heights, terrain, origin, spacing, center[0], center[1])
     dist = (center[2] - h) * n[2]
@@ -314,6 +319,7 @@ def collide_box_hfield(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3,
 @wp.func
 def _spheres(ca: wp.vec3, ra: float, cb: wp.vec3, rb: float, margin: float, slot: int,
              out: ContactOut) -> int:
+    """Sphere (ca, ra) vs sphere (cb, rb); writes at most 1 contact into out."""
     d = ca - cb
     dist = wp.length(d)
     # coincident centres: any direction is valid, pick world +z
@@ -379,6 +385,7 @@ def collide_capsule_capsule(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_
 @wp.func
 def _sphere_box(center: wp.vec3, r: float, b_pos: wp.vec3, b_quat: wp.quat, b_size: wp.vec3,
                 margin: float, slot: int, out: ContactOut) -> int:
+    """Sphere (center, r) vs box; writes at most 1 contact into out."""
     local = wp.quat_rotate_inv(b_quat, center - b_pos)
     sd, n_local = _box_closest_local(local, b_size)
     n = wp.quat_rotate(b_quat, n_local)
@@ -635,7 +642,7 @@ def collide_box_box(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, b_pos: wp.
 def _collide_ordered(type_a: int, a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, type_b: int,
                      b_pos: wp.vec3, b_quat: wp.quat, b_size: wp.vec3, margin: float, base: int,
                      out: ContactOut) -> int:
-    # requires type_a <= type_b (sphere < capsule < box)
+    """Dispatch on GEOM_* for type_a <= type_b (sphere < capsule < box); writes into out, returns the count."""
     if type_a == GEOM_SPHERE:
         if type_b == GEOM_SPHERE:
             return collide_sphere_sphere(a_pos, a_quat, a_size, b_pos, b_quat, b_size, margin, base,

@@ -82,6 +82,7 @@ class ContactState:
 
 @wp.func
 def geom_world_pose(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, g: int):
+    """World position and xyzw orientation of geom g; reads s.body_pos, s.body_quat."""
     b = cm.geom_body[g]
     bq = s.body_quat[w, b]
     return s.body_pos[w, b] + wp.quat_rotate(bq, cm.geom_pos[g]), bq * cm.geom_quat[g]
@@ -90,7 +91,9 @@ def geom_world_pose(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, g:
 @wp.func
 def _label(cs: ContactState, w: int, base: int, first: int, n: int, room: int, body_a: int,
            body_b: int, mu: float) -> int:
-    """Tag the n contacts just written at flat slots base+first.. with their bodies."""
+    """Tag the n contacts just written at flat slots base+first.. with their bodies.
+    Writes cs.body_a, cs.body_b, cs.mu, cs.mode, cs.force, cs.slide_force, cs.overflow.
+    """
     kept = wp.min(n, room)
     for k in range(kept):
         c = first + k
@@ -107,7 +110,9 @@ def _label(cs: ContactState, w: int, base: int, first: int, n: int, room: int, b
 
 @wp.func
 def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int):
-    """All contact candidates of world w (within the margin) into cs."""
+    """All contact candidates of world w (within the margin) into cs.
+    Reads s.body_pos, s.body_quat; writes cs.points, cs.count, cs.overflow and the per-contact labels.
+    """
     cap = cm.max_contacts
     base = w * cap
     count = int(0)
@@ -159,6 +164,7 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
 
 @wp.func
 def tangent_basis(n: wp.vec3):
+    """Two unit tangents completing the unit normal n to a right-handed frame (pure)."""
     e = wp.vec3(1.0, 0.0, 0.0)
     if wp.abs(n[0]) > 0.6:
         e = wp.vec3(0.0, 1.0, 0.0)
@@ -174,6 +180,7 @@ def row_force(p: wp.vec3, d: wp.vec3) -> wp.spatial_vector:
 
 @wp.func
 def relative_velocity(s: StateArrays, w: int, a: int, b: int) -> wp.spatial_vector:
+    """Spatial velocity of a minus b (b = -1: the static world); reads s.body_vel."""
     v = s.body_vel[a, w]
     if b >= 0:
         v = v - s.body_vel[b, w]
@@ -182,7 +189,9 @@ def relative_velocity(s: StateArrays, w: int, a: int, b: int) -> wp.spatial_vect
 
 @wp.func
 def relative_acceleration(m: ModelArrays, s: StateArrays, w: int, a: int, b: int) -> wp.spatial_vector:
-    """True relative spatial acceleration (body_acc carries the -g base offset)."""
+    """True relative spatial acceleration (body_acc carries the -g base offset).
+    Reads s.body_acc.
+    """
     acc = s.body_acc[a, w]
     if b >= 0:
         acc = acc - s.body_acc[b, w]
@@ -233,7 +242,9 @@ def _row_bias(m: ModelArrays, f: wp.spatial_vector, lam0: float, k_implicit: flo
 @wp.func
 def _apply_row_to_b(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, a: int, b: int,
                     f: wp.spatial_vector, lam0: float, k_implicit: float):
-    """The opposite side of a body-body row: force -(lam0 + K f.A_b) f on b (a held still)."""
+    """The opposite side of a body-body row: force -(lam0 + K f.A_b) f on b (a held still).
+    Writes s.body_IA, s.body_pA of body b.
+    """
     if b >= 0:
         scale = _row_scale(cm, a, k_implicit)
         a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
@@ -248,7 +259,9 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
 
     Contacts of one body are consecutive (they are generated geom by geom), so the rows of a
     run of contacts on the same body a are summed in registers and written to body_IA once per
-    run instead of once per row."""
+    run instead of once per row.
+    Reads cs (points, bodies, modes, slide_force), s.body_pos, s.body_vel; adds into s.body_IA, s.body_pA (scratch).
+    """
     origin = s.body_pos[w, 0]
     base = w * cm.max_contacts
     kn = (cm.stiffness * dt + cm.damping) * dt
@@ -302,6 +315,7 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
 
 @wp.func
 def tangential_velocity(n: wp.vec3, p: wp.vec3, v: wp.spatial_vector) -> wp.vec3:
+    """The component of velocity v orthogonal to the unit normal n (pure)."""
     vp = wp.spatial_bottom(v) + wp.cross(wp.spatial_top(v), p)
     return vp - n * wp.dot(n, vp)
 
@@ -310,7 +324,9 @@ def tangential_velocity(n: wp.vec3, p: wp.vec3, v: wp.spatial_vector) -> wp.vec3
 def init_contact_modes(cm: ContactModel, s: StateArrays, cs: ContactState, w: int, dt: float):
     """Before the first solve: a contact starts active if, at its current velocity, it would
     penetrate by the end of the step; it starts sliding (friction set after the first solve)
-    if it already slips faster than slip_speed, else sticking."""
+    if it already slips faster than slip_speed, else sticking.
+    Reads cs.points, cs.body_a/b, s.body_pos, s.body_vel; writes cs.mode, cs.slide_force.
+    """
     origin = s.body_pos[w, 0]
     base = w * cm.max_contacts
     for c in range(cs.count[w]):
@@ -335,7 +351,9 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
                          dt: float) -> int:
     """After a solve: forces of every contact from the solved accelerations, and the active-set
     changes (pulling normals off, cone violations to sliding, newly penetrating on, sliding
-    friction re-scaled to mu times the new normal force). Returns the number of changes."""
+    friction re-scaled to mu times the new normal force). Returns the number of changes.
+    Reads cs.points, cs.mu, cs.body_a/b, s.body_pos, s.body_vel, s.body_acc; writes cs.force, cs.mode, cs.slide_force; returns the number of mode changes.
+    """
     origin = s.body_pos[w, 0]
     base = w * cm.max_contacts
     kn = (cm.stiffness * dt + cm.damping) * dt
@@ -418,6 +436,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
 
 @wp.func
 def accumulate_body_forces(m: ModelArrays, cm: ContactModel, cs: ContactState, w: int):
+    """Reads cs.force, cs.mode, cs.body_a/b; writes cs.body_force (per body, world frame)."""
     for b in range(m.nbody):
         cs.body_force[w, b] = wp.vec3(0.0)
     for c in range(cs.count[w]):

@@ -27,6 +27,7 @@ wp.set_module_options({"enable_backward": False})  # forward simulation only: ha
 
 @wp.func
 def clamp_range(x: float, limited: int, r: wp.vec2) -> float:
+    """x clamped to r where limited != 0 (pure)."""
     if limited != 0:
         return wp.clamp(x, r[0], r[1])
     return x
@@ -34,7 +35,9 @@ def clamp_range(x: float, limited: int, r: wp.vec2) -> float:
 
 @wp.func
 def assemble_forces(m: ModelArrays, s: StateArrays, w: int, dt: float, implicit: int):
-    """dof_tau and dof_implicit of world w for the current state."""
+    """dof_tau and dof_implicit of world w for the current state.
+    Reads s.qpos, s.qvel, s.ctrl, s.qfrc_applied, s.dof_saturated; writes s.dof_tau, s.dof_implicit (scratch), s.qfrc_actuator (explicit mode).
+    """
     for d in range(m.nv):
         qd = s.qvel[w, d]
         b = m.dof_damping[d]
@@ -110,7 +113,9 @@ def assemble_forces(m: ModelArrays, s: StateArrays, w: int, dt: float, implicit:
 
 @wp.func
 def body_inertias_and_bias(m: ModelArrays, s: StateArrays, w: int):
-    """Spatial inertia and bias force v x* I v - f_ext of every body about the reference point."""
+    """Spatial inertia and bias force v x* I v - f_ext of every body about the reference point.
+    Reads s.body_pos, s.body_quat, s.body_com, s.body_vel, s.body_f_ext; writes s.body_IA, s.body_pA (scratch).
+    """
     origin = s.body_pos[w, 0]
     for b in range(m.nbody):
         com = s.body_com[w, b] - origin
@@ -128,7 +133,9 @@ def body_inertias_and_bias(m: ModelArrays, s: StateArrays, w: int):
 def aba_solve(m: ModelArrays, s: StateArrays, w: int):
     """qacc of world w from dof_tau / dof_implicit. Needs kinematics, velocities and
     body_inertias_and_bias. Overwrites the articulated inertias (call the bias step again
-    before a second solve)."""
+    before a second solve).
+    Reads s.dof_motion, s.dof_bias_acc, s.dof_tau, s.dof_implicit, s.body_IA, s.body_pA; writes s.qacc (public), s.dof_U, s.dof_D, s.dof_u, s.body_acc (scratch).
+    """
     # backward pass: articulated inertias, tip to root. Bodies are in depth-first order, so a
     # body's parent is very often the next body processed (b - 1): its share is then carried
     # in registers instead of being added to the parent's inertia in memory.
@@ -186,7 +193,9 @@ def aba_solve(m: ModelArrays, s: StateArrays, w: int):
 @wp.func
 def mark_saturated_actuators(m: ModelArrays, s: StateArrays, w: int, dt: float) -> int:
     """After an implicit solve: flag position actuators whose end-of-step torque exceeds the
-    forcerange; returns how many were newly flagged."""
+    forcerange; returns how many were newly flagged.
+    Reads s.qpos, s.qvel, s.qacc, s.ctrl; writes s.dof_saturated (scratch); returns the number of changed flags.
+    """
     newly = int(0)
     for a in range(m.nu):
         if m.actuator_type[a] == ACT_POSITION and m.actuator_forcelimited[a] != 0:
@@ -209,7 +218,9 @@ def mark_saturated_actuators(m: ModelArrays, s: StateArrays, w: int, dt: float) 
 
 @wp.func
 def record_implicit_actuator_forces(m: ModelArrays, s: StateArrays, w: int, dt: float):
-    """qfrc_actuator = the torque the implicit PD actually applied over the step."""
+    """qfrc_actuator = the torque the implicit PD actually applied over the step.
+    Reads s.qpos, s.qvel, s.qacc, s.ctrl, s.dof_saturated; writes s.qfrc_actuator (public).
+    """
     for a in range(m.nu):
         if m.actuator_type[a] == ACT_POSITION:
             d = m.actuator_dof[a]

@@ -11,7 +11,9 @@ wp.set_module_options({"enable_backward": False})  # forward simulation only: ha
 
 @wp.func
 def integrate_world(m: ModelArrays, s: StateArrays, w: int, dt: float):
-    """qvel += dt * qacc, then qpos += dt * qvel (quaternions through the exponential map)."""
+    """qvel += dt * qacc, then qpos += dt * qvel (quaternions through the exponential map).
+    Reads s.qacc; writes s.qvel, s.qpos.
+    """
     for d in range(m.nv):
         s.qvel[w, d] = s.qvel[w, d] + dt * s.qacc[w, d]
     for j in range(m.njnt):
@@ -38,7 +40,9 @@ def integrate_world(m: ModelArrays, s: StateArrays, w: int, dt: float):
 
 @wp.func
 def check_world(m: ModelArrays, s: StateArrays, w: int, max_speed: float) -> int:
-    """1 if any qpos/qvel is non-finite or any |qvel| exceeds max_speed."""
+    """1 if any qpos/qvel is non-finite or any |qvel| exceeds max_speed.
+    Reads s.qpos, s.qvel; writes nothing.
+    """
     bad = int(0)
     for i in range(m.nq):
         if not wp.isfinite(s.qpos[w, i]):
@@ -55,7 +59,9 @@ def check_world(m: ModelArrays, s: StateArrays, w: int, max_speed: float) -> int
 @wp.func
 def park_world(m: ModelArrays, s: StateArrays, w: int):
     """Put a diverged world at the model's default state so that no NaN leaves it; it stays
-    flagged (and frozen) until ``Simulator.reset`` restarts it."""
+    flagged (and frozen) until ``Simulator.reset`` restarts it.
+    Reads the model's qpos0; writes s.qpos, s.qvel, s.qacc, s.qfrc_actuator.
+    """
     for i in range(m.nq):
         s.qpos[w, i] = m.qpos0[i]
     for d in range(m.nv):

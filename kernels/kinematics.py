@@ -17,11 +17,13 @@ wp.set_module_options({"enable_backward": False})  # forward simulation only: ha
 
 @wp.func
 def qpos_quat(qpos: wp.array2d(dtype=float), w: int, adr: int) -> wp.quat:
+    """The normalized quaternion stored at qpos[w, adr:adr + 4] (reads only qpos)."""
     return wp.normalize(wp.quat(qpos[w, adr], qpos[w, adr + 1], qpos[w, adr + 2], qpos[w, adr + 3]))
 
 
 @wp.func
 def dof_is_translation(m: ModelArrays, dof: int) -> int:
+    """1 if dof is a slide dof or a free joint's translation (reads the model only)."""
     j = m.dof_jnt[dof]
     t = m.jnt_type[j]
     if t == JOINT_SLIDE:
@@ -33,7 +35,9 @@ def dof_is_translation(m: ModelArrays, dof: int) -> int:
 
 @wp.func
 def fk_world(m: ModelArrays, s: StateArrays, w: int):
-    """Body poses, COMs and the dof motion subspaces (about the root origin) of world w."""
+    """Body poses, COMs and the dof motion subspaces (about the root origin) of world w.
+    Reads s.qpos; writes s.body_pos, s.body_quat, s.body_com (public) and s.dof_motion (scratch).
+    """
     for b in range(m.nbody):
         parent = m.body_parent[b]
         pos = m.body_offset_pos[b]
@@ -92,7 +96,9 @@ def fk_world(m: ModelArrays, s: StateArrays, w: int):
 @wp.func
 def velocity_world(m: ModelArrays, s: StateArrays, w: int):
     """Body spatial velocities, the velocity-product accelerations c of every dof, and the
-    world-frame body velocities. Needs fk_world first."""
+    world-frame body velocities. Needs fk_world first.
+    Reads s.qvel, s.body_pos, s.dof_motion; writes s.body_lin_vel, s.body_ang_vel (public), s.body_vel, s.dof_bias_acc (scratch).
+    """
     origin = s.body_pos[w, 0]
     for b in range(m.nbody):
         parent = m.body_parent[b]

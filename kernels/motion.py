@@ -60,6 +60,7 @@ def motion_state_kernel(
     body_ang_vel_out: wp.array2d(dtype=wp.vec3),
 ):
     # one thread per (query, k); k indexes dofs and bodies (grid width = max(ndof, nbody))
+    """Interpolated reference state of each query (clip frame pair, lerp / slerp); reads the motion arrays, writes the out arrays."""
     i, k = wp.tid()
     c = query_clip[i]
     n = clip_len[c]

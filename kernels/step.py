@@ -20,7 +20,9 @@ MAX_SOLVES = wp.constant(4)  # active-set rounds (torque clamp, contact on/off, 
 def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
                   dt: float, contacts: int):
     """qacc of one implicit physics step of world w, with torque clamp and contact active sets.
-    Needs fk_world and velocity_world of the current state."""
+    Needs fk_world and velocity_world of the current state.
+    Reads the public state and fk/velocity scratch; writes s.qacc, s.qfrc_actuator, every solver scratch array, s.solve_count and (contacts) all of cs.
+    """
     for d in range(m.nv):
         s.dof_saturated[d, w] = 0
     if contacts != 0:

@@ -84,6 +84,7 @@ def hfield_query(heights: wp.array2d(dtype=float), origin: wp.vec2, spacing: flo
 @wp.func
 def hfield_height(heights: wp.array2d(dtype=float), origin: wp.vec2, spacing: float,
                   x: float, y: float) -> float:
+    """Height at world (x, y) (see hfield_query)."""
     h, n = hfield_query(heights, origin, spacing, x, y)
     return h
 
@@ -91,6 +92,7 @@ def hfield_height(heights: wp.array2d(dtype=float), origin: wp.vec2, spacing: fl
 @wp.func
 def hfield_height(heights: wp.array3d(dtype=float), terrain: int, origin: wp.vec2, spacing: float,
                   x: float, y: float) -> float:
+    """Height at world (x, y) (see hfield_query)."""
     h, n = hfield_query(heights, terrain, origin, spacing, x, y)
     return h
 
@@ -98,6 +100,7 @@ def hfield_height(heights: wp.array3d(dtype=float), terrain: int, origin: wp.vec
 @wp.func
 def hfield_normal(heights: wp.array2d(dtype=float), origin: wp.vec2, spacing: float,
                   x: float, y: float) -> wp.vec3:
+    """Unit normal at world (x, y) (see hfield_query)."""
     h, n = hfield_query(heights, origin, spacing, x, y)
     return n
 
@@ -105,6 +108,7 @@ def hfield_normal(heights: wp.array2d(dtype=float), origin: wp.vec2, spacing: fl
 @wp.func
 def hfield_normal(heights: wp.array3d(dtype=float), terrain: int, origin: wp.vec2, spacing: float,
                   x: float, y: float) -> wp.vec3:
+    """Unit normal at world (x, y) (see hfield_query)."""
     h, n = hfield_query(heights, terrain, origin, spacing, x, y)
     return n
 

@@ -1,9 +1,10 @@
 """Device-side structs: the model (read only) and the batched state of num_worlds worlds.
 
-Field meanings are those of ``warp_sim.model.Model`` (host side); here they are device arrays,
-with per-actuator data folded onto dofs where the step needs it. Batched arrays are indexed
-[world, item], except the solver scratch, which is [item, world]. Everything is allocated
-once by ``warp_sim.Simulator``.
+Both structs are generated from tables, so that each field is declared once with its layout:
+``ModelArrays`` from ``kernels.layout.MODEL_FIELDS``, ``StateArrays`` from
+:data:`PUBLIC_STATE_FIELDS` (indexed ``[world, item]``, exposed as torch views) and
+:data:`SCRATCH_FIELDS` (solver scratch, indexed ``[item, world]``). Everything is allocated
+once by ``warp_sim.Simulator`` (``warp_sim.simulator.state_arrays`` loops over the tables).
 """
 
 import warp as wp
@@ -27,40 +28,57 @@ def _model_arrays_struct():
 ModelArrays = _model_arrays_struct()
 
 
-@wp.struct
-class StateArrays:
-    # generalized state and inputs (world, ...)
-    qpos: wp.array2d(dtype=float)
-    qvel: wp.array2d(dtype=float)
-    qacc: wp.array2d(dtype=float)
-    ctrl: wp.array2d(dtype=float)  # actuator inputs: position targets (position) or controls (motor)
-    qfrc_applied: wp.array2d(dtype=float)  # user generalized forces, N m
-    qfrc_actuator: wp.array2d(dtype=float)  # actuator forces applied in the last physics step
+# --- the batched state of num_worlds worlds ------------------------------------------------------
+# (name, item size, dtype, meaning). Frames: "world" = world frame; "about the reference point" =
+# spatial quantities taken about world w's root body origin (see kernels/dynamics.py).
 
-    # kinematics (world, body)
-    body_pos: wp.array2d(dtype=wp.vec3)  # body frame origin, world
-    body_quat: wp.array2d(dtype=wp.quat)  # body orientation, world, xyzw
-    body_com: wp.array2d(dtype=wp.vec3)  # centre of mass, world
-    body_lin_vel: wp.array2d(dtype=wp.vec3)  # velocity of the body frame origin, world
-    body_ang_vel: wp.array2d(dtype=wp.vec3)  # angular velocity, world
+# Public state: indexed [world, item] (or [world] where the item size is None); the Simulator
+# exposes each as a zero-copy torch view of the same name. Other packages read these.
+PUBLIC_STATE_FIELDS = (
+    ("qpos", "nq", float, "generalized positions (layout in warp_sim/model.py)"),
+    ("qvel", "nv", float, "generalized velocities"),
+    ("qacc", "nv", float, "generalized accelerations of the last solve"),
+    ("ctrl", "nu", float, "actuator inputs: position targets (position) or controls (motor)"),
+    ("qfrc_applied", "nv", float, "user generalized forces, N m"),
+    ("qfrc_actuator", "nv", float, "actuator forces applied in the last physics step"),
+    ("body_pos", "nbody", wp.vec3, "body frame origin, world frame (the model's body_offset_pos is parent frame)"),
+    ("body_quat", "nbody", wp.quat, "body orientation, world frame, xyzw"),
+    ("body_com", "nbody", wp.vec3, "centre of mass, world frame"),
+    ("body_lin_vel", "nbody", wp.vec3, "velocity of the body frame origin, world frame"),
+    ("body_ang_vel", "nbody", wp.vec3, "angular velocity, world frame"),
+    ("body_f_ext", "nbody", wp.spatial_vector, "input: external wrench about the body COM, (torque, force), world"),
+    ("diverged", None, int, "1 once the world diverged (it is parked at qpos0 until reset)"),
+    ("solve_count", None, int, "articulated-body solves so far (a cost counter)"),
+)
 
-    # per-dof kinematics and solver scratch, indexed [dof, world] (coalesced across a warp)
-    dof_motion: wp.array2d(dtype=wp.spatial_vector)  # motion subspace S about the reference point
-    dof_bias_acc: wp.array2d(dtype=wp.spatial_vector)  # velocity-product acceleration c
-    dof_U: wp.array2d(dtype=wp.spatial_vector)
-    dof_D: wp.array2d(dtype=float)
-    dof_u: wp.array2d(dtype=float)
-    dof_tau: wp.array2d(dtype=float)  # generalized force of this substep (bias excluded)
-    dof_implicit: wp.array2d(dtype=float)  # dt*damping + dt^2*stiffness folded into D
-    dof_saturated: wp.array2d(dtype=int)  # -1/+1: the actuator on this dof hit its torque clamp
+# Solver scratch: indexed [item, world] so that the threads of a warp (adjacent worlds) touch
+# adjacent memory; written and read inside one step only, not part of the public state.
+SCRATCH_FIELDS = (
+    ("dof_motion", "nv", wp.spatial_vector, "motion subspace S about the reference point"),
+    ("dof_bias_acc", "nv", wp.spatial_vector, "velocity-product acceleration c"),
+    ("dof_U", "nv", wp.spatial_vector, "ABA: U = IA S"),
+    ("dof_D", "nv", float, "ABA: D = S^T U (+ dof_implicit)"),
+    ("dof_u", "nv", float, "ABA: u = tau - S^T pA"),
+    ("dof_tau", "nv", float, "generalized force of this substep (bias excluded)"),
+    ("dof_implicit", "nv", float, "dt*damping + dt^2*stiffness folded into D"),
+    ("dof_saturated", "nv", int, "-1/+1: the actuator on this dof hit its torque clamp"),
+    ("body_vel", "nbody", wp.spatial_vector, "spatial velocity about the reference point"),
+    ("body_IA", "nbody", wp.spatial_matrix, "articulated inertia"),
+    ("body_pA", "nbody", wp.spatial_vector, "articulated bias force"),
+    ("body_acc", "nbody", wp.spatial_vector, "spatial acceleration (+ gravity offset)"),
+)
 
-    # per-body solver scratch, indexed [body, world]
-    body_vel: wp.array2d(dtype=wp.spatial_vector)  # spatial velocity about the reference point
-    body_IA: wp.array2d(dtype=wp.spatial_matrix)  # articulated inertia
-    body_pA: wp.array2d(dtype=wp.spatial_vector)  # articulated bias force
-    body_acc: wp.array2d(dtype=wp.spatial_vector)  # spatial acceleration (+ gravity offset)
-    body_f_ext: wp.array2d(dtype=wp.spatial_vector)  # external wrench about the body COM: (torque, force), world
 
-    # health flags (world)
-    diverged: wp.array(dtype=int)
-    solve_count: wp.array(dtype=int)  # (world,) articulated-body solves so far (a cost counter)
+def _state_arrays_struct():
+    ann = {}
+    for name, size, dtype, _ in PUBLIC_STATE_FIELDS + SCRATCH_FIELDS:
+        ann[name] = wp.array(dtype=dtype) if size is None else wp.array2d(dtype=dtype)
+    cls = type("StateArrays", (), {
+        "__annotations__": ann,
+        "__module__": __name__,
+        "__doc__": "Batched state: PUBLIC_STATE_FIELDS ([world, item]) then SCRATCH_FIELDS ([item, world]).",
+    })
+    return wp.struct(cls)
+
+
+StateArrays = _state_arrays_struct()

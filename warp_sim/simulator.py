@@ -19,7 +19,7 @@ from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_batch_kernel, kinematics_kernel
 from kernels.step import forward_kernel, reset_kernel, step_kernel
 from kernels.layout import DEVICE_SIZES, MODEL_FIELDS
-from kernels.types import ModelArrays, StateArrays
+from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
                             JOINT_SLIDE, Model)
 
@@ -91,36 +91,14 @@ def model_arrays(model: Model, device, joint_limits: bool = False,
 def state_arrays(model: Model, num_worlds: int, device) -> StateArrays:
     """Allocate every batched state and scratch array once, qpos at the model default."""
     W, nb, nv, nq, nu = num_worlds, model.nbody, model.nv, model.nq, model.nu
+    sizes = {"nq": nq, "nv": nv, "nu": nu, "nbody": nb}
     s = StateArrays()
+    for name, size, dtype, _ in PUBLIC_STATE_FIELDS:  # [world, item]
+        shape = (W,) if size is None else (W, sizes[size])
+        setattr(s, name, wp.zeros(shape, dtype=dtype, device=device))
+    for name, size, dtype, _ in SCRATCH_FIELDS:  # [item, world]
+        setattr(s, name, wp.zeros((sizes[size], W), dtype=dtype, device=device))
     s.qpos = wp.array(np.tile(model.qpos0.astype(np.float32), (W, 1)), dtype=float, device=device)
-    z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=device)  # noqa: E731
-    s.qvel = z(W, nv)
-    s.qacc = z(W, nv)
-    s.ctrl = z(W, max(nu, 0))
-    s.qfrc_applied = z(W, nv)
-    s.qfrc_actuator = z(W, nv)
-    s.body_pos = z(W, nb, dtype=wp.vec3)
-    s.body_quat = z(W, nb, dtype=wp.quat)
-    s.body_com = z(W, nb, dtype=wp.vec3)
-    s.body_lin_vel = z(W, nb, dtype=wp.vec3)
-    s.body_ang_vel = z(W, nb, dtype=wp.vec3)
-    # solver scratch is indexed [item, world]: the threads of a warp (adjacent worlds) touch
-    # adjacent memory
-    s.dof_motion = z(nv, W, dtype=wp.spatial_vector)
-    s.dof_bias_acc = z(nv, W, dtype=wp.spatial_vector)
-    s.dof_U = z(nv, W, dtype=wp.spatial_vector)
-    s.dof_D = z(nv, W)
-    s.dof_u = z(nv, W)
-    s.dof_tau = z(nv, W)
-    s.dof_implicit = z(nv, W)
-    s.dof_saturated = z(nv, W, dtype=int)
-    s.body_vel = z(nb, W, dtype=wp.spatial_vector)
-    s.body_IA = z(nb, W, dtype=wp.spatial_matrix)
-    s.body_pA = z(nb, W, dtype=wp.spatial_vector)
-    s.body_acc = z(nb, W, dtype=wp.spatial_vector)
-    s.body_f_ext = z(W, nb, dtype=wp.spatial_vector)
-    s.diverged = z(W, dtype=int)
-    s.solve_count = z(W, dtype=int)
     return s
 
 
