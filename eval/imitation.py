@@ -37,8 +37,12 @@ def _load_policy(path: str, device: str):
 
 
 def _load_library(path: str, device: str, split: str | None):
-    from warp_sim.data.library import MotionLibrary
+    from warp_sim.data.library import MotionData, MotionLibrary, SPLIT_TEST, SPLIT_TRAIN
 
+    if split is not None:
+        code = {"train": SPLIT_TRAIN, "test": SPLIT_TEST}[split]
+        if not (MotionData.load(path).clip_split == code).any():
+            raise SystemExit(f"{path}: no clips in the {split!r} split (use --split all or another split)")
     return MotionLibrary.load(path, device, split=split)
 
 

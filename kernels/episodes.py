@@ -19,6 +19,8 @@ def action_to_target_kernel(
     actions: wp.array2d(dtype=float),  # (world, nu) policy output
     action_scale: wp.array(dtype=float),  # (nu,)
     clip_actions: int,
+    residual: int,  # 1: targets are offsets of the reference hinge angles
+    ref_dof_pos: wp.array2d(dtype=float),  # (world, nu) reference hinge angles of the next step
     ctrl: wp.array2d(dtype=float),  # out: PD targets (world, nu)
 ):
     w, a = wp.tid()
@@ -27,7 +29,10 @@ def action_to_target_kernel(
         x = wp.clamp(x, -1.0, 1.0)
     if not wp.isfinite(x):
         x = 0.0  # a non-finite action must not reach the solver
-    ctrl[w, a] = action_scale[a] * x
+    target = action_scale[a] * x
+    if residual != 0:
+        target = target + ref_dof_pos[w, a]
+    ctrl[w, a] = target
 
 
 @wp.kernel

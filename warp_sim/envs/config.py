@@ -20,7 +20,8 @@ class ImitationConfig:
     substeps: int = 4
 
     # actions -> PD targets. "phc": q* = pi * a (knee flexion 5 * a), a clipped to [-1, 1];
-    # "direct": q* = a (the paper's writing).
+    # "direct": q* = a (the paper's writing); "residual": q* = q_ref(next step) + pi * a (the
+    # public code's res_action option: the policy starts out replaying the reference).
     action_mode: str = "phc"
     clip_actions: bool = True
     self_collision: bool = True
@@ -69,8 +70,9 @@ class ImitationConfig:
     far_distance: float = 3.0
 
     def __post_init__(self):
-        if self.action_mode not in ("phc", "direct"):
-            raise ValueError(f"ImitationConfig.action_mode must be 'phc' or 'direct', got {self.action_mode!r}")
+        if self.action_mode not in ("phc", "direct", "residual"):
+            raise ValueError("ImitationConfig.action_mode must be 'phc', 'direct' or 'residual', "
+                             f"got {self.action_mode!r}")
         if self.goal_form not in ("full", "keypoints"):
             raise ValueError(f"ImitationConfig.goal_form must be 'full' or 'keypoints', got {self.goal_form!r}")
         if self.reward_form not in ("mse", "norm"):

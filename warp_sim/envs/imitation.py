@@ -112,9 +112,9 @@ class ImitationEnv:
         self._term_mask = i32(term_mask)
         self._eval_mask = i32(eval_mask)
 
-        # action scale: pi on every hinge (knee flexion 5) in "phc" mode, 1 in "direct" mode
+        # action scale: pi on every hinge (knee flexion 5) in "phc" and "residual" modes, 1 in "direct"
         scale = np.ones(m.nu, np.float32)
-        if cfg.action_mode == "phc":
+        if cfg.action_mode in ("phc", "residual"):
             scale[:] = math.pi
             for knee in ("L_Knee_y", "R_Knee_y"):
                 if knee in m.actuator_name:
@@ -251,7 +251,8 @@ class ImitationEnv:
         sim = self.sim
         actions = actions.detach().to(device=self.device, dtype=torch.float32).contiguous()
         wp.launch(action_to_target_kernel, dim=(self.num_worlds, self.act_dim),
-                  inputs=[wp.from_torch(actions), self._action_scale, int(self.config.clip_actions)],
+                  inputs=[wp.from_torch(actions), self._action_scale, int(self.config.clip_actions),
+                          int(self.config.action_mode == "residual"), self._ref_next.clip["dof_pos"]],
                   outputs=[sim._s.ctrl], device=self.wp_device)
         sim.step()
 
