@@ -53,3 +53,31 @@ def test_cuda_resume_same_numbers(tmp_path):
     resumed = _train(tmp_path / "b", 4, resume=True)
     for a, b in zip(straight.ppo.actor.state_dict().values(), resumed.ppo.actor.state_dict().values()):
         assert torch.allclose(a, b, rtol=0, atol=1e-6), (a - b).abs().max()
+
+
+def test_rollout_and_update_do_not_sync_the_host():
+    from train.ppo import PPO
+    from train.runner import EpisodeStats
+
+    torch.manual_seed(0)
+    env = FakeTrackingEnv(1024, device="cuda:0")
+    cfg = _cfg("unused", 1)
+    ppo = PPO(env.obs_dim, env.act_dim, env.num_worlds, cfg.ppo, cfg.network, device="cuda:0", precision="bf16")
+    stats = EpisodeStats(env.num_worlds, ppo.device)
+    obs = env.reset()
+    for _ in range(2):  # the second pass runs with every lazily created tensor in place
+        torch.cuda.synchronize()
+        torch.cuda.set_sync_debug_mode("error")  # any host synchronisation raises
+        try:
+            with torch.no_grad():
+                for _ in range(cfg.ppo.horizon):
+                    actions = ppo.act(obs)
+                    obs, reward, done, info = env.step(actions)
+                    ppo.process_step(reward, done, info)
+                    stats.add(reward, done, info)
+                ppo.compute_returns(obs)
+            ppo.update()
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+        stats.read()  # the one read per iteration
+        stats.clear()
