@@ -25,10 +25,10 @@ def action_to_target_kernel(
 ):
     w, a = wp.tid()
     x = actions[w, a]
+    if not wp.isfinite(x):
+        x = 0.0  # a non-finite action must not reach the solver (checked before the clamp, which maps NaN to -1)
     if clip_actions != 0:
         x = wp.clamp(x, -1.0, 1.0)
-    if not wp.isfinite(x):
-        x = 0.0  # a non-finite action must not reach the solver
     target = action_scale[a] * x
     if residual != 0:
         target = target + ref_dof_pos[w, a]

@@ -1,0 +1,58 @@
+"""Actions -> PD targets in the three action modes, and fail-state starts."""
+
+import math
+
+import pytest
+import torch
+import warp as wp
+
+from tests.warp_sim.envs.test_imitation import make_env, motions_path  # noqa: F401 (fixture)
+
+
+def _knee_columns(env):
+    names = env.model.actuator_name
+    return [names.index("L_Knee_y"), names.index("R_Knee_y")]
+
+
+@pytest.mark.parametrize("mode", ["phc", "direct", "residual"])
+def test_action_modes_give_the_documented_targets(motions_path, mode):  # noqa: F811
+    env = make_env(motions_path, num_worlds=3, action_mode=mode)
+    env.reset()
+    g = torch.Generator().manual_seed(3)
+    a = torch.rand(3, env.act_dim, generator=g) * 3.0 - 1.5  # some beyond [-1, 1]: clipped
+    ref_next = wp.to_torch(env._ref_next.clip["dof_pos"]).clone()  # the goal of this step
+    env.step_physics(a)
+    clipped = a.clamp(-1.0, 1.0)
+    if mode == "direct":
+        want = clipped
+    else:
+        scale = torch.full((env.act_dim,), math.pi)
+        scale[_knee_columns(env)] = 5.0
+        want = scale * clipped + (ref_next if mode == "residual" else 0.0)
+    torch.testing.assert_close(env.sim.ctrl, want, atol=1e-5, rtol=1e-6)
+
+
+def test_non_finite_actions_become_zero_targets(motions_path):  # noqa: F811
+    env = make_env(motions_path, num_worlds=2, action_mode="phc")
+    env.reset()
+    a = torch.zeros(2, env.act_dim)
+    a[0, 5] = float("nan")
+    a[1, 7] = float("inf")
+    env.step_physics(a)
+    assert torch.isfinite(env.sim.ctrl).all()
+    assert env.sim.ctrl[0, 5] == 0.0 and env.sim.ctrl[1, 7] == 0.0
+
+
+def test_fallen_starts_lie_on_the_ground_with_termination_off(motions_path):  # noqa: F811
+    env = make_env(motions_path, num_worlds=6, fall_init_prob=1.0, fall_pool_size=6, recovery_steps=30)
+    pool = env._fall_pool
+    assert pool.shape[0] >= 1 and torch.isfinite(pool).all()
+    assert (pool[:, 2] < 0.6).all(), "the pooled poses are fallen (root below 0.6 m)"
+    env.reset()
+    assert (env.sim.qpos[:, 2] < 0.6).all()
+    assert (env._t["recovery_left"] == 30).all()
+    # far from the reference, yet nothing terminates during the grace period
+    for _ in range(10):
+        _, _, _, info = env.step(torch.zeros(6, env.act_dim))
+        assert not info["terminated"].any()
+    assert (env._t["progress"] == 0).all(), "the reference is held still during recovery"
