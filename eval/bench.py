@@ -67,7 +67,7 @@ def _prepare_model(model, scenario: str):
     return model
 
 
-def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=256,
+def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=64,
                self_collision=False):
     import torch
     import warp as wp
@@ -245,7 +245,7 @@ def main(argv=None) -> int:
     p.add_argument("--dt", type=float, default=1.0 / 120.0)
     p.add_argument("--scenario", choices=SCENARIOS, nargs="+", default=["pd-air"])
     p.add_argument("--vs", nargs="*", default=[], choices=["mujoco-warp", "mujoco"])
-    p.add_argument("--block-dims", type=int, nargs="+", default=[256],
+    p.add_argument("--block-dims", type=int, nargs="+", default=[64],
                    help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],

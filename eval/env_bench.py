@@ -24,7 +24,7 @@ def _sync(device) -> None:
 
 
 def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: int = 20, seed: int = 0,
-                    self_collision: bool = True, block_dim: int = 256) -> dict:
+                    self_collision: bool = True, block_dim: int = 64) -> dict:
     import torch
 
     from warp_sim.envs import ImitationConfig, ImitationEnv

@@ -1,6 +1,6 @@
 """Compile our CUDA kernels ahead of time into Warp's kernel cache, on a machine without a GPU.
 
-    WARP_CACHE_PATH=.devstage/kernel-cache python -m eval.precompile --arch 90 --block-dims 256
+    WARP_CACHE_PATH=.devstage/kernel-cache python -m eval.precompile --arch 90 --block-dims 64 256
 
 A GPU machine whose kernel cache holds these files (same Warp version, same sources) loads them
 instead of compiling (run the program with ``wp.config.cuda_output = "cubin"``, e.g.
@@ -67,7 +67,8 @@ def cubin_kernel_resources(path) -> dict[str, dict[str, int]]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", type=int, nargs="+", default=[90], help="SM architectures (90: H100/H200)")
-    p.add_argument("--block-dims", type=int, nargs="+", default=[256])
+    p.add_argument("--block-dims", type=int, nargs="+", default=[64, 256],
+                   help="the step launch uses 64 (Simulator default); the env kernels the Warp default 256")
     args = p.parse_args(argv)
 
     import warp as wp

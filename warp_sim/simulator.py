@@ -309,7 +309,7 @@ class Simulator:
                  limit_stiffness: float = 1000.0, limit_damping: float = 10.0,
                  max_dof_speed: float = 1000.0, contacts: bool = True,
                  contact_params: ContactParams | None = None, terrain=None, world_terrain=None,
-                 self_collision: bool = False, block_dim: int = 256):
+                 self_collision: bool = False, block_dim: int = 64):
         _init_warp()
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
