@@ -9,8 +9,12 @@ Public API::
     sim.body_pos, sim.body_quat                   # torch views (num_worlds, nbody, 3 / 4 xyzw)
 """
 
-from warp_sim.model import Model
-from warp_sim.simulator import Simulator, forward_kinematics
+from warp_sim._checkout import use_checkout_packages
+
+use_checkout_packages()  # kernels/ is importable from the checkout only (setup.cfg, packaging)
+
+from warp_sim.model import Model  # noqa: E402
+from warp_sim.simulator import Simulator, forward_kinematics  # noqa: E402
 
 
 def load_mjcf(path) -> Model:
