@@ -1,7 +1,7 @@
 <!--
   SMPL-topology humanoid of this project (Z up, facing +X, left = +Y).
 
-  Written for this project from the published facts of the PHC+/PULSE humanoid (see
+  Written for this project from the public PHC+ code and the PULSE paper (see
   docs/humanoid.md): 24 bodies with the SMPL joint names in simulation (depth-first) order,
   the neutral-body (beta = 0) joint offsets, capsule limbs from 20 % to 80 % of each bone
   (45 % to 55 % for Torso/Spine/Chest), boxes for pelvis, feet, head and hands. Masses are the

@@ -1,7 +1,7 @@
 """AMASS-style SMPL(-H) npz clips -> humanoid qpos.
 
-Input keys: ``poses`` (N, 156 SMPL-H, 72 SMPL or >= 66) axis-angle in the SMPL joint order of
-facts 10.1, ``trans`` (N, 3) world translation (Z up), ``mocap_framerate`` (AMASS) or
+Input keys: ``poses`` (N, 156 SMPL-H, 72 SMPL or >= 66) axis-angle in the SMPL joint order
+(``SMPL_BONE_ORDER_NAMES`` below; ZhengyiLuo/PHC scripts/data_process/process_amass_raw.py), ``trans`` (N, 3) world translation (Z up), ``mocap_framerate`` (AMASS) or
 ``mocap_frame_rate`` (SMPL-X releases). ``betas``, ``gender`` and ``dmpls`` are ignored: the
 humanoid is the neutral body (PHC zeroes betas too). With 156 or 66..71 values per frame the
 two SMPL hand joints are zero (SMPL-H stores finger joints there, PHC drops them); with 72 the
@@ -10,7 +10,8 @@ SMPL hand rotations are used.
 Frames. SMPL's canonical body frame is Y up, facing +Z, left +X; AMASS's root rotation G_0
 takes it to the Z-up world. Our humanoid's rest frame is Z up, facing +X, left +Y, i.e. the
 SMPL frame rotated by U = quat(0.5, 0.5, 0.5, 0.5) (xyzw, 120 degrees about (1,1,1): x->y,
-y->z, z->x). The upright fix of facts 1.4 re-expresses every global rotation as
+y->z, z->x). PHC's upright fix (``upright_start``; ZhengyiLuo/PHC
+scripts/data_process/convert_amass_data.py) re-expresses every global rotation as
 W_j = G_j U^-1. For a local rotation L_j = G_parent^-1 G_j this gives
 W_parent^-1 W_j = U L_j U^-1: the axis of every local axis-angle vector is rotated by U and the
 angle kept. The root's world rotation is G_0 U^-1.
@@ -35,7 +36,8 @@ SMPL_BONE_ORDER = [
     "R_Elbow", "L_Wrist", "R_Wrist", "L_Hand", "R_Hand",
 ]
 SMPL_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21]
-# sim body i takes SMPL joint SMPL_TO_SIM[i] (facts 10.1)
+# sim body i takes SMPL joint SMPL_TO_SIM[i] (PHC's SMPL -> MuJoCo order map, ZhengyiLuo/PHC
+# scripts/data_process/convert_amass_data.py)
 SMPL_TO_SIM = [0, 1, 4, 7, 10, 2, 5, 8, 11, 3, 6, 9, 12, 15, 13, 16, 18, 20, 22, 14, 17, 19, 21, 23]
 UPRIGHT_QUAT = np.array([0.5, 0.5, 0.5, 0.5])  # xyzw
 # Neutral SMPL rest pelvis joint (model frame, m). Approximate values of the neutral model's

@@ -10,7 +10,8 @@ body_pos           float32        (F, 24, 3) body origins from ``warp_sim.forwar
 body_quat          float16        (F, 24, 4) xyzw, renormalised on load (~1e-3 per component)
 body_lin_vel       float16        (F, 24, 3) m/s: central difference, Gaussian sigma 2 frames
 body_ang_vel       float16        (F, 24, 3) rad/s world frame: forward quaternion difference
-                                  (last frame repeated), Gaussian sigma 2 frames (facts 10.2)
+                                  (last frame repeated), Gaussian sigma 2 frames (as PHC's
+                                  poselib; ZhengyiLuo/PHC poselib/poselib/skeleton/skeleton3d.py)
 dof_vel            float16        (F, 69) rad/s: central difference of the hinge angles
 =================  =============  ==========================================================
 
@@ -58,7 +59,9 @@ def split_clips(names: list[str], test_fraction: float = 0.1,
 
 def clip_velocities(qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray, fps: float,
                     sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reference velocities of one clip, as PHC's poselib computes them (facts 10.2)."""
+    """Reference velocities of one clip, following PHC's poselib (ZhengyiLuo/PHC
+    poselib/poselib/skeleton/skeleton3d.py): linear = central difference (np.gradient) then a
+    Gaussian of sigma 2 frames; angular = forward quaternion difference, same Gaussian."""
     dt = 1.0 / fps
     T = qpos.shape[0]
     if T < 2:

@@ -202,7 +202,8 @@ def swing_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def heading_angle(q: np.ndarray) -> np.ndarray:
-    """Yaw of the rotated x axis, atan2(y, x) (facts 1.4)."""
+    """Yaw of the rotated x axis, atan2(y, x): PHC's heading (``calc_heading`` in ZhengyiLuo/PHC
+    phc/utils/torch_utils.py)."""
     x_axis = quat_rotate(q, np.broadcast_to([1.0, 0.0, 0.0], np.shape(q)[:-1] + (3,)))
     return np.arctan2(x_axis[..., 1], x_axis[..., 0])
 
