@@ -1,4 +1,4 @@
-"""Imitation evaluation of a trained policy (PHC / PULSE protocol, facts section 8).
+"""Imitation evaluation of a trained policy (the PHC / PULSE protocol of ZhengyiLuo/PHC phc/learning/im_amp.py and SMPLSim smpl_eval.py).
 
     python -m eval.imitation --ckpt CKPT --motions motions.npz [--split train|test|all]
                              [--device cpu|cuda:0] [--out metrics.json] [--worlds N]
@@ -19,7 +19,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -154,17 +153,10 @@ def _json_clean(x):
 
 
 def write_json_atomic(path: str, obj) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".metrics-", suffix=".json.tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_json_clean(obj), f, indent=1, allow_nan=False)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from warp_sim.io_atomic import atomic_write_text
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    atomic_write_text(path, json.dumps(_json_clean(obj), indent=1, allow_nan=False))
 
 
 def parse_args(argv=None):

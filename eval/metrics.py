@@ -1,4 +1,4 @@
-"""Imitation metrics of the PHC / PULSE evaluation protocol (facts section 8), streamed on device.
+"""Imitation metrics of the PHC / PULSE evaluation protocol (ZhengyiLuo/PHC phc/learning/im_amp.py, SMPLSim smpl_eval.py), streamed on device.
 
 Indexing. An N-frame clip is tracked for ``S = N - 1`` control steps. Frame 0 is the start
 state (the simulator is put on the reference there, so its error is zero by construction);
@@ -40,14 +40,9 @@ from typing import Iterable
 
 import torch
 
-# Body order and the eval-body rule live with the humanoid / env config; repeated here only as
-# names so this module stays importable without Warp.
-BODY_NAMES = (
-    "Pelvis", "L_Hip", "L_Knee", "L_Ankle", "L_Toe", "R_Hip", "R_Knee", "R_Ankle", "R_Toe",
-    "Torso", "Spine", "Chest", "Neck", "Head", "L_Thorax", "L_Shoulder", "L_Elbow", "L_Wrist",
-    "L_Hand", "R_Thorax", "R_Shoulder", "R_Elbow", "R_Wrist", "R_Hand",
-)
-EVAL_EXCLUDE = ("L_Toe", "R_Toe", "L_Hand", "R_Hand")
+from warp_sim.envs.config import EVAL_EXCLUDE  # noqa: E402  (bodies outside the success rule)
+from warp_sim.humanoid import BODY_NAMES  # noqa: E402  (simulation order)
+
 FAIL_DISTANCE = 0.5  # m, mean over the eval bodies (UHC / PHC evaluation rule)
 
 # keys of per_clip(): error name -> (sum key, count key)

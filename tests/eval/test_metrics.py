@@ -34,14 +34,14 @@ def mean_mm(pc, name):
     return 1000.0 * float(pc[s][0]) / int(pc[c][0])
 
 
-def test_names_match_humanoid_and_config():
+def test_eval_mask_leaves_out_toes_and_hands():
     from warp_sim.envs import config
     from warp_sim.humanoid import BODY_NAMES
 
-    assert tuple(BODY_NAMES) == M.BODY_NAMES
-    assert tuple(config.EVAL_EXCLUDE) == M.EVAL_EXCLUDE
+    mask = M.default_eval_body_mask()
+    left_out = {BODY_NAMES[i] for i in range(len(BODY_NAMES)) if not bool(mask[i])}
+    assert left_out == {"L_Toe", "R_Toe", "L_Hand", "R_Hand"}
     assert M.FAIL_DISTANCE == config.ImitationConfig().eval_distance
-    assert int(M.default_eval_body_mask().sum()) == 20
 
 
 def test_constant_offset_after_start(rng):

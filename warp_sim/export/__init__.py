@@ -6,12 +6,12 @@ that need them, so importing this package is cheap.
 
 from ..terrain import Heightfield
 from .plots import plot_per_clip_errors, plot_training_curves, read_jsonl_log
-from .rollout import Rollout, RolloutRecorder, TerrainGrid, load_rollout, save_rollout
+from .rollout import Rollout, RolloutRecorder, load_rollout, save_rollout
 from .usd import terrain_trimesh, write_usd
 from .video import Camera, Renderer, render_frame, write_video
 
 __all__ = [
-    "Camera", "Heightfield", "Renderer", "Rollout", "RolloutRecorder", "TerrainGrid", "load_rollout", "plot_per_clip_errors",
+    "Camera", "Heightfield", "Renderer", "Rollout", "RolloutRecorder", "load_rollout", "plot_per_clip_errors",
     "plot_training_curves", "read_jsonl_log", "render_frame", "save_rollout", "terrain_trimesh",
     "write_usd", "write_video",
 ]

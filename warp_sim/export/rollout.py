@@ -18,8 +18,6 @@ from ..terrain import Heightfield
 ROLLOUT_FORMAT_VERSION = 1
 
 
-# The rollout's terrain is the simulator's heightfield type; TerrainGrid is its old name here.
-TerrainGrid = Heightfield
 
 
 @dataclasses.dataclass

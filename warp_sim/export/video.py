@@ -19,9 +19,10 @@ import os
 import numpy as np
 
 from ..model import GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, Model
-from ._atomic import atomic_output, check_output_path
+from ..io_atomic import atomic_output, check_output_path
 from warp_sim.data.rotations import quat_normalize, quat_rotate
-from .rollout import Rollout, TerrainGrid, check_rollout_matches_model
+from ..terrain import Heightfield
+from .rollout import Rollout, check_rollout_matches_model
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
@@ -264,7 +265,7 @@ class Renderer:
         order = np.argsort(-dist, kind="stable")
         return screen[quads[keep][order]], rgb[order]
 
-    def _terrain_quads(self, terrain: TerrainGrid, target_xy, radius: float = 6.0,
+    def _terrain_quads(self, terrain: Heightfield, target_xy, radius: float = 6.0,
                        max_cells: int = 1600):
         """World-frame quads of the terrain cells within ``radius`` of the target, subsampled."""
         ny, nx = terrain.heights.shape
