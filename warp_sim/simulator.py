@@ -8,6 +8,7 @@ synchronisation, so it can be captured in a CUDA graph by the caller.
 from __future__ import annotations
 
 import dataclasses
+import os
 import warnings
 
 import numpy as np
@@ -30,6 +31,10 @@ def _init_warp() -> None:
     global _wp_initialized
     if not _wp_initialized:
         wp.config.quiet = True
+        # WARP_SIM_CUDA_OUTPUT=cubin: load kernels precompiled by eval/precompile.py instead of
+        # compiling PTX on the GPU machine
+        if os.environ.get("WARP_SIM_CUDA_OUTPUT"):
+            wp.config.cuda_output = os.environ["WARP_SIM_CUDA_OUTPUT"]
         wp.init()
         _wp_initialized = True
 
