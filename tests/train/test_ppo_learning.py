@@ -37,3 +37,13 @@ def test_return_improves_in_30_iterations(tmp_path):
     # a trained one follows it (mean reward > 0.9, all episodes time out)
     assert last > first + 0.3, (first, last)
     assert records[-1]["success"] > 0.8
+
+
+def test_bf16_autocast_on_cpu_runs(tmp_path):
+    env = FakeTrackingEnv(64)
+    runner = Runner(env, tiny_config(tmp_path, num_worlds=64, max_iterations=2, precision="bf16"))
+    assert runner.ppo.use_bf16
+    record = runner.learn()
+    assert all(math.isfinite(v) for k, v in record.items() if k.startswith("loss/"))
+    # storage stays float32 whatever the compute precision
+    assert runner.ppo.storage.obs_norm.dtype == torch.float32 and runner.ppo.storage.values.dtype == torch.float32
