@@ -69,6 +69,7 @@ class RunConfig:
     max_samples: int = 0  # 0: no limit
     time_limit: float = 0.0  # seconds of wall clock for this process; 0: no limit
     checkpoint_every: int = 100  # iterations
+    eval_every: int = 0  # iterations between evaluations over every clip (0: none)
     log_every: int = 1  # iterations
     out: str = "runs/imitate"
     resume: bool = False

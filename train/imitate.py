@@ -43,12 +43,25 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
 
     torch.manual_seed(cfg.run.seed)
     env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
-    runner = Runner(env, cfg, start_time=start_time)
+    evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None
+    runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
     record = runner.learn()
     if export:
         path = export_policy(runner.out_dir / "latest.pt", export)
         print(f"[imitate] wrote {path}")
     return record
+
+
+def make_clip_evaluator(motions, cfg: ImitateConfig):
+    """Every training clip once from frame 0 in the evaluation protocol (one world per clip)."""
+    from warp_sim.envs import ImitationEnv, eval_config
+
+    from train.clip_eval import ClipEvaluator
+
+    eval_cfg = eval_config(cfg.env)
+    env = ImitationEnv(motions, motions.num_clips, device=cfg.run.device, config=eval_cfg, seed=cfg.run.seed)
+    steps = torch.floor(motions.clip_durations / eval_cfg.control_dt + 1e-4).long()
+    return ClipEvaluator(env, steps)
 
 
 def main(argv: list[str] | None = None) -> None:

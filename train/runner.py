@@ -130,10 +130,15 @@ class Runner:
     """Owns the loop. cfg has .ppo (PPOConfig), .network (NetworkConfig), .run (RunConfig) and
     optionally .env (a config with to_dict(), stored for export) and .to_dict()."""
 
-    def __init__(self, env, cfg, out_dir: str | os.PathLike | None = None, start_time: float | None = None):
+    def __init__(self, env, cfg, out_dir: str | os.PathLike | None = None, start_time: float | None = None,
+                 evaluator=None):
         # start_time (time.monotonic()) is when the time limit's clock started: the CLI passes its
         # own start so that building the env counts too.
         self.start_time = time.monotonic() if start_time is None else start_time
+        # evaluator(policy) -> {"succ": float, ...}: every clip once with the deterministic
+        # policy (train/clip_eval.py), run every cfg.run.eval_every iterations
+        self.evaluator = evaluator
+        self.last_eval: dict | None = None
         self.env, self.cfg = env, cfg
         self.run_cfg = cfg.run
         self.out_dir = pathlib.Path(out_dir if out_dir is not None else cfg.run.out)
@@ -233,6 +238,17 @@ class Runner:
         else:
             self._writer = SummaryWriter(str(self.out_dir / "tb"))
 
+    @torch.no_grad()
+    def act_deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        """The policy's mean action for obs, with the current (frozen) normalizer."""
+        with self.ppo._autocast():
+            return self.ppo.actor(self.ppo.normalize_obs(obs)).float()
+
+    def _append_jsonl(self, record: dict) -> None:
+        plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
+        with open(self.out_dir / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(plain) + "\n")
+
     def _log(self, record: dict) -> None:
         # NaN (no episode ended) is written as null: strict JSON readers reject NaN
         plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
@@ -305,6 +321,15 @@ class Runner:
             self.samples += self.samples_per_iteration
             self.iteration_seconds.append(t2 - t0)
 
+            eval_record = {}
+            if self.evaluator is not None and run.eval_every and self.iteration % run.eval_every == 0:
+                te = time.perf_counter()
+                self.last_eval = self.evaluator(self.act_deterministic)
+                eval_record = {f"eval/{k}": v for k, v in self.last_eval.items() if isinstance(v, (int, float))}
+                eval_record["eval/seconds"] = time.perf_counter() - te
+                print(f"[runner] eval at iteration {self.iteration}: " +
+                      ", ".join(f"{k} {v:.4f}" for k, v in eval_record.items()))
+
             if self.iteration % run.log_every == 0 or self._should_stop() is not None:
                 now = time.perf_counter()
                 # end to end since the last log line (logging and checkpoints included)
@@ -315,9 +340,13 @@ class Runner:
                 record.update(self.stats.read())
                 loss_values = torch.stack(list(losses.values())).float().cpu().tolist()
                 record.update({f"loss/{k}": v for k, v in zip(losses, loss_values)})
+                record.update(eval_record)
                 self._log(record)
+                eval_record = {}
                 self.stats.clear()
                 last_log_time, last_log_samples = time.perf_counter(), self.samples
+            if eval_record:  # an evaluation in an iteration that logged nothing else
+                self._append_jsonl({"iteration": self.iteration, "samples": self.samples, **eval_record})
             if run.checkpoint_every and self.iteration % run.checkpoint_every == 0:
                 ts = time.perf_counter()
                 self.save()
