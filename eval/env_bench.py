@@ -75,8 +75,6 @@ def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: i
                 calls[name]()
                 stage_s[name] += time.perf_counter() - t
 
-    graph = _try_graph(env, policy, steps) if dev.type == "cuda" else {"cuda_graph": "not on cpu"}
-
     # physics only, same worlds and states
     sim = env.sim
     _sync(dev)
@@ -85,6 +83,9 @@ def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: i
         sim.step()
     _sync(dev)
     physics_s = time.perf_counter() - t0
+    contacts_mean = float(sim.contact_count.float().mean().item())
+    # last, so that a failed capture cannot spoil the figures above
+    graph = _try_graph(env, policy, steps) if dev.type == "cuda" else {"cuda_graph": "not on cpu"}
     n = num_worlds * steps
     return {
         "scenario": "imitation", "worlds": num_worlds, "steps": steps, "device": str(env.sim.device),
@@ -94,7 +95,7 @@ def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: i
         "physics_only_control_steps_per_s": n / physics_s,
         "stage_ns_per_world_control_step": {k: 1e9 * v / n for k, v in stage_s.items()},
         "episodes_ended_per_control_step": float(dones.item()) / n,
-        "contacts_mean": float(sim.contact_count.float().mean().item()),
+        "contacts_mean": contacts_mean,
         "obs_finite": finite, "diverged_worlds_now": int(sim.diverged.sum().item()), **graph,
     }
 

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# The GPU runs of the env and imitator issues, in device calls of at most 10 minutes each
+# (after staging Warp with ../shared/device/stage-warp; every call starts with
+# `source .devstage/env.sh || exit 3;`). Run directories live under out/runs on the GPU machine,
+# which keeps them between calls while it stays warm; results go to $OUT as they finish.
+#
+#   bash eval/gpu_session.sh bench            # env table + network-only PPO cost (~2 min)
+#   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
+#   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
+#
+# MOTIONS (default .gpu/motions.npz) is the cache of `python -m warp_sim.data build --src
+# ../shared/data/bandai-namco --src ../shared/data/cmu`; SINGLE (default .gpu/walk1.npz) holds the
+# one walking clip of run a. WARP_SIM_CUDA_OUTPUT=cubin uses kernels precompiled by eval/precompile.py.
+set -uo pipefail
+export PYTHONUNBUFFERED=1 WARP_SIM_CUDA_OUTPUT=${WARP_SIM_CUDA_OUTPUT:-cubin}
+out=${OUT:-out/gpu}
+mkdir -p "$out" out/runs
+MOTIONS=${MOTIONS:-.gpu/motions.npz}
+SINGLE=${SINGLE:-.gpu/walk1.npz}
+WORLDS=${WORLDS:-8192}
+LR=${LR:-1e-4}
+RUNS=${RUNS:-a b_res b_phc}
+DEVICE=${DEVICE:-cuda:0}
+EXTRA=${EXTRA:-}  # more train.imitate options (e.g. small networks for a CPU dry run)
+
+# name -> "motions worlds action-mode"
+run_args() {
+    case "$1" in
+        a) echo "$SINGLE 2048 residual" ;;
+        b_res) echo "$MOTIONS $WORLDS residual" ;;
+        b_phc) echo "$MOTIONS $WORLDS phc" ;;
+        *) echo "unknown run $1" >&2; return 2 ;;
+    esac
+}
+
+train_run() {  # name seconds
+    local name=$1 secs=$2 motions worlds mode resume=()
+    read -r motions worlds mode < <(run_args "$name") || return 2
+    [ -f "out/runs/$name/latest.pt" ] && resume=(--resume)
+    python3 -m train.imitate --motions "$motions" --out "out/runs/$name" --num-worlds "$worlds" \
+        --device "$DEVICE" --time-limit "$secs" --checkpoint-every 25 --eval-every 25 --log-every 5 \
+        --ppo.learning-rate "$LR" --env.action-mode "$mode" "${resume[@]}" $EXTRA \
+        >> "out/runs/$name.log" 2>&1
+    cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl" 2>/dev/null
+}
+
+case "${1:-}" in
+    bench)
+        nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
+        timeout 240 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
+            --steps 30 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
+            2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
+        timeout 120 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
+            --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
+        ;;
+    train)
+        secs=${2:-400}
+        for name in $RUNS; do
+            train_run "$name" "$secs" &
+        done
+        wait
+        for name in $RUNS; do
+            echo "== $name"; grep -E "^it|eval at|stopped|Error|error" "out/runs/$name.log" | tail -5
+            { echo "== $name"; tail -c 60000 "out/runs/$name.log"; } >> "$out/train.log"
+        done
+        ;;
+    eval)
+        name=${2:?run name}
+        read -r motions worlds mode < <(run_args "$name")
+        for split in train test; do
+            python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$MOTIONS" --split "$split" \
+                --device "$DEVICE" --worlds 512 --out "$out/$name.$split.json" 2>&1 | tail -12
+        done
+        python3 -m train.export_policy "out/runs/$name/latest.pt" "out/runs/$name/policy.safetensors"
+        # a file comes back only under 16 MiB: the bf16 weights travel in two parts
+        split -b 15m -d "out/runs/$name/policy.safetensors" "$out/$name.policy.part"
+        cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
+        ;;
+    *) echo "usage: $0 bench | train SECONDS | eval RUN" >&2; exit 2 ;;
+esac
