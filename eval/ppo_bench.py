@@ -20,7 +20,7 @@ import torch
 
 from train.config import NetworkConfig, PPOConfig
 from train.ppo import PPO
-from train.runner import atomic_write_text
+from warp_sim.io_atomic import atomic_write_text
 
 
 def _device_name(device: torch.device) -> str:

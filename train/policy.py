@@ -19,7 +19,8 @@ import pathlib
 import torch
 
 from train.networks import Actor
-from train.runner import CHECKPOINT_KIND, atomic_write_bytes
+from train.runner import CHECKPOINT_KIND
+from warp_sim.io_atomic import atomic_write_bytes
 
 POLICY_KIND = "ppo-mlp"
 
@@ -132,7 +133,7 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
     tensors["obs_var"] = norm["var"].to(torch.float32).contiguous()
     data = save(tensors, metadata={"policy": json.dumps(meta)})
     out_path = pathlib.Path(out_path)
-    atomic_write_bytes(out_path, lambda f: f.write(data))
+    atomic_write_bytes(out_path, data)
     return out_path
 
 

@@ -10,37 +10,24 @@ import math
 import os
 import pathlib
 import subprocess
-import tempfile
 import time
 
 import torch
 
 from train.ppo import PPO
+from warp_sim.io_atomic import atomic_open, atomic_write_text
 
 CHECKPOINT_KIND = "warp-humanoid-ppo-checkpoint"
 CHECKPOINT_VERSION = 1
 
 
 # ---------------------------------------------------------------------------- file helpers
-def atomic_write_bytes(path: pathlib.Path, write) -> None:
-    """Call write(file_object) on a temp file in path's folder, then os.replace it onto path."""
+def save_atomic(path: pathlib.Path, obj) -> None:
+    """torch.save through a temp file in the same folder, moved into place when complete."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: pathlib.Path, text: str) -> None:
-    atomic_write_bytes(path, lambda f: f.write(text.encode()))
+    with atomic_open(path, "wb") as f:
+        torch.save(obj, f)
 
 
 def git_revision() -> str:
@@ -196,8 +183,8 @@ class Runner:
         """Write ckpt_<iteration>.pt and latest.pt, each atomically."""
         ckpt = self.checkpoint()
         path = self.out_dir / checkpoint_name(self.iteration)
-        atomic_write_bytes(path, lambda f: torch.save(ckpt, f))
-        atomic_write_bytes(self.out_dir / "latest.pt", lambda f: torch.save(ckpt, f))
+        save_atomic(path, ckpt)
+        save_atomic(self.out_dir / "latest.pt", ckpt)
         return path
 
     def load(self, path: str | os.PathLike) -> None:

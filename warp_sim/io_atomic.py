@@ -71,6 +71,8 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb", encoding: str | None 
     with atomic_path(path) as tmp_path:
         with open(tmp_path, mode, encoding=encoding if "b" not in mode else None) as fh:
             yield fh
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before the rename: a crash leaves the old or the new file
 
 
 def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> None:
