@@ -1,5 +1,5 @@
 """Typed configuration of a training run. Defaults follow the public PHC+ code
-(docs: ../shared/reference/facts.md section 5) except where a field's comment says otherwise."""
+(ZhengyiLuo/PHC phc/data/cfg/learning/im_big.yaml and phc/learning/common_agent.py) except where a field's comment says otherwise."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95  # GAE lambda ("tau" in rl_games)
     clip_ratio: float = 0.2
-    # Clipped value loss (the PHC code has it off; issue #17 asks for it).
+    # Clipped value loss (off in the PHC code; on here, as rsl_rl has it).
     clip_value: bool = True
     value_clip: float = 0.2  # max change of the (normalized) value prediction per update
     horizon: int = 32  # control steps per world per iteration

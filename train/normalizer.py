@@ -1,4 +1,4 @@
-"""Running mean / variance normalizer (facts.md 2.3): float64 buffers, y = (x - mean) /
+"""Running mean / variance normalizer (as ZhengyiLuo/PHC phc/utils/running_mean_std.py): float64 buffers, y = (x - mean) /
 sqrt(var + eps) clamped to [-clip, clip]. Statistics change only in `update` / `merge`, which the
 trainer calls once per rollout, so they stay frozen during an update."""
 

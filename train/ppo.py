@@ -1,4 +1,4 @@
-"""PPO with a fixed action std (the PHC+ recipe, facts.md section 5), in the rsl_rl shape:
+"""PPO with a fixed action std (the PHC+ recipe of ZhengyiLuo/PHC phc/data/cfg/learning/im_big.yaml), in the rsl_rl shape:
 
     actions = ppo.act(obs)                       # stores obs, actions, log-probs, values
     obs, reward, done, info = env.step(actions)

@@ -1,4 +1,4 @@
-"""eval.metrics: hand-computed cases and a plain numpy version of the facts-8 formulas."""
+"""eval.metrics: hand-computed cases and a plain numpy version of the evaluation formulas (eval/metrics.py docstring)."""
 
 import math
 

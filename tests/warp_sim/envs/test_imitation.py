@@ -1,7 +1,6 @@
-"""Imitation environment (issue 16 item 6): observations, rewards and episode ends against a
-plain numpy implementation of the formulas (kernels/observations.py, kernels/rewards.py,
-facts.md sections 2, 3.1-3.2 and 4), invariances, masked resets, divergence handling and
-checkpoint round trips. Runs on Warp's CPU device with a few worlds."""
+"""Imitation environment: observations, rewards and episode ends against a plain numpy
+implementation of the formulas in the docstrings of kernels/observations.py and
+kernels/rewards.py, invariances, masked resets, divergence handling and checkpoint round trips. Runs on Warp's CPU device with a few worlds."""
 
 import math
 import pathlib
@@ -130,7 +129,7 @@ def np_goal_obs(st, ref, bodies, form):
 
 
 def np_reward(st, ref, qvel, qfrc, progress, cfg):
-    """(reward (W,), terms (W, 6)) of kernels/rewards.py's docstring / facts.md 3.1-3.2."""
+    """(reward (W,), terms (W, 6)) of kernels/rewards.py's docstring."""
     dp = ref["pos"] - st["body_pos"]
     dv = ref["lin_vel"] - st["body_lin_vel"]
     dw = ref["ang_vel"] - st["body_ang_vel"]
