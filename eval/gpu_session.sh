@@ -18,28 +18,27 @@ mkdir -p "$out" out/runs
 MOTIONS=${MOTIONS:-.gpu/motions.npz}
 SINGLE=${SINGLE:-.gpu/walk1.npz}
 WORLDS=${WORLDS:-8192}
-LR=${LR:-1e-4}
 RUNS=${RUNS:-a b_res b_phc}
 DEVICE=${DEVICE:-cuda:0}
 EXTRA=${EXTRA:-}  # more train.imitate options (e.g. small networks for a CPU dry run)
 
-# name -> "motions worlds action-mode"
+# name -> "motions worlds action-mode learning-rate"
 run_args() {
     case "$1" in
-        a) echo "$SINGLE 2048 residual" ;;
-        b_res) echo "$MOTIONS $WORLDS residual" ;;
-        b_phc) echo "$MOTIONS $WORLDS phc" ;;
+        a) echo "$SINGLE 2048 residual 1e-4" ;;
+        b_res) echo "$MOTIONS $WORLDS residual 1e-4" ;;
+        b_phc) echo "$MOTIONS $WORLDS phc 5e-5" ;;
         *) echo "unknown run $1" >&2; return 2 ;;
     esac
 }
 
 train_run() {  # name seconds
-    local name=$1 secs=$2 motions worlds mode resume=()
-    read -r motions worlds mode < <(run_args "$name") || return 2
+    local name=$1 secs=$2 motions worlds mode lr resume=()
+    read -r motions worlds mode lr < <(run_args "$name") || return 2
     [ -f "out/runs/$name/latest.pt" ] && resume=(--resume)
     python3 -m train.imitate --motions "$motions" --out "out/runs/$name" --num-worlds "$worlds" \
         --device "$DEVICE" --time-limit "$secs" --checkpoint-every 25 --eval-every 25 --log-every 5 \
-        --ppo.learning-rate "$LR" --env.action-mode "$mode" "${resume[@]}" $EXTRA \
+        --ppo.learning-rate "$lr" --env.action-mode "$mode" "${resume[@]}" $EXTRA \
         >> "out/runs/$name.log" 2>&1
     cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl" 2>/dev/null
 }
@@ -66,7 +65,8 @@ case "${1:-}" in
         ;;
     eval)
         name=${2:?run name}
-        read -r motions worlds mode < <(run_args "$name")
+        read -r motions worlds mode lr < <(run_args "$name")
+        [ "$name" = a ] && MOTIONS=$SINGLE
         for split in train test; do
             python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$MOTIONS" --split "$split" \
                 --device "$DEVICE" --worlds 512 --out "$out/$name.$split.json" 2>&1 | tail -12
