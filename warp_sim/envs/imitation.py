@@ -189,6 +189,8 @@ class ImitationEnv:
             self.amp_obs_dim = 13 + 9 * J + 3 * K
             self._amp_ring = z(W, cfg.amp_steps * self.amp_obs_dim)
             self._amp_ref_ring = z(W, cfg.amp_steps * self.amp_obs_dim)
+            self._amp_frame = z(W, self.amp_obs_dim)  # one frame, written where an episode starts
+            self._amp_ref_frame = z(W, self.amp_obs_dim)
             self._amp_slot = z(W, dtype=int)
             self._body_parent = i32(m.body_parent)
             self._amp_head = 0
@@ -220,6 +222,8 @@ class ImitationEnv:
         self._t["new_turn"].zero_()
         self._launch_begin(random_start=0)
         self._reset_state()
+        if self.config.compute_amp_obs:
+            self._fill_amp_history()
         self._observe()
         self._started = True
         return self.obs
@@ -346,22 +350,30 @@ class ImitationEnv:
         idx = (self._amp_head - torch.arange(n, device=self.device)) % n
         return r[:, idx].reshape(self.num_worlds, n * d)
 
-    def _record_amp(self, fill: bool = False):
-        s, rn, dev = self.sim._s, self._ref_now, self.wp_device
-        steps = self.config.amp_steps if fill else 1
-        for _ in range(steps):
-            if not fill:
-                self._amp_head = (self._amp_head + 1) % self.config.amp_steps
-            wp.to_torch(self._amp_slot).fill_(self._amp_head)
-            common = [self._body_parent, self._amp_joints, self._amp_keys, self._amp_slot, self.amp_obs_dim]
-            wp.launch(amp_features_kernel, dim=self.num_worlds,
-                      inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, s.qvel, 6] + common,
-                      outputs=[self._amp_ring], device=dev)
-            wp.launch(amp_features_kernel, dim=self.num_worlds,
-                      inputs=[rn.pos, rn.quat, rn.lin_vel, rn.ang_vel, rn.clip["dof_vel"], 0] + common,
-                      outputs=[self._amp_ref_ring], device=dev)
-            if fill:
-                self._amp_head = (self._amp_head + 1) % self.config.amp_steps
+    def _amp_launch(self, body, dof_vel, dof_offset, out):
+        common = [self._body_parent, self._amp_joints, self._amp_keys, self._amp_slot, self.amp_obs_dim]
+        wp.launch(amp_features_kernel, dim=self.num_worlds, inputs=[*body, dof_vel, dof_offset] + common,
+                  outputs=[out], device=self.wp_device)
+
+    def _record_amp(self):
+        """This step's frame of the humanoid and of its reference into the AMP histories."""
+        s, rn = self.sim._s, self._ref_now
+        self._amp_head = (self._amp_head + 1) % self.config.amp_steps
+        wp.to_torch(self._amp_slot).fill_(self._amp_head)
+        self._amp_launch((s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel), s.qvel, 6, self._amp_ring)
+        self._amp_launch((rn.pos, rn.quat, rn.lin_vel, rn.ang_vel), rn.clip["dof_vel"], 0, self._amp_ref_ring)
+
+    def _fill_amp_history(self):
+        """Worlds that start an episode: every frame of their AMP histories is the start frame."""
+        s, r = self.sim._s, self._ref_start
+        wp.to_torch(self._amp_slot).zero_()
+        self._amp_launch((s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel), s.qvel, 6, self._amp_frame)
+        self._amp_launch((r.pos, r.quat, r.lin_vel, r.ang_vel), r.clip["dof_vel"], 0, self._amp_ref_frame)
+        W, n, d = self.num_worlds, self.config.amp_steps, self.amp_obs_dim
+        reset = self._t["reset"][:, None, None]
+        for ring, frame in ((self._amp_ring, self._amp_frame), (self._amp_ref_ring, self._amp_ref_frame)):
+            rt = wp.to_torch(ring).view(W, n, d)
+            rt.copy_(torch.where(reset, wp.to_torch(frame)[:, None, :], rt))
 
     # --- internals ---------------------------------------------------------------------------
     def _query(self, ref: _Reference, steps_ahead: int) -> None:
@@ -398,6 +410,8 @@ class ImitationEnv:
         t["recovery_left"].masked_fill_(t["reset"], 0)
         if self.config.fall_init_prob > 0.0 and self._fall_pool is not None:
             self._start_fallen()
+        if self.config.compute_amp_obs:
+            self._fill_amp_history()
 
     # --- fail-state starts -------------------------------------------------------------------
     def build_fall_pool(self, size: int, seed: int = 0, hold_steps: int = 150) -> torch.Tensor:
@@ -465,10 +479,6 @@ class ImitationEnv:
                           self._ref_shift],
                   outputs=[self._ref_start.pos, self._ref_start.quat, self._ref_start.lin_vel,
                            self._ref_start.ang_vel], device=self.wp_device)
-        if self.config.compute_amp_obs and not self._started:
-            self._ref_now, saved = self._ref_start, self._ref_now
-            self._record_amp(fill=True)
-            self._ref_now = saved
 
     def step_observations(self) -> None:
         """Observations of the current state against the reference of the next step."""

@@ -56,3 +56,18 @@ def test_fallen_starts_lie_on_the_ground_with_termination_off(motions_path):  # 
         _, _, _, info = env.step(torch.zeros(6, env.act_dim))
         assert not info["terminated"].any()
     assert (env._t["progress"] == 0).all(), "the reference is held still during recovery"
+
+
+def test_amp_histories_start_filled_with_the_start_frame(motions_path):  # noqa: F811
+    env = make_env(motions_path, num_worlds=3, compute_amp_obs=True, random_heading=False)
+    env.reset()
+    assert env.amp_obs_dim == 196  # 1 + 6 + 3 + 3 + 19 * (6 + 3) + 4 * 3
+    sim = env.amp_obs.view(3, 10, 196)
+    ref = env.amp_obs_ref.view(3, 10, 196)
+    assert torch.equal(sim, sim[:, :1].expand_as(sim)), "every frame of a new history is the start frame"
+    # a reference start: the humanoid's features are the reference's (float16 library velocities)
+    torch.testing.assert_close(sim[:, 0], ref[:, 0], atol=5e-3, rtol=0)
+    _, _, done, info = env.step(torch.zeros(3, env.act_dim))
+    new = info["amp_obs"].view(3, 10, 196)
+    keep = ~done
+    assert torch.equal(new[keep, 1:], sim[keep, :9]), "the history shifts by one frame per step"
