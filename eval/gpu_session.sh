@@ -7,6 +7,8 @@
 #   bash eval/gpu_session.sh bench            # env table + network-only PPO cost (~2 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
+#   bash eval/gpu_session.sh all SECONDS      # all three in one call; $OUT gets results.tar.gz and
+#                                             # the best b run's policy in parts (8 files come back)
 #
 # MOTIONS (default .gpu/motions.npz) is the cache of `python -m warp_sim.data build --src
 # ../shared/data/bandai-namco --src ../shared/data/cmu`; SINGLE (default .gpu/walk1.npz) holds the
@@ -76,5 +78,26 @@ case "${1:-}" in
         split -b 15m -d "out/runs/$name/policy.safetensors" "$out/$name.policy.part"
         cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
         ;;
-    *) echo "usage: $0 bench | train SECONDS | eval RUN" >&2; exit 2 ;;
+    all)
+        res=out/gpu-results
+        rm -rf "$res"; mkdir -p "$res"
+        OUT=$res bash "$0" bench
+        OUT=$res bash "$0" train "${2:-400}"
+        for name in $RUNS; do OUT=$res bash "$0" eval "$name"; done
+        # the b run with the highest training-split success ships
+        best=$(python3 - "$res" <<'PY'
+import json, pathlib, sys
+res = pathlib.Path(sys.argv[1])
+scores = {}
+for f in res.glob("b_*.train.json"):
+    scores[f.name.split(".")[0]] = json.loads(f.read_text())["summary"]["succ"]
+print(max(scores, key=scores.get) if scores else "")
+PY
+)
+        echo "best b run: $best"
+        [ -n "$best" ] && cp "$res/$best".policy.part* "$out/" && echo "$best" > "$res/best.txt"
+        rm -f "$res"/*.policy.part*
+        tar -czf "$out/results.tar.gz" -C "$res" .
+        ;;
+    *) echo "usage: $0 bench | train SECONDS | eval RUN | all SECONDS" >&2; exit 2 ;;
 esac
