@@ -30,7 +30,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default=str(ROOT / "data" / "bandai-namco"))
     p.add_argument("--out", default=str(ROOT / "out"))
-    p.add_argument("--ckpt", default=str(DEFAULT_CKPT), help="policy file, or 'none' for open-loop PD")
+    p.add_argument("--ckpt", default=None,
+                   help=f"policy file (default {DEFAULT_CKPT.relative_to(ROOT)} when present), or 'none' for open-loop PD")
     p.add_argument("--worlds", type=int, default=4)
     p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
@@ -59,6 +60,12 @@ def main(argv=None) -> int:
     clip_ids = [int(order[i % len(order)]) for i in range(args.worlds)]
 
     policy = None
+    if args.ckpt is None:
+        if DEFAULT_CKPT.is_file():
+            args.ckpt = str(DEFAULT_CKPT)
+        else:
+            print(f"note: no shipped policy at {DEFAULT_CKPT.relative_to(ROOT)}; replaying the reference open loop")
+            args.ckpt = "none"
     if args.ckpt.lower() != "none":
         if not pathlib.Path(args.ckpt).is_file():
             print(f"error: no policy at {args.ckpt} (pass --ckpt none for open-loop PD)", file=sys.stderr)
