@@ -281,6 +281,7 @@ class MotionLibrary:
 
         if data.num_clips == 0:
             raise ValueError("motion library has no clips")
+        data._check("motion data")  # the same shape checks as a cache file gets: kernels index by them
         self.data = data
         self.device = str(wp.get_device(device))
         self._wp_device = wp.get_device(device)

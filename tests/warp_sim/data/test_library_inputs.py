@@ -114,3 +114,13 @@ def test_sample_times_quantum():
     free = lib.sample_times(ids, generator=g, quantum=None)
     assert not torch.allclose(free * 30, torch.round(free * 30), atol=1e-3)
     assert torch.all(free >= 0) and torch.all(free <= lib.clip_durations[0])
+
+
+def test_library_built_from_data_checks_shapes_too():
+    from warp_sim.data.library import MotionLibrary
+
+    MotionLibrary(_tiny_data())  # a consistent one loads
+    data = _tiny_data()
+    data.body_pos = data.body_pos[:-1]  # fewer frames than the clips cover
+    with pytest.raises(ValueError, match="body_pos"):
+        MotionLibrary(data)
