@@ -7,6 +7,11 @@ Every ``*.bvh`` (retargeted with the built-in joint map matching its joint names
 and every AMASS-style ``*.npz`` (``*shape.npz`` skipped) under each source folder becomes a
 30 Hz humanoid clip, is checked by the cleaning rules, split train/test by a stable hash of its
 name, and written into one cache file. Progress goes to stderr, the summary to stdout.
+
+    python -m warp_sim.data subset --in motions.npz --out one.npz --clip NAME_SUFFIX [...]
+
+writes the clips whose names end with the given suffixes into a new cache (e.g. the single
+walking clip of a quick training run).
 """
 
 from __future__ import annotations
@@ -184,12 +189,33 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--fps", type=float, default=30.0)
     b.add_argument("--device", default="cpu", help="Warp device for FK (cpu, cuda:0)")
     b.add_argument("--max-clips", type=int, default=0, help="only the first N files (for quick runs)")
+    s = sub.add_parser("subset", help="copy some clips of a cache into a new cache")
+    s.add_argument("--in", dest="src_cache", required=True, help="cache file to read (.npz)")
+    s.add_argument("--out", required=True, help="cache file to write (.npz)")
+    s.add_argument("--clip", action="append", required=True, help="clip name suffix (repeatable)")
     args = p.parse_args(argv)
-    if not 0.0 <= args.test_fraction <= 1.0:
-        p.error("--test-fraction must be in [0, 1]")
     if args.cmd == "build":
+        if not 0.0 <= args.test_fraction <= 1.0:
+            p.error("--test-fraction must be in [0, 1]")
         return build(args)
+    if args.cmd == "subset":
+        return subset(args)
     return 2
+
+
+def subset(args: argparse.Namespace) -> int:
+    from warp_sim.data.library import MotionData
+
+    data = MotionData.load(args.src_cache)
+    keep = np.array([any(n.endswith(c) for c in args.clip) for n in data.clip_names])
+    missing = [c for c in args.clip if not any(n.endswith(c) for n in data.clip_names)]
+    if missing:
+        print(f"error: {args.src_cache}: no clip named ...{missing[0]}", file=sys.stderr)
+        return 2
+    part = data.subset(keep)
+    size = part.save(args.out)
+    print(f"{args.out}: {part.num_clips} clips, {part.num_frames} frames, {size / 2**20:.2f} MiB")
+    return 0
 
 
 if __name__ == "__main__":

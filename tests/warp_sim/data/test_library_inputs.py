@@ -124,3 +124,15 @@ def test_library_built_from_data_checks_shapes_too():
     data.body_pos = data.body_pos[:-1]  # fewer frames than the clips cover
     with pytest.raises(ValueError, match="body_pos"):
         MotionLibrary(data)
+
+
+def test_cli_subset_keeps_the_named_clips(tmp_path):
+    src = tmp_path / "all.npz"
+    _tiny_data(C=3).save(src)
+    out = tmp_path / "one.npz"
+    assert cli_main(["subset", "--in", str(src), "--out", str(out), "--clip", "c1"]) == 0
+    part = library.MotionData.load(out)
+    full = library.MotionData.load(src)
+    assert part.clip_names == ["c1"]
+    np.testing.assert_array_equal(part.qpos, full.qpos[full.clip_start[1]:full.clip_start[1] + full.clip_len[1]])
+    assert cli_main(["subset", "--in", str(src), "--out", str(out), "--clip", "missing"]) == 2
