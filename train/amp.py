@@ -1,0 +1,202 @@
+"""Adversarial motion prior (AMP) pieces: discriminator, its loss, the style reward and the
+replay buffer of past policy AMP observations.
+
+Follows the released code (ZhengyiLuo/PHC phc/learning/amp_agent.py, same values as
+nv-tlabs/ASE ase/learning/amp_agent.py and ase/data/cfg/train/rlg/amp_humanoid.yaml):
+
+    loss = 0.5 * (BCE(D(agent & replay), 0) + BCE(D(demo), 1))
+         + 0.01 * sum(w_logit^2)                         # logit-layer L2
+         + 5    * mean_b ||d logit_b / d demo_norm_b||^2 # gradient penalty
+         + 1e-4 * sum over all layers of w^2             # weight decay (weights, not biases)
+    r_style = -log(max(1 - sigmoid(logit), 1e-4)) * 2
+
+The gradient penalty is taken with respect to the *normalised* demo input (what the MLP sees),
+as in the released code where `requires_grad_` is set after `_preproc_amp_obs`.
+The total is returned unweighted; the trainer multiplies it by `AMPConfig.disc_coef` (5) when it
+adds it to the PPO loss, as the released code does.
+
+Inputs are the env's AMP observations: `env.amp_obs` / `info["amp_obs"]` (policy, fake) and
+`info["amp_obs_ref"]` (reference motion, real), each (W, amp_steps * amp_obs_dim).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from train.networks import ACTIVATIONS
+from train.normalizer import RunningNormalizer
+
+
+@dataclass
+class AMPConfig:
+    disc_hidden: tuple[int, ...] = (1024, 512)
+    disc_activation: str = "relu"
+    logit_reg: float = 0.01  # L2 on the final linear layer's weights
+    grad_penalty: float = 5.0  # on ||d logit / d normalised demo obs||^2
+    weight_decay: float = 1e-4  # sum of squared weights of every linear layer
+    disc_coef: float = 5.0  # weight of the discriminator loss in the total loss
+    disc_reward_scale: float = 2.0
+    task_reward_w: float = 0.5  # r = task_reward_w * (r_im + r_pow) + disc_reward_w * r_amp
+    disc_reward_w: float = 0.5
+    replay_capacity: int = 200_000
+    replay_keep_prob: float = 0.01
+    demo_capacity: int = 200_000
+    amp_batch: int = 512
+    amp_minibatch: int = 4096
+
+
+class Discriminator(nn.Module):
+    """Raw AMP observation (B, obs_dim) -> logit (B,). Input normalised by its own running stats."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (1024, 512), activation: str = "relu", device=None):
+        super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {activation!r}; expected one of {sorted(ACTIVATIONS)}")
+        self.obs_dim = obs_dim
+        self.normalizer = RunningNormalizer(obs_dim, device=device)
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
+            width = h
+        self.trunk = nn.Sequential(*layers)
+        self.logit = nn.Linear(width, 1)
+        # As the released code: logit layer uniform(-1, 1), zero bias.
+        nn.init.uniform_(self.logit.weight, -1.0, 1.0)
+        nn.init.zeros_(self.logit.bias)
+        self.to(device)
+
+    def linear_layers(self) -> list[nn.Linear]:
+        return [m for m in self.trunk if isinstance(m, nn.Linear)] + [self.logit]
+
+    def logit_from_normalized(self, obs_norm: torch.Tensor) -> torch.Tensor:
+        return self.logit(self.trunk(obs_norm)).squeeze(-1)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.logit_from_normalized(self.normalizer(obs))
+
+
+def discriminator_loss(
+    disc: Discriminator, demo_obs: torch.Tensor, agent_obs: torch.Tensor, cfg: AMPConfig
+) -> dict[str, torch.Tensor]:
+    """Loss terms (0-d tensors) for raw demo obs (real) and agent obs (fake: current rollout and
+    replay samples concatenated by the caller). Keys: bce_agent, bce_demo, bce (0.5 * sum),
+    logit_l2, grad_penalty, weight_l2 (unweighted values), total (weighted sum), and the
+    accuracies agent_acc / demo_acc for logging."""
+    agent_logit = disc(agent_obs)
+    # The penalty is w.r.t. the normalised input; a leaf copy so no grad reaches the caller's tensor.
+    demo_norm = disc.normalizer(demo_obs).detach().requires_grad_(True)
+    demo_logit = disc.logit_from_normalized(demo_norm)
+
+    bce_agent = F.binary_cross_entropy_with_logits(agent_logit, torch.zeros_like(agent_logit))
+    bce_demo = F.binary_cross_entropy_with_logits(demo_logit, torch.ones_like(demo_logit))
+    bce = 0.5 * (bce_agent + bce_demo)
+
+    logit_l2 = disc.logit.weight.square().sum()
+
+    # create_graph so the penalty itself is differentiated w.r.t. the weights.
+    (demo_grad,) = torch.autograd.grad(demo_logit.sum(), demo_norm, create_graph=True)
+    grad_penalty = demo_grad.square().sum(-1).mean()
+
+    weight_l2 = sum(layer.weight.square().sum() for layer in disc.linear_layers())
+
+    total = bce + cfg.logit_reg * logit_l2 + cfg.grad_penalty * grad_penalty + cfg.weight_decay * weight_l2
+    with torch.no_grad():
+        agent_acc = (agent_logit < 0).float().mean()
+        demo_acc = (demo_logit > 0).float().mean()
+    return {
+        "bce_agent": bce_agent,
+        "bce_demo": bce_demo,
+        "bce": bce,
+        "logit_l2": logit_l2,
+        "grad_penalty": grad_penalty,
+        "weight_l2": weight_l2,
+        "total": total,
+        "agent_acc": agent_acc,
+        "demo_acc": demo_acc,
+    }
+
+
+@torch.no_grad()
+def style_reward(disc: Discriminator, obs: torch.Tensor, scale: float = 2.0) -> torch.Tensor:
+    """(B,) style reward -log(max(1 - D(obs), 1e-4)) * scale for raw AMP obs (B, obs_dim)."""
+    prob_real = torch.sigmoid(disc(obs))
+    return -torch.log(torch.clamp_min(1.0 - prob_real, 1e-4)) * scale
+
+
+def mix_rewards(task_reward: torch.Tensor, style: torch.Tensor, cfg: AMPConfig) -> torch.Tensor:
+    """r = task_reward_w * task + disc_reward_w * style; task already holds r_im + r_pow."""
+    return cfg.task_reward_w * task_reward + cfg.disc_reward_w * style
+
+
+class ReplayBuffer:
+    """Fixed-capacity ring of past agent AMP observations, on device.
+
+    As the released code (`_store_replay_amp_obs`): until the buffer has been filled once every row
+    is stored; afterwards each row is kept with probability `keep_prob`, so the buffer holds a slow
+    sample of older policies. Insert and sample stay on device with no host sync: the write head
+    and counts are device tensors, and rows that are not kept are written to one spare slot past
+    the end instead of being removed by a boolean mask (which would need the kept count on host).
+    """
+
+    def __init__(self, obs_dim: int, capacity: int = 200_000, keep_prob: float = 0.01, device=None,
+                 generator: torch.Generator | None = None):
+        if capacity < 1:
+            raise ValueError(f"ReplayBuffer: capacity must be >= 1, got {capacity}")
+        self.obs_dim, self.capacity, self.keep_prob = obs_dim, capacity, keep_prob
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.generator = generator
+        self._rows = torch.zeros(capacity + 1, obs_dim, device=self.device)  # last row: discard slot
+        self._head = torch.zeros((), dtype=torch.long, device=self.device)  # next write position
+        self._size = torch.zeros((), dtype=torch.long, device=self.device)  # valid rows, <= capacity
+        self._total = torch.zeros((), dtype=torch.long, device=self.device)  # rows ever stored
+
+    def __len__(self) -> int:  # host sync; for tests and logging only
+        return int(self._size)
+
+    @property
+    def total_stored(self) -> int:
+        return int(self._total)
+
+    def _rand(self, n: int) -> torch.Tensor:
+        return torch.rand(n, device=self.device, generator=self.generator)
+
+    @torch.no_grad()
+    def insert(self, obs: torch.Tensor) -> None:
+        obs = obs.reshape(-1, self.obs_dim).to(self._rows.dtype)
+        if obs.shape[0] > self.capacity:
+            # More rows than fit: shuffle, so the kept rows that get a slot (rank < capacity) are a
+            # random subset of the kept rows, as the released code's randperm after the keep mask.
+            obs = obs[torch.randperm(obs.shape[0], device=self.device, generator=self.generator)]
+        filled_once = self._total > self.capacity
+        keep = ~filled_once | (self._rand(obs.shape[0]) < self.keep_prob)
+        rank = torch.cumsum(keep.long(), 0) - 1  # position among the kept rows
+        keep = keep & (rank < self.capacity)
+        slot = torch.where(keep, (self._head + rank) % self.capacity, torch.full_like(rank, self.capacity))
+        self._rows[slot] = obs
+        n_kept = keep.long().sum()
+        self._head.copy_((self._head + n_kept) % self.capacity)
+        self._size.copy_(torch.clamp_max(self._size + n_kept, self.capacity))
+        self._total.add_(n_kept)
+
+    @torch.no_grad()
+    def sample(self, n: int) -> torch.Tensor:
+        """n rows drawn uniformly with replacement from the stored rows (zeros if empty)."""
+        idx = (self._rand(n) * self._size).long().clamp_max(self.capacity - 1)
+        return self._rows[idx]
+
+    def state_dict(self) -> dict:
+        return {"rows": self._rows, "head": self._head, "size": self._size, "total": self._total}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["rows"].shape != self._rows.shape:
+            raise ValueError(f"ReplayBuffer.load_state_dict: field 'rows' has shape {tuple(state['rows'].shape)}, "
+                             f"expected {tuple(self._rows.shape)}")
+        self._rows.copy_(state["rows"])
+        self._head.copy_(state["head"])
+        self._size.copy_(state["size"])
+        self._total.copy_(state["total"])
