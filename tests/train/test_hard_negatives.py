@@ -1,0 +1,68 @@
+"""Hard-negative mining from scripted failure lists: cumulative (soft) and latest-only (hard)
+weights, uniform fallback, Q_hard and its history, state round trip."""
+
+import pytest
+import torch
+
+from train.hard_negatives import HardNegativeMiner
+
+
+def _mask(num_clips, failed_ids):
+    mask = torch.zeros(num_clips, dtype=torch.bool)
+    mask[list(failed_ids)] = True
+    return mask
+
+
+def test_soft_weights_follow_cumulative_failures():
+    miner = HardNegativeMiner(5)
+    torch.testing.assert_close(miner.weights(), torch.full((5,), 0.2, dtype=torch.float64))  # no evaluation yet
+    assert miner.q_hard.numel() == 0
+
+    script = [[1, 3], [3], [], [0, 3]]
+    # Expected after each round, by hand: counts [0,1,0,1,0] -> [0,1,0,2,0] -> uniform -> [1,1,0,3,0].
+    expected = [
+        [0, 0.5, 0, 0.5, 0],
+        [0, 1 / 3, 0, 2 / 3, 0],
+        [0.2] * 5,
+        [0.2, 0.2, 0, 0.6, 0],
+    ]
+    expected_q = [[1, 3], [1, 3], [], [0, 1, 3]]
+    for failed_ids, w, q in zip(script, expected, expected_q):
+        miner.update(_mask(5, failed_ids))
+        torch.testing.assert_close(miner.weights(), torch.tensor(w, dtype=torch.float64))
+        assert miner.q_hard.tolist() == q
+    assert miner.failure_counts.tolist() == [1, 1, 0, 3, 0]
+    assert miner.history == [(1, 2), (2, 2), (3, 0), (4, 3)]
+    assert miner.failed_in_last(2).tolist() == [0, 3]
+    assert miner.failed_in_last(10).tolist() == [0, 1, 3]
+
+
+def test_hard_mode_is_uniform_over_latest_failures():
+    miner = HardNegativeMiner(4, mode="hard")
+    miner.update(_mask(4, [0, 1, 2]))
+    miner.update(_mask(4, [2]))
+    torch.testing.assert_close(miner.weights(), torch.tensor([0, 0, 1.0, 0], dtype=torch.float64))
+    assert miner.q_hard.tolist() == [2]
+    miner.update(_mask(4, []))
+    torch.testing.assert_close(miner.weights(), torch.full((4,), 0.25, dtype=torch.float64))
+    assert miner.history == [(1, 3), (2, 1), (3, 0)]
+
+
+def test_state_dict_round_trip_and_bad_input():
+    miner = HardNegativeMiner(3)
+    miner.update(_mask(3, [2]))
+    miner.update(_mask(3, [1, 2]))
+    restored = HardNegativeMiner(3)
+    restored.load_state_dict(miner.state_dict())
+    torch.testing.assert_close(restored.weights(), miner.weights())
+    assert restored.history == miner.history and restored.num_updates == 2
+    assert restored.failed_in_last(1).tolist() == [1, 2]
+    restored.update(_mask(3, [0]))  # keeps accumulating from the restored counts
+    assert restored.failure_counts.tolist() == [1, 1, 2]
+
+    with pytest.raises(ValueError, match="failure_counts"):
+        HardNegativeMiner(4).load_state_dict(miner.state_dict())
+    with pytest.raises(ValueError, match="bool tensor of shape"):
+        miner.update(torch.zeros(3))
+    with pytest.raises(ValueError, match="unknown mode"):
+        HardNegativeMiner(3, mode="medium")

@@ -1,0 +1,108 @@
+"""Progressive hard-negative mining: clip sampling weights from periodic full-training-set evaluations.
+
+As the released code (ZhengyiLuo/PHC phc/learning/im_amp.py `eval`, phc/utils/motion_lib_base.py
+`update_soft_sampling_weight` / `update_hard_sampling_weight`):
+- "soft" (auto_pmcp_soft, the default): every failed clip's counter goes up by one per evaluation;
+  sampling weight is proportional to the cumulative count (clips that never failed get 0). An
+  evaluation with no failure switches to uniform sampling; the counts are kept, so the next
+  evaluation with failures returns to the cumulative weights.
+- "hard" (auto_pmcp): uniform over the clips that failed in the latest evaluation; uniform over
+  all clips when none failed.
+
+Q_hard is the support of the mined distribution: the clips with weight > 0, or empty while the
+uniform fallback is in use (before any evaluation or after one with no failure), so that the
+logged size of Q_hard reads as "how many clips are hard", not the clip count.
+
+Per-update failure masks are kept so the hard set for the next primitive (failures of the last
+few evaluation rounds, ZhengyiLuo/PHC scripts/pmcp) can be read with `failed_in_last`.
+The weights go to the env through `env.set_clip_weights(miner.weights())`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+MODES = ("soft", "hard")
+
+
+class HardNegativeMiner:
+    def __init__(self, num_clips: int, device=None, mode: str = "soft"):
+        if num_clips < 1:
+            raise ValueError(f"HardNegativeMiner: num_clips must be >= 1, got {num_clips}")
+        if mode not in MODES:
+            raise ValueError(f"HardNegativeMiner: unknown mode {mode!r}; expected one of {MODES}")
+        self.num_clips, self.mode = num_clips, mode
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.failure_counts = torch.zeros(num_clips, dtype=torch.long, device=self.device)
+        self.latest_failed = torch.zeros(num_clips, dtype=torch.bool, device=self.device)
+        self.failed_history: list[torch.Tensor] = []  # one (clips,) bool mask per update
+        self.history: list[tuple[int, int]] = []  # (update index, size of Q_hard after it)
+        self.num_updates = 0
+
+    def update(self, failed: torch.Tensor) -> None:
+        """Record one evaluation round: failed is a (num_clips,) bool tensor, True = clip failed."""
+        if failed.shape != (self.num_clips,) or failed.dtype != torch.bool:
+            raise ValueError(f"HardNegativeMiner.update: 'failed' must be a bool tensor of shape ({self.num_clips},), "
+                             f"got {failed.dtype} {tuple(failed.shape)}")
+        failed = failed.to(self.device)
+        self.failure_counts += failed.long()
+        self.latest_failed = failed.clone()
+        self.failed_history.append(self.latest_failed)
+        self.num_updates += 1
+        # One host sync per evaluation round (not per step), for the log.
+        self.history.append((self.num_updates, int(self.q_hard.numel())))
+
+    def _mined_mass(self) -> torch.Tensor:
+        """Unnormalised mined weights; all zero means 'fall back to uniform'."""
+        if not bool(self.latest_failed.any()):  # nothing failed in the latest round (or no round yet)
+            return torch.zeros(self.num_clips, dtype=torch.float64, device=self.device)
+        if self.mode == "soft":
+            return self.failure_counts.to(torch.float64)
+        return self.latest_failed.to(torch.float64)
+
+    def weights(self) -> torch.Tensor:
+        """(num_clips,) float64 sampling probabilities, summing to 1."""
+        mass = self._mined_mass()
+        total = mass.sum()
+        if total <= 0:
+            return torch.full((self.num_clips,), 1.0 / self.num_clips, dtype=torch.float64, device=self.device)
+        return mass / total
+
+    @property
+    def q_hard(self) -> torch.Tensor:
+        """Indices (long) of the clips in the hard set; empty while sampling is uniform."""
+        return torch.nonzero(self._mined_mass() > 0).flatten()
+
+    def failed_in_last(self, rounds: int) -> torch.Tensor:
+        """Indices of clips that failed in any of the last `rounds` evaluations."""
+        if rounds < 1:
+            raise ValueError(f"HardNegativeMiner.failed_in_last: rounds must be >= 1, got {rounds}")
+        union = torch.zeros(self.num_clips, dtype=torch.bool, device=self.device)
+        for mask in self.failed_history[-rounds:]:
+            union |= mask
+        return torch.nonzero(union).flatten()
+
+    def state_dict(self) -> dict:
+        return {
+            "mode": self.mode,
+            "failure_counts": self.failure_counts.clone(),
+            "latest_failed": self.latest_failed.clone(),
+            "failed_history": torch.stack(self.failed_history) if self.failed_history
+            else torch.zeros(0, self.num_clips, dtype=torch.bool, device=self.device),
+            "history": torch.tensor(self.history, dtype=torch.long).reshape(-1, 2),
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        counts = state["failure_counts"]
+        if counts.shape != (self.num_clips,):
+            raise ValueError(f"HardNegativeMiner.load_state_dict: field 'failure_counts' has shape "
+                             f"{tuple(counts.shape)}, expected ({self.num_clips},)")
+        if state["mode"] not in MODES:
+            raise ValueError(f"HardNegativeMiner.load_state_dict: field 'mode' is {state['mode']!r}; expected one of {MODES}")
+        self.mode = state["mode"]
+        self.failure_counts = counts.to(self.device, torch.long).clone()
+        self.latest_failed = state["latest_failed"].to(self.device, torch.bool).clone()
+        self.failed_history = [m.to(self.device, torch.bool).clone() for m in state["failed_history"]]
+        self.history = [(int(i), int(n)) for i, n in state["history"].tolist()]
+        self.num_updates = int(state["num_updates"])
