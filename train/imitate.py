@@ -7,6 +7,9 @@
 Run settings (--num-worlds, --device, --seed, --max-iterations, --max-samples, --time-limit,
 --checkpoint-every, --log-every, --out, --resume, --precision, --compile) have no prefix; PPO,
 network and env settings are --ppo.*, --network.*, --env.* (see --help).
+
+Several GPUs (docs/training.md): torchrun --standalone --nproc_per_node N -m train.imitate ...
+(--num-worlds is per rank; rank r uses cuda:LOCAL_RANK and seed + r).
 """
 
 from __future__ import annotations
@@ -38,17 +41,28 @@ class ImitateArgs:
 def train(cfg: ImitateConfig, export: str | None = None, start_time: float | None = None) -> dict:
     from warp_sim.envs import ImitationEnv  # lazy: the trainer itself never needs the simulator
 
+    from train import distributed
     from train.policy import export_policy
     from train.runner import Runner
 
-    torch.manual_seed(cfg.run.seed)
-    env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
-    evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None
-    runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
-    record = runner.learn()
-    if export:
-        path = export_policy(runner.out_dir / "latest.pt", export)
-        print(f"[imitate] wrote {path}")
+    # under torchrun with several processes: join the group, one device per rank (a no-op otherwise)
+    device = distributed.init(cfg.run.device)
+    if device != cfg.run.device:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
+    rank = distributed.rank()
+    try:
+        env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical (Runner)
+        torch.manual_seed(env_seed)
+        env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed)
+        # rank 0 alone evaluates and logs the result
+        evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
+        runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
+        record = runner.learn()
+        if export and rank == 0:
+            path = export_policy(runner.out_dir / "latest.pt", export)
+            print(f"[imitate] wrote {path}")
+    finally:
+        distributed.shutdown()
     return record
 
 

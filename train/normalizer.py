@@ -7,6 +7,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from train import distributed
+
 
 class RunningNormalizer(nn.Module):
     def __init__(self, dim: int, eps: float = 1e-5, clip: float = 5.0, device=None):
@@ -35,10 +37,22 @@ class RunningNormalizer(nn.Module):
         self.count.copy_(total)
 
     @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        """Merge a batch x (..., dim)."""
+    def merge_across_ranks(self, batch_count: float, batch_sum: torch.Tensor, batch_sumsq: torch.Tensor) -> None:
+        """merge() with the sums of all ranks added first, so every rank ends with identical
+        statistics. batch_count is this rank's count; all ranks must have the same one (same
+        number of worlds and horizon). In one process this is merge()."""
+        if distributed.is_distributed():
+            packed = distributed.all_reduce_sum_(torch.stack([batch_sum, batch_sumsq]))
+            batch_sum, batch_sumsq = packed[0], packed[1]
+            batch_count = batch_count * distributed.world_size()
+        self.merge(batch_count, batch_sum, batch_sumsq)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor, across_ranks: bool = False) -> None:
+        """Merge a batch x (..., dim); across_ranks: the batches of all ranks together."""
         x64 = x.reshape(-1, self.dim).to(torch.float64)
-        self.merge(x64.shape[0], x64.sum(0), (x64 * x64).sum(0))
+        merge = self.merge_across_ranks if across_ranks else self.merge
+        merge(x64.shape[0], x64.sum(0), (x64 * x64).sum(0))
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         std = torch.sqrt(self.var + self.eps)

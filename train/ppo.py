@@ -16,6 +16,7 @@ import math
 
 import torch
 
+from train import distributed
 from train.config import NetworkConfig, PPOConfig
 from train.networks import Actor, Critic
 from train.normalizer import RunningNormalizer
@@ -188,11 +189,12 @@ class PPO:
         s.returns.copy_(returns)
         # The new statistics apply from the next rollout on; the update uses the stored inputs.
         if self.cfg.normalize_obs:
-            self.obs_normalizer.merge(s.horizon * s.num_worlds, self._obs_sum, self._obs_sumsq)
+            # across ranks: every rank holds the same statistics (a plain merge in one process)
+            self.obs_normalizer.merge_across_ranks(s.horizon * s.num_worlds, self._obs_sum, self._obs_sumsq)
             self._obs_sum.zero_()
             self._obs_sumsq.zero_()
         if self.cfg.normalize_value:
-            self.value_normalizer.update(returns.reshape(-1, 1))
+            self.value_normalizer.update(returns.reshape(-1, 1), across_ranks=True)
 
     # -- update
     def update(self) -> dict[str, torch.Tensor]:
@@ -205,7 +207,10 @@ class PPO:
         old_log_prob = s.log_prob.reshape(num_samples)
         advantages = s.advantages.reshape(num_samples)
         if cfg.normalize_advantage:
-            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+            if distributed.is_distributed():
+                advantages = self._normalize_advantages_across_ranks(advantages)
+            else:
+                advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         old_values, returns = s.values.reshape(num_samples), s.returns.reshape(num_samples)
         if cfg.normalize_value:  # the critic is trained in normalized units
             old_values = self.value_normalizer.normalize(old_values.unsqueeze(-1)).squeeze(-1)
@@ -235,6 +240,7 @@ class PPO:
 
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
+                distributed.average_gradients_(params)  # before clipping: every rank clips the same gradient
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
                 self.optimizer.step()
 
@@ -250,6 +256,17 @@ class PPO:
         s.step = 0
         steps = cfg.mini_epochs * num_minibatches
         return {k: v / steps for k, v in sums.items()}
+
+    @staticmethod
+    def _normalize_advantages_across_ranks(advantages: torch.Tensor) -> torch.Tensor:
+        """(A - mean) / (std + 1e-8) with the mean and the (unbiased) std of all ranks' samples."""
+        a64 = advantages.to(torch.float64)
+        n = torch.tensor(float(a64.numel()), dtype=torch.float64, device=advantages.device)
+        packed = distributed.all_reduce_sum_(torch.stack([a64.sum(), (a64 * a64).sum(), n]))
+        total, total_sq, count = packed[0], packed[1], packed[2]
+        mean = total / count
+        var = ((total_sq - count * mean * mean) / (count - 1.0)).clamp_min(0.0)
+        return ((advantages - mean.to(advantages.dtype)) / (var.sqrt().to(advantages.dtype) + 1e-8))
 
     # -- persistence
     def state_dict(self) -> dict:

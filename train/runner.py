@@ -14,6 +14,7 @@ import time
 
 import torch
 
+from train import distributed
 from train.ppo import PPO
 from warp_sim.io_atomic import atomic_open, atomic_write_text
 
@@ -96,9 +97,11 @@ class EpisodeStats:
         """One host read for everything of this iteration."""
         names = sorted(self.term_sums)
         packed = torch.stack([self.reward_sum, self.finished, self.truncated, self.length_sum, self.return_sum]
-                             + [self.term_sums[n] for n in names]).cpu().tolist()
+                             + [self.term_sums[n] for n in names])
+        # summed over ranks (every rank has the same reward terms and steps): the statistics of all worlds
+        packed = distributed.all_reduce_sum_(packed).cpu().tolist()
         reward_sum, finished, truncated, length_sum, return_sum = packed[:5]
-        steps = max(self.steps, 1)
+        steps = max(self.steps * distributed.world_size(), 1)
         out = {
             "mean_reward": reward_sum / steps,
             "episodes": int(finished),
@@ -130,15 +133,24 @@ class Runner:
         self.run_cfg = cfg.run
         self.out_dir = pathlib.Path(out_dir if out_dir is not None else cfg.run.out)
         self.device = torch.device(cfg.run.device)
+        # Under torchrun (train/distributed.py): every rank initialises the networks from the same
+        # seed (and takes rank 0's parameters to be sure), then draws from its own seed + rank.
+        self.rank, self.world_size = distributed.rank(), distributed.world_size()
+        self.is_main = self.rank == 0
         torch.manual_seed(cfg.run.seed)
         self.ppo = PPO(env.obs_dim, env.act_dim, env.num_worlds, cfg.ppo, cfg.network, device=self.device,
                        precision=cfg.run.precision)
+        if self.world_size > 1:
+            distributed.broadcast_module_(self.ppo.actor)
+            distributed.broadcast_module_(self.ppo.critic)
+            torch.manual_seed(cfg.run.seed + self.rank)
         if cfg.run.compile:  # in place, so state_dict keys stay those of the plain modules
             self.ppo.actor.compile()
             self.ppo.critic.compile()
         self.stats = EpisodeStats(env.num_worlds, self.device)
         self.iteration, self.samples = 0, 0
-        self.samples_per_iteration = cfg.ppo.horizon * env.num_worlds
+        # samples of all ranks together (each rank steps env.num_worlds worlds)
+        self.samples_per_iteration = cfg.ppo.horizon * env.num_worlds * self.world_size
         self.iteration_seconds: list[float] = []
         self.obs = None
         self._writer = None
@@ -164,6 +176,7 @@ class Runner:
             "version": CHECKPOINT_VERSION,
             "iteration": self.iteration,
             "samples": self.samples,
+            "world_size": self.world_size,  # the env state, obs and RNG below are rank 0's
             "obs_dim": self.env.obs_dim,
             "act_dim": self.env.act_dim,
             "ppo": self.ppo.state_dict(),
@@ -180,9 +193,11 @@ class Runner:
         return ckpt
 
     def save(self) -> pathlib.Path:
-        """Write ckpt_<iteration>.pt and latest.pt, each atomically."""
-        ckpt = self.checkpoint()
+        """Write ckpt_<iteration>.pt and latest.pt, each atomically (rank 0 only)."""
         path = self.out_dir / checkpoint_name(self.iteration)
+        if not self.is_main:
+            return path
+        ckpt = self.checkpoint()
         save_atomic(path, ckpt)
         save_atomic(self.out_dir / "latest.pt", ckpt)
         return path
@@ -199,6 +214,15 @@ class Runner:
                              f"the env has {self.env.obs_dim}/{self.env.act_dim}")
         self.ppo.load_state_dict(ckpt["ppo"])
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
+        if self.world_size > 1:
+            # Several ranks: the networks, optimizer and normalizers above are rank 0's and now every
+            # rank's. The env state and RNG in the file are rank 0's alone, so each rank starts fresh
+            # envs from its own seed, moved on by the iteration so no random stream repeats. The
+            # run goes on correctly with any number of ranks, but not bitwise like one process.
+            torch.manual_seed(self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
+            self.obs = self.env.reset()
+            self.stats.episode_return.zero_()
+            return
         if "env" in ckpt and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(ckpt["env"])
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
@@ -215,6 +239,8 @@ class Runner:
 
     # -- logging
     def _open_logs(self) -> None:
+        if not self.is_main:
+            return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.out_dir / "config.json", json.dumps(self.config_dict(), indent=2) + "\n")
         atomic_write_text(self.out_dir / "git.txt", git_revision() + "\n")
@@ -232,11 +258,15 @@ class Runner:
             return self.ppo.actor(self.ppo.normalize_obs(obs)).float()
 
     def _append_jsonl(self, record: dict) -> None:
+        if not self.is_main:
+            return
         plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
         with open(self.out_dir / "metrics.jsonl", "a") as f:
             f.write(json.dumps(plain) + "\n")
 
     def _log(self, record: dict) -> None:
+        if not self.is_main:
+            return
         # NaN (no episode ended) is written as null: strict JSON readers reject NaN
         plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
         with open(self.out_dir / "metrics.jsonl", "a") as f:
@@ -258,7 +288,17 @@ class Runner:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
 
+    _STOP_REASONS = (None, "max_iterations", "max_samples", "time_limit")
+
     def _should_stop(self) -> str | None:
+        reason = self._local_stop_reason()
+        if self.world_size > 1:
+            # the ranks' clocks differ: all stop together when any one would
+            code = torch.tensor([self._STOP_REASONS.index(reason)], dtype=torch.int64, device=self.device)
+            reason = self._STOP_REASONS[int(distributed.all_reduce_max_(code).item())]
+        return reason
+
+    def _local_stop_reason(self) -> str | None:
         run = self.run_cfg
         if run.max_iterations and self.iteration >= run.max_iterations:
             return "max_iterations"
@@ -281,7 +321,8 @@ class Runner:
                 raise ValueError(f"{latest}: no checkpoint to resume from")
             self.env.reset()  # let the env initialise itself; load() then overwrites its state
             self.load(latest)
-            print(f"[runner] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
+            if self.is_main:
+                print(f"[runner] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
         else:
             self.obs = self.env.reset()
         self._open_logs()
@@ -309,6 +350,7 @@ class Runner:
             self.iteration_seconds.append(t2 - t0)
 
             eval_record = {}
+            # only rank 0 evaluates (it alone is given an evaluator under torchrun)
             if self.evaluator is not None and run.eval_every and self.iteration % run.eval_every == 0:
                 te = time.perf_counter()
                 self.last_eval = self.evaluator(self.act_deterministic)
@@ -325,7 +367,8 @@ class Runner:
                           "rollout_s": t1 - t0, "update_s": t2 - t1,
                           "wall_s": time.monotonic() - self.start_time}
                 record.update(self.stats.read())
-                loss_values = torch.stack(list(losses.values())).float().cpu().tolist()
+                loss_stack = distributed.all_reduce_sum_(torch.stack(list(losses.values())).float()) / self.world_size
+                loss_values = loss_stack.cpu().tolist()  # mean over ranks
                 record.update({f"loss/{k}": v for k, v in zip(losses, loss_values)})
                 record.update(eval_record)
                 self._log(record)
@@ -344,7 +387,8 @@ class Runner:
             self.save()
         if self._writer is not None:
             self._writer.close()
-        print(f"[runner] stopped ({stop}) at iteration {self.iteration}, {self.samples} samples")
+        if self.is_main:
+            print(f"[runner] stopped ({stop}) at iteration {self.iteration}, {self.samples} samples")
         record = dict(record)
         record["stop_reason"] = stop
         return record
