@@ -44,6 +44,12 @@ def checkpoint_name(iteration: int) -> str:
     return f"ckpt_{iteration:06d}.pt"
 
 
+def rank_state_path(checkpoint_path: pathlib.Path, rank: int) -> pathlib.Path:
+    """Where rank > 0 of a multi-process run keeps its own env state and RNG beside a checkpoint."""
+    checkpoint_path = pathlib.Path(checkpoint_path)
+    return checkpoint_path.with_name(f"{checkpoint_path.stem}.rank{rank}.pt")
+
+
 def _to_plain(x):
     """Dataclass config -> dict of JSON-able values."""
     if dataclasses.is_dataclass(x):
@@ -167,10 +173,23 @@ class Runner:
         return _to_plain(env_cfg.to_dict() if hasattr(env_cfg, "to_dict") else env_cfg)
 
     # -- checkpoints
-    def checkpoint(self) -> dict:
+    def _rng_state(self) -> dict:
         rng = {"torch_cpu": torch.get_rng_state()}
         if torch.cuda.is_available() and torch.cuda.is_initialized():
             rng["torch_cuda"] = torch.cuda.get_rng_state_all()
+        return rng
+
+    def rank_state(self) -> dict:
+        """This rank's own part of a multi-process checkpoint (rank 0's is in the checkpoint itself)."""
+        state = {"iteration": self.iteration, "world_size": self.world_size, "rank": self.rank,
+                 "rng": self._rng_state(), "obs": self.obs.detach().clone() if self.obs is not None else None,
+                 "episode_return": self.stats.episode_return.clone()}
+        if hasattr(self.env, "state_dict"):
+            state["env"] = self.env.state_dict()
+        return state
+
+    def checkpoint(self) -> dict:
+        rng = self._rng_state()
         ckpt = {
             "kind": CHECKPOINT_KIND,
             "version": CHECKPOINT_VERSION,
@@ -195,7 +214,8 @@ class Runner:
     def save(self) -> pathlib.Path:
         """Write ckpt_<iteration>.pt and latest.pt, each atomically (rank 0 only)."""
         path = self.out_dir / checkpoint_name(self.iteration)
-        if not self.is_main:
+        if not self.is_main:  # latest.rank<r>.pt: what an exact resume with the same N needs of this rank
+            save_atomic(rank_state_path(self.out_dir / "latest.pt", self.rank), self.rank_state())
             return path
         ckpt = self.checkpoint()
         save_atomic(path, ckpt)
@@ -216,13 +236,33 @@ class Runner:
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
         if self.world_size > 1:
             # Several ranks: the networks, optimizer and normalizers above are rank 0's and now every
-            # rank's. The env state and RNG in the file are rank 0's alone, so each rank starts fresh
-            # envs from its own seed, moved on by the iteration so no random stream repeats. The
-            # run goes on correctly with any number of ranks, but not bitwise like one process.
-            torch.manual_seed(self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
-            self.obs = self.env.reset()
-            self.stats.episode_return.zero_()
+            # rank's. The env state and RNG are per rank: rank 0's in the checkpoint, the others'
+            # in latest.rank<r>.pt. With the same N (and all files of this iteration) each rank
+            # restores its own, exactly; otherwise every rank starts fresh envs from its own seed,
+            # moved on by the iteration so no random stream repeats (correct, not bitwise).
+            state = ckpt if self.rank == 0 else self._read_rank_state(rank_state_path(path, self.rank))
+            ok = (state is not None and int(ckpt.get("world_size", 1)) == self.world_size
+                  and int(state["iteration"]) == self.iteration)
+            flag = torch.tensor([0 if ok else 1], dtype=torch.int64, device=self.device)
+            if int(distributed.all_reduce_max_(flag).item()) == 0:  # all ranks or none restore
+                self._restore_rank_state(state, path)
+            else:
+                if self.is_main:
+                    print(f"[runner] note: {path} is from {ckpt.get('world_size', 1)} process(es) (or a rank's "
+                          f"state file is missing); {self.world_size} ranks start fresh envs")
+                torch.manual_seed(self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
+                self.obs = self.env.reset()
+                self.stats.episode_return.zero_()
             return
+        self._restore_rank_state(ckpt, path)
+
+    def _read_rank_state(self, path: pathlib.Path) -> dict | None:
+        if not path.exists():
+            return None
+        return torch.load(path, map_location=self.device, weights_only=True)
+
+    def _restore_rank_state(self, ckpt: dict, path) -> None:
+        """Env state, observation, running returns, then the RNG states (of a checkpoint or a rank file)."""
         if "env" in ckpt and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(ckpt["env"])
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()

@@ -58,9 +58,9 @@ def _spawn(out_dir, result_dir, iterations, resume=False):
 def _assert_same_training_state(a, b):
     for key in ("actor", "critic", "obs_normalizer", "value_normalizer"):
         for name in a[key]:
-            assert torch.equal(a[key][name], b[key][name]), f"{key}.{name} differs between ranks"
+            assert torch.equal(a[key][name], b[key][name]), f"{key}.{name} differs"
     for x, y in zip(a["adam_exp_avg_sq"], b["adam_exp_avg_sq"], strict=True):
-        assert torch.equal(x, y), "optimizer state differs between ranks"
+        assert torch.equal(x, y), "optimizer state differs"
 
 
 @pytest.fixture(scope="module")
@@ -99,19 +99,41 @@ def test_only_rank_zero_writes_and_samples_count_all_ranks(two_rank_run):
         assert torch.equal(value, r0["actor"][name])
 
 
-def test_resume_with_two_ranks_and_with_one(two_rank_run):
-    out_dir, (r0, _), tmp_path_factory = two_rank_run
-    # two ranks continue from the two-rank checkpoint and stay identical
+def test_resume_with_two_ranks_is_exact_and_one_rank_continues(two_rank_run):
+    out_dir, _, tmp_path_factory = two_rank_run
+    # 3 + 2 iterations with two ranks end bitwise equal to 5 straight (per-rank state files)
     s0, s1 = _spawn(out_dir, tmp_path_factory.mktemp("resumed"), iterations=5, resume=True)
+    straight_dir = tmp_path_factory.mktemp("straight")
+    t0, t1 = _spawn(straight_dir, tmp_path_factory.mktemp("straight_results"), iterations=5)
     assert s0["iteration"] == s1["iteration"] == 5
     assert s0["samples"] == 5 * WORLD_SIZE * NUM_WORLDS * HORIZON
     _assert_same_training_state(s0, s1)
-    lines = [json.loads(x) for x in (out_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in lines] == [1, 2, 3, 4, 5]
-    # one process continues the same run: starts from the two-rank networks, counts on in samples
+    _assert_same_training_state(s0, t0)
+    assert torch.equal(s0["env_pos"], t0["env_pos"]) and torch.equal(s1["env_pos"], t1["env_pos"])
+    split = [json.loads(x) for x in (out_dir / "metrics.jsonl").read_text().splitlines()]
+    straight = [json.loads(x) for x in (straight_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in split] == [1, 2, 3, 4, 5]
+    assert [r["loss/loss"] for r in split] == [r["loss/loss"] for r in straight]
+    assert [r["mean_reward"] for r in split] == [r["mean_reward"] for r in straight]
+    # one process continues the same run from the two-rank checkpoint (rank 0's envs)
     torch.manual_seed(123)
     single = Runner(FakeTrackingEnv(NUM_WORLDS), tiny_config(out_dir, num_worlds=NUM_WORLDS, max_iterations=6,
                                                              resume=True, checkpoint_every=0, seed=7))
     single.learn()
     assert single.iteration == 6
     assert single.samples == s0["samples"] + NUM_WORLDS * HORIZON
+
+
+def test_two_ranks_resume_a_one_process_run(tmp_path):
+    # a one-process checkpoint has no per-rank state: both ranks take its networks and start fresh envs
+    torch.manual_seed(123)
+    single = Runner(FakeTrackingEnv(NUM_WORLDS), tiny_config(tmp_path / "run", num_worlds=NUM_WORLDS,
+                                                             max_iterations=2, checkpoint_every=0, seed=7))
+    single.learn()
+    r0, r1 = _spawn(tmp_path / "run", tmp_path, iterations=3, resume=True)
+    assert r0["iteration"] == 3 and r0["samples"] == 2 * NUM_WORLDS * HORIZON + WORLD_SIZE * NUM_WORLDS * HORIZON
+    _assert_same_training_state(r0, r1)
+    assert (r0["rollout_obs"] - r1["rollout_obs"]).abs().max() > 0.1
+    # the normalizer went on from the one-process statistics with both ranks' samples
+    expected = 2 * NUM_WORLDS * HORIZON + WORLD_SIZE * NUM_WORLDS * HORIZON + 1e-4
+    assert abs(float(r0["obs_normalizer"]["count"]) - expected) < 1e-6
