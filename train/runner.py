@@ -297,20 +297,19 @@ class Runner:
         with self.ppo._autocast():
             return self.ppo.actor(self.ppo.normalize_obs(obs)).float()
 
-    def _append_jsonl(self, record: dict) -> None:
-        if not self.is_main:
-            return
+    def _append_jsonl(self, record: dict) -> dict:
+        """One line of metrics.jsonl; returns the record as written."""
+        # NaN (no episode ended) is written as null: strict JSON readers reject NaN
         plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
-        with open(self.out_dir / "metrics.jsonl", "a") as f:
-            f.write(json.dumps(plain) + "\n")
+        if self.is_main:
+            with open(self.out_dir / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(plain) + "\n")
+        return plain
 
     def _log(self, record: dict) -> None:
         if not self.is_main:
             return
-        # NaN (no episode ended) is written as null: strict JSON readers reject NaN
-        plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
-        with open(self.out_dir / "metrics.jsonl", "a") as f:
-            f.write(json.dumps(plain) + "\n")
+        plain = self._append_jsonl(record)
         if self._writer is not None:
             for k, v in plain.items():
                 if isinstance(v, (int, float)) and k != "iteration":
