@@ -7,8 +7,9 @@
 #   bash eval/gpu_session.sh bench            # env table + network-only PPO cost (~2 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
-#   bash eval/gpu_session.sh all SECONDS      # all three in one call; $OUT gets results.tar.gz and
-#                                             # the best b run's policy in parts (8 files come back)
+#   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
+#                                             # results.tar.gz and the best b run's policy in parts
+#   bash eval/gpu_session.sh all SECONDS      # bench and finish in one call (8 files come back)
 #
 # MOTIONS (default .gpu/motions.npz) is the cache of `python -m warp_sim.data build --src
 # ../shared/data/bandai-namco --src ../shared/data/cmu`; SINGLE (default .gpu/walk1.npz) holds the
@@ -79,9 +80,14 @@ case "${1:-}" in
         cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
         ;;
     all)
+        rm -rf out/gpu-results; mkdir -p out/gpu-results
+        OUT=out/gpu-results bash "$0" bench
+        KEEP=1 bash "$0" finish "${2:-400}"
+        ;;
+    finish)
         res=out/gpu-results
-        rm -rf "$res"; mkdir -p "$res"
-        OUT=$res bash "$0" bench
+        [ -n "${KEEP:-}" ] || rm -rf "$res"
+        mkdir -p "$res"
         OUT=$res bash "$0" train "${2:-400}"
         for name in $RUNS; do OUT=$res bash "$0" eval "$name"; done
         # the b run with the highest training-split success ships
@@ -99,5 +105,5 @@ PY
         rm -f "$res"/*.policy.part*
         tar -czf "$out/results.tar.gz" -C "$res" .
         ;;
-    *) echo "usage: $0 bench | train SECONDS | eval RUN | all SECONDS" >&2; exit 2 ;;
+    *) echo "usage: $0 bench | train SECONDS | eval RUN | finish SECONDS | all SECONDS" >&2; exit 2 ;;
 esac
