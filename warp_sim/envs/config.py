@@ -65,6 +65,13 @@ class ImitationConfig:
     fall_init_prob: float = 0.0
     recovery_steps: int = 90
     fall_pool_size: int = 0
+    # far starts: a new episode starts (with prob far_init_prob) with the humanoid moved away from
+    # its reference by a random horizontal offset, uniform over the annulus between the two
+    # distances (0 to 5 m is the public code's zero_out_far_train, sqrt(U) * 5 m), with the
+    # recovery grace of recovery_steps (reference held, termination off)
+    far_init_prob: float = 0.0
+    far_init_min_distance: float = 0.0
+    far_init_max_distance: float = 5.0
     zero_out_far: bool = False
     close_distance: float = 0.25
     far_distance: float = 3.0
@@ -81,6 +88,12 @@ class ImitationConfig:
             raise ValueError(f"ImitationConfig.energy_form must be 'abs_power' or 'squared', got {self.energy_form!r}")
         if self.substeps < 1 or not self.physics_dt > 0:
             raise ValueError("ImitationConfig: physics_dt must be > 0 and substeps >= 1")
+        for name in ("recovery_episode_prob", "fall_init_prob", "far_init_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"ImitationConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.far_init_min_distance <= self.far_init_max_distance:
+            raise ValueError("ImitationConfig: far_init_min_distance must be in [0, far_init_max_distance], got "
+                             f"{self.far_init_min_distance} and {self.far_init_max_distance}")
 
     @property
     def control_dt(self) -> float:
@@ -105,4 +118,5 @@ def eval_config(base: ImitationConfig | None = None) -> ImitationConfig:
     """The evaluation protocol: no heading randomisation, the 0.5 m mean rule, no fail-state starts."""
     base = base or ImitationConfig()
     return dataclasses.replace(base, random_heading=False, use_eval_rule=True, recovery_episode_prob=0.0,
-                               fall_init_prob=0.0, zero_out_far=False, max_episode_steps=0)
+                               fall_init_prob=0.0, far_init_prob=0.0, zero_out_far=False,
+                               max_episode_steps=0)

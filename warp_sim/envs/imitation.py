@@ -235,6 +235,11 @@ class ImitationEnv:
             raise ValueError(f"actions must be ({self.num_worlds}, {self.act_dim}), got {tuple(actions.shape)}")
         self.step_physics(actions)
         self.step_rewards()
+        amp = self.config.compute_amp_obs
+        if amp:
+            # the histories of this step's transition, taken before resets refill the worlds that
+            # start a new episode: what a discriminator must score for this step
+            amp_obs, amp_obs_ref = self.amp_obs, self.amp_obs_ref
         self.step_resets()
         self._observe()
         t = self._t
@@ -244,9 +249,11 @@ class ImitationEnv:
             "clip_id": self._clip_id_before_reset, "episode_length": self._episode_length,
             "body_pos": self._body_pos_before_reset, "ref_body_pos": wp.to_torch(self._ref_now.pos),
         }
-        if self.config.compute_amp_obs:
-            info["amp_obs"] = self.amp_obs
-            info["amp_obs_ref"] = self.amp_obs_ref
+        if amp:
+            # a diverged world's last frame may hold non-finite values: it gets its new episode's
+            # history instead (AMP observations are never NaN, like the observations)
+            info["amp_obs"] = torch.where(self._diverged_out[:, None], self.amp_obs, amp_obs)
+            info["amp_obs_ref"] = amp_obs_ref
         return self.obs, t["reward"], t["done"], info
 
     # the stages of a step, separately callable so that the benchmark can time each
@@ -410,6 +417,8 @@ class ImitationEnv:
         t["recovery_left"].masked_fill_(t["reset"], 0)
         if self.config.fall_init_prob > 0.0 and self._fall_pool is not None:
             self._start_fallen()
+        if self.config.far_init_prob > 0.0:
+            self._start_far()
         if self.config.compute_amp_obs:
             self._fill_amp_history()
 
@@ -456,6 +465,24 @@ class ImitationEnv:
         sim.qpos.copy_(torch.where(fallen[:, None], q, sim.qpos))
         sim.qvel.masked_fill_(fallen[:, None], 0.0)
         t["recovery_left"].masked_fill_(fallen, cfg.recovery_steps)
+        sim.kinematics()
+
+    def _start_far(self) -> None:
+        """Some new episodes start with the humanoid moved horizontally away from its reference
+        (uniform over the annulus between far_init_min_distance and far_init_max_distance)."""
+        t, W, cfg = self._t, self.num_worlds, self.config
+        u = torch.rand(W, device=self.device, generator=self._gen)
+        u_radius = torch.rand(W, device=self.device, generator=self._gen)
+        angle = torch.rand(W, device=self.device, generator=self._gen) * (2.0 * math.pi)
+        far = t["reset"] & (u < cfg.far_init_prob)
+        lo, hi = cfg.far_init_min_distance, cfg.far_init_max_distance
+        radius = torch.sqrt(lo * lo + u_radius * (hi * hi - lo * lo))  # uniform over the annulus area
+        offset = radius[:, None] * torch.stack([torch.cos(angle), torch.sin(angle)], dim=1)
+        sim = self.sim
+        q = sim.qpos.clone()
+        q[:, 0:2] += offset
+        sim.qpos.copy_(torch.where(far[:, None], q, sim.qpos))
+        t["recovery_left"].masked_fill_(far, cfg.recovery_steps)
         sim.kinematics()
 
     def _launch_begin(self, random_start: int) -> None:

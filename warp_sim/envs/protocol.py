@@ -14,7 +14,9 @@ VecEnv). All tensors are torch, on the env's device, shaped (num_worlds, ...).
   ``done`` (0 elsewhere);
   ``info["body_pos"]`` / ``info["ref_body_pos"]`` (W, nbody, 3): simulated and reference body
   positions (world frame) of this step, before any reset, for evaluation;
-  ``info["amp_obs"]`` (W, amp_steps * amp_obs_dim) and ``info["amp_obs_ref"]``: AMP histories.
+  ``info["amp_obs"]`` (W, amp_steps * amp_obs_dim) and ``info["amp_obs_ref"]``: AMP histories of
+  this step's transition, newest first, before any reset (a diverged world: its new episode's);
+  ``env.amp_obs`` is the history after resets (what the next step extends).
 - Worlds that end are reset inside ``step`` by a mask in a kernel (no host synchronisation);
   the returned ``obs`` already belong to the new episode.
 - Returned tensors are views of buffers allocated once and overwritten by the next step: a

@@ -71,3 +71,45 @@ def test_amp_histories_start_filled_with_the_start_frame(motions_path):  # noqa:
     new = info["amp_obs"].view(3, 10, 196)
     keep = ~done
     assert torch.equal(new[keep, 1:], sim[keep, :9]), "the history shifts by one frame per step"
+
+
+def test_step_info_holds_the_transition_amp_history_before_reset(motions_path):  # noqa: F811
+    # every episode is cut after 2 steps: at step 2 all worlds are reset inside step()
+    env = make_env(motions_path, num_worlds=3, compute_amp_obs=True, random_heading=False, max_episode_steps=2)
+    env.reset()
+    _, _, done, info1 = env.step(torch.zeros(3, env.act_dim))
+    assert not done.any()
+    before = info1["amp_obs"].clone().view(3, 10, 196)
+    before_ref = info1["amp_obs_ref"].clone().view(3, 10, 196)
+    _, _, done, info2 = env.step(torch.zeros(3, env.act_dim))
+    assert done.all()
+    new = info2["amp_obs"].view(3, 10, 196)
+    new_ref = info2["amp_obs_ref"].view(3, 10, 196)
+    # the transition's history: shifted by one frame, not the new episode's start frame
+    assert torch.equal(new[:, 1:], before[:, :9]) and torch.equal(new_ref[:, 1:], before_ref[:, :9])
+    after = env.amp_obs.view(3, 10, 196)  # the new episodes' histories: their start frame everywhere
+    assert torch.equal(after, after[:, :1].expand_as(after))
+    assert not torch.equal(after[:, 0], new[:, 0])
+
+
+def test_far_starts_move_the_humanoid_within_the_annulus(motions_path):  # noqa: F811
+    env = make_env(motions_path, num_worlds=8, far_init_prob=1.0, far_init_min_distance=1.0,
+                   far_init_max_distance=3.0, recovery_steps=20, random_heading=False)
+    env.reset()
+    ref_root = env.current_ref_body_pos[:, 0]
+    offset = (env.sim.body_pos[:, 0, :2] - ref_root[:, :2]).norm(dim=1)
+    assert ((offset > 1.0 - 1e-4) & (offset < 3.0 + 1e-4)).all(), offset
+    assert offset.std() > 0.05  # random radii, not one value
+    assert (env._t["recovery_left"] == 20).all()
+    for _ in range(5):  # the grace period: no termination although every body is > 1 m off
+        _, _, _, info = env.step(torch.zeros(8, env.act_dim))
+        assert not info["terminated"].any()
+
+
+def test_fail_state_probabilities_are_checked():
+    from warp_sim.envs import ImitationConfig
+
+    with pytest.raises(ValueError, match="far_init_prob"):
+        ImitationConfig(far_init_prob=1.5)
+    with pytest.raises(ValueError, match="far_init_min_distance"):
+        ImitationConfig(far_init_min_distance=4.0, far_init_max_distance=2.0)
