@@ -16,6 +16,10 @@ logged size of Q_hard reads as "how many clips are hard", not the clip count.
 Per-update failure masks are kept so the hard set for the next primitive (failures of the last
 few evaluation rounds, ZhengyiLuo/PHC scripts/pmcp) can be read with `failed_in_last`.
 The weights go to the env through `env.set_clip_weights(miner.weights())`.
+
+`support` (optional (num_clips,) bool) restricts mining to a subset of the clips: a later PHC+
+primitive trains on the clips its predecessor failed, so failures outside the subset are not
+counted and the uniform fallback is uniform over the subset.
 """
 
 from __future__ import annotations
@@ -26,13 +30,20 @@ MODES = ("soft", "hard")
 
 
 class HardNegativeMiner:
-    def __init__(self, num_clips: int, device=None, mode: str = "soft"):
+    def __init__(self, num_clips: int, device=None, mode: str = "soft", support: torch.Tensor | None = None):
         if num_clips < 1:
             raise ValueError(f"HardNegativeMiner: num_clips must be >= 1, got {num_clips}")
         if mode not in MODES:
             raise ValueError(f"HardNegativeMiner: unknown mode {mode!r}; expected one of {MODES}")
         self.num_clips, self.mode = num_clips, mode
         self.device = torch.device(device) if device is not None else torch.device("cpu")
+        if support is None:
+            support = torch.ones(num_clips, dtype=torch.bool)
+        support = torch.as_tensor(support)
+        if support.shape != (num_clips,) or support.dtype != torch.bool or not bool(support.any()):
+            raise ValueError(f"HardNegativeMiner: 'support' must be a bool tensor of shape ({num_clips},) with at "
+                             f"least one True, got {support.dtype} {tuple(support.shape)}")
+        self.support = support.to(self.device).clone()
         self.failure_counts = torch.zeros(num_clips, dtype=torch.long, device=self.device)
         self.latest_failed = torch.zeros(num_clips, dtype=torch.bool, device=self.device)
         self.failed_history: list[torch.Tensor] = []  # one (clips,) bool mask per update
@@ -44,7 +55,7 @@ class HardNegativeMiner:
         if failed.shape != (self.num_clips,) or failed.dtype != torch.bool:
             raise ValueError(f"HardNegativeMiner.update: 'failed' must be a bool tensor of shape ({self.num_clips},), "
                              f"got {failed.dtype} {tuple(failed.shape)}")
-        failed = failed.to(self.device)
+        failed = failed.to(self.device) & self.support  # clips outside the subset are not mined
         self.failure_counts += failed.long()
         self.latest_failed = failed.clone()
         self.failed_history.append(self.latest_failed)
@@ -64,8 +75,9 @@ class HardNegativeMiner:
         """(num_clips,) float64 sampling probabilities, summing to 1."""
         mass = self._mined_mass()
         total = mass.sum()
-        if total <= 0:
-            return torch.full((self.num_clips,), 1.0 / self.num_clips, dtype=torch.float64, device=self.device)
+        if total <= 0:  # uniform over the subset (every clip without one)
+            uniform = self.support.to(torch.float64)
+            return uniform / uniform.sum()
         return mass / total
 
     @property
@@ -85,6 +97,7 @@ class HardNegativeMiner:
     def state_dict(self) -> dict:
         return {
             "mode": self.mode,
+            "support": self.support.clone(),
             "failure_counts": self.failure_counts.clone(),
             "latest_failed": self.latest_failed.clone(),
             "failed_history": torch.stack(self.failed_history) if self.failed_history
@@ -101,6 +114,11 @@ class HardNegativeMiner:
         if state["mode"] not in MODES:
             raise ValueError(f"HardNegativeMiner.load_state_dict: field 'mode' is {state['mode']!r}; expected one of {MODES}")
         self.mode = state["mode"]
+        if "support" in state:
+            if state["support"].shape != (self.num_clips,):
+                raise ValueError(f"HardNegativeMiner.load_state_dict: field 'support' has shape "
+                                 f"{tuple(state['support'].shape)}, expected ({self.num_clips},)")
+            self.support = state["support"].to(self.device, torch.bool).clone()
         self.failure_counts = counts.to(self.device, torch.long).clone()
         self.latest_failed = state["latest_failed"].to(self.device, torch.bool).clone()
         self.failed_history = [m.to(self.device, torch.bool).clone() for m in state["failed_history"]]

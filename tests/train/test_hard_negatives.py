@@ -66,3 +66,20 @@ def test_state_dict_round_trip_and_bad_input():
         miner.update(torch.zeros(3))
     with pytest.raises(ValueError, match="unknown mode"):
         HardNegativeMiner(3, mode="medium")
+
+
+def test_support_restricts_mining_to_a_subset():
+    # a later primitive mines only among the clips its predecessor failed: clips 1, 2, 4 of 5
+    support = _mask(5, [1, 2, 4])
+    miner = HardNegativeMiner(5, support=support)
+    torch.testing.assert_close(miner.weights(), torch.tensor([0, 1 / 3, 1 / 3, 0, 1 / 3], dtype=torch.float64))
+    miner.update(_mask(5, [0, 2, 3]))  # 0 and 3 lie outside the subset: not counted
+    torch.testing.assert_close(miner.weights(), torch.tensor([0, 0, 1.0, 0, 0], dtype=torch.float64))
+    assert miner.q_hard.tolist() == [2] and miner.history == [(1, 1)]
+    miner.update(_mask(5, [0]))  # only an outside clip failed: uniform over the subset again
+    torch.testing.assert_close(miner.weights(), torch.tensor([0, 1 / 3, 1 / 3, 0, 1 / 3], dtype=torch.float64))
+    restored = HardNegativeMiner(5)
+    restored.load_state_dict(miner.state_dict())
+    assert torch.equal(restored.support, support)
+    with pytest.raises(ValueError, match="support"):
+        HardNegativeMiner(5, support=torch.zeros(5, dtype=torch.bool))
