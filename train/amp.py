@@ -33,6 +33,8 @@ from train.normalizer import RunningNormalizer
 
 @dataclass
 class AMPConfig:
+    # off: the plain imitator (no discriminator, env reward unchanged, checkpoints as before)
+    enabled: bool = False
     disc_hidden: tuple[int, ...] = (1024, 512)
     disc_activation: str = "relu"
     logit_reg: float = 0.01  # L2 on the final linear layer's weights
@@ -46,7 +48,18 @@ class AMPConfig:
     replay_keep_prob: float = 0.01
     demo_capacity: int = 200_000
     amp_batch: int = 512
-    amp_minibatch: int = 4096
+    amp_minibatch: int = 4096  # agent (and as many replay and demo) rows per PPO minibatch
+
+    def __post_init__(self):
+        self.disc_hidden = tuple(int(h) for h in self.disc_hidden)
+        if self.disc_activation not in ACTIVATIONS:
+            raise ValueError(f"AMPConfig.disc_activation must be one of {sorted(ACTIVATIONS)}, "
+                             f"got {self.disc_activation!r}")
+        if not 0.0 <= self.replay_keep_prob <= 1.0:
+            raise ValueError(f"AMPConfig.replay_keep_prob must be in [0, 1], got {self.replay_keep_prob}")
+        for name in ("replay_capacity", "amp_minibatch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"AMPConfig.{name} must be >= 1, got {getattr(self, name)}")
 
 
 class Discriminator(nn.Module):
@@ -200,3 +213,87 @@ class ReplayBuffer:
         self._head.copy_(state["head"])
         self._size.copy_(state["size"])
         self._total.copy_(state["total"])
+
+
+class AMP:
+    """The discriminator's share of a PPO run (the runner calls it; PPO holds the optimizer):
+
+        reward = amp.mix_step(t, env_reward, info)      # per rollout step: stores the AMP obs,
+                                                        # returns 0.5 * env_reward + 0.5 * style
+        amp.prepare_update()                            # after the rollout: normalizer merge
+        ppo.update(aux_loss=amp.minibatch_loss)         # disc_coef * discriminator loss per minibatch
+        amp.finish_update()                             # the rollout's agent obs into the replay
+
+    As the released code: the style reward of a step is scored on the transition's agent
+    history with the discriminator of the rollout (it changes only in the update); each PPO
+    minibatch trains the discriminator on its first `amp_minibatch` agent rows plus as many
+    replay rows (the agent rows again while the replay is empty) against the demo rows, here
+    the reference motion's features of the same samples (`info["amp_obs_ref"]`). The input
+    normalizer merges the rollout's agent and demo rows once per rollout (frozen in the update,
+    like the observation normalizer). Replay draws use torch's global RNG, which the runner's
+    checkpoints restore.
+    """
+
+    def __init__(self, amp_obs_dim: int, horizon: int, num_worlds: int, cfg: AMPConfig, device=None):
+        self.cfg, self.amp_obs_dim = cfg, amp_obs_dim
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.disc = Discriminator(amp_obs_dim, cfg.disc_hidden, cfg.disc_activation, device=self.device)
+        self.replay = ReplayBuffer(amp_obs_dim, cfg.replay_capacity, cfg.replay_keep_prob, device=self.device)
+        shape = (horizon, num_worlds)
+        self.agent_obs = torch.zeros(*shape, amp_obs_dim, device=self.device)
+        self.demo_obs = torch.zeros(*shape, amp_obs_dim, device=self.device)
+        self.style = torch.zeros(*shape, device=self.device)
+        self._replay_empty = True
+
+    @torch.no_grad()
+    def mix_step(self, t: int, task_reward: torch.Tensor, info: dict) -> torch.Tensor:
+        """Store step t's AMP obs; return the training reward mix_rewards(task_reward, style)."""
+        if "amp_obs" not in info or "amp_obs_ref" not in info:
+            raise KeyError("AMP: the env's step info has no 'amp_obs' / 'amp_obs_ref' (ImitationConfig.compute_amp_obs)")
+        self.agent_obs[t].copy_(info["amp_obs"])
+        self.demo_obs[t].copy_(info["amp_obs_ref"])
+        style = style_reward(self.disc, self.agent_obs[t], self.cfg.disc_reward_scale)
+        self.style[t].copy_(style)
+        return mix_rewards(task_reward, style, self.cfg)
+
+    @torch.no_grad()
+    def prepare_update(self) -> None:
+        d = self.amp_obs_dim
+        # every rank ends with the same statistics (a plain merge in one process)
+        self.disc.normalizer.update(torch.cat([self.agent_obs.view(-1, d), self.demo_obs.view(-1, d)]),
+                                    across_ranks=True)
+        self._replay_empty = len(self.replay) == 0  # one host read per iteration
+
+    def minibatch_loss(self, idx: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """(disc_coef * discriminator loss, stats) on the PPO minibatch of sample indices idx."""
+        d = self.amp_obs_dim
+        rows = idx[: min(self.cfg.amp_minibatch, idx.numel())]
+        agent = self.agent_obs.view(-1, d)[rows]
+        demo = self.demo_obs.view(-1, d)[rows]
+        replay = agent if self._replay_empty else self.replay.sample(rows.numel())
+        out = discriminator_loss(self.disc, demo, torch.cat([agent, replay]), self.cfg)
+        stats = {"amp/disc_loss": out["total"], "amp/disc_bce": out["bce"],
+                 "amp/disc_grad_penalty": out["grad_penalty"],
+                 "amp/disc_acc_fake": out["agent_acc"], "amp/disc_acc_real": out["demo_acc"]}
+        return self.cfg.disc_coef * out["total"], stats
+
+    @torch.no_grad()
+    def finish_update(self) -> None:
+        self.replay.insert(self.agent_obs.view(-1, self.amp_obs_dim))
+
+    def rollout_stats(self) -> dict[str, torch.Tensor]:
+        """0-d device tensors of the last rollout (read when logging)."""
+        return {"amp/style_reward": self.style.mean()}
+
+    def state_dict(self) -> dict:
+        return {"amp_obs_dim": self.amp_obs_dim, "disc": self.disc.state_dict(), "replay": self.replay.state_dict()}
+
+    def load_state_dict(self, state: dict, where: str = "AMP state") -> None:
+        if int(state["amp_obs_dim"]) != self.amp_obs_dim:
+            raise ValueError(f"{where}: field 'amp.amp_obs_dim' is {state['amp_obs_dim']}, the env has {self.amp_obs_dim}")
+        try:
+            self.disc.load_state_dict(state["disc"])
+        except RuntimeError as e:  # shapes of another AMPConfig.disc_hidden
+            raise ValueError(f"{where}: field 'amp.disc' does not fit AMPConfig.disc_hidden "
+                             f"{self.cfg.disc_hidden} ({e})") from e
+        self.replay.load_state_dict(state["replay"])

@@ -6,6 +6,8 @@ from __future__ import annotations
 import dataclasses
 from typing import TYPE_CHECKING
 
+from train.amp import AMPConfig
+
 if TYPE_CHECKING:  # imported lazily: PPO, the runner and the benches must not need warp_sim (nor warp)
     from warp_sim.envs.config import ImitationConfig
 
@@ -86,12 +88,26 @@ class RunConfig:
 
 
 @dataclasses.dataclass
+class MiningConfig:
+    """Progressive hard-negative mining (train/hard_negatives.py): each clip evaluation of the
+    runner (RunConfig.eval_every) updates the clip sampling weights."""
+    enabled: bool = False
+    mode: str = "soft"  # "soft": weights ~ cumulative failures (auto_pmcp_soft); "hard": latest failures
+
+    def __post_init__(self):
+        if self.mode not in ("soft", "hard"):
+            raise ValueError(f"MiningConfig.mode must be 'soft' or 'hard', got {self.mode!r}")
+
+
+@dataclasses.dataclass
 class ImitateConfig:
     motions: str = ""  # a motion-cache .npz path
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
     env: ImitationConfig = dataclasses.field(default_factory=_default_env_config)
+    amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)
+    mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -108,10 +124,16 @@ class ImitateConfig:
             return kind(**values)
 
         d = dict(d)
+        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"ImitateConfig: unknown fields {unknown}")
         return cls(
             motions=d.get("motions", ""),
             ppo=build(PPOConfig, d.get("ppo", {}), "ImitateConfig.ppo"),
             network=build(NetworkConfig, d.get("network", {}), "ImitateConfig.network"),
             run=build(RunConfig, d.get("run", {}), "ImitateConfig.run"),
             env=ImitationConfig.from_dict(d.get("env", {})),
+            # configs written before AMP and mining existed have neither: both stay off
+            amp=build(AMPConfig, d.get("amp", {}), "ImitateConfig.amp"),
+            mining=build(MiningConfig, d.get("mining", {}), "ImitateConfig.mining"),
         )

@@ -7,6 +7,8 @@
 Run settings (--num-worlds, --device, --seed, --max-iterations, --max-samples, --time-limit,
 --checkpoint-every, --log-every, --out, --resume, --precision, --compile) have no prefix; PPO,
 network and env settings are --ppo.*, --network.*, --env.* (see --help).
+AMP (--amp.enabled, off by default; switches the env's AMP observations on) and hard-negative
+mining (--mining.enabled, with --eval-every N) are --amp.* and --mining.*.
 
 Several GPUs (docs/training.md): torchrun --standalone --nproc_per_node N -m train.imitate ...
 (--num-worlds is per rank; rank r uses cuda:LOCAL_RANK and seed + r).
@@ -21,7 +23,8 @@ from typing import Annotated
 import torch
 import tyro
 
-from train.config import ImitateConfig, NetworkConfig, PPOConfig, RunConfig
+from train.amp import AMPConfig
+from train.config import ImitateConfig, MiningConfig, NetworkConfig, PPOConfig, RunConfig
 from warp_sim.envs.config import ImitationConfig  # the config dataclass; the env is built only in train()
 
 
@@ -32,10 +35,20 @@ class ImitateArgs:
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
+    amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)
+    mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
     export: str | None = None  # after training, write the act-only policy (.safetensors) here
 
     def config(self) -> ImitateConfig:
-        return ImitateConfig(motions=self.motions, ppo=self.ppo, network=self.network, run=self.run, env=self.env)
+        return with_amp_observations(ImitateConfig(motions=self.motions, ppo=self.ppo, network=self.network,
+                                                   run=self.run, env=self.env, amp=self.amp, mining=self.mining))
+
+
+def with_amp_observations(cfg: ImitateConfig) -> ImitateConfig:
+    """AMP on -> the env computes its AMP observations (recorded so in config.json)."""
+    if cfg.amp.enabled and not cfg.env.compute_amp_obs:
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, compute_amp_obs=True))
+    return cfg
 
 
 def train(cfg: ImitateConfig, export: str | None = None, start_time: float | None = None) -> dict:
@@ -45,6 +58,7 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     from train.policy import export_policy
     from train.runner import Runner
 
+    cfg = with_amp_observations(cfg)
     # under torchrun with several processes: join the group, one device per rank (a no-op otherwise)
     device = distributed.init(cfg.run.device)
     if device != cfg.run.device:

@@ -7,6 +7,11 @@
     ppo.compute_returns(obs)                     # GAE; merges the rollout's normalizer statistics
     losses = ppo.update()                        # dict of 0-d device tensors
 
+An auxiliary module trained in the same gradient steps (the AMP discriminator) joins with
+``ppo.add_auxiliary(module)`` (its parameters share the Adam optimizer, the gradient averaging
+and the grad-norm clip, as the single optimizer of the public code) and
+``ppo.update(aux_loss=fn)``, where ``fn(sample_indices)`` returns (weighted loss, stats dict).
+
 Nothing in act / process_step reads a value back to the host, so a rollout never waits on the GPU.
 """
 
@@ -106,24 +111,36 @@ class RolloutStorage:
 # ---------------------------------------------------------------------------- algorithm
 class PPO:
     def __init__(self, obs_dim: int, act_dim: int, num_worlds: int, cfg: PPOConfig, network: NetworkConfig,
-                 device: str | torch.device = "cpu", precision: str = "fp32"):
+                 device: str | torch.device = "cpu", precision: str = "fp32", actor: torch.nn.Module | None = None):
+        """actor: a module mapping normalized obs (B, obs_dim) to action means (B, act_dim) in
+        place of the MLP of ``network`` (the PHC+ composer); the critic is always the MLP."""
         self.cfg, self.network_cfg = cfg, network
         self.obs_dim, self.act_dim, self.num_worlds = obs_dim, act_dim, num_worlds
         self.device = torch.device(device)
         self.use_bf16 = configure_precision(precision, self.device)
 
-        self.actor = Actor(obs_dim, act_dim, network.actor_hidden, network.activation).to(self.device)
+        if actor is None:
+            actor = Actor(obs_dim, act_dim, network.actor_hidden, network.activation)
+        self.actor = actor.to(self.device)
         self.critic = Critic(obs_dim, network.critic_hidden, network.activation).to(self.device)
         self.obs_normalizer = RunningNormalizer(obs_dim, device=self.device)
         self.value_normalizer = RunningNormalizer(1, device=self.device)
-        params = list(self.actor.parameters()) + list(self.critic.parameters())
-        self.optimizer = torch.optim.Adam(params, lr=cfg.learning_rate, eps=cfg.adam_eps,
+        # every trained parameter: actor, critic and any auxiliary module (add_auxiliary)
+        self.params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps,
                                           fused=True if self.device.type == "cuda" else None)
         self.storage = RolloutStorage(cfg.horizon, num_worlds, obs_dim, act_dim, self.device)
         self.action_std = math.exp(cfg.action_log_std)
         # Sums of this rollout's raw observations, merged into the normalizer after the rollout.
         self._obs_sum = torch.zeros(obs_dim, dtype=torch.float64, device=self.device)
         self._obs_sumsq = torch.zeros(obs_dim, dtype=torch.float64, device=self.device)
+
+    def add_auxiliary(self, module: torch.nn.Module) -> None:
+        """Train module's parameters with the same optimizer (a second parameter group, same
+        learning rate) in the same gradient steps; its loss comes from update(aux_loss=...)."""
+        params = [p for p in module.parameters() if p.requires_grad]
+        self.optimizer.add_param_group({"params": params})
+        self.params += params
 
     # -- helpers
     def _autocast(self):
@@ -197,9 +214,13 @@ class PPO:
             self.value_normalizer.update(returns.reshape(-1, 1), across_ranks=True)
 
     # -- update
-    def update(self) -> dict[str, torch.Tensor]:
+    def update(self, aux_loss=None) -> dict[str, torch.Tensor]:
         """Mini-epochs of minibatch gradient steps over the stored rollout. Returns means over all
-        gradient steps as 0-d device tensors (read them when logging)."""
+        gradient steps as 0-d device tensors (read them when logging).
+
+        aux_loss(idx) -> (loss, stats): an extra loss on the minibatch's sample indices (into the
+        flattened (horizon * worlds) rollout), added to the PPO loss; its stats (0-d tensors)
+        are averaged like the PPO losses and returned under their own keys."""
         cfg, s = self.cfg, self.storage
         num_samples = s.horizon * s.num_worlds
         obs_norm = s.obs_norm.reshape(num_samples, self.obs_dim)
@@ -218,7 +239,7 @@ class PPO:
 
         minibatch = min(cfg.minibatch_size, num_samples)
         num_minibatches = num_samples // minibatch
-        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        params = self.params
         zero = torch.zeros((), device=self.device)
         sums = {k: zero.clone() for k in ("loss", "surrogate", "value", "bounds", "approx_kl", "clip_fraction",
                                           "grad_norm")}
@@ -237,6 +258,11 @@ class PPO:
                 if cfg.entropy_coef:  # the std is fixed: the entropy is a constant with no gradient
                     entropy = self.act_dim * (cfg.action_log_std + 0.5 * (1.0 + LOG_2PI))
                     loss = loss - cfg.entropy_coef * entropy
+                if aux_loss is not None:  # outside autocast: the discriminator's penalty wants fp32
+                    extra, extra_stats = aux_loss(idx)
+                    loss = loss + extra
+                    for k, v in extra_stats.items():
+                        sums[k] = sums.get(k, zero) + v.detach()
 
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()

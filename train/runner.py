@@ -1,6 +1,16 @@
 """The training loop: rollout -> update -> logging -> checkpoint, with exact resume and a
 wall-clock limit. The env is anything that follows warp_sim/envs/protocol.py; if it also has
-state_dict() / load_state_dict(), its state travels in the checkpoints."""
+state_dict() / load_state_dict(), its state travels in the checkpoints.
+
+Two switches of the config add to the loop (both off by default, leaving the loop and the
+checkpoints of the plain imitator as they were):
+- ``cfg.amp.enabled``: an AMP discriminator (train/amp.py) scores every step, the PPO reward
+  becomes 0.5 * env reward + 0.5 * style reward, and the discriminator trains in PPO's gradient
+  steps; it, its normalizer and its replay buffer are checkpointed (its Adam state is in PPO's).
+- ``cfg.mining.enabled``: every clip evaluation (``run.eval_every``) updates a hard-negative
+  miner (train/hard_negatives.py), whose weights go to ``env.set_clip_weights``; |Q_hard| and
+  its clip names are logged in metrics.jsonl.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +25,8 @@ import time
 import torch
 
 from train import distributed
+from train.amp import AMP
+from train.hard_negatives import HardNegativeMiner
 from train.ppo import PPO
 from warp_sim.io_atomic import atomic_open, atomic_write_text
 
@@ -127,7 +139,9 @@ class Runner:
     optionally .env (a config with to_dict(), stored for export) and .to_dict()."""
 
     def __init__(self, env, cfg, out_dir: str | os.PathLike | None = None, start_time: float | None = None,
-                 evaluator=None):
+                 evaluator=None, actor=None, mining_support: torch.Tensor | None = None):
+        """actor: the policy module in place of the MLP actor (the PHC+ composer).
+        mining_support: (clips,) bool, the clips the miner may weight (all when None)."""
         # start_time (time.monotonic()) is when the time limit's clock started: the CLI passes its
         # own start so that building the env counts too.
         self.start_time = time.monotonic() if start_time is None else start_time
@@ -145,11 +159,17 @@ class Runner:
         self.is_main = self.rank == 0
         torch.manual_seed(cfg.run.seed)
         self.ppo = PPO(env.obs_dim, env.act_dim, env.num_worlds, cfg.ppo, cfg.network, device=self.device,
-                       precision=cfg.run.precision)
+                       precision=cfg.run.precision, actor=actor)
+        # built after PPO, so the actor and critic draw the same initial weights with AMP on or off
+        self.amp = self._make_amp(env, cfg)
         if self.world_size > 1:
             distributed.broadcast_module_(self.ppo.actor)
             distributed.broadcast_module_(self.ppo.critic)
+            if self.amp is not None:
+                distributed.broadcast_module_(self.amp.disc)
             torch.manual_seed(cfg.run.seed + self.rank)
+        self.clip_names: list[str] | None = None
+        self.miner = self._make_miner(env, cfg, evaluator, mining_support)
         if cfg.run.compile:  # in place, so state_dict keys stay those of the plain modules
             self.ppo.actor.compile()
             self.ppo.critic.compile()
@@ -161,6 +181,54 @@ class Runner:
         self.obs = None
         self._writer = None
         self._save_seconds = 0.0  # the slowest checkpoint write so far
+
+    # -- AMP and mining
+    def _make_amp(self, env, cfg) -> AMP | None:
+        amp_cfg = getattr(cfg, "amp", None)
+        if amp_cfg is None or not amp_cfg.enabled:
+            return None
+        amp_obs_dim = int(getattr(env, "amp_obs_dim", 0) or 0)
+        if amp_obs_dim <= 0:
+            raise ValueError("ImitateConfig.amp.enabled needs the env's AMP observations "
+                             "(ImitateConfig.env.compute_amp_obs = True)")
+        env_cfg = getattr(cfg, "env", None)
+        task_weight = getattr(env_cfg, "task_reward_weight", 1.0)
+        if task_weight != 1.0 and amp_cfg.task_reward_w != 1.0:
+            raise ValueError(f"ImitateConfig.env.task_reward_weight is {task_weight} and "
+                             f"ImitateConfig.amp.task_reward_w is {amp_cfg.task_reward_w}: the task reward "
+                             "would be weighted twice; set one of them to 1")
+        amp = AMP(amp_obs_dim, cfg.ppo.horizon, env.num_worlds, amp_cfg, device=self.device)
+        self.ppo.add_auxiliary(amp.disc)
+        return amp
+
+    def _make_miner(self, env, cfg, evaluator, support) -> HardNegativeMiner | None:
+        mining = getattr(cfg, "mining", None)
+        if mining is None or not mining.enabled:
+            return None
+        if not cfg.run.eval_every or (self.is_main and evaluator is None):
+            raise ValueError("ImitateConfig.mining.enabled needs the periodic clip evaluation "
+                             "(ImitateConfig.run.eval_every > 0 and a clip evaluator)")
+        motions = getattr(env, "motions", None)
+        names = getattr(motions, "clip_names", None) or getattr(env, "clip_names", None)
+        if not names:
+            raise ValueError("ImitateConfig.mining.enabled needs an env with clip names (env.motions.clip_names)")
+        self.clip_names = list(names)
+        return HardNegativeMiner(len(self.clip_names), device=self.device, mode=mining.mode, support=support)
+
+    def _mine(self, failed: torch.Tensor | None) -> dict:
+        """One mining round after an evaluation (rank 0's failures; all ranks get its weights)."""
+        if self.is_main:
+            self.miner.update(failed.to(self.device))
+            weights = self.miner.weights().to(torch.float32)
+        else:
+            weights = torch.zeros(len(self.clip_names), device=self.device)
+        if self.world_size > 1:  # the others hold zeros: the sum is rank 0's weights
+            distributed.all_reduce_sum_(weights)
+        self.env.set_clip_weights(weights)
+        if not self.is_main:
+            return {}
+        hard = self.miner.q_hard.tolist()
+        return {"mining/q_hard_size": len(hard), "mining/q_hard_clips": [self.clip_names[i] for i in hard]}
 
     # -- config record
     def config_dict(self) -> dict:
@@ -209,7 +277,18 @@ class Runner:
         }
         if hasattr(self.env, "state_dict"):
             ckpt["env"] = self.env.state_dict()
+        if self.amp is not None:
+            ckpt["amp"] = self.amp.state_dict()
+        if self.miner is not None:
+            ckpt["mining"] = self.miner.state_dict()
+        if self.actor_kind != "mlp":
+            ckpt["actor_kind"] = self.actor_kind
         return ckpt
+
+    @property
+    def actor_kind(self) -> str:
+        """"mlp" (train.networks.Actor) or the custom actor's ``kind`` (the composer's "composer")."""
+        return getattr(self.ppo.actor, "kind", "mlp")
 
     def save(self) -> pathlib.Path:
         """Write ckpt_<iteration>.pt and latest.pt, each atomically (rank 0 only)."""
@@ -232,7 +311,19 @@ class Runner:
         if ckpt["obs_dim"] != self.env.obs_dim or ckpt["act_dim"] != self.env.act_dim:
             raise ValueError(f"{path}: field 'obs_dim'/'act_dim' is {ckpt['obs_dim']}/{ckpt['act_dim']}, "
                              f"the env has {self.env.obs_dim}/{self.env.act_dim}")
+        if ckpt.get("actor_kind", "mlp") != self.actor_kind:
+            raise ValueError(f"{path}: field 'actor_kind' is {ckpt.get('actor_kind', 'mlp')!r}, "
+                             f"this run's actor is {self.actor_kind!r}")
+        for key, part, switch in (("amp", self.amp, "amp"), ("mining", self.miner, "mining")):
+            if (key in ckpt) != (part is not None):
+                raise ValueError(f"{path}: field {key!r} is {'present' if key in ckpt else 'missing'} but "
+                                 f"ImitateConfig.{switch}.enabled is {part is not None}: resume with the "
+                                 "switches the run was started with")
         self.ppo.load_state_dict(ckpt["ppo"])
+        if self.amp is not None:
+            self.amp.load_state_dict(ckpt["amp"], where=str(path))
+        if self.miner is not None:
+            self.miner.load_state_dict(ckpt["mining"])
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
         if self.world_size > 1:
             # Several ranks: the networks, optimizer and normalizers above are rank 0's and now every
@@ -351,6 +442,30 @@ class Runner:
                 return "time_limit"
         return None
 
+    def collect_rollout(self) -> None:
+        """horizon env steps with the sampling policy, then the returns (GAE)."""
+        obs = self.obs
+        with torch.no_grad():
+            for _ in range(self.ppo.cfg.horizon):
+                actions = self.ppo.act(obs)
+                obs, reward, done, info = self.env.step(actions)
+                # PPO learns the mixed reward; the episode statistics keep the env's own
+                train_reward = reward if self.amp is None else self.amp.mix_step(self.ppo.storage.step, reward, info)
+                self.ppo.process_step(train_reward, done, info)
+                self.stats.add(reward, done, info)
+            self.ppo.compute_returns(obs)
+        self.obs = obs
+
+    def update(self) -> dict[str, torch.Tensor]:
+        """The PPO update (with the discriminator's loss when AMP is on); 0-d device tensors."""
+        if self.amp is None:
+            return self.ppo.update()
+        self.amp.prepare_update()
+        losses = self.ppo.update(aux_loss=self.amp.minibatch_loss)
+        self.amp.finish_update()
+        losses.update(self.amp.rollout_stats())
+        return losses
+
     def learn(self) -> dict:
         """Train until a limit is reached; returns the last logged record (plus 'stop_reason')."""
         run = self.run_cfg
@@ -363,6 +478,8 @@ class Runner:
             if self.is_main:
                 print(f"[runner] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
         else:
+            if self.miner is not None:  # the first episodes already sample the miner's clips
+                self.env.set_clip_weights(self.miner.weights().to(torch.float32))
             self.obs = self.env.reset()
         self._open_logs()
         record: dict = {}
@@ -370,18 +487,10 @@ class Runner:
         stop = self._should_stop()
         while stop is None:
             t0 = time.perf_counter()
-            obs = self.obs
-            with torch.no_grad():
-                for _ in range(self.ppo.cfg.horizon):
-                    actions = self.ppo.act(obs)
-                    obs, reward, done, info = self.env.step(actions)
-                    self.ppo.process_step(reward, done, info)
-                    self.stats.add(reward, done, info)
-                self.ppo.compute_returns(obs)
-            self.obs = obs
+            self.collect_rollout()
             self._sync()
             t1 = time.perf_counter()
-            losses = self.ppo.update()
+            losses = self.update()
             self._sync()
             t2 = time.perf_counter()
             self.iteration += 1
@@ -397,6 +506,10 @@ class Runner:
                 eval_record["eval/seconds"] = time.perf_counter() - te
                 print(f"[runner] eval at iteration {self.iteration}: " +
                       ", ".join(f"{k} {v:.4f}" for k, v in eval_record.items()))
+            if self.miner is not None and self.iteration % run.eval_every == 0:
+                eval_record.update(self._mine(self.last_eval["failed"] if self.is_main else None))
+                if self.is_main:
+                    print(f"[runner] hard negatives: |Q_hard| = {eval_record['mining/q_hard_size']}")
 
             if self.iteration % run.log_every == 0 or self._should_stop() is not None:
                 now = time.perf_counter()
@@ -408,7 +521,8 @@ class Runner:
                 record.update(self.stats.read())
                 loss_stack = distributed.all_reduce_sum_(torch.stack(list(losses.values())).float()) / self.world_size
                 loss_values = loss_stack.cpu().tolist()  # mean over ranks
-                record.update({f"loss/{k}": v for k, v in zip(losses, loss_values)})
+                # PPO's own terms as loss/<name>; others (amp/...) keep their prefixed names
+                record.update({(k if "/" in k else f"loss/{k}"): v for k, v in zip(losses, loss_values)})
                 record.update(eval_record)
                 self._log(record)
                 eval_record = {}

@@ -41,3 +41,23 @@ def test_main_trains_and_exports(tmp_path, monkeypatch):
     policy = load_policy(export, expect_obs_dim=4)
     assert policy.env_config["k_pos"] == 50.0
     assert policy(torch.zeros(3, 4)).shape == (3, 2)
+
+
+def test_amp_and_mining_switches():
+    from train.config import ImitateConfig
+
+    plain = imitate.tyro.cli(imitate.ImitateArgs, args=["--motions", "m.npz"]).config()
+    assert not plain.amp.enabled and not plain.mining.enabled and not plain.env.compute_amp_obs
+    cfg = imitate.tyro.cli(imitate.ImitateArgs, args=[
+        "--motions", "m.npz", "--amp.enabled", "--amp.disc-hidden", "64", "--mining.enabled", "--mining.mode",
+        "hard", "--eval-every", "10"]).config()
+    assert cfg.amp.enabled and cfg.amp.disc_hidden == (64,) and cfg.env.compute_amp_obs  # switched on with AMP
+    assert cfg.mining.enabled and cfg.mining.mode == "hard"
+    # a config.json of a run before AMP existed has neither section: both stay off
+    old = plain.to_dict()
+    del old["amp"], old["mining"]
+    assert ImitateConfig.from_dict(old) == plain
+    import pytest
+
+    with pytest.raises(ValueError, match=r"ImitateConfig.amp: unknown fields \['disc_size'\]"):
+        ImitateConfig.from_dict({"amp": {"disc_size": 3}})

@@ -1,0 +1,136 @@
+"""AMP in the PPO loop (train/runner.py + train/amp.py AMP): off by default with the plain
+checkpoint; the PPO reward is 0.5 * env reward + 0.5 * style reward of the rollout's
+discriminator; the discriminator learns a scripted separable difference in PPO's gradient
+steps; logging; bitwise resume with the discriminator, its Adam state, normalizer and replay."""
+
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from fake_tracking_env import FakeTrackingEnv, tiny_config
+from train.amp import AMPConfig, style_reward
+from train.runner import Runner
+
+# the plain imitator's checkpoint, as before AMP existed
+PLAIN_CHECKPOINT_KEYS = {"kind", "version", "iteration", "samples", "world_size", "obs_dim", "act_dim", "ppo",
+                         "network", "ppo_config", "config", "env_config", "rng", "obs", "episode_return", "env"}
+
+
+def amp_config(out_dir, num_worlds=64, lr=1e-3, **run_fields):
+    cfg = tiny_config(out_dir, num_worlds=num_worlds, lr=lr, **run_fields)
+    # a small discriminator and replay (capacity below one rollout: the keep-probability path runs)
+    amp = AMPConfig(enabled=True, disc_hidden=(32,), replay_capacity=700, replay_keep_prob=0.5, amp_minibatch=256)
+    return dataclasses.replace(cfg, amp=amp)
+
+
+class RecordingEnv(FakeTrackingEnv):
+    """Keeps each step's env reward and truncation flags (the env returns fresh tensors)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.rewards, self.bootstrap = [], []
+
+    def step(self, actions):
+        obs, reward, done, info = super().step(actions)
+        self.rewards.append(reward.clone())
+        self.bootstrap.append(info["truncated"] & ~info["terminated"])
+        return obs, reward, done, info
+
+
+def test_amp_is_off_by_default_and_the_checkpoint_is_the_plain_one(tmp_path):
+    torch.manual_seed(0)
+    runner = Runner(FakeTrackingEnv(32, amp=True), tiny_config(tmp_path, num_worlds=32, max_iterations=1))
+    assert runner.amp is None and runner.miner is None
+    assert len(runner.ppo.optimizer.param_groups) == 1
+    record = runner.learn()
+    assert not any(k.startswith("amp/") for k in record)
+    assert set(torch.load(tmp_path / "latest.pt", weights_only=True)) == PLAIN_CHECKPOINT_KEYS
+
+
+def test_mixed_reward_is_the_formula_and_the_discriminator_trains(tmp_path):
+    torch.manual_seed(1)
+    env = RecordingEnv(64, amp=True, amp_shift=1.0)
+    runner = Runner(env, amp_config(tmp_path, lr=5e-3))
+    amp, ppo = runner.amp, runner.ppo
+    assert len(ppo.optimizer.param_groups) == 2  # the discriminator shares PPO's Adam
+    runner.obs = env.reset()
+    runner.collect_rollout()
+    # stored reward = 0.5 * env reward + 0.5 * 2 * -log(max(1 - D, 1e-4)) (+ gamma V on time-outs)
+    for t in range(ppo.cfg.horizon):
+        style = style_reward(amp.disc, amp.agent_obs[t], scale=2.0)
+        expected = 0.5 * env.rewards[t] + 0.5 * style
+        expected = expected + ppo.cfg.gamma * ppo.storage.values[t] * env.bootstrap[t].float()
+        torch.testing.assert_close(ppo.storage.rewards[t], expected, rtol=1e-6, atol=1e-6)
+        assert torch.equal(amp.style[t], style)
+    assert (amp.style > 0).all()
+
+    before = [p.detach().clone() for p in amp.disc.parameters()]
+    losses = runner.update()
+    assert all(not torch.equal(a, b) for a, b in zip(before, amp.disc.parameters()))
+    assert amp.replay.total_stored == 700  # more rows than fit: a random 700 of the 1024
+    for key in ("amp/disc_loss", "amp/disc_bce", "amp/disc_grad_penalty", "amp/disc_acc_fake",
+                "amp/disc_acc_real", "amp/style_reward"):
+        assert key in losses and torch.isfinite(losses[key]), key
+
+    # the agent's features are the target's shifted by 1: a separable case the discriminator learns
+    bce = [float(losses["amp/disc_bce"])]
+    for _ in range(7):
+        runner.collect_rollout()
+        losses = runner.update()
+        bce.append(float(losses["amp/disc_bce"]))
+    assert bce[-1] < 0.5 * bce[0], bce
+    assert float(losses["amp/disc_acc_fake"]) > 0.8 and float(losses["amp/disc_acc_real"]) > 0.9
+
+
+def test_runner_logs_the_discriminator(tmp_path):
+    torch.manual_seed(2)
+    Runner(FakeTrackingEnv(32, amp=True, amp_shift=1.0), amp_config(tmp_path, num_worlds=32, max_iterations=2)).learn()
+    lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert len(lines) == 2
+    for rec in lines:
+        assert 0.0 <= rec["amp/disc_acc_real"] <= 1.0 and 0.0 <= rec["amp/disc_acc_fake"] <= 1.0
+        assert rec["amp/disc_loss"] > 0.0 and rec["amp/style_reward"] > 0.0
+        assert rec["mean_reward"] > 0.0  # the env's reward, not the mixed one
+
+
+def _train(out_dir, iterations, resume=False):
+    torch.manual_seed(123)
+    env = FakeTrackingEnv(64, amp=True, amp_shift=0.5)
+    runner = Runner(env, amp_config(out_dir, max_iterations=iterations, resume=resume, checkpoint_every=2))
+    runner.learn()
+    return runner
+
+
+def test_amp_resume_continues_to_the_same_numbers(tmp_path):
+    straight = _train(tmp_path / "straight", 4)
+    _train(tmp_path / "split", 2)
+    resumed = _train(tmp_path / "split", 4, resume=True)
+    assert resumed.iteration == 4
+    pairs = [(straight.ppo.actor.state_dict(), resumed.ppo.actor.state_dict()),
+             (straight.amp.disc.state_dict(), resumed.amp.disc.state_dict()),  # normalizer buffers included
+             (straight.amp.replay.state_dict(), resumed.amp.replay.state_dict())]
+    for a, b in pairs:
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
+    # the discriminator's Adam moments (the optimizer's second parameter group)
+    sa, sb = straight.ppo.optimizer.state_dict()["state"], resumed.ppo.optimizer.state_dict()["state"]
+    assert sa.keys() == sb.keys()
+    for i in sa:
+        assert torch.equal(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"]), i
+    m_straight = [json.loads(x) for x in (tmp_path / "straight" / "metrics.jsonl").read_text().splitlines()]
+    m_split = [json.loads(x) for x in (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()]
+    for key in ("mean_reward", "loss/loss", "amp/disc_loss", "amp/style_reward"):
+        assert [r[key] for r in m_split] == [r[key] for r in m_straight], key
+
+
+def test_amp_needs_the_env_observations_and_a_matching_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match="compute_amp_obs"):
+        Runner(FakeTrackingEnv(16), amp_config(tmp_path, num_worlds=16))
+    torch.manual_seed(0)
+    Runner(FakeTrackingEnv(16, amp=True), tiny_config(tmp_path, num_worlds=16, max_iterations=1)).learn()
+    with pytest.raises(ValueError, match=r"latest\.pt.*'amp' is missing"):
+        Runner(FakeTrackingEnv(16, amp=True), amp_config(tmp_path, num_worlds=16, max_iterations=2,
+                                                         resume=True)).learn()
