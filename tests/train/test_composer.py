@@ -90,3 +90,112 @@ def test_bad_shapes_raise():
         PrimitiveStack([])
     with pytest.raises(ValueError, match="do not match"):
         compose_action(torch.zeros(2, K + 1), torch.zeros(2, K, ACT))
+
+
+# --- the pieces the PHC+ composer stage uses -----------------------------------------------------
+def test_each_primitive_keeps_its_own_normalizer():
+    actors, norm0 = _primitives(2)
+    norms = []
+    for k in range(K):
+        n = RunningNormalizer(OBS)
+        n.update(torch.randn(40, OBS) * (k + 1) + k)
+        norms.append(n)
+    stack = PrimitiveStack(actors, norms)
+    obs = torch.randn(7, OBS) * 3.0
+    means = stack.means(obs)
+    for k in range(K):
+        assert torch.equal(means[:, k], actors[k](norms[k](obs)))
+    with pytest.raises(ValueError, match="2 normalizers for 3 primitives"):
+        PrimitiveStack(actors, norms[:2])
+
+
+@pytest.mark.parametrize("activation", ["silu", "relu"])
+def test_composer_starts_as_primitive_k(activation):
+    torch.manual_seed(0)
+    composer = Composer(OBS, K, hidden=(16, 16), activation=activation)
+    composer.start_as_primitive(2)
+    weights = composer(torch.randn(50, OBS) * 2.0)
+    # a 1e-3 last layer on O(1) features: within 2e-2 of e_2 for every obs
+    torch.testing.assert_close(weights, torch.tensor([[0.0, 0.0, 1.0]]).expand(50, K), atol=2e-2, rtol=0)
+    with pytest.raises(ValueError, match="k must be"):
+        composer.start_as_primitive(3)
+
+
+def test_composed_action_env_steps_on_the_mixed_action():
+    from fake_tracking_env import FakeTrackingEnv
+
+    from train.composer import ComposedActionEnv
+
+    torch.manual_seed(0)
+    actors = [Actor(4, 2, (8,), "silu") for _ in range(2)]
+    for a in actors:
+        torch.nn.init.normal_(a.net[-1].weight)
+    stack = PrimitiveStack(actors)
+    env, twin = FakeTrackingEnv(6), FakeTrackingEnv(6)
+    composed = ComposedActionEnv(env, stack)
+    assert (composed.num_worlds, composed.obs_dim, composed.act_dim) == (6, 4, 2)
+    torch.manual_seed(1)
+    obs = composed.reset()
+    torch.manual_seed(1)
+    twin_obs = twin.reset()
+    w = torch.rand(6, 2)
+    expected_action = w[:, :1] * actors[0](twin_obs) + w[:, 1:] * actors[1](twin_obs)
+    torch.manual_seed(2)
+    got = composed.step(w)
+    torch.manual_seed(2)
+    want = twin.step(expected_action.detach())
+    for a, b in zip(got[:3], want[:3]):
+        torch.testing.assert_close(a, b)
+    assert composed.clip_names == env.clip_names  # everything else is the wrapped env's
+    state = composed.state_dict()
+    composed.load_state_dict(state)
+    assert torch.equal(composed._obs, got[0])
+
+
+def test_one_hot_composer_export_is_that_primitive(tmp_path):
+    """Two primitives and a composer trained by the runner, exported as one file: with the
+    composer's weights set to e_0 the loaded teacher acts exactly as primitive 0's own export."""
+    import dataclasses
+
+    from fake_tracking_env import FakeTrackingEnv, tiny_config
+
+    from train.composer import ComposedActionEnv
+    from train.config import NetworkConfig
+    from train.policy import export_phc_plus, export_policy, load_policy, load_primitive_stack, load_teacher
+    from train.runner import Runner
+
+    paths = []
+    for k in range(2):
+        torch.manual_seed(k)
+        Runner(FakeTrackingEnv(32), tiny_config(tmp_path / f"p{k}", num_worlds=32, max_iterations=1)).learn()
+        paths.append(tmp_path / f"p{k}" / "latest.pt")
+    stack = load_primitive_stack(paths)
+    cfg = tiny_config(tmp_path / "comp", num_worlds=32, max_iterations=1)
+    cfg = dataclasses.replace(cfg, network=NetworkConfig(actor_hidden=(8,), critic_hidden=(8,), activation="relu"))
+    composer = Composer(4, 2, (8,), "relu")
+    Runner(ComposedActionEnv(FakeTrackingEnv(32), stack), cfg, actor=composer).learn()
+    comp_path = tmp_path / "comp" / "latest.pt"
+    ckpt = torch.load(comp_path, weights_only=True)
+    assert ckpt["actor_kind"] == "composer" and ckpt["act_dim"] == 2
+    with pytest.raises(ValueError, match=r"latest\.pt.*'actor_kind' is 'composer'"):
+        load_policy(comp_path)
+
+    out = export_phc_plus(paths, comp_path, tmp_path / "phc.safetensors", dtype=torch.float32)
+    teacher = load_teacher(out)
+    obs = torch.randn(16, 4, generator=torch.Generator().manual_seed(3)) * 2.0
+    assert teacher(obs).shape == (16, 2) and teacher.num_primitives == 2
+
+    # the composer set to e_0 (ReLU: exact 1 and 0) -> exactly primitive 0
+    last = "net.0.2"
+    ckpt["ppo"]["actor"][f"{last}.weight"].zero_()
+    ckpt["ppo"]["actor"][f"{last}.bias"].copy_(torch.tensor([1.0, 0.0]))
+    torch.save(ckpt, comp_path)
+    one_hot = load_teacher(export_phc_plus(paths, comp_path, tmp_path / "one_hot.safetensors", dtype=torch.float32))
+    p0 = load_teacher(export_policy(paths[0], tmp_path / "p0.safetensors", dtype=torch.float32))
+    torch.testing.assert_close(one_hot.weights(obs), torch.tensor([[1.0, 0.0]]).expand(16, 2), rtol=0, atol=0)
+    assert torch.equal(one_hot(obs), p0(obs))
+    # bf16 export: close to the float32 one
+    bf16 = load_teacher(export_phc_plus(paths, comp_path, tmp_path / "bf16.safetensors"))
+    assert (bf16(obs) - one_hot(obs)).abs().max() < 0.02 * one_hot(obs).abs().max() + 1e-6
+    with pytest.raises(ValueError, match=r"obs_dim.*934"):
+        load_teacher(out, expect_obs_dim=934)
