@@ -1,13 +1,23 @@
-"""Act-only policies for evaluation and the demo.
+"""Act-only policies for evaluation, the demo and distillation.
 
     export_policy("runs/x/latest.pt", "policy.safetensors")     # bf16 actor + f32 normalizer
     policy = load_policy("policy.safetensors")                    # or a training .pt checkpoint
     actions = policy(obs)                                         # (B, act_dim) float32, mean action
 
+    export_phc_plus([p0.pt, p1.pt, p2.pt], composer.pt, "phc_plus.safetensors")
+    teacher = load_teacher("phc_plus.safetensors", device)        # either kind of file: obs -> mean action
+
 A safetensors export holds the actor's tensors under "actor.<name>", the observation normalizer
 as "obs_mean" / "obs_var" (float32), and one metadata entry "policy": a JSON string with
 kind "ppo-mlp", obs_dim, act_dim, actor_hidden, activation, normalize_obs, obs_eps, obs_clip,
 env_config, samples, iteration.
+
+A PHC+ export (kind "phc-plus": K frozen primitives and the composer, train/composer.py) holds
+"primitive<k>.actor.<name>" and "primitive<k>.obs_mean" / "primitive<k>.obs_var" for each
+primitive (each keeps the normalizer it was trained with), "composer.<name>" and the composer's
+"obs_mean" / "obs_var"; its metadata adds num_primitives, primitive_hidden,
+primitive_activation, primitive_normalize_obs (one flag per primitive), composer_hidden,
+composer_activation. The action is sum_k w_k(obs) * mu_k(obs).
 """
 
 from __future__ import annotations
@@ -18,11 +28,14 @@ import pathlib
 
 import torch
 
+from train.composer import Composer, PrimitiveStack, compose_action
 from train.networks import Actor
+from train.normalizer import RunningNormalizer
 from train.runner import CHECKPOINT_KIND
 from warp_sim.io_atomic import atomic_write_bytes
 
 POLICY_KIND = "ppo-mlp"
+PHC_PLUS_KIND = "phc-plus"
 
 
 def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
@@ -137,7 +150,8 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
     return out_path
 
 
-def _load_safetensors(path: pathlib.Path):
+def _read_safetensors(path: pathlib.Path) -> tuple[dict, dict]:
+    """(metadata 'policy' as a dict, tensors) of a safetensors policy file of any kind."""
     from safetensors import SafetensorError
     from safetensors.torch import load
 
@@ -156,6 +170,13 @@ def _load_safetensors(path: pathlib.Path):
         meta = json.loads(metadata["policy"])
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: metadata field 'policy' is not valid JSON ({e})") from e
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: metadata field 'policy' is not a JSON object")
+    return meta, tensors
+
+
+def _load_safetensors(path: pathlib.Path):
+    meta, tensors = _read_safetensors(path)
     if meta.get("kind") != POLICY_KIND:
         raise ValueError(f"{path}: metadata field 'kind' is {meta.get('kind')!r}, expected {POLICY_KIND!r}")
     for key in ("obs_mean", "obs_var"):
@@ -175,6 +196,9 @@ def load_policy(path: str | os.PathLike, device="cpu", expect_obs_dim: int | Non
         meta, actor_state, obs_mean, obs_var = _load_safetensors(path)
     else:
         ckpt = read_checkpoint(path)
+        if ckpt.get("actor_kind", "mlp") != "mlp":
+            raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}: a PHC+ composer stage; load the "
+                             "run's exported phc_plus.safetensors with load_teacher")
         meta = _meta_from_checkpoint(ckpt)
         actor_state = ckpt["ppo"]["actor"]
         obs_mean, obs_var = ckpt["ppo"]["obs_normalizer"]["mean"], ckpt["ppo"]["obs_normalizer"]["var"]
@@ -185,3 +209,206 @@ def load_policy(path: str | os.PathLike, device="cpu", expect_obs_dim: int | Non
     if expect_act_dim is not None and int(meta["act_dim"]) != int(expect_act_dim):
         raise ValueError(f"{path}: field 'act_dim' is {meta['act_dim']}, the caller expects {expect_act_dim}")
     return Policy(actor, obs_mean, obs_var, meta, device=device)
+
+
+# ---------------------------------------------------------------------------- PHC+ (primitives + composer)
+def _normalizer(mean: torch.Tensor, var: torch.Tensor) -> RunningNormalizer:
+    """A frozen RunningNormalizer holding exported statistics (eps 1e-5, clip 5 as in training)."""
+    norm = RunningNormalizer(mean.shape[0])
+    norm.mean.copy_(mean.to(torch.float64))
+    norm.var.copy_(var.to(torch.float64))
+    return norm
+
+
+class _Identity(torch.nn.Module):
+    def forward(self, x):
+        return x
+
+
+class ComposedPolicy:
+    """The frozen PHC+ policy: obs (B, obs_dim) -> sum_k w_k mu_k (B, act_dim), float32, where
+    mu_k are the primitives' means (each on its own normalized obs) and w the composer's
+    weights on the composer's normalized obs."""
+
+    def __init__(self, stack: PrimitiveStack, composer: Composer, obs_normalizer: RunningNormalizer | None,
+                 meta: dict, device="cpu"):
+        self.device = torch.device(device)
+        # the weights are float32 already; no .float(): it would round the normalizers' float64 buffers
+        self.stack = stack.to(self.device).eval()
+        self.composer = composer.to(self.device).eval()
+        for p in self.composer.parameters():
+            p.requires_grad_(False)
+        self.obs_normalizer = (obs_normalizer or _Identity()).to(self.device)
+        self.meta = meta
+        self.obs_dim, self.act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
+        self.num_primitives = int(meta["num_primitives"])
+        self.env_config = dict(meta.get("env_config") or {})
+
+    @torch.no_grad()
+    def weights(self, obs: torch.Tensor) -> torch.Tensor:
+        """(B, K) the composer's primitive weights."""
+        return self.composer(self.obs_normalizer(obs.to(self.device, torch.float32))).float()
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        if obs.shape[-1] != self.obs_dim:
+            raise ValueError(f"ComposedPolicy: obs has {obs.shape[-1]} features, the policy expects {self.obs_dim}")
+        x = obs.to(self.device, torch.float32)
+        return compose_action(self.weights(x), self.stack.means(x)).float()
+
+
+def export_phc_plus(primitive_checkpoints: list, composer_checkpoint: str | os.PathLike, out_path: str | os.PathLike,
+                    dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
+    """Write K primitives' actors and normalizers (their stage checkpoints, in order) and the
+    composer (its stage checkpoint) as one safetensors file, atomically."""
+    from safetensors.torch import save
+
+    if len(primitive_checkpoints) < 1:
+        raise ValueError("export_phc_plus: needs at least one primitive checkpoint")
+    tensors: dict[str, torch.Tensor] = {}
+    prim_meta = []
+    for k, path in enumerate(primitive_checkpoints):
+        ckpt = read_checkpoint(path)
+        if ckpt.get("actor_kind", "mlp") != "mlp":
+            raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}; a primitive is an MLP actor")
+        meta = _meta_from_checkpoint(ckpt)
+        actor = _build_actor(path, meta, ckpt["ppo"]["actor"])
+        tensors.update({f"primitive{k}.actor.{n}": v.detach().to(dtype).contiguous() for n, v in actor.state_dict().items()})
+        norm = ckpt["ppo"]["obs_normalizer"]
+        tensors[f"primitive{k}.obs_mean"] = norm["mean"].to(torch.float32).contiguous()
+        tensors[f"primitive{k}.obs_var"] = norm["var"].to(torch.float32).contiguous()
+        prim_meta.append(meta)
+    for key in ("obs_dim", "act_dim", "actor_hidden", "activation"):
+        values = {json.dumps(m[key]) for m in prim_meta}
+        if len(values) != 1:
+            raise ValueError(f"export_phc_plus: the primitive checkpoints disagree on field {key!r}: {sorted(values)}")
+
+    ckpt = read_checkpoint(composer_checkpoint)
+    if ckpt.get("actor_kind") != "composer":
+        raise ValueError(f"{composer_checkpoint}: field 'actor_kind' is {ckpt.get('actor_kind', 'mlp')!r}, "
+                         "expected 'composer'")
+    num_primitives = len(primitive_checkpoints)
+    if int(ckpt["act_dim"]) != num_primitives or int(ckpt["obs_dim"]) != prim_meta[0]["obs_dim"]:
+        raise ValueError(f"{composer_checkpoint}: field 'obs_dim'/'act_dim' is {ckpt['obs_dim']}/{ckpt['act_dim']}, "
+                         f"expected {prim_meta[0]['obs_dim']}/{num_primitives} (obs, primitives)")
+    composer = _build_composer(composer_checkpoint, int(ckpt["obs_dim"]), num_primitives,
+                               ckpt["network"]["actor_hidden"], ckpt["network"]["activation"], ckpt["ppo"]["actor"])
+    tensors.update({f"composer.{n}": v.detach().to(dtype).contiguous() for n, v in composer.state_dict().items()})
+    norm = ckpt["ppo"]["obs_normalizer"]
+    tensors["obs_mean"] = norm["mean"].to(torch.float32).contiguous()
+    tensors["obs_var"] = norm["var"].to(torch.float32).contiguous()
+    meta = {
+        "kind": PHC_PLUS_KIND,
+        "obs_dim": prim_meta[0]["obs_dim"],
+        "act_dim": prim_meta[0]["act_dim"],
+        "num_primitives": num_primitives,
+        "primitive_hidden": prim_meta[0]["actor_hidden"],
+        "primitive_activation": prim_meta[0]["activation"],
+        "primitive_normalize_obs": [m["normalize_obs"] for m in prim_meta],
+        "composer_hidden": [int(h) for h in ckpt["network"]["actor_hidden"]],
+        "composer_activation": ckpt["network"]["activation"],
+        "normalize_obs": bool(ckpt["ppo_config"].get("normalize_obs", True)),
+        "obs_eps": 1e-5,
+        "obs_clip": 5.0,
+        "env_config": ckpt.get("env_config") or {},
+        "samples": int(ckpt["samples"]) + sum(m["samples"] for m in prim_meta),  # all stages together
+        "iteration": int(ckpt["iteration"]),
+    }
+    data = save(tensors, metadata={"policy": json.dumps(meta)})
+    out_path = pathlib.Path(out_path)
+    atomic_write_bytes(out_path, data)
+    return out_path
+
+
+def _build_composer(path, obs_dim: int, num_primitives: int, hidden, activation: str, state: dict) -> Composer:
+    try:
+        composer = Composer(obs_dim, num_primitives, tuple(int(h) for h in hidden), activation)
+    except (TypeError, ValueError, KeyError) as e:
+        raise ValueError(f"{path}: composer fields 'composer_hidden'/'composer_activation' are invalid ({e})") from e
+    expected = composer.state_dict()
+    for name, tensor in expected.items():
+        if name not in state:
+            raise ValueError(f"{path}: field 'composer.{name}' missing")
+        if tuple(state[name].shape) != tuple(tensor.shape):
+            raise ValueError(f"{path}: field 'composer.{name}' has shape {tuple(state[name].shape)}, "
+                             f"expected {tuple(tensor.shape)}")
+    extra = sorted(set(state) - set(expected))
+    if extra:
+        raise ValueError(f"{path}: unexpected composer fields {extra}")
+    composer.load_state_dict({k: v.float() for k, v in state.items()})
+    return composer
+
+
+def _load_phc_plus(path: pathlib.Path, meta: dict, tensors: dict, device) -> ComposedPolicy:
+    for key in ("obs_dim", "act_dim", "num_primitives", "primitive_hidden", "primitive_activation",
+                "composer_hidden", "composer_activation"):
+        if key not in meta:
+            raise ValueError(f"{path}: metadata field {key!r} missing")
+    K = int(meta["num_primitives"])
+    flags = meta.get("primitive_normalize_obs", [True] * K)
+    actors, norms = [], []
+    for k in range(K):
+        prefix = f"primitive{k}."
+        prim_meta = {"obs_dim": meta["obs_dim"], "act_dim": meta["act_dim"], "actor_hidden": meta["primitive_hidden"],
+                     "activation": meta["primitive_activation"]}
+        state = {n[len(prefix + "actor."):]: v for n, v in tensors.items() if n.startswith(prefix + "actor.")}
+        if not state:
+            raise ValueError(f"{path}: field '{prefix}actor' missing ({K} primitives in the metadata)")
+        actors.append(_build_actor(path, prim_meta, state))
+        for key in ("obs_mean", "obs_var"):
+            if prefix + key not in tensors:
+                raise ValueError(f"{path}: field '{prefix}{key}' missing")
+        _check_normalizer(path, meta, tensors[prefix + "obs_mean"], tensors[prefix + "obs_var"])
+        norms.append(_normalizer(tensors[prefix + "obs_mean"], tensors[prefix + "obs_var"]) if flags[k] else _Identity())
+    composer_state = {n[len("composer."):]: v for n, v in tensors.items() if n.startswith("composer.")}
+    composer = _build_composer(path, int(meta["obs_dim"]), K, meta["composer_hidden"], meta["composer_activation"],
+                               composer_state)
+    for key in ("obs_mean", "obs_var"):
+        if key not in tensors:
+            raise ValueError(f"{path}: field {key!r} missing")
+    _check_normalizer(path, meta, tensors["obs_mean"], tensors["obs_var"])
+    norm = _normalizer(tensors["obs_mean"], tensors["obs_var"]) if meta.get("normalize_obs", True) else None
+    return ComposedPolicy(PrimitiveStack(actors, norms), composer, norm, meta, device=device)
+
+
+def load_teacher(path: str | os.PathLike, device="cpu", expect_obs_dim: int | None = None,
+                 expect_act_dim: int | None = None):
+    """The one loader of a frozen policy for evaluation and distillation: an exported PHC+
+    policy (kind "phc-plus") -> ComposedPolicy, an exported or checkpointed PPO actor ->
+    Policy. Either is a callable obs (B, obs_dim) -> action mean (B, act_dim), float32, with
+    obs_dim, act_dim, env_config and meta; nothing in it requires grad."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such policy file")
+    if path.suffix != ".safetensors":
+        return load_policy(path, device, expect_obs_dim=expect_obs_dim, expect_act_dim=expect_act_dim)
+    meta, tensors = _read_safetensors(path)
+    if meta.get("kind") == POLICY_KIND:
+        return load_policy(path, device, expect_obs_dim=expect_obs_dim, expect_act_dim=expect_act_dim)
+    if meta.get("kind") != PHC_PLUS_KIND:
+        raise ValueError(f"{path}: metadata field 'kind' is {meta.get('kind')!r}, expected "
+                         f"{POLICY_KIND!r} or {PHC_PLUS_KIND!r}")
+    teacher = _load_phc_plus(path, meta, tensors, device)
+    for name, want in (("obs_dim", expect_obs_dim), ("act_dim", expect_act_dim)):
+        if want is not None and getattr(teacher, name) != int(want):
+            raise ValueError(f"{path}: field {name!r} is {getattr(teacher, name)}, the caller expects {want}")
+    return teacher
+
+
+def load_primitive_stack(checkpoint_paths: list, device="cpu") -> PrimitiveStack:
+    """The frozen primitives of training checkpoints (MLP actors), each with the exact (float64)
+    observation normalizer it was trained with."""
+    actors, norms = [], []
+    for path in checkpoint_paths:
+        ckpt = read_checkpoint(path, map_location="cpu")
+        if ckpt.get("actor_kind", "mlp") != "mlp":
+            raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}; a primitive is an MLP actor")
+        meta = _meta_from_checkpoint(ckpt)
+        actors.append(_build_actor(path, meta, ckpt["ppo"]["actor"]))
+        if meta["normalize_obs"]:
+            norm = RunningNormalizer(meta["obs_dim"])
+            norm.load_state_dict(ckpt["ppo"]["obs_normalizer"])
+        else:
+            norm = _Identity()
+        norms.append(norm)
+    return PrimitiveStack(actors, norms).to(device)
