@@ -187,7 +187,8 @@ class Runner:
         amp_cfg = getattr(cfg, "amp", None)
         if amp_cfg is None or not amp_cfg.enabled:
             return None
-        amp_obs_dim = int(getattr(env, "amp_obs_dim", 0) or 0)
+        # the discriminator's input: amp_steps frames of amp_obs_dim features each
+        amp_obs_dim = int(getattr(env, "amp_obs_dim", 0) or 0) * int(getattr(env, "amp_steps", 1))
         if amp_obs_dim <= 0:
             raise ValueError("ImitateConfig.amp.enabled needs the env's AMP observations "
                              "(ImitateConfig.env.compute_amp_obs = True)")

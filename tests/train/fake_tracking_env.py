@@ -23,7 +23,8 @@ class FakeTrackingEnv:
                  fail_distance: float = 0.6, amp: bool = False, amp_shift: float = 0.0, num_clips: int = 4):
         self.num_worlds, self.device = num_worlds, torch.device(device)
         self.amp, self.amp_shift = amp, amp_shift
-        self.amp_obs_dim = self.AMP_FRAMES * self.AMP_FRAME_DIM if amp else 0
+        self.amp_obs_dim = self.AMP_FRAME_DIM if amp else 0  # per frame, as ImitationEnv
+        self.amp_steps = self.AMP_FRAMES
         self.clip_names = [f"clip{c}" for c in range(num_clips)]
         self.clip_weights = torch.ones(num_clips, device=self.device)
         self.clip_weight_calls: list[torch.Tensor] = []

@@ -181,7 +181,8 @@ class ImitationEnv:
         self._end_params = ep
 
         # --- AMP history (newest frame first after `amp_obs`) ----------------------------------
-        self.amp_obs_dim = 0
+        self.amp_obs_dim = 0  # features per frame (196); info["amp_obs"] holds amp_steps frames
+        self.amp_steps = cfg.amp_steps
         if cfg.compute_amp_obs:
             self._amp_joints = i32([b for b in range(nb) if names[b] not in AMP_EXCLUDE])
             self._amp_keys = i32([names.index(n) for n in AMP_KEY_BODIES])

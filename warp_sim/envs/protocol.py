@@ -16,7 +16,8 @@ VecEnv). All tensors are torch, on the env's device, shaped (num_worlds, ...).
   positions (world frame) of this step, before any reset, for evaluation;
   ``info["amp_obs"]`` (W, amp_steps * amp_obs_dim) and ``info["amp_obs_ref"]``: AMP histories of
   this step's transition, newest first, before any reset (a diverged world: its new episode's);
-  ``env.amp_obs`` is the history after resets (what the next step extends).
+  ``env.amp_obs`` is the history after resets (what the next step extends); ``env.amp_obs_dim``
+  is the features of one frame, ``env.amp_steps`` the frames.
 - Worlds that end are reset inside ``step`` by a mask in a kernel (no host synchronisation);
   the returned ``obs`` already belong to the new episode.
 - Returned tensors are views of buffers allocated once and overwritten by the next step: a
