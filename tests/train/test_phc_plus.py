@@ -1,0 +1,200 @@
+"""The staged PHC+ command on the real env (CPU, 8 worlds, tiny networks, 2 iterations a stage):
+stages in order with stages.json; stopped after stage 0 and re-run it starts stage 1 without
+retraining stage 0; killed inside a stage it resumes to the same numbers; the mined weights
+reach the env; the composed policy exports to one file and loads as a teacher in one call."""
+
+import json
+
+import pytest
+import torch
+
+from tests.warp_sim.envs.test_imitation import motions_path  # noqa: F401 (fixture)
+from train.hard_negatives import HardNegativeMiner
+from train.phc_plus.__main__ import main
+from train.phc_plus.config import PHCPlusConfig, load_config_file
+from train.policy import ComposedPolicy, load_primitive_stack, load_teacher, read_checkpoint
+from train.runner import Runner
+
+CONFIG = """
+num_primitives = 3
+export_dtype = "fp32"
+[primitive]
+max_iterations = 2
+[recovery]
+max_iterations = 2
+[composer]
+max_iterations = 2
+[ppo]
+horizon = 4
+minibatch_size = 32
+mini_epochs = 1
+learning_rate = 1e-3
+[network]
+actor_hidden = [16]
+critic_hidden = [16]
+[run]
+num_worlds = 8
+device = "cpu"
+precision = "fp32"
+checkpoint_every = 1
+eval_every = 1
+[env]
+fall_pool_size = 8
+[amp]
+disc_hidden = [16]
+replay_capacity = 64
+amp_minibatch = 16
+"""
+
+
+@pytest.fixture
+def config_file(tmp_path, motions_path):  # noqa: F811
+    path = tmp_path / "phc_plus.toml"
+    path.write_text(f'motions = "{motions_path}"\n' + CONFIG)
+    return path
+
+
+def _completed(out):
+    return [s["name"] for s in json.loads((out / "stages.json").read_text())["completed"]]
+
+
+def test_config_file_and_flags(config_file, tmp_path):
+    cfg = load_config_file(config_file)
+    assert cfg.num_primitives == 3 and cfg.primitive.max_iterations == 2 and cfg.network.actor_hidden == (16,)
+    assert cfg.amp.enabled and cfg.amp.disc_hidden == (16,)  # a table overrides PHC+'s defaults field by field
+    assert cfg.primitive.max_samples == 3_000_000_000
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"primitive": {"max_iteration": 3}}))
+    with pytest.raises(ValueError, match=r"bad\.json.*PHCPlusConfig\.primitive: unknown fields \['max_iteration'\]"):
+        load_config_file(bad)
+    # flags override the file
+    from train.phc_plus.__main__ import parse_args
+
+    flagged = parse_args(["--config", str(config_file), "--run.num-worlds", "4", "--primitive.max-iterations", "7"])
+    assert flagged.run.num_worlds == 4 and flagged.primitive.max_iterations == 7
+    assert flagged.network.actor_hidden == (16,) and flagged.run.device == "cpu"
+    with pytest.raises(ValueError, match="num_primitives"):
+        PHCPlusConfig(motions="m.npz", num_primitives=1).check()
+    with pytest.raises(ValueError, match="stop_after"):
+        PHCPlusConfig(motions="m.npz", stop_after="primitive_7").check()
+    with pytest.raises(ValueError, match="PHCPlusConfig.composer: set max_iterations"):
+        PHCPlusConfig.from_dict({"motions": "m.npz", "composer": {"max_samples": 0}}).check()
+
+
+def test_stop_after_stage_0_then_rerun_starts_stage_1(config_file, tmp_path):
+    out = tmp_path / "run"
+    main(["--config", str(config_file), "--out", str(out), "--stop-after", "primitive_0"])
+    assert _completed(out) == ["primitive_0"]
+    assert not (out / "primitive_1").exists()
+    p0 = out / "primitive_0"
+    latest_bytes, metrics = (p0 / "latest.pt").read_bytes(), (p0 / "metrics.jsonl").read_text()
+    assert [json.loads(x)["iteration"] for x in metrics.splitlines()] == [1, 2]
+    stages = json.loads((out / "stages.json").read_text())
+    hard_set = stages["completed"][0]["hard_set"]
+    # the next primitive's clips: the final evaluation's failures and those of the last rounds
+    assert set(stages["completed"][0]["eval"]["failed_clips"]) <= set(hard_set)
+    assert len(hard_set) > 0  # two iterations do not make a tracker
+
+    # the mined weights are the env's sampling weights
+    ckpt = read_checkpoint(p0 / "latest.pt")
+    miner = HardNegativeMiner(ckpt["mining"]["failure_counts"].shape[0])
+    miner.load_state_dict(ckpt["mining"])
+    torch.testing.assert_close(ckpt["env"]["clip_weights"], miner.weights().float())
+    assert "amp" in ckpt  # PHC+ trains with AMP by default
+
+    main(["--config", str(config_file), "--out", str(out)])
+    assert _completed(out) == ["primitive_0", "primitive_1", "primitive_2", "composer"]
+    assert (p0 / "latest.pt").read_bytes() == latest_bytes, "stage 0 was not retrained"
+    assert (p0 / "metrics.jsonl").read_text() == metrics
+    stages = json.loads((out / "stages.json").read_text())
+    by_name = {s["name"]: s for s in stages["completed"]}
+    assert by_name["primitive_1"]["clips"] == len(hard_set)  # P(1) trains on P(0)'s hard set
+    assert by_name["primitive_2"]["kind"] == "recovery" and stages["in_progress"] is None
+    assert stages["export"] == "phc_plus.safetensors"
+    p1 = read_checkpoint(out / "primitive_1" / "latest.pt")
+    assert p1["iteration"] == 2 and p1["env_config"]["fall_init_prob"] == 0.0
+    assert read_checkpoint(out / "primitive_2" / "latest.pt")["env_config"]["far_init_prob"] == 0.5
+    comp = read_checkpoint(out / "composer" / "latest.pt")
+    assert comp["actor_kind"] == "composer" and comp["act_dim"] == 3
+
+    # a third run has nothing left to do
+    main(["--config", str(config_file), "--out", str(out)])
+    assert (p0 / "latest.pt").read_bytes() == latest_bytes
+
+    # the teacher: one call, obs -> sum_k w_k mu_k of the stage checkpoints
+    teacher = load_teacher(out / "phc_plus.safetensors", "cpu")
+    assert isinstance(teacher, ComposedPolicy) and (teacher.obs_dim, teacher.act_dim) == (934, 69)
+    assert teacher.env_config["zero_out_far"] is True
+    assert not any(p.requires_grad for p in teacher.composer.parameters())
+    obs = torch.randn(5, 934, generator=torch.Generator().manual_seed(0))
+    stack = load_primitive_stack([out / f"primitive_{k}" / "latest.pt" for k in range(3)])
+    from train.composer import Composer
+    from train.normalizer import RunningNormalizer
+
+    composer = Composer(934, 3, (16,), "silu")
+    composer.load_state_dict(comp["ppo"]["actor"])
+    norm = RunningNormalizer(934)
+    norm.load_state_dict(comp["ppo"]["obs_normalizer"])
+    with torch.no_grad():
+        want = torch.einsum("bk,bka->ba", composer(norm(obs)), stack.means(obs))
+    # float32 export: only the normalizers' float64 -> float32 rounding differs
+    torch.testing.assert_close(teacher(obs), want, atol=1e-5, rtol=1e-4)
+
+
+def test_killed_inside_a_stage_resumes_to_the_same_numbers(config_file, tmp_path, monkeypatch):
+    straight = tmp_path / "straight"
+    main(["--config", str(config_file), "--out", str(straight), "--stop-after", "primitive_0"])
+
+    killed = tmp_path / "killed"
+    real_save = Runner.save
+
+    def save_then_die(self):
+        path = real_save(self)
+        raise KeyboardInterrupt("killed after the first checkpoint")
+
+    monkeypatch.setattr(Runner, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        main(["--config", str(config_file), "--out", str(killed), "--stop-after", "primitive_0"])
+    monkeypatch.setattr(Runner, "save", real_save)
+    assert _completed(killed) == []
+    assert read_checkpoint(killed / "primitive_0" / "latest.pt")["iteration"] == 1
+
+    main(["--config", str(config_file), "--out", str(killed), "--stop-after", "primitive_0"])
+    assert _completed(killed) == ["primitive_0"]
+    a = read_checkpoint(straight / "primitive_0" / "latest.pt")
+    b = read_checkpoint(killed / "primitive_0" / "latest.pt")
+    assert b["iteration"] == 2
+    for part in ("actor", "critic", "obs_normalizer", "value_normalizer"):
+        for k in a["ppo"][part]:
+            assert torch.equal(a["ppo"][part][k], b["ppo"][part][k]), (part, k)
+    for k in a["amp"]["disc"]:
+        assert torch.equal(a["amp"]["disc"][k], b["amp"]["disc"][k]), k
+    ma = [json.loads(x) for x in (straight / "primitive_0" / "metrics.jsonl").read_text().splitlines()]
+    mb = [json.loads(x) for x in (killed / "primitive_0" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in mb] == [1, 2]
+    for key in ("mean_reward", "loss/loss", "amp/disc_loss", "eval/succ", "mining/q_hard_size"):
+        assert [r[key] for r in mb] == [r[key] for r in ma], key
+
+
+def test_stage_time_budget_sums_over_runs_and_the_tighter_limit_binds(tmp_path):
+    import time
+
+    from train.phc_plus.config import StageBudget
+    from train.phc_plus.stages import StageContext, StagesRecord
+
+    def ctx(process_limit):
+        cfg = PHCPlusConfig(motions="m.npz", time_limit=process_limit, primitive=StageBudget(time_limit=100.0))
+        return StageContext(cfg=cfg, out=tmp_path, library=None, record=record, process_start=time.monotonic())
+
+    record = StagesRecord(tmp_path, 3)
+    record.add_train_seconds("primitive_0", 70.0)  # an earlier run trained stage 0 for 70 s
+    record.add_train_seconds("primitive_0", 5.0)
+    assert json.loads((tmp_path / "stages.json").read_text())["in_progress"] == {"name": "primitive_0",
+                                                                                  "train_seconds": 75.0}
+    limit, binds = ctx(0.0).stage_time_limit("primitive_0")
+    assert limit == pytest.approx(25.0) and binds  # the stage's own budget: reaching it completes the stage
+    limit, binds = ctx(10.0).stage_time_limit("primitive_0")
+    assert limit == pytest.approx(10.0, abs=0.5) and not binds  # this run's limit: the stage resumes next time
+    assert ctx(0.0).stage_time_limit("composer") == (0.0, False)  # a samples budget only: no time limit
+    with pytest.raises(ValueError, match="num_primitives"):
+        StagesRecord(tmp_path, 4)

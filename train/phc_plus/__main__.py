@@ -1,0 +1,78 @@
+"""python -m train.phc_plus --config CONFIG.toml|yaml|json --out DIR [overrides]
+
+Runs the PHC+ stages in order (train/phc_plus/__init__.py). Re-running the same command resumes:
+completed stages (stages.json) are skipped, an interrupted stage continues from its latest.pt,
+and a stage boundary starts the next stage. --time-limit bounds this run (the stage in progress
+stops with a checkpoint and resumes next time); --stop-after STAGE ends the run after that stage.
+Overrides are the fields of PHCPlusConfig as flags (--num-primitives 3, --primitive.max-samples N,
+--run.num-worlds 4096, --amp.no-enabled, ...); a flag wins over the config file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+
+from train.phc_plus.composer_stage import EXPORT_NAME, export, train_composer
+from train.phc_plus.config import PHCPlusConfig, load_config_file, stage_names
+from train.phc_plus.primitive import train_primitive
+from train.phc_plus.stages import StageContext, StagesRecord
+from warp_sim.io_atomic import atomic_write_text
+
+
+def run(cfg: PHCPlusConfig, start_time: float | None = None) -> dict:
+    """Run (or resume) the stages; returns stages.json's content."""
+    start_time = time.monotonic() if start_time is None else start_time
+    cfg.check()
+    from warp_sim.data.library import MotionLibrary
+
+    out = pathlib.Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = StagesRecord(out, cfg.num_primitives)
+    record.save()
+    # the config of the latest run of the command (each stage's runner keeps its own config.json)
+    atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
+    library = MotionLibrary.load(cfg.motions, device=cfg.run.device, split=None if cfg.split == "all" else "train")
+    ctx = StageContext(cfg=cfg, out=out, library=library, record=record, process_start=start_time)
+
+    for index, name in enumerate(stage_names(cfg.num_primitives)):
+        if record.completed(name) is not None:
+            print(f"[phc_plus] {name}: complete (stages.json)", flush=True)
+        else:
+            left = ctx.time_left()
+            if left is not None and left <= 0:
+                print(f"[phc_plus] time limit reached before {name}; re-run to continue", flush=True)
+                return record.data
+            done = train_composer(ctx) if name == "composer" else train_primitive(ctx, index)
+            if not done:
+                print(f"[phc_plus] time limit reached inside {name}; re-run to continue from its latest.pt",
+                      flush=True)
+                return record.data
+        if name == cfg.stop_after:
+            print(f"[phc_plus] stopping after {name} (--stop-after)", flush=True)
+            return record.data
+    if not (out / EXPORT_NAME).exists():  # e.g. removed by hand: the stages are all there to rebuild it
+        print(f"[phc_plus] wrote {export(ctx)}", flush=True)
+    return record.data
+
+
+def parse_args(argv: list[str] | None = None) -> PHCPlusConfig:
+    """--config FILE (optional) gives the base; tyro flags override it."""
+    import tyro
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default=None)
+    known, rest = pre.parse_known_args(argv)
+    base = load_config_file(known.config) if known.config else PHCPlusConfig()
+    return tyro.cli(PHCPlusConfig, args=rest, default=base, prog="python -m train.phc_plus", description=__doc__)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    start_time = time.monotonic()  # --time-limit counts from here
+    return run(parse_args(argv), start_time=start_time)
+
+
+if __name__ == "__main__":
+    main()
