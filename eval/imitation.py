@@ -2,6 +2,12 @@
 
     python -m eval.imitation --ckpt CKPT --motions motions.npz [--split train|test|all]
                              [--device cpu|cuda:0] [--out metrics.json] [--worlds N]
+    python -m eval.imitation --ckpt CKPT --motions motions.npz --recovery fallen|far|both
+                             [--episodes 256] [--recovery-time 5] [--recovery-distance 0.5]
+                             [--far-distance 1 5] [--seed 0] [--out recovery.json]
+
+CKPT is a training checkpoint, an exported policy or an exported PHC+ policy
+(train.policy.load_teacher reads all three).
 
 Every clip of the split runs once from frame 0 (reference state), with the deterministic
 policy, in the evaluation config (no heading randomisation, no fail-state starts, no auto reset).
@@ -10,6 +16,11 @@ world; the last batch is padded with copies of its shortest clip, whose results 
 Metrics are those of ``eval.metrics`` (frame 0 is the start state, steps 1 .. N-1 are scored).
 The JSON holds ``summary`` (successful clips; ``all_*`` over all clips), ``per_clip`` rows,
 ``failed_clips``, and the run's inputs and wall time; a table is printed.
+
+With ``--recovery`` the fail-state recovery metric of ``eval.recovery`` runs instead: N episodes
+from random fallen states and/or far from the reference (a random clip and time of the split,
+the reference held), success = back within the distance of the reference within the time
+limit, and the mean time to recover; the JSON holds ``recovery`` {mode: result}.
 """
 
 from __future__ import annotations
@@ -30,9 +41,9 @@ from eval.metrics import ImitationMetrics, concat_per_clip, per_clip_errors, sum
 # --- the three things this CLI takes from other packages (tests replace them) -----------------
 
 def _load_policy(path: str, device: str):
-    from train.policy import load_policy
+    from train.policy import load_teacher
 
-    return load_policy(path, device)
+    return load_teacher(path, device)
 
 
 def _load_library(path: str, device: str, split: str | None):
@@ -49,6 +60,18 @@ def _make_env(library, num_worlds: int, device: str, config):
     from warp_sim.envs import ImitationEnv
 
     return ImitationEnv(library, num_worlds=num_worlds, device=device, config=config)
+
+
+def _make_recovery_env(library, num_worlds: int, device: str, config, seed: int):
+    from warp_sim.envs import ImitationEnv
+
+    return ImitationEnv(library, num_worlds=num_worlds, device=device, config=config, seed=seed)
+
+
+def _policy_env_config(env_config: dict):
+    from warp_sim.envs.config import ImitationConfig
+
+    return ImitationConfig.from_dict(dict(env_config or {}))
 
 
 def _eval_config(env_config: dict):
@@ -169,7 +192,52 @@ def parse_args(argv=None):
     p.add_argument("--worlds", type=int, default=512, help="worlds per batch (one clip per world)")
     p.add_argument("--pa-mpjpe", action="store_true",
                    help="also PA-MPJPE (an SVD per step; synchronises a CUDA device each step)")
+    r = p.add_argument_group("fail-state recovery (eval.recovery)")
+    r.add_argument("--recovery", choices=("fallen", "far", "both"), default=None,
+                   help="run the recovery metric instead of the imitation metrics")
+    r.add_argument("--episodes", type=int, default=256, help="recovery episodes per start kind (one world each)")
+    r.add_argument("--recovery-time", type=float, default=5.0, help="time limit to recover (s)")
+    r.add_argument("--recovery-distance", type=float, default=0.5,
+                   help="recovered when the mean eval-body distance to the reference is within this (m)")
+    r.add_argument("--far-distance", type=float, nargs=2, default=(1.0, 5.0), metavar=("MIN", "MAX"),
+                   help="far starts: horizontal offset from the reference (m), uniform over the annulus")
+    r.add_argument("--seed", type=int, default=0, help="the env's random starts")
     return p.parse_args(argv)
+
+
+def main_recovery(args, policy, library, device: str, t0: float) -> dict:
+    from eval.recovery import evaluate_recovery, format_recovery, recovery_config
+
+    if args.episodes < 1 or args.recovery_time <= 0 or args.recovery_distance <= 0:
+        raise SystemExit("--episodes, --recovery-time and --recovery-distance must be > 0")
+    lo, hi = args.far_distance
+    if not 0 <= lo <= hi:
+        raise SystemExit(f"--far-distance: need 0 <= MIN <= MAX, got {lo} {hi}")
+    base = _policy_env_config(getattr(policy, "env_config", None))
+    steps = max(1, int(round(args.recovery_time / base.control_dt)))
+    results, configs = {}, {}
+    for mode in (("fallen", "far") if args.recovery == "both" else (args.recovery,)):
+        config = recovery_config(base, mode, steps, (lo, hi))
+        configs[mode] = config.to_dict()
+
+        def make_env(n, config=config):
+            env = _make_recovery_env(library, n, device, config, args.seed)
+            env_obs = getattr(env, "obs_dim", None)
+            if env_obs is not None and getattr(policy, "obs_dim", env_obs) != env_obs:
+                raise SystemExit(f"{args.ckpt}: policy obs_dim {policy.obs_dim} != env obs_dim {env_obs}")
+            return env
+
+        results[mode] = evaluate_recovery(policy, make_env, args.episodes, args.recovery_time,
+                                          args.recovery_distance, base.control_dt, device)
+    wall = time.perf_counter() - t0
+    out = {"recovery": results, "ckpt": args.ckpt, "motions": args.motions, "split": args.split, "device": device,
+           "seed": args.seed, "far_distance": [lo, hi], "wall_time_s": wall, "env_config": configs}
+    print(format_recovery(results))
+    print(f"recovery on {device} in {wall:.1f} s")
+    if args.out:
+        write_json_atomic(args.out, out)
+        print(f"wrote {args.out}")
+    return out
 
 
 def main(argv=None) -> dict:
@@ -182,8 +250,10 @@ def main(argv=None) -> dict:
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     t0 = time.perf_counter()
     policy = _load_policy(args.ckpt, device)
-    config = _eval_config(getattr(policy, "env_config", None))
     library = _load_library(args.motions, device, None if args.split == "all" else args.split)
+    if args.recovery:
+        return main_recovery(args, policy, library, device, t0)
+    config = _eval_config(getattr(policy, "env_config", None))
 
     def make_env(n):
         env = _make_env(library, n, device, config)
