@@ -285,8 +285,9 @@ class AMP:
         """0-d device tensors of the last rollout (read when logging)."""
         return {"amp/style_reward": self.style.mean()}
 
-    def state_dict(self) -> dict:
-        return {"amp_obs_dim": self.amp_obs_dim, "disc": self.disc.state_dict(), "replay": self.replay.state_dict()}
+    def state_dict(self, include_replay: bool = True) -> dict:
+        return {"amp_obs_dim": self.amp_obs_dim, "disc": self.disc.state_dict(),
+                "replay": self.replay.state_dict() if include_replay else None}
 
     def load_state_dict(self, state: dict, where: str = "AMP state") -> None:
         if int(state["amp_obs_dim"]) != self.amp_obs_dim:
@@ -296,4 +297,7 @@ class AMP:
         except RuntimeError as e:  # shapes of another AMPConfig.disc_hidden
             raise ValueError(f"{where}: field 'amp.disc' does not fit AMPConfig.disc_hidden "
                              f"{self.cfg.disc_hidden} ({e})") from e
-        self.replay.load_state_dict(state["replay"])
+        if state["replay"] is None:  # a numbered checkpoint: the replay refills from the next rollouts
+            print(f"[amp] note: {where} holds no replay buffer; it starts empty (not a bitwise resume)")
+        else:
+            self.replay.load_state_dict(state["replay"])

@@ -255,6 +255,8 @@ class Runner:
                  "episode_return": self.stats.episode_return.clone()}
         if hasattr(self.env, "state_dict"):
             state["env"] = self.env.state_dict()
+        if self.amp is not None:  # each rank keeps its own replay of its own rollouts
+            state["amp_replay"] = self.amp.replay.state_dict()
         return state
 
     def checkpoint(self) -> dict:
@@ -298,7 +300,12 @@ class Runner:
             save_atomic(rank_state_path(self.out_dir / "latest.pt", self.rank), self.rank_state())
             return path
         ckpt = self.checkpoint()
-        save_atomic(path, ckpt)
+        if self.amp is not None:
+            # the AMP replay (1.6 GB at the default 200k x 1960 floats) goes to latest.pt only, what a
+            # resume reads; the numbered history keeps everything else
+            save_atomic(path, {**ckpt, "amp": self.amp.state_dict(include_replay=False)})
+        else:
+            save_atomic(path, ckpt)
         save_atomic(self.out_dir / "latest.pt", ckpt)
         return path
 
@@ -359,6 +366,8 @@ class Runner:
             self.env.load_state_dict(ckpt["env"])
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
         self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
+        if self.amp is not None and "amp_replay" in ckpt:  # a rank file (rank 0's replay is in ckpt["amp"])
+            self.amp.replay.load_state_dict(ckpt["amp_replay"])
         # RNG last: everything above may have drawn random numbers.
         torch.set_rng_state(ckpt["rng"]["torch_cpu"].cpu())
         if "torch_cuda" in ckpt["rng"] and torch.cuda.is_available():

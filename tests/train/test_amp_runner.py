@@ -134,3 +134,14 @@ def test_amp_needs_the_env_observations_and_a_matching_checkpoint(tmp_path):
     with pytest.raises(ValueError, match=r"latest\.pt.*'amp' is missing"):
         Runner(FakeTrackingEnv(16, amp=True), amp_config(tmp_path, num_worlds=16, max_iterations=2,
                                                          resume=True)).learn()
+
+
+def test_numbered_checkpoints_leave_the_replay_to_latest(tmp_path):
+    torch.manual_seed(3)
+    Runner(FakeTrackingEnv(32, amp=True), amp_config(tmp_path, num_worlds=32, max_iterations=2,
+                                                     checkpoint_every=1)).learn()
+    numbered = torch.load(tmp_path / "ckpt_000002.pt", weights_only=True)
+    latest = torch.load(tmp_path / "latest.pt", weights_only=True)
+    assert numbered["amp"]["replay"] is None and latest["amp"]["replay"]["rows"].shape == (701, 8)
+    for k in latest["amp"]["disc"]:
+        assert torch.equal(numbered["amp"]["disc"][k], latest["amp"]["disc"][k])
