@@ -77,6 +77,8 @@ def test_config_file_and_flags(config_file, tmp_path):
         PHCPlusConfig(motions="m.npz", num_primitives=1).check()
     with pytest.raises(ValueError, match="stop_after"):
         PHCPlusConfig(motions="m.npz", stop_after="primitive_7").check()
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.recovery.max_samples must be a number >= 0, got '1e9'"):
+        PHCPlusConfig.from_dict({"motions": "m.npz", "recovery": {"max_samples": "1e9"}}).check()
     with pytest.raises(ValueError, match="PHCPlusConfig.composer: set max_iterations"):
         PHCPlusConfig.from_dict({"motions": "m.npz", "composer": {"max_samples": 0}}).check()
 

@@ -27,8 +27,9 @@ class StageBudget:
 
     def check(self, where: str) -> None:
         for name in ("max_iterations", "max_samples", "time_limit"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{where}.{name} must be >= 0, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+                raise ValueError(f"{where}.{name} must be a number >= 0, got {value!r}")
         if not (self.max_iterations or self.max_samples or self.time_limit):
             raise ValueError(f"{where}: set max_iterations, max_samples or time_limit (every stage needs a budget)")
 
