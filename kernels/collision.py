@@ -47,6 +47,49 @@ MAX_CONTACTS_PLANE = wp.constant(8)  # max over collide_geom_plane
 MAX_CONTACTS_HFIELD = wp.constant(13)  # max over collide_geom_hfield
 
 
+# The same table per geom type, so that a caller reserves room for what a pair can write and
+# not for the largest pair: a capsule against the floor needs 2 slots, not a box's 8.
+@wp.func
+def max_contacts_plane(type_a: int) -> int:
+    """MAX_CONTACTS[(type_a, "plane")] (0 for unsupported types) (pure)."""
+    n = int(0)
+    if type_a == GEOM_SPHERE:
+        n = 1
+    elif type_a == GEOM_CAPSULE:
+        n = 2
+    elif type_a == GEOM_BOX:
+        n = 8
+    return n
+
+
+@wp.func
+def max_contacts_hfield(type_a: int) -> int:
+    """MAX_CONTACTS[(type_a, "hfield")] (0 for unsupported types) (pure)."""
+    n = int(0)
+    if type_a == GEOM_SPHERE:
+        n = 1
+    elif type_a == GEOM_CAPSULE:
+        n = 3
+    elif type_a == GEOM_BOX:
+        n = 13
+    return n
+
+
+@wp.func
+def max_contacts_pair(type_a: int, type_b: int) -> int:
+    """MAX_CONTACTS of a primitive pair, either order (pure)."""
+    lo = wp.min(type_a, type_b)
+    hi = wp.max(type_a, type_b)
+    n = int(0)
+    if lo == GEOM_SPHERE and (hi == GEOM_SPHERE or hi == GEOM_CAPSULE or hi == GEOM_BOX):
+        n = 1
+    elif lo == GEOM_CAPSULE and (hi == GEOM_CAPSULE or hi == GEOM_BOX):
+        n = 2
+    elif lo == GEOM_BOX and hi == GEOM_BOX:
+        n = 8
+    return n
+
+
 
 @wp.struct
 class ContactOut:

@@ -18,8 +18,8 @@ body-body contact).
 
 import warp as wp
 
-from kernels.collision import (MAX_CONTACTS_HFIELD, MAX_CONTACTS_PLANE, MAX_CONTACTS_PRIMITIVE_PAIR, ContactOut,
-                               collide_geom_hfield, collide_geom_plane, collide_geoms)
+from kernels.collision import (ContactOut, collide_geom_hfield, collide_geom_plane, collide_geoms, max_contacts_hfield,
+                               max_contacts_pair, max_contacts_plane)
 from kernels.types import ModelArrays, StateArrays
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
@@ -117,12 +117,12 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
     base = w * cap
     count = int(0)
     cs.overflow[w] = 0
-    # A pair is tested only with room for its maximum (collision.MAX_CONTACTS_*) so the
+    # A pair is tested only with room for its maximum (collision.max_contacts_*) so the
     # narrow phase never writes past this world's slots.
     for p in range(cm.plane_pos.shape[0]):
         for i in range(cm.plane_geoms.shape[0]):
             g = cm.plane_geoms[i]
-            if count + MAX_CONTACTS_PLANE <= cap:
+            if count + max_contacts_plane(cm.geom_type[g]) <= cap:
                 gp, gq = geom_world_pose(m, cm, s, w, g)
                 n = collide_geom_plane(cm.geom_type[g], gp, gq, cm.geom_size[g], cm.plane_pos[p],
                                        cm.plane_normal[p], cm.margin, base + count, cs.points)
@@ -134,7 +134,7 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
         t = cm.world_terrain[w]
         for i in range(cm.terrain_geoms.shape[0]):
             g = cm.terrain_geoms[i]
-            if count + MAX_CONTACTS_HFIELD <= cap:
+            if count + max_contacts_hfield(cm.geom_type[g]) <= cap:
                 gp, gq = geom_world_pose(m, cm, s, w, g)
                 n = collide_geom_hfield(cm.geom_type[g], gp, gq, cm.geom_size[g], cm.terrain_heights, t,
                                         cm.terrain_origin, cm.terrain_spacing, cm.margin, base + count,
@@ -146,7 +146,7 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
     for i in range(cm.pair_geom_a.shape[0]):
         ga = cm.pair_geom_a[i]
         gb = cm.pair_geom_b[i]
-        if count + MAX_CONTACTS_PRIMITIVE_PAIR <= cap:
+        if count + max_contacts_pair(cm.geom_type[ga], cm.geom_type[gb]) <= cap:
             pa, qa = geom_world_pose(m, cm, s, w, ga)
             pb, qb = geom_world_pose(m, cm, s, w, gb)
             # cheap bounding-sphere reject before the narrow phase

@@ -582,3 +582,29 @@ def test_type_enums_match_mujoco_and_contact_limits_match_table():
         v for (a, b), v in col.MAX_CONTACTS.items() if b not in ("plane", "hfield"))
     assert col.MAX_CONTACTS_PLANE == max(v for (a, b), v in col.MAX_CONTACTS.items() if b == "plane")
     assert col.MAX_CONTACTS_HFIELD == max(v for (a, b), v in col.MAX_CONTACTS.items() if b == "hfield")
+
+
+@wp.kernel
+def _max_contacts_kernel(types: wp.array(dtype=int), plane: wp.array(dtype=int), hfield: wp.array(dtype=int),
+                         pair: wp.array2d(dtype=int)):
+    i = wp.tid()
+    plane[i] = col.max_contacts_plane(types[i])
+    hfield[i] = col.max_contacts_hfield(types[i])
+    for j in range(types.shape[0]):
+        pair[i, j] = col.max_contacts_pair(types[i], types[j])
+
+
+def test_per_type_contact_limits_match_table():
+    """The per-type limits that detect_contacts reserves room with are the MAX_CONTACTS table."""
+    names = list(GEOM)
+    types = wp.array([GEOM[n] for n in names], dtype=int, device="cpu")
+    k = len(names)
+    plane, hfield = wp.zeros(k, dtype=int, device="cpu"), wp.zeros(k, dtype=int, device="cpu")
+    pair = wp.zeros((k, k), dtype=int, device="cpu")
+    wp.launch(_max_contacts_kernel, dim=k, inputs=[types, plane, hfield, pair], device="cpu")
+    for i, a in enumerate(names):
+        assert plane.numpy()[i] == col.MAX_CONTACTS[(a, "plane")], a
+        assert hfield.numpy()[i] == col.MAX_CONTACTS[(a, "hfield")], a
+        for j, b in enumerate(names):
+            key = (a, b) if (a, b) in col.MAX_CONTACTS else (b, a)
+            assert pair.numpy()[i, j] == col.MAX_CONTACTS[key], (a, b)

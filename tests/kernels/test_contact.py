@@ -110,6 +110,22 @@ def test_box_sliding_decelerates_at_mu_g():
     assert abs(decel - mu * G) < 0.05 * mu * G, f"deceleration {decel:.3f}, expected {mu * G:.3f}"
 
 
+def test_contact_room_is_reserved_per_pair_type():
+    """A world's contact slots are reserved per pair by what that pair can write (a sphere on
+    a box 1, not the 8 of a box pair): with 11 slots the crate's 4 corners and the capsule's 2
+    leave room for the ball on the crate, which used to be dropped (and fell into it)."""
+    from warp_sim.simulator import ContactParams
+
+    model = load_ours(ASSETS / "contact_drop.xml")
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4, contact_params=ContactParams(max_contacts=11))
+    ball, crate = model.body_index("ball"), model.body_index("crate")
+    for _ in range(60):
+        sim.step()
+    assert sim.check_contact_overflow(warn=False) == 0
+    top = sim.body_pos[0, crate, 2].item() + 0.15
+    assert abs(sim.body_pos[0, ball, 2].item() - (top + 0.06)) < 0.01
+
+
 @pytest.mark.parametrize("mu,slides", [(0.5, False), (0.25, True)])
 def test_box_on_slope(mu, slides):
     """20 degree slope: tan(20) = 0.36. Below the friction angle (mu 0.5) the box creeps under
