@@ -86,16 +86,19 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
     graph = None
     if sim.device.is_cuda:
         # the control step is capturable: time graph replays, and check they equal plain steps
-        q0, v0 = sim.qpos.clone(), sim.qvel.clone()
+        # (qacc too: the step warm-starts its friction from it)
+        q0, v0, a0 = sim.qpos.clone(), sim.qvel.clone(), sim.qacc.clone()
         sim.step()
         q_plain = sim.qpos.clone()
         sim.qpos.copy_(q0)
         sim.qvel.copy_(v0)
+        sim.qacc.copy_(a0)
         with wp.ScopedCapture(device=sim.device) as capture:
             sim.step()
         graph = capture.graph
         sim.qpos.copy_(q0)
         sim.qvel.copy_(v0)
+        sim.qacc.copy_(a0)
         wp.capture_launch(graph)
         wp.synchronize_device(sim.device)
         graph_matches = bool(torch.equal(sim.qpos, q_plain))

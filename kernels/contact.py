@@ -8,8 +8,13 @@ A, adds K f f^T to the body's spatial inertia and lambda0 f to its external forc
 articulated-body solve. The ABA then solves the whole articulated system with all contacts at
 O(1) extra cost per contact, and a spring of any stiffness stays stable (backward Euler).
 Unilateral normals and the Coulomb cone are active-set decisions taken after a solve: a normal
-that would pull is dropped, a tangent force beyond mu * lambda_n becomes an explicit sliding
-force mu * lambda_n against the slip, and the step is solved again.
+that would pull is dropped and the step is solved again. Friction is a viscous row along each
+tangent whose coefficient is the sticking one below the cone and, while sliding, the one that
+gives mu * lambda_n at the end-of-step slip; the coefficient each step starts with is
+predicted from the previous step's accelerations (s.qacc), so steady sliding and resting
+contacts need one solve. A solve whose friction misses Coulomb by more than the tolerance
+corrects the coefficients (or, for a resting contact that leaves the cone, projects its
+sticking force onto the cone as an explicit force) and solves again (docs/contact.md).
 
 Contacts between two moving bodies use the same rows with the other body's acceleration taken
 as zero for the implicit part on each side (exact against static geometry, approximate for
@@ -27,6 +32,9 @@ wp.set_module_options({"enable_backward": False})  # forward simulation only: ha
 CONTACT_OFF = wp.constant(0)
 CONTACT_STICK = wp.constant(1)
 CONTACT_SLIDE = wp.constant(2)
+# cs.flags bits, per contact and step
+EXPLICIT = wp.constant(1)  # its friction is the explicit cs.slide_force (it left sticking in this step)
+REVERSED = wp.constant(2)  # that explicit force reversed the slip: it sticks for the rest of the step
 
 
 @wp.struct
@@ -38,7 +46,7 @@ class ContactModel:
     stiffness: float  # N/m per contact point
     damping: float  # N s/m per contact point
     friction_damping: float  # N s/m: viscous friction below the Coulomb limit ("stick")
-    slip_speed: float  # m/s: a contact slipping faster than this starts a step sliding
+    friction_tolerance: float  # relative miss of mu * lambda_n that a solve accepts
     pair_max_depth: float  # m: body-body penetration beyond this adds no spring force
 
     geom_type: wp.array(dtype=int)
@@ -76,7 +84,9 @@ class ContactState:
     mu: wp.array2d(dtype=float)
     mode: wp.array2d(dtype=int)  # CONTACT_OFF / STICK / SLIDE
     force: wp.array2d(dtype=wp.vec3)  # force on body a, world (normal + friction), N
-    slide_force: wp.array2d(dtype=wp.vec3)  # explicit friction force while sliding
+    friction_coef: wp.array2d(dtype=float)  # N s/m: viscous coefficient of the two tangent rows
+    slide_force: wp.array2d(dtype=wp.vec3)  # explicit friction force (a contact that left sticking this step)
+    flags: wp.array2d(dtype=int)  # EXPLICIT / REVERSED bits of this step
     body_force: wp.array2d(dtype=wp.vec3)  # (world, body) sum of contact forces on the body
 
 
@@ -92,7 +102,7 @@ def geom_world_pose(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, g:
 def _label(cs: ContactState, w: int, base: int, first: int, n: int, room: int, body_a: int,
            body_b: int, mu: float) -> int:
     """Tag the n contacts just written at flat slots base+first.. with their bodies.
-    Writes cs.body_a, cs.body_b, cs.mu, cs.mode, cs.force, cs.slide_force, cs.overflow.
+    Writes cs.body_a, cs.body_b, cs.mu, cs.mode, cs.force, cs.overflow.
     """
     kept = wp.min(n, room)
     for k in range(kept):
@@ -102,7 +112,6 @@ def _label(cs: ContactState, w: int, base: int, first: int, n: int, room: int, b
         cs.mu[w, c] = mu
         cs.mode[w, c] = CONTACT_OFF
         cs.force[w, c] = wp.vec3(0.0)
-        cs.slide_force[w, c] = wp.vec3(0.0)
     if n > kept:
         cs.overflow[w] = cs.overflow[w] + (n - kept)
     return kept
@@ -260,12 +269,11 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     Contacts of one body are consecutive (they are generated geom by geom), so the rows of a
     run of contacts on the same body a are summed in registers and written to body_IA once per
     run instead of once per row.
-    Reads cs (points, bodies, modes, slide_force), s.body_pos, s.body_vel; adds into s.body_IA, s.body_pA (scratch).
+    Reads cs (points, bodies, modes, friction_coef, slide_force), s.body_pos, s.body_vel; adds into s.body_IA, s.body_pA (scratch).
     """
     origin = s.body_pos[w, 0]
     base = w * cm.max_contacts
     kn = (cm.stiffness * dt + cm.damping) * dt
-    kt = cm.friction_damping * dt
     run_body = int(-1)
     run_ia = wp.spatial_matrix()
     run_pa = wp.spatial_vector()
@@ -291,23 +299,21 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
             run_ia = run_ia + _row_inertia(fn, kn, scale_n)
             run_pa = run_pa + _row_bias(m, fn, lam0, kn, scale_n)
             _apply_row_to_b(m, cm, s, w, a, b, fn, lam0, kn)
+            # friction: viscous rows along both tangents (coefficient of this contact) plus
+            # the explicit force of a contact that left sticking in this step
             t1, t2 = tangent_basis(n)
             f1 = row_force(p, t1)
             f2 = row_force(p, t2)
-            if mode == CONTACT_STICK:
-                scale_t = _row_scale(cm, b, kt)
-                lam1 = -cm.friction_damping * wp.dot(f1, v)
-                lam2 = -cm.friction_damping * wp.dot(f2, v)
-                run_ia = run_ia + _row_inertia(f1, kt, scale_t) + _row_inertia(f2, kt, scale_t)
-                run_pa = run_pa + _row_bias(m, f1, lam1, kt, scale_t) + _row_bias(m, f2, lam2, kt, scale_t)
-                _apply_row_to_b(m, cm, s, w, a, b, f1, lam1, kt)
-                _apply_row_to_b(m, cm, s, w, a, b, f2, lam2, kt)
-            else:
-                # sliding: explicit Coulomb force, no implicit part
-                sf = cs.slide_force[w, c]
-                run_pa = run_pa - f1 * wp.dot(sf, t1) - f2 * wp.dot(sf, t2)
-                _apply_row_to_b(m, cm, s, w, a, b, f1, wp.dot(sf, t1), 0.0)
-                _apply_row_to_b(m, cm, s, w, a, b, f2, wp.dot(sf, t2), 0.0)
+            coef = cs.friction_coef[w, c]
+            kt = coef * dt
+            sf = cs.slide_force[w, c]
+            scale_t = _row_scale(cm, b, kt)
+            lam1 = -coef * wp.dot(f1, v) + wp.dot(sf, t1)
+            lam2 = -coef * wp.dot(f2, v) + wp.dot(sf, t2)
+            run_ia = run_ia + _row_inertia(f1, kt, scale_t) + _row_inertia(f2, kt, scale_t)
+            run_pa = run_pa + _row_bias(m, f1, lam1, kt, scale_t) + _row_bias(m, f2, lam2, kt, scale_t)
+            _apply_row_to_b(m, cm, s, w, a, b, f1, lam1, kt)
+            _apply_row_to_b(m, cm, s, w, a, b, f2, lam2, kt)
     if run_body >= 0:
         s.body_IA[run_body, w] = s.body_IA[run_body, w] + run_ia
         s.body_pA[run_body, w] = s.body_pA[run_body, w] + run_pa
@@ -321,115 +327,208 @@ def tangential_velocity(n: wp.vec3, p: wp.vec3, v: wp.spatial_vector) -> wp.vec3
 
 
 @wp.func
-def init_contact_modes(cm: ContactModel, s: StateArrays, cs: ContactState, w: int, dt: float):
-    """Before the first solve: a contact starts active if, at its current velocity, it would
-    penetrate by the end of the step; it starts sliding (friction set after the first solve)
-    if it already slips faster than slip_speed, else sticking.
-    Reads cs.points, cs.body_a/b, s.body_pos, s.body_vel; writes cs.mode, cs.slide_force.
+def evaluate_contact(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
+                     dt: float):
+    """Normal force and viscous-row friction force of contact c for the body accelerations in
+    s.body_acc, with the contact's friction coefficient, and its slip now and at the end of
+    the step. Body-body rows are evaluated as the solve applied them to body a: from a's own
+    acceleration and the series scale (_row_scale), not from the relative acceleration, which
+    the solve never saw (that mismatch once drove deep self-penetrations to 100 kN and more).
+    Reads cs.points, cs.body_a/b, cs.friction_coef, s.body_pos, s.body_vel, s.body_acc;
+    returns (lambda_n, friction of the rows, slip, end-of-step slip, end-of-step slip as the
+    rows see it, inverse mass of body b or 0 against static geometry)."""
+    origin = s.body_pos[w, 0]
+    base = w * cm.max_contacts
+    a = cs.body_a[w, c]
+    b = cs.body_b[w, c]
+    n = cs.points.normal[base + c]
+    p = cs.points.pos[base + c] - origin
+    v = relative_velocity(s, w, a, b)
+    acc = relative_acceleration(m, s, w, a, b)
+    coef = cs.friction_coef[w, c]
+    kn = (cm.stiffness * dt + cm.damping) * dt
+    acc_force = acc
+    scale_n = float(1.0)
+    inv_mass_b = float(0.0)
+    if b >= 0:
+        acc_force = relative_acceleration(m, s, w, a, -1)  # a against the static world
+        scale_n = _row_scale(cm, b, kn)
+        inv_mass_b = cm.body_inv_mass[b]
+    fn = row_force(p, n)
+    vn = wp.dot(fn, v)
+    lam = scale_n * (normal_force_at_rest_acc(cm, cs.points.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc_force))
+    slip_row = tangential_velocity(n, p, v + acc_force * dt)
+    friction = slip_row * (-_effective_coef(coef, inv_mass_b, dt))
+    return lam, friction, tangential_velocity(n, p, v), tangential_velocity(n, p, v + acc * dt), slip_row, inv_mass_b
+
+
+@wp.func
+def _effective_coef(coef: float, inv_mass_b: float, dt: float) -> float:
+    """Force per unit of row slip of a tangent row of coefficient coef: against a moving body
+    b the row is in series with b's mass (_row_scale) (pure)."""
+    return coef / (1.0 + coef * dt * inv_mass_b)
+
+
+@wp.func
+def _coef_of_effective(cm: ContactModel, effective: float, inv_mass_b: float, dt: float) -> float:
+    """Inverse of _effective_coef, capped at the sticking coefficient (also when body b is too
+    light to carry that much friction at any coefficient) (pure)."""
+    den = 1.0 - effective * dt * inv_mass_b
+    coef = cm.friction_damping
+    if den > 0.0:
+        coef = wp.min(coef, effective / den)
+    return coef
+
+
+@wp.func
+def coulomb_coef(cm: ContactModel, limit: float, slip: wp.vec3, slip_row: wp.vec3, inv_mass_b: float,
+                 dt: float) -> float:
+    """Friction coefficient of a contact that ends the step slipping at slip_row: the sticking
+    one, unless that would exceed the cone (limit = mu * lambda_n), in which case the one that
+    gives exactly the limit at that slip. A slip that reverses within the step means the
+    contact stops: sticking (pure)."""
+    coef = cm.friction_damping
+    speed = wp.length(slip_row)
+    if wp.dot(slip_row, slip) > 0.0 and _effective_coef(coef, inv_mass_b, dt) * speed > limit:
+        coef = _coef_of_effective(cm, wp.max(limit, 0.0) / speed, inv_mass_b, dt)
+    return coef
+
+
+@wp.func
+def sliding_coef(cm: ContactModel, limit: float, mag: float, slip: wp.vec3, slip_row: wp.vec3, inv_mass_b: float,
+                 dt: float) -> float:
+    """The friction coefficient that brings a contact whose rows gave friction mag (at end slip
+    slip_row, from slip at the start) to the limit, by the one-contact model v_end = v_free /
+    (1 + sigma): sigma = coef dt / m_eff is estimated from the slip the solve removed, so a
+    higher coefficient also slowing the slip is accounted for (a plain ratio limit / mag is
+    not enough where friction dominates the contact's motion). The sticking coefficient when
+    no sliding coefficient reaches the limit (the contact stops within the step) (pure)."""
+    speed = wp.length(slip_row)
+    sigma = wp.max(wp.length(slip) - speed, 0.0) / wp.max(speed, 1.0e-6)
+    held = 1.0 - sigma * (limit / wp.max(mag, 1.0e-9) - 1.0)
+    coef = cm.friction_damping
+    if held > 0.0:
+        coef = _coef_of_effective(cm, limit / wp.max(speed, 1.0e-6) / held, inv_mass_b, dt)
+    return coef
+
+
+@wp.func
+def _set_coef(cm: ContactModel, cs: ContactState, w: int, c: int, coef: float):
+    """Store a viscous friction coefficient (no explicit force) and the mode it means."""
+    cs.friction_coef[w, c] = coef
+    cs.slide_force[w, c] = wp.vec3(0.0)
+    cs.flags[w, c] = cs.flags[w, c] & ~EXPLICIT
+    if coef >= cm.friction_damping:
+        cs.mode[w, c] = CONTACT_STICK
+    else:
+        cs.mode[w, c] = CONTACT_SLIDE
+
+
+@wp.func
+def init_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, dt: float):
+    """Before the first solve (s.body_acc holds the accelerations of the previous step's qacc,
+    body_accelerations_from_qacc): a contact starts active if, at its current velocity, it
+    would penetrate by the end of the step. Its friction coefficient is coulomb_coef of the
+    normal force and end-of-step slip that the previous accelerations predict: a contact that
+    kept sliding in steady motion starts with the coefficient that gives mu * lambda_n, a
+    resting or stopping one sticks.
+    Reads cs.points, cs.body_a/b, cs.mu, s.body_pos, s.body_vel, s.body_acc; writes cs.mode, cs.friction_coef, cs.slide_force, cs.flags.
     """
     origin = s.body_pos[w, 0]
     base = w * cm.max_contacts
     for c in range(cs.count[w]):
-        a = cs.body_a[w, c]
-        b = cs.body_b[w, c]
         n = cs.points.normal[base + c]
         p = cs.points.pos[base + c] - origin
-        v = relative_velocity(s, w, a, b)
+        v = relative_velocity(s, w, cs.body_a[w, c], cs.body_b[w, c])
         vn = wp.dot(row_force(p, n), v)
-        cs.slide_force[w, c] = wp.vec3(0.0)
+        cs.flags[w, c] = 0
+        _set_coef(cm, cs, w, c, cm.friction_damping)
         if cs.points.depth[base + c] - dt * vn > 0.0:
-            if wp.length(tangential_velocity(n, p, v)) > cm.slip_speed:
-                cs.mode[w, c] = CONTACT_SLIDE
-            else:
-                cs.mode[w, c] = CONTACT_STICK
+            lam, _friction, slip, _slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
+            _set_coef(cm, cs, w, c, coulomb_coef(cm, cs.mu[w, c] * lam, slip, slip_row, inv_mass_b, dt))
         else:
             cs.mode[w, c] = CONTACT_OFF
 
 
 @wp.func
 def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
-                         dt: float) -> int:
-    """After a solve: forces of every contact from the solved accelerations, and the active-set
-    changes (pulling normals off, cone violations to sliding, newly penetrating on, sliding
-    friction re-scaled to mu times the new normal force). Returns the number of changes.
-    Reads cs.points, cs.mu, cs.body_a/b, s.body_pos, s.body_vel, s.body_acc; writes cs.force, cs.mode, cs.slide_force; returns the number of mode changes.
+                         dt: float, last: int) -> int:
+    """After a solve: the force of every contact as the solve applied it, and the changes for
+    the next solve; returns their number. A solve is accepted when no normal switches and every
+    friction force is within friction_tolerance of what Coulomb asks:
+    - a normal that would pull is switched off; a newly penetrating one is switched on (without
+      friction if it slips: its force in a solve without it overestimates what it carries);
+    - a sticking contact beyond the cone slides: with the viscous coefficient that gives the
+      limit (sliding_coef) if the solve stopped it from moving, or with its sticking force
+      projected onto the cone as an explicit force if it was resting;
+    - a viscous sliding contact whose force misses mu * lambda_n gets a new coefficient
+      (sliding_coef); one that no sliding coefficient can bring to the limit sticks;
+    - an explicit sliding force that the solve found to push along the end-of-step slip (it
+      reversed the slip) sticks for the rest of the step; one off the cone by more than the
+      tolerance is re-scaled.
+    ``last`` (1: the next solve is the step's last) allows no new explicit force, so that an
+    unchecked explicit force is never accepted.
+    Reads cs.points, cs.mu, cs.body_a/b, cs.friction_coef, cs.slide_force, cs.flags, s.body_pos, s.body_vel, s.body_acc; writes cs.force, cs.mode, cs.friction_coef, cs.slide_force, cs.flags; returns the number of changes.
     """
     origin = s.body_pos[w, 0]
     base = w * cm.max_contacts
-    kn = (cm.stiffness * dt + cm.damping) * dt
-    kt = cm.friction_damping * dt
     changes = int(0)
     for c in range(cs.count[w]):
-        a = cs.body_a[w, c]
-        b = cs.body_b[w, c]
         n = cs.points.normal[base + c]
-        p = cs.points.pos[base + c] - origin
-        v = relative_velocity(s, w, a, b)
-        acc = relative_acceleration(m, s, w, a, b)
-        # Forces are evaluated as the solve applied them. Against static geometry that is the
-        # relative acceleration. A body-body row was solved on each side with the other body
-        # held still (_row_scale), so the force a received follows from a's own acceleration;
-        # the relative one (which the solve never saw) fed back through the sliding force and
-        # drove deep self-penetrations to 100 kN and more within one step.
-        acc_force = acc
-        scale_n = float(1.0)
-        scale_t = float(1.0)
-        if b >= 0:
-            acc_force = relative_acceleration(m, s, w, a, -1)  # a against the static world
-            scale_n = _row_scale(cm, b, kn)
-            scale_t = _row_scale(cm, b, kt)
-        fn = row_force(p, n)
-        vn = wp.dot(fn, v)
-        lam = scale_n * (normal_force_at_rest_acc(cm, cs.points.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc_force))
+        lam, friction, slip, slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
+        friction = friction + cs.slide_force[w, c]
         mode = cs.mode[w, c]
+        flags = cs.flags[w, c]
+        limit = cs.mu[w, c] * lam
         if mode == CONTACT_OFF:
-            if lam > 0.0 and cs.points.depth[base + c] - dt * (vn + dt * wp.dot(fn, acc)) > 0.0:
-                cs.mode[w, c] = CONTACT_STICK
-                if wp.length(tangential_velocity(n, p, v)) > cm.slip_speed:
-                    cs.mode[w, c] = CONTACT_SLIDE
+            p = cs.points.pos[base + c] - origin
+            v = relative_velocity(s, w, cs.body_a[w, c], cs.body_b[w, c])
+            acc = relative_acceleration(m, s, w, cs.body_a[w, c], cs.body_b[w, c])
+            fn = row_force(p, n)
+            if lam > 0.0 and cs.points.depth[base + c] - dt * (wp.dot(fn, v) + dt * wp.dot(fn, acc)) > 0.0:
+                _set_coef(cm, cs, w, c, coulomb_coef(cm, 0.0, slip, slip_row, inv_mass_b, dt))
                 changes += 1
             cs.force[w, c] = wp.vec3(0.0)
         elif lam <= 0.0:
             cs.mode[w, c] = CONTACT_OFF
             cs.force[w, c] = wp.vec3(0.0)
-            cs.slide_force[w, c] = wp.vec3(0.0)
             changes += 1
         else:
-            limit = cs.mu[w, c] * lam
-            friction = wp.vec3(0.0)
+            mag = wp.length(friction)
+            slack = cm.friction_tolerance * limit + 1.0e-3  # N
             if mode == CONTACT_STICK:
-                t1, t2 = tangent_basis(n)
-                f1 = row_force(p, t1)
-                f2 = row_force(p, t2)
-                phi1 = scale_t * (-cm.friction_damping * wp.dot(f1, v) - kt * wp.dot(f1, acc_force))
-                phi2 = scale_t * (-cm.friction_damping * wp.dot(f2, v) - kt * wp.dot(f2, acc_force))
-                friction = t1 * phi1 + t2 * phi2
-                mag = wp.length(friction)
-                if mag > limit:
-                    friction = friction * (limit / mag)
-                    cs.mode[w, c] = CONTACT_SLIDE
-                    cs.slide_force[w, c] = friction
+                if mag > limit + slack and (flags & REVERSED) == 0:
+                    coef = sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt)
+                    moving = wp.length(slip) > 2.0 * wp.length(slip_row)
+                    if (moving or last != 0) and coef < cm.friction_damping:
+                        # the solve stopped a moving contact: the slip it removed tells the
+                        # contact's mass (sliding_coef), and the viscous coefficient follows:
+                        # implicit, so safe with several contacts on one body and in the last
+                        # solve of the step
+                        _set_coef(cm, cs, w, c, coef)
+                        changes += 1
+                    elif last == 0:
+                        # a resting contact: its sticking force projected onto the cone is its
+                        # Coulomb force (along the sticking force and smaller, it cannot reverse
+                        # the slip of that contact alone)
+                        cs.mode[w, c] = CONTACT_SLIDE
+                        cs.friction_coef[w, c] = 0.0
+                        cs.slide_force[w, c] = friction * (limit / mag)
+                        cs.flags[w, c] = flags | EXPLICIT
+                        changes += 1
+            elif (flags & EXPLICIT) == 0:
+                if wp.abs(mag - limit) > slack:
+                    _set_coef(cm, cs, w, c, sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt))
                     changes += 1
             else:
-                # Coulomb: mu * lambda_n against the slip (against the previous friction
-                # direction when the slip is too slow to have a direction)
-                slip = tangential_velocity(n, p, v)
-                old = cs.slide_force[w, c]
-                # the sliding friction of this solve reverses the slip within the step: the
-                # contact sticks (Coulomb friction never reverses a slip)
-                slip_next = slip + dt * tangential_velocity(n, p, acc)
-                if wp.length(old) > 0.0 and wp.dot(slip_next, slip) < 0.0:
-                    cs.mode[w, c] = CONTACT_STICK
+                sf = cs.slide_force[w, c]
+                if wp.dot(sf, slip_end) > 0.0:
+                    cs.flags[w, c] = flags | REVERSED
+                    _set_coef(cm, cs, w, c, cm.friction_damping)
                     changes += 1
-                direction = wp.vec3(0.0)
-                if wp.length(slip) > 1.0e-6:
-                    direction = -wp.normalize(slip)
-                elif wp.length(old) > 0.0:
-                    direction = wp.normalize(old)
-                friction = direction * limit
-                if wp.length(friction - old) > 0.05 * limit + 1.0e-3:
+                elif wp.abs(mag - limit) > slack:
+                    cs.slide_force[w, c] = sf * (limit / wp.max(mag, 1.0e-9))
                     changes += 1
-                cs.slide_force[w, c] = friction
             cs.force[w, c] = n * lam + friction
     return changes
 

@@ -191,6 +191,25 @@ def aba_solve(m: ModelArrays, s: StateArrays, w: int):
 
 
 @wp.func
+def body_accelerations_from_qacc(m: ModelArrays, s: StateArrays, w: int):
+    """Body spatial accelerations (with the -g base offset, as aba_solve leaves them) of the
+    qacc in s.qacc for the current kinematics: the forward pass of aba_solve with known qacc.
+    The contact model predicts the step's friction from them (the previous step's qacc).
+    Reads s.qacc, s.dof_motion, s.dof_bias_acc; writes s.body_acc (scratch).
+    """
+    a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+    for b in range(m.nbody):
+        parent = m.body_parent[b]
+        a = a_base
+        if parent >= 0:
+            a = s.body_acc[parent, w]
+        d0 = m.body_dof_adr[b]
+        for d in range(d0, d0 + m.body_dof_num[b]):
+            a = a + s.dof_bias_acc[d, w] + s.dof_motion[d, w] * s.qacc[w, d]
+        s.body_acc[b, w] = a
+
+
+@wp.func
 def mark_saturated_actuators(m: ModelArrays, s: StateArrays, w: int, dt: float) -> int:
     """After an implicit solve: flag position actuators whose end-of-step torque exceeds the
     forcerange; returns how many were newly flagged.

@@ -5,8 +5,8 @@ import warp as wp
 
 from kernels.contact import (ContactModel, ContactState, accumulate_body_forces, add_contact_rows,
                              detect_contacts, init_contact_modes, update_contact_modes)
-from kernels.dynamics import (aba_solve, assemble_forces, body_inertias_and_bias, mark_saturated_actuators,
-                              record_implicit_actuator_forces)
+from kernels.dynamics import (aba_solve, assemble_forces, body_accelerations_from_qacc, body_inertias_and_bias,
+                              mark_saturated_actuators, record_implicit_actuator_forces)
 from kernels.integrate import check_world, integrate_world, park_world
 from kernels.kinematics import fk_world, velocity_world
 from kernels.types import ModelArrays, StateArrays
@@ -20,14 +20,16 @@ MAX_SOLVES = wp.constant(4)  # active-set rounds (torque clamp, contact on/off, 
 def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
                   dt: float, contacts: int):
     """qacc of one implicit physics step of world w, with torque clamp and contact active sets.
-    Needs fk_world and velocity_world of the current state.
+    Needs fk_world and velocity_world of the current state; s.qacc on entry (the previous
+    step's) is the warm start of the friction prediction.
     Reads the public state and fk/velocity scratch; writes s.qacc, s.qfrc_actuator, every solver scratch array, s.solve_count and (contacts) all of cs.
     """
     for d in range(m.nv):
         s.dof_saturated[d, w] = 0
     if contacts != 0:
         detect_contacts(m, cm, s, cs, w)
-        init_contact_modes(cm, s, cs, w, dt)
+        body_accelerations_from_qacc(m, s, w)
+        init_contact_modes(m, cm, s, cs, w, dt)
     for _round in range(MAX_SOLVES):
         assemble_forces(m, s, w, dt, 1)
         body_inertias_and_bias(m, s, w)
@@ -37,7 +39,8 @@ def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactS
         s.solve_count[w] = s.solve_count[w] + 1
         changes = mark_saturated_actuators(m, s, w, dt)
         if contacts != 0:
-            changes += update_contact_modes(m, cm, s, cs, w, dt)
+            # the round before the last solve makes no new explicit friction force (last: 1)
+            changes += update_contact_modes(m, cm, s, cs, w, dt, int(_round == MAX_SOLVES - 2))
         if changes == 0:
             break
     record_implicit_actuator_forces(m, s, w, dt)

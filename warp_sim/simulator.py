@@ -114,7 +114,7 @@ class ContactParams:
     stiffness: float = 5.0e4  # N/m per contact point: ~1 mm rest penetration for the humanoid
     damping: float = 1.0e3  # N s/m per contact point
     friction_damping: float = 2.0e4  # N s/m: viscous "stick" below the Coulomb limit
-    slip_speed: float = 0.1  # m/s: above, a contact starts a step in Coulomb sliding
+    friction_tolerance: float = 0.05  # a solve is accepted with friction within 5 % of mu * lambda_n
     margin: float = 0.05  # m: contacts are generated before touching (~ 6 m/s * dt at 120 Hz)
     pair_max_depth: float = 0.01  # m: body-body spring force stops growing beyond this depth
     max_contacts: int = 64  # per world; extra contacts are dropped and counted in contact_overflow
@@ -165,7 +165,7 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     cm.stiffness = float(params.stiffness)
     cm.damping = float(params.damping)
     cm.friction_damping = float(params.friction_damping)
-    cm.slip_speed = float(params.slip_speed)
+    cm.friction_tolerance = float(params.friction_tolerance)
     cm.pair_max_depth = float(params.pair_max_depth)
     cm.geom_type = _i32(model.geom_type, device)
     cm.body_inv_mass = _f32(1.0 / np.maximum(model.body_mass, 1e-9), float, device)
@@ -226,7 +226,9 @@ def contact_state(model: Model, num_worlds: int, max_contacts: int, device) -> C
     cs.mu = wp.zeros((W, C), dtype=float, device=device)
     cs.mode = wp.zeros((W, C), dtype=int, device=device)
     cs.force = wp.zeros((W, C), dtype=wp.vec3, device=device)
+    cs.friction_coef = wp.zeros((W, C), dtype=float, device=device)
     cs.slide_force = wp.zeros((W, C), dtype=wp.vec3, device=device)
+    cs.flags = wp.zeros((W, C), dtype=int, device=device)
     cs.body_force = wp.zeros((W, model.nbody), dtype=wp.vec3, device=device)
     return cs
 
@@ -277,7 +279,10 @@ class Simulator:
     The inputs ``qpos``, ``qvel``, ``ctrl``/``pd_target``, ``qfrc_applied`` and ``body_f_ext``
     may be written in place (``sim.ctrl[:] = t``, ``sim.ctrl.copy_(t)``) or assigned
     (``sim.ctrl = t``: copied into the view after a shape check, scalars broadcast); the results
-    (``qacc``, ``qfrc_actuator``, ``body_*``) refuse assignment.
+    (``qacc``, ``qfrc_actuator``, ``body_*``) refuse assignment. ``qacc`` is also read by the
+    next step: the contact model predicts its friction from the previous step's accelerations
+    (docs/contact.md), so a step is a function of qpos, qvel, qacc and the inputs, and a replay
+    or checkpoint that must match bit for bit restores qacc too (``reset`` sets it to 0).
 
     Contacts: ``contact_count`` (W,), ``contact_overflow`` (W,) candidates dropped in the last
     physics step because ``ContactParams.max_contacts`` was full (see

@@ -110,6 +110,81 @@ def test_box_sliding_decelerates_at_mu_g():
     assert abs(decel - mu * G) < 0.05 * mu * G, f"deceleration {decel:.3f}, expected {mu * G:.3f}"
 
 
+def test_steady_sliding_box_takes_one_solve_per_step_at_mu_g():
+    """Past the launch transient a sliding box decelerates at mu g within 1 % and the friction
+    predicted from the previous step's qacc is accepted by the first solve of nearly every
+    step (the previous scheme took 3: a round without friction, then two re-scalings)."""
+    model = load_ours(ASSETS / "contact_box.xml")
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=1)
+    v = torch.zeros(model.nv)
+    v[0] = 4.0
+    sim.reset([0], torch.tensor(model.qpos0, dtype=torch.float32)[None], v[None])
+    for _ in range(10):  # the box pitches onto its front edge and settles
+        sim.step()
+    v_start, solves0 = sim.qvel[0, 0].item(), sim.solve_count.sum().item()
+    n = 24
+    for _ in range(n):
+        sim.step()
+    decel = (v_start - sim.qvel[0, 0].item()) / (n * DT)
+    assert sim.qvel[0, 0].item() > 0.5  # still sliding at the end
+    assert abs(decel - G) < 0.01 * G, f"deceleration {decel:.4f}, expected {G:.4f}"
+    solves = (sim.solve_count.sum().item() - solves0) / n
+    assert solves <= 1.1, f"{solves:.2f} solves per step"
+
+
+def test_ragdoll_solves_per_step_after_landing():
+    """The benchmark's ragdoll (16 of its poses, kp 0, kd 2), 1-2 s after the drop, where it
+    lands and settles: at most 3.0 articulated-body solves per physics step (the cap is 4; the
+    previous friction scheme took 3.73 here, 2.60 is measured now), no divergence."""
+    from eval.bench import _prepare_model, initial_state
+
+    model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
+    q, _, _ = initial_state(model, 16, "ragdoll")
+    sim = Simulator(model, 16, device="cpu", dt=DT, substeps=4)
+    sim.reset(list(range(16)), torch.as_tensor(q, dtype=torch.float32))
+    for _ in range(30):  # 1 s: landed (the drop takes 0.45 s)
+        sim.step()
+    solves0 = sim.solve_count.sum().item()
+    steps = 30
+    for _ in range(steps):
+        sim.step()
+    solves = (sim.solve_count.sum().item() - solves0) / (16 * steps * 4)
+    assert sim.diverged.sum() == 0 and torch.isfinite(sim.qpos).all()
+    assert solves < 3.0, f"{solves:.2f} solves per physics step"
+
+
+def test_friction_warm_start_changes_only_the_cost():
+    """qacc on entry only seeds the friction prediction: from the same qpos / qvel, a step with
+    the previous qacc and one with qacc zeroed (a cold start: more solves) end at the same
+    velocities within what the 5 % friction tolerance allows, and a step restored with its
+    qacc replays bit for bit."""
+    model = load_ours(ASSETS / "contact_box.xml")
+    sim = Simulator(model, 1, device="cpu", dt=DT, substeps=1)
+    v = torch.zeros(model.nv)
+    v[0] = 2.0
+    sim.reset([0], torch.tensor(model.qpos0, dtype=torch.float32)[None], v[None])
+    for _ in range(12):  # sliding at ~1 m/s: a step removes 8 % of the slip
+        sim.step()
+    q0, v0, a0 = sim.qpos.clone(), sim.qvel.clone(), sim.qacc.clone()
+
+    def step_from(qacc):
+        sim.qpos.copy_(q0)
+        sim.qvel.copy_(v0)
+        sim.qacc.copy_(qacc)
+        sim.kinematics()
+        solves = sim.solve_count.sum().item()
+        sim.step()
+        return sim.qvel.clone(), sim.solve_count.sum().item() - solves
+
+    warm, warm_solves = step_from(a0)
+    again, _ = step_from(a0)
+    cold, cold_solves = step_from(torch.zeros_like(a0))
+    assert torch.equal(warm, again)
+    assert warm_solves == 1 and cold_solves > 1
+    # 5 % of the friction impulse mu g dt of one step
+    assert (warm - cold).abs().max().item() < 0.05 * G * DT
+
+
 def test_contact_room_is_reserved_per_pair_type():
     """A world's contact slots are reserved per pair by what that pair can write (a sphere on
     a box 1, not the 8 of a box pair): with 11 slots the crate's 4 corners and the capsule's 2

@@ -455,6 +455,7 @@ class ImitationEnv:
         sim = self.sim
         sim.qpos.copy_(torch.where(fallen[:, None], q, sim.qpos))
         sim.qvel.masked_fill_(fallen[:, None], 0.0)
+        sim.qacc.masked_fill_(fallen[:, None], 0.0)  # as a reset: no warm start from the old episode
         t["recovery_left"].masked_fill_(fallen, cfg.recovery_steps)
         sim.kinematics()
 
@@ -505,7 +506,8 @@ class ImitationEnv:
         """Every per-world state a resumed run needs to continue to the same numbers."""
         d = {k: self._t[k].clone() for k in self._STATE_KEYS}
         sim = self.sim
-        d.update(qpos=sim.qpos.clone(), qvel=sim.qvel.clone(), ctrl=sim.ctrl.clone(),
+        # qacc too: the step warm-starts its friction from the previous step's qacc
+        d.update(qpos=sim.qpos.clone(), qvel=sim.qvel.clone(), qacc=sim.qacc.clone(), ctrl=sim.ctrl.clone(),
                  diverged=sim.diverged.clone(), obs=self.obs.clone(), generator=self._gen.get_state(),
                  clip_weights=self.motions.weights.clone(), started=self._started)
         if self.config.compute_amp_obs:
@@ -522,6 +524,10 @@ class ImitationEnv:
         sim = self.sim
         sim.qpos.copy_(d["qpos"])
         sim.qvel.copy_(d["qvel"])
+        if "qacc" in d:
+            sim.qacc.copy_(d["qacc"])
+        else:  # a checkpoint from before qacc was saved: start from rest accelerations
+            sim.qacc.zero_()
         sim.ctrl.copy_(d["ctrl"])
         sim.diverged.copy_(d["diverged"])
         sim.kinematics()
