@@ -5,6 +5,10 @@
 The tests in tests/kernels/test_contact.py run the same scenarios and assert bounds; this
 prints the figures themselves, so that a change to the contact model can be compared before
 and after. Every scenario also reports our articulated-body solves per physics step.
+
+The ragdoll_batch scenarios are chaotic: one world's maximum depends on where its trajectory
+goes, so compare their medians and percentiles, over many worlds
+(``--batch-worlds 256 --contact max_contacts=128`` also takes contact-slot overflow out).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ def _load(name):
 
 
 CONTACT_OPTIONS = {}  # ContactParams fields set from the command line
+BATCH_WORLDS = 64  # worlds of the ragdoll_batch scenarios (--batch-worlds)
 
 
 def _sim(model, worlds=1, substeps=4, **kw):
@@ -124,7 +129,7 @@ def ragdoll():
             "solves_per_step_after_landing": _solves(sim, s_land) / (74 * 4)}
 
 
-def ragdoll_batch(worlds=64, self_collision=False):
+def ragdoll_batch(worlds=None, self_collision=False):
     """The benchmark's ragdoll (random hinge angles, dropped from 1 m), many worlds, 3.5 s:
     per-world maximum penetration (median, 95th percentile, max), the fastest body over the
     whole run and over the last 0.5 s, and solves per physics step after landing."""
@@ -132,6 +137,7 @@ def ragdoll_batch(worlds=64, self_collision=False):
 
     from eval.bench import _prepare_model, initial_state
 
+    worlds = worlds or BATCH_WORLDS
     model = _prepare_model(_humanoid(), "ragdoll")
     q, _, _ = initial_state(model, worlds, "ragdoll")
     sim = _sim(model, worlds=worlds, self_collision=self_collision)
@@ -302,19 +308,22 @@ def crossed_legs():
             "solves_per_step": _solves(sim, s0) / 120}
 
 
-SCENARIOS = {"stand": stand, "ragdoll": ragdoll, "ragdoll64": ragdoll_batch,
-             "ragdoll64_self": lambda: ragdoll_batch(self_collision=True), "box_sliding": box_sliding,
+SCENARIOS = {"stand": stand, "ragdoll": ragdoll, "ragdoll_batch": ragdoll_batch,
+             "ragdoll_batch_self": lambda: ragdoll_batch(self_collision=True), "box_sliding": box_sliding,
              "slope_mu0.5": lambda: slope(0.5), "slope_mu0.25": lambda: slope(0.25),
              "capsule_drop": capsule_drop, "stairs_ball": stairs_ball, "heightfield_stand": heightfield_stand,
              "hand_chest": hand_chest, "crossed_legs": crossed_legs}
 
 
 def main(argv=None) -> int:
+    global BATCH_WORLDS
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--only", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
     p.add_argument("--contact", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="ContactParams fields to override, e.g. friction_tolerance=0.1")
+    p.add_argument("--batch-worlds", type=int, default=BATCH_WORLDS, help="worlds of the ragdoll_batch scenarios")
     args = p.parse_args(argv)
+    BATCH_WORLDS = args.batch_worlds
     for item in args.contact:
         field, value = item.split("=", 1)
         CONTACT_OPTIONS[field] = int(value) if field == "max_contacts" else float(value)
