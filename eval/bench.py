@@ -13,6 +13,9 @@ Scenarios:
   ragdoll   zero gains, dropped from 1 m onto the floor, contacts on
   imitation the imitation env (eval/env_bench.py): env control-steps/s with the cost of each
             stage, next to the physics-only figure of the same worlds; needs --motions
+  track     humanoids replaying reference joint targets of the motion library, reset to the
+            reference when they fall, self-collision on: the training workload without a
+            policy (eval/track_bench.py), for ours and MuJoCo Warp; needs --motions
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import time
 
 import numpy as np
 
-SCENARIOS = ("pd-air", "pd-stand", "ragdoll", "imitation")
+SCENARIOS = ("pd-air", "pd-stand", "ragdoll", "imitation", "track")
 RAGDOLL_KV = 2.0  # N m s/rad
 # control steps before timing: the ragdoll is timed once it has landed (1 m drop ~ 0.45 s)
 WARMUP = {"pd-air": 3, "pd-stand": 3, "ragdoll": 30}
@@ -261,8 +264,9 @@ def main(argv=None) -> int:
     p.add_argument("--motions", default=None, help="motion cache (.npz) of the imitation scenario")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
-    if "imitation" in args.scenario and not args.motions:
-        p.error("--scenario imitation needs --motions (a cache from python -m warp_sim.data build)")
+    for needs_motions in ("imitation", "track"):
+        if needs_motions in args.scenario and not args.motions:
+            p.error(f"--scenario {needs_motions} needs --motions (a cache from python -m warp_sim.data build)")
 
     import warp as wp
 
@@ -291,6 +295,22 @@ def main(argv=None) -> int:
                 for bd in args.block_dims:
                     emit({"engine": "ours", **bench_imitation(args.motions, W, args.device, args.steps,
                                                               block_dim=bd)})
+            continue
+        if scenario == "track":
+            from eval.track_bench import bench_track_mujoco_warp, bench_track_ours
+
+            model = _load(mjcf)
+            for W in args.worlds:
+                for bd in args.block_dims:
+                    r = bench_track_ours(args.motions, model, W, args.device, args.dt, args.substeps, args.steps, bd)
+                    emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
+                if "mujoco-warp" in args.vs:
+                    try:
+                        r = bench_track_mujoco_warp(mjcf, args.motions, model, W, args.device, args.dt, args.substeps,
+                                                    args.steps, args.integrator)
+                        emit({"engine": "mujoco-warp", "scenario": scenario, "worlds": W, **r})
+                    except Exception as e:  # report, keep benchmarking the rest
+                        emit({"engine": "mujoco-warp", "scenario": scenario, "worlds": W, "error": repr(e)[:500]})
             continue
         for W in args.worlds:
             model = _prepare_model(_load(mjcf), scenario)
