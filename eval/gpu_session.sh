@@ -25,11 +25,11 @@ RUNS=${RUNS:-a b_res b_phc}
 DEVICE=${DEVICE:-cuda:0}
 EXTRA=${EXTRA:-}  # more train.imitate options (e.g. small networks for a CPU dry run)
 
-# name -> "motions worlds action-mode learning-rate"
+# name -> "motions worlds action-mode learning-rate" (the start of the adaptive schedule)
 run_args() {
     case "$1" in
-        a) echo "$SINGLE 2048 residual 1e-4" ;;
-        b_res) echo "$MOTIONS $WORLDS residual 1e-4" ;;
+        a) echo "$SINGLE 2048 residual 5e-5" ;;
+        b_res) echo "$MOTIONS $WORLDS residual 5e-5" ;;
         b_phc) echo "$MOTIONS $WORLDS phc 5e-5" ;;
         *) echo "unknown run $1" >&2; return 2 ;;
     esac

@@ -35,8 +35,18 @@ class PPOConfig:
     bounds_soft_limit: float = 1.0  # penalty on |mu| beyond this
     entropy_coef: float = 0.0  # the std is fixed, so the entropy term has no gradient
     max_grad_norm: float = 50.0
-    # 2e-5 as in the PHC code; our sample budget is small, so runs will likely raise it.
+    # 2e-5 as in the PHC code: the start of the adaptive schedule, or the rate of "constant".
     learning_rate: float = 2e-5
+    # "adaptive" (rsl_rl's rule, not the PHC code's constant rate): after every minibatch the rate
+    # shrinks by lr_factor when the policy's approximate KL exceeds 2 * desired_kl and grows by it
+    # below desired_kl / 2, within [lr_min, lr_max]. With the fixed sigma of 0.055 a step of the mean
+    # moves the log-ratio a lot: at 1e-4 a CPU run (64 worlds, 512-sample minibatches) measured
+    # KL 0.07-0.2 and clip fractions over 0.5, at 3e-4 KL > 1 and the policy collapsed.
+    lr_schedule: str = "adaptive"  # "adaptive" | "constant"
+    desired_kl: float = 0.01
+    lr_factor: float = 1.5
+    lr_min: float = 1e-6
+    lr_max: float = 1e-2
     adam_eps: float = 1e-8
     normalize_obs: bool = True
     normalize_value: bool = True
@@ -47,6 +57,15 @@ class PPOConfig:
             raise ValueError("PPOConfig: horizon, minibatch_size and mini_epochs must be >= 1")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.lam <= 1.0:
             raise ValueError(f"PPOConfig: gamma must be in (0, 1] and lam in [0, 1], got {self.gamma}, {self.lam}")
+        if self.lr_schedule not in ("adaptive", "constant"):
+            raise ValueError(f"PPOConfig.lr_schedule must be 'adaptive' or 'constant', got {self.lr_schedule!r}")
+        if self.learning_rate <= 0.0:
+            raise ValueError(f"PPOConfig.learning_rate must be > 0, got {self.learning_rate}")
+        if self.lr_schedule == "adaptive" and not 0.0 < self.lr_min <= self.learning_rate <= self.lr_max:
+            raise ValueError(f"PPOConfig: need 0 < lr_min <= learning_rate <= lr_max, got {self.lr_min}, "
+                             f"{self.learning_rate}, {self.lr_max}")
+        if self.desired_kl <= 0.0 or self.lr_factor <= 1.0:
+            raise ValueError(f"PPOConfig: desired_kl must be > 0 and lr_factor > 1, got {self.desired_kl}, {self.lr_factor}")
 
 
 @dataclasses.dataclass

@@ -242,8 +242,8 @@ class PPO:
         params = self.params
         zero = torch.zeros((), device=self.device)
         sums = {k: zero.clone() for k in ("loss", "surrogate", "value", "bounds", "approx_kl", "clip_fraction",
-                                          "grad_norm")}
-        for _ in range(cfg.mini_epochs):
+                                          "grad_norm", "learning_rate")}
+        for epoch in range(cfg.mini_epochs):
             order = torch.randperm(num_samples, device=self.device)
             for i in range(num_minibatches):
                 idx = order[i * minibatch:(i + 1) * minibatch]
@@ -251,6 +251,10 @@ class PPO:
                     action_mean = self.actor(obs_norm[idx]).float()
                     values = self.critic(obs_norm[idx]).float()
                 log_prob = gaussian_log_prob(actions[idx], action_mean, cfg.action_log_std)
+                # the KL of the policy so far (one host read); the update's first minibatch still
+                # has the rollout's policy (KL 0 by construction), so it is not counted
+                if cfg.lr_schedule == "adaptive" and (epoch, i) != (0, 0):
+                    self._adapt_learning_rate(log_prob.detach() - old_log_prob[idx])
                 surrogate = clipped_surrogate_loss(log_prob, old_log_prob[idx], advantages[idx], cfg.clip_ratio)
                 v_loss = value_loss(values, old_values[idx], returns[idx], cfg.value_clip if cfg.clip_value else None)
                 b_loss = bounds_loss(action_mean, cfg.bounds_soft_limit)
@@ -279,9 +283,31 @@ class PPO:
                     sums["approx_kl"] += ((log_ratio.exp() - 1.0) - log_ratio).mean()
                     sums["clip_fraction"] += ((log_ratio.exp() - 1.0).abs() > cfg.clip_ratio).float().mean()
                     sums["grad_norm"] += grad_norm.detach()
+                    sums["learning_rate"] += self.learning_rate
         s.step = 0
         steps = cfg.mini_epochs * num_minibatches
         return {k: v / steps for k, v in sums.items()}
+
+    @property
+    def learning_rate(self) -> float:
+        return self.optimizer.param_groups[0]["lr"]
+
+    def _adapt_learning_rate(self, log_ratio: torch.Tensor) -> None:
+        """rsl_rl's adaptive rule on the approximate KL ((r - 1) - log r, mean over the minibatch,
+        averaged over ranks so every rank keeps the same rate). Every parameter group (the AMP
+        discriminator too) follows the policy's rate."""
+        cfg = self.cfg
+        kl = ((log_ratio.exp() - 1.0) - log_ratio).mean()
+        if distributed.is_distributed():
+            kl = distributed.all_reduce_sum_(kl.clone()) / distributed.world_size()
+        kl = float(kl)
+        lr = self.learning_rate
+        if kl > 2.0 * cfg.desired_kl:
+            lr = max(cfg.lr_min, lr / cfg.lr_factor)
+        elif kl < 0.5 * cfg.desired_kl:
+            lr = min(cfg.lr_max, lr * cfg.lr_factor)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
 
     @staticmethod
     def _normalize_advantages_across_ranks(advantages: torch.Tensor) -> torch.Tensor:

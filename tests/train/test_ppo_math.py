@@ -89,3 +89,48 @@ def test_normalizer_matches_numpy(rng):
     assert torch.allclose(y[0, 1:].double(), expected[0, 1:].clamp(-5, 5), atol=1e-5)
     inside = torch.full((1, 4), 3.0)  # within 5 std of every dim's mean: round trip is exact
     assert torch.allclose(norm.denormalize(norm.normalize(inside)), inside, atol=1e-5)
+
+
+def test_adaptive_learning_rate_hand_computed():
+    """rsl_rl's rule on the approximate KL mean((r - 1) - log r): above 2 * desired the rate
+    shrinks by the factor, below desired / 2 it grows, in between it stays, always within bounds."""
+    cfg = PPOConfig(horizon=1, learning_rate=1e-4, desired_kl=0.01, lr_factor=1.5, lr_min=5e-5, lr_max=2e-4)
+    ppo = PPO(obs_dim=2, act_dim=1, num_worlds=1, cfg=cfg, network=NetworkConfig(actor_hidden=(4,), critic_hidden=(4,)))
+
+    def kl_of(log_ratio):
+        return float(np.mean(np.expm1(log_ratio) - log_ratio))
+
+    big = np.array([0.3, -0.3])  # KL ~0.0453 > 0.02
+    small = np.array([0.05, -0.05])  # KL ~0.00125 < 0.005
+    middle = np.array([0.14, -0.14])  # KL ~0.0098, in [0.005, 0.02]
+    assert kl_of(big) > 0.02 and kl_of(small) < 0.005 and 0.005 < kl_of(middle) < 0.02
+
+    ppo._adapt_learning_rate(torch.tensor(big))
+    assert math.isclose(ppo.learning_rate, 1e-4 / 1.5, rel_tol=1e-12)
+    ppo._adapt_learning_rate(torch.tensor(big))  # 4.44e-5 would be under lr_min
+    assert ppo.learning_rate == 5e-5
+    ppo._adapt_learning_rate(torch.tensor(middle))
+    assert ppo.learning_rate == 5e-5
+    for _ in range(3):
+        ppo._adapt_learning_rate(torch.tensor(small))
+    assert math.isclose(ppo.learning_rate, 5e-5 * 1.5 ** 3, rel_tol=1e-12)  # 1.69e-4
+    ppo._adapt_learning_rate(torch.tensor(small))
+    assert ppo.learning_rate == 2e-4  # 2.53e-4 capped
+    assert all(g["lr"] == 2e-4 for g in ppo.optimizer.param_groups)
+
+
+def test_constant_schedule_keeps_the_rate_through_an_update():
+    torch.manual_seed(0)
+    for schedule, changes in (("constant", False), ("adaptive", True)):
+        cfg = PPOConfig(horizon=4, minibatch_size=4, mini_epochs=3, learning_rate=1e-3, lr_max=1e-2,
+                        lr_schedule=schedule)
+        ppo = PPO(obs_dim=3, act_dim=2, num_worlds=2, cfg=cfg,
+                  network=NetworkConfig(actor_hidden=(8,), critic_hidden=(8,)))
+        info = {"truncated": torch.zeros(2, dtype=torch.bool), "terminated": torch.zeros(2, dtype=torch.bool)}
+        for _ in range(4):
+            ppo.act(torch.randn(2, 3))
+            ppo.process_step(torch.randn(2), torch.zeros(2, dtype=torch.bool), info)
+        ppo.compute_returns(torch.randn(2, 3))
+        stats = ppo.update()
+        assert (ppo.learning_rate != 1e-3) == changes, schedule
+        assert math.isclose(float(stats["learning_rate"]), 1e-3, rel_tol=1e-6) == (not changes)
