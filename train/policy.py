@@ -112,18 +112,24 @@ def _build_actor(path, meta: dict, actor_state: dict) -> Actor:
         actor = Actor(int(meta["obs_dim"]), int(meta["act_dim"]), tuple(meta["actor_hidden"]), meta["activation"])
     except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: metadata fields 'actor_hidden'/'activation' are invalid ({e})") from e
-    expected = actor.state_dict()
-    for name, tensor in expected.items():
-        if name not in actor_state:
-            raise ValueError(f"{path}: field 'actor.{name}' missing")
-        if tuple(actor_state[name].shape) != tuple(tensor.shape):
-            raise ValueError(f"{path}: field 'actor.{name}' has shape {tuple(actor_state[name].shape)}, "
-                             f"expected {tuple(tensor.shape)} from obs_dim/act_dim/actor_hidden")
-    extra = sorted(set(actor_state) - set(expected))
-    if extra:
-        raise ValueError(f"{path}: unexpected actor fields {extra}")
-    actor.load_state_dict({k: v.float() for k, v in actor_state.items()})
+    _load_checked(path, "actor", actor, actor_state, " from obs_dim/act_dim/actor_hidden")
     return actor
+
+
+def _load_checked(path, prefix: str, module: torch.nn.Module, state: dict, shape_source: str = "") -> None:
+    """Load state into module (as float32) after checking that every field is there with the
+    module's shape and nothing else is; errors name the file and the field."""
+    expected = module.state_dict()
+    for name, tensor in expected.items():
+        if name not in state:
+            raise ValueError(f"{path}: field '{prefix}.{name}' missing")
+        if tuple(state[name].shape) != tuple(tensor.shape):
+            raise ValueError(f"{path}: field '{prefix}.{name}' has shape {tuple(state[name].shape)}, "
+                             f"expected {tuple(tensor.shape)}{shape_source}")
+    extra = sorted(set(state) - set(expected))
+    if extra:
+        raise ValueError(f"{path}: unexpected {prefix} fields {extra}")
+    module.load_state_dict({k: v.float() for k, v in state.items()})
 
 
 def _check_normalizer(path, meta: dict, obs_mean: torch.Tensor, obs_var: torch.Tensor) -> None:
@@ -325,17 +331,7 @@ def _build_composer(path, obs_dim: int, num_primitives: int, hidden, activation:
         composer = Composer(obs_dim, num_primitives, tuple(int(h) for h in hidden), activation)
     except (TypeError, ValueError, KeyError) as e:
         raise ValueError(f"{path}: composer fields 'composer_hidden'/'composer_activation' are invalid ({e})") from e
-    expected = composer.state_dict()
-    for name, tensor in expected.items():
-        if name not in state:
-            raise ValueError(f"{path}: field 'composer.{name}' missing")
-        if tuple(state[name].shape) != tuple(tensor.shape):
-            raise ValueError(f"{path}: field 'composer.{name}' has shape {tuple(state[name].shape)}, "
-                             f"expected {tuple(tensor.shape)}")
-    extra = sorted(set(state) - set(expected))
-    if extra:
-        raise ValueError(f"{path}: unexpected composer fields {extra}")
-    composer.load_state_dict({k: v.float() for k, v in state.items()})
+    _load_checked(path, "composer", composer, state)
     return composer
 
 
