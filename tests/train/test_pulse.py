@@ -1,0 +1,191 @@
+"""PULSE (train/pulse.py, train/distill_pulse.py): shapes, loss formulas against numpy, online
+distillation of a small frozen teacher, prior sampling, export round trip, exact resume."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fake_tracking_env import FakeTrackingEnv, tiny_config
+from train.config import RunConfig
+from train.distill_pulse import DistillConfig, PulseConfig, PulseDistiller
+from train.policy import export_policy, load_teacher
+from train.pulse import (PulseNetConfig, PulseNets, export_pulse, gaussian_kl, latent_regu, load_pulse)
+from train.runner import Runner
+
+
+class SelfGoalEnv(FakeTrackingEnv):
+    """FakeTrackingEnv with a self / goal split: the target velocity plays the self obs (it is
+    all the decoder sees), the position error the goal (it must pass through z)."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.obs_layout = {"goal": slice(0, 2), "self": slice(2, 4)}
+
+
+def _teacher(tmp_path):
+    """A tiny random-weight actor (last layer scaled up so its actions are not all ~0), exported."""
+    torch.manual_seed(5)
+    runner = Runner(FakeTrackingEnv(8), tiny_config(tmp_path / "teacher_run", num_worlds=8))
+    with torch.no_grad():
+        runner.ppo.actor.net[-1].weight.normal_(0.0, 0.5)
+    runner.save()
+    return export_policy(tmp_path / "teacher_run" / "latest.pt", tmp_path / "teacher.safetensors")
+
+
+def _cfg(out, iterations, resume=False, checkpoint_every=0, **distill):
+    d = dict(horizon=8, minibatch_size=128, mini_epochs=2, learning_rate=3e-3)
+    d.update(distill)
+    return PulseConfig(
+        net=PulseNetConfig(latent_dim=4, encoder_hidden=(32, 32), prior_hidden=(32,), decoder_hidden=(32, 32)),
+        distill=DistillConfig(**d),
+        run=RunConfig(num_worlds=32, device="cpu", precision="fp32", checkpoint_every=checkpoint_every,
+                      max_iterations=iterations, resume=resume, out=str(out)))
+
+
+def _distill(out, teacher_path, iterations, **kw):
+    torch.manual_seed(11)
+    env = SelfGoalEnv(32)
+    d = PulseDistiller(env, load_teacher(teacher_path), _cfg(out, iterations, **kw))
+    d.learn()
+    return d
+
+
+@pytest.fixture(scope="module")
+def teacher_path(tmp_path_factory):
+    return _teacher(tmp_path_factory.mktemp("teacher"))
+
+
+def test_shapes_and_residual_form():
+    torch.manual_seed(0)
+    cfg = PulseNetConfig(latent_dim=5, encoder_hidden=(16,), prior_hidden=(16,), decoder_hidden=(16, 16))
+    nets = PulseNets(10, 3, slice(0, 6), cfg)
+    x = torch.randn(7, 10)
+    mu, lv = nets.posterior(x)
+    assert mu.shape == lv.shape == (7, 5)
+    assert nets.prior(nets.self_part(x))[0].shape == (7, 5)
+    assert nets.decode(nets.self_part(x), mu).shape == (7, 3)
+    assert PulseNetConfig().latent_dim == 32 and len(PulseNetConfig().decoder_hidden) == 6
+    # the residual form adds the prior mean to the same encoder output
+    res = PulseNets(10, 3, slice(0, 6), PulseNetConfig(**{**cfg.__dict__, "encoder_residual": True}))
+    res.load_state_dict(nets.state_dict())
+    mu_r, lv_r = res.posterior(x)
+    assert torch.allclose(mu_r, mu + nets.prior(nets.self_part(x))[0]) and torch.equal(lv_r, lv)
+    # log-variances clamped to [-5, 2]
+    with torch.no_grad():
+        nets.encoder.net[-1].bias.fill_(100.0)
+    assert nets.posterior(x)[1].max().item() == 2.0
+    with pytest.raises(ValueError, match="self obs slice"):
+        PulseNets(10, 3, slice(4, 12), cfg)
+
+
+def test_kl_matches_numpy():
+    rng = np.random.default_rng(0)
+    mq, lq, mp, lp = (rng.normal(size=(4, 3)) for _ in range(4))
+    ref = np.zeros(4)
+    for b in range(4):
+        for j in range(3):
+            vq, vp = np.exp(lq[b, j]), np.exp(lp[b, j])
+            ref[b] += np.log(np.sqrt(vp) / np.sqrt(vq)) + (vq + (mq[b, j] - mp[b, j]) ** 2) / (2 * vp) - 0.5
+    got = gaussian_kl(*(torch.tensor(a) for a in (mq, lq, mp, lp))).numpy()
+    np.testing.assert_allclose(got, ref, rtol=1e-10)
+    same = torch.tensor(mq)
+    assert torch.allclose(gaussian_kl(same, same * 0, same, same * 0), torch.zeros(4, dtype=torch.float64))
+
+
+def test_regu_matches_numpy_and_skips_episode_starts():
+    rng = np.random.default_rng(1)
+    mu = rng.normal(size=(4, 2, 3))  # (T, B, L)
+    first = np.zeros((4, 2), dtype=bool)
+    first[2, 0] = True  # world 0 starts a new episode at step 2: pair (1, 2) of world 0 is skipped
+    pairs = [((mu[t, b] - mu[t - 1, b]) ** 2).sum() for t in range(1, 4) for b in range(2) if not first[t, b]]
+    assert len(pairs) == 5
+    got = latent_regu(torch.tensor(mu), torch.tensor(first), "paper").item()
+    assert abs(got - np.mean(pairs)) < 1e-12
+    # the code's form: ||mu_t - 0.99 mu_{t-1}||, also not at an episode's second step
+    code = [np.linalg.norm(mu[t, b] - 0.99 * mu[t - 1, b]) for t in range(1, 4) for b in range(2)
+            if not first[t, b] and not first[t - 1, b]]
+    assert len(code) == 4
+    assert abs(latent_regu(torch.tensor(mu), torch.tensor(first), "code").item() - np.mean(code)) < 1e-12
+
+
+def test_beta_schedule():
+    d = DistillConfig(beta_anneal_start=100, beta_anneal_end=300)
+    assert d.beta(0) == d.beta(100) == 0.01 and d.beta(300) == d.beta(10**9) == 0.001
+    assert abs(d.beta(200) - 0.0055) < 1e-12
+    default = DistillConfig()  # the PULSE code's epochs 2500..5000 of 98,304 samples
+    assert (default.beta_anneal_start, default.beta_anneal_end) == (245_760_000, 491_520_000)
+    with pytest.raises(ValueError, match="action_loss"):
+        DistillConfig(action_loss="l1")
+
+
+def test_distillation_reduces_action_loss(tmp_path, teacher_path):
+    d = _distill(tmp_path, teacher_path, 25)
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 25
+    for key in ("loss/action", "loss/kl", "loss/regu", "beta", "samples_per_s"):
+        assert key in rows[0], key
+    first, last = rows[0]["loss/action"], np.mean([r["loss/action"] for r in rows[-3:]])
+    print("action loss", first, "->", last)
+    assert last < 0.3 * first, (first, last)  # at least a 70 % drop
+    # the student acted in the env: its episodes ended and were counted
+    assert d.iteration == 25 and d.samples == 25 * 8 * 32
+
+
+def test_export_load_round_trip_and_prior_sampling(tmp_path, teacher_path):
+    d = _distill(tmp_path / "run", teacher_path, 3)
+    ckpt = tmp_path / "run" / "latest.pt"
+    fp32 = load_pulse(ckpt)
+    bf16 = load_pulse(export_pulse(ckpt, tmp_path / "pulse.safetensors"))
+    exact = load_pulse(export_pulse(ckpt, tmp_path / "pulse32.safetensors", dtype=torch.float32))
+    assert not list(tmp_path.glob("*.tmp"))
+    obs = torch.randn(16, 4, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        ref = d.act_deterministic(obs)
+    assert torch.allclose(fp32(obs), ref, atol=1e-6)
+    assert torch.allclose(exact(obs), ref, atol=1e-6)
+    scale = ref.abs().max().item()
+    assert (bf16(obs) - ref).abs().max().item() < 0.03 * scale
+    mu, lv = exact.encode(obs)
+    assert mu.shape == lv.shape == (16, 4)
+    self_obs = obs[:, 2:4]
+    mu_p, lv_p = exact.prior(self_obs)
+    assert torch.allclose(exact.decode(self_obs, mu), ref, atol=1e-6)
+    a1 = exact.sample_action(self_obs, torch.Generator().manual_seed(9), noise_scale=1.0)
+    a2 = exact.sample_action(self_obs, torch.Generator().manual_seed(9), noise_scale=1.0)
+    a3 = exact.sample_action(self_obs, torch.Generator().manual_seed(10), noise_scale=1.0)
+    assert torch.equal(a1, a2) and not torch.equal(a1, a3)
+    assert torch.allclose(exact.sample_action(self_obs, torch.Generator().manual_seed(9), 0.0),
+                          exact.decode(self_obs, mu_p))
+    with pytest.raises(ValueError, match="self_obs has 4 features"):
+        exact.prior(obs)
+    with pytest.raises(ValueError, match="metadata field 'pulse' missing"):
+        load_pulse(teacher_path)
+
+
+def test_resume_continues_to_the_same_numbers(tmp_path, teacher_path):
+    straight = _distill(tmp_path / "straight", teacher_path, 4, checkpoint_every=2)
+    _distill(tmp_path / "split", teacher_path, 2, checkpoint_every=2)
+    resumed = _distill(tmp_path / "split", teacher_path, 4, checkpoint_every=2, resume=True)
+    assert resumed.iteration == 4 and resumed.samples == straight.samples
+    for (name, a), b in zip(straight.nets.state_dict().items(), resumed.nets.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert torch.equal(straight.obs_normalizer.var, resumed.obs_normalizer.var)
+    assert torch.equal(straight.env.pos, resumed.env.pos)
+    rows = lambda p: [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    a, b = rows(tmp_path / "straight"), rows(tmp_path / "split")
+    assert [r["iteration"] for r in b] == [1, 2, 3, 4]
+    for key in ("loss/action", "loss/kl", "loss/regu", "mean_reward"):
+        assert [r[key] for r in a] == [r[key] for r in b], key
+
+
+def test_bad_inputs_name_the_field(tmp_path, teacher_path):
+    env = FakeTrackingEnv(8)  # no "self" entry in its obs_layout
+    with pytest.raises(ValueError, match="self_obs_key"):
+        PulseDistiller(env, load_teacher(teacher_path), _cfg(tmp_path, 1))
+    with pytest.raises(ValueError, match="resume"):
+        _distill(tmp_path / "none", teacher_path, 1, resume=True)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="junk.pt"):
+        load_pulse(tmp_path / "junk.pt")

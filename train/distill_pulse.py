@@ -1,0 +1,422 @@
+"""Online (DAgger-style) distillation of a frozen imitator into PULSE (train/pulse.py).
+
+    python -m train.distill_pulse --teacher phc_plus.safetensors --motions motions.npz --out runs/pulse
+    python -m train.distill_pulse --teacher T --motions M --out runs/pulse --resume        # continue latest.pt
+    python -m train.distill_pulse --teacher T --motions M --out runs/pulse --time-limit 3500 --export pulse.safetensors
+
+The student acts: every step z = mu_e + sigma_e eps (reparameterised) and the decoder's mean
+action go to the env (no action noise); the teacher labels every visited obs. After each
+horizon the student is fit on the rollout: L = L_action + beta KL(q || prior) + alpha L_regu,
+minibatches of whole per-world sequences (L_regu needs consecutive steps). Run settings have no
+prefix (--num-worlds, --time-limit, --resume, ...); --net.*, --distill.*, --env.*, --mining.*.
+One process only (no torchrun).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import time
+from typing import Annotated
+
+import torch
+import tyro
+
+from train.config import MiningConfig, RunConfig
+from train.hard_negatives import HardNegativeMiner
+from train.normalizer import RunningNormalizer
+from train.ppo import configure_precision
+from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, export_pulse,
+                         gaussian_kl, latent_regu, read_pulse_checkpoint)
+from train.runner import EpisodeStats, _to_plain, git_revision, save_atomic
+from warp_sim.envs.config import ImitationConfig
+from warp_sim.io_atomic import atomic_write_text
+
+# beta's window in samples: the PULSE code anneals over epochs 2500..5000 of 98,304 samples
+# (3072 envs x 32 steps); the seed's 2.5e9..5e9 is most likely an exponent typo (facts.md 7.2).
+BETA_START_SAMPLES = 2500 * 98_304
+BETA_END_SAMPLES = 5000 * 98_304
+
+
+@dataclasses.dataclass
+class DistillConfig:
+    horizon: int = 32  # control steps per world per iteration
+    minibatch_size: int = 16384  # samples per gradient step (whole horizon-long sequences)
+    mini_epochs: int = 6
+    learning_rate: float = 5e-4  # Adam (PULSE kin_lr, seed Table 1)
+    max_grad_norm: float = 50.0
+    # "squared_l2" (paper/seed: ||a - a*||^2), "l2" (PULSE code: ||a - a*||), "mse" (per-dim mean)
+    action_loss: str = "squared_l2"
+    beta_start: float = 0.01
+    beta_end: float = 0.001
+    beta_anneal_start: int = BETA_START_SAMPLES  # samples
+    beta_anneal_end: int = BETA_END_SAMPLES
+    alpha: float = 0.005  # weight of L_regu
+    # "paper": ||mu_t - mu_{t-1}||^2; "code": ||mu_t - 0.99 mu_{t-1}|| (not in an episode's first 2 steps)
+    regu_form: str = "paper"
+    normalize_obs: bool = True
+    self_obs_key: str = "self"  # env.obs_layout entry of the self (proprioceptive) obs
+
+    def __post_init__(self):
+        if self.horizon < 1 or self.minibatch_size < 1 or self.mini_epochs < 1:
+            raise ValueError("DistillConfig: horizon, minibatch_size and mini_epochs must be >= 1")
+        if self.action_loss not in ("squared_l2", "l2", "mse"):
+            raise ValueError(f"DistillConfig.action_loss must be 'squared_l2', 'l2' or 'mse', got {self.action_loss!r}")
+        if self.regu_form not in ("paper", "code"):
+            raise ValueError(f"DistillConfig.regu_form must be 'paper' or 'code', got {self.regu_form!r}")
+        if self.learning_rate <= 0.0:
+            raise ValueError(f"DistillConfig.learning_rate must be > 0, got {self.learning_rate}")
+        if self.beta_anneal_end < self.beta_anneal_start:
+            raise ValueError(f"DistillConfig: beta_anneal_end ({self.beta_anneal_end}) < beta_anneal_start "
+                             f"({self.beta_anneal_start})")
+
+    def beta(self, samples: int) -> float:
+        """beta_start until beta_anneal_start samples, linear to beta_end at beta_anneal_end, then constant."""
+        if samples <= self.beta_anneal_start:
+            return self.beta_start
+        if samples >= self.beta_anneal_end:
+            return self.beta_end
+        f = (samples - self.beta_anneal_start) / (self.beta_anneal_end - self.beta_anneal_start)
+        return self.beta_start + f * (self.beta_end - self.beta_start)
+
+
+@dataclasses.dataclass
+class PulseConfig:
+    teacher: str = ""  # exported imitator (.safetensors) or training checkpoint, see train.policy.load_teacher
+    motions: str = ""
+    net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
+    distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    run: RunConfig = dataclasses.field(default_factory=lambda: RunConfig(out="runs/pulse"))
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
+    mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
+
+    def to_dict(self) -> dict:
+        return _to_plain(self)
+
+
+class PulseDistiller:
+    """Owns the distillation loop: rollout (student acts, teacher labels) -> supervised update ->
+    logging -> checkpoint, with exact resume and a wall-clock limit (as train/runner.py)."""
+
+    def __init__(self, env, teacher, cfg: PulseConfig, out_dir=None, start_time: float | None = None,
+                 evaluator=None):
+        self.start_time = time.monotonic() if start_time is None else start_time
+        self.env, self.teacher, self.cfg = env, teacher, cfg
+        self.dcfg, self.run_cfg = cfg.distill, cfg.run
+        self.out_dir = pathlib.Path(out_dir if out_dir is not None else cfg.run.out)
+        self.device = torch.device(cfg.run.device)
+        layout = getattr(env, "obs_layout", None) or {}
+        if self.dcfg.self_obs_key not in layout:
+            raise ValueError(f"DistillConfig.self_obs_key {self.dcfg.self_obs_key!r} is not in env.obs_layout "
+                             f"{sorted(layout)}")
+        for name in ("obs_dim", "act_dim"):
+            if int(getattr(teacher, name)) != int(getattr(env, name)):
+                raise ValueError(f"teacher field {name!r} is {getattr(teacher, name)}, the env has {getattr(env, name)}")
+        torch.manual_seed(cfg.run.seed)
+        self.nets = PulseNets(env.obs_dim, env.act_dim, layout[self.dcfg.self_obs_key], cfg.net).to(self.device)
+        self.obs_normalizer = RunningNormalizer(env.obs_dim, device=self.device)
+        self.optimizer = torch.optim.Adam(self.nets.parameters(), lr=self.dcfg.learning_rate)
+        self.use_bf16 = configure_precision(cfg.run.precision, self.device)
+        self.evaluator = evaluator
+        self.miner = None
+        if cfg.mining.enabled:
+            names = getattr(getattr(env, "motions", None), "clip_names", None) or getattr(env, "clip_names", None)
+            if not cfg.run.eval_every or evaluator is None or not names:
+                raise ValueError("PulseConfig.mining.enabled needs run.eval_every > 0, a clip evaluator and an env "
+                                 "with clip names")
+            self.clip_names = list(names)
+            self.miner = HardNegativeMiner(len(names), device=self.device, mode=cfg.mining.mode)
+        W, T = env.num_worlds, self.dcfg.horizon
+        self.buf_obs = torch.zeros(T, W, env.obs_dim, device=self.device)
+        self.buf_teacher = torch.zeros(T, W, env.act_dim, device=self.device)
+        self.buf_first = torch.zeros(T, W, dtype=torch.bool, device=self.device)
+        self.stats = EpisodeStats(W, self.device)
+        self.iteration, self.samples = 0, 0
+        self.samples_per_iteration = T * W
+        self.iteration_seconds: list[float] = []
+        self._save_seconds = 0.0
+        self.obs = None
+        self.first = torch.ones(W, dtype=torch.bool, device=self.device)  # the next obs starts an episode
+
+    # -- model
+    def _autocast(self):
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.use_bf16)
+
+    def normalize(self, obs):
+        return self.obs_normalizer.normalize(obs) if self.dcfg.normalize_obs else obs
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """The student's training action: decoder mean for z sampled from q."""
+        with self._autocast():
+            x = self.normalize(obs)
+            mu, log_var = self.nets.posterior(x)
+            z = mu + torch.exp(0.5 * log_var) * torch.randn_like(mu)
+            return self.nets.decode(self.nets.self_part(x), z).float()
+
+    @torch.no_grad()
+    def act_deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        """z = mu_e (evaluation)."""
+        with self._autocast():
+            x = self.normalize(obs)
+            return self.nets.decode(self.nets.self_part(x), self.nets.posterior(x)[0]).float()
+
+    def losses(self, obs: torch.Tensor, teacher: torch.Tensor, first: torch.Tensor, beta: float) -> dict:
+        """obs (T, B, obs_dim) raw, teacher (T, B, act), first (T, B): the loss terms of whole sequences."""
+        with self._autocast():
+            x = self.normalize(obs)
+            s = self.nets.self_part(x)
+            mu_p, lv_p = self.nets.prior(s)
+            mu_e, lv_e = self.nets.posterior(x, prior_mu=mu_p)
+            z = mu_e + torch.exp(0.5 * lv_e) * torch.randn_like(mu_e)  # reparameterisation
+            a = self.nets.decode(s, z)
+        a, mu_e, lv_e, mu_p, lv_p = (t.float() for t in (a, mu_e, lv_e, mu_p, lv_p))
+        l_act = action_loss(a, teacher, self.dcfg.action_loss)
+        l_kl = gaussian_kl(mu_e, lv_e, mu_p, lv_p).mean()
+        l_regu = latent_regu(mu_e, first, self.dcfg.regu_form)
+        total = l_act + beta * l_kl + self.dcfg.alpha * l_regu
+        return {"loss": total, "action": l_act, "kl": l_kl, "regu": l_regu}
+
+    # -- loop pieces
+    def collect_rollout(self) -> None:
+        obs = self.obs
+        with torch.no_grad():
+            for t in range(self.dcfg.horizon):
+                self.buf_obs[t].copy_(obs)
+                self.buf_first[t].copy_(self.first)
+                self.buf_teacher[t].copy_(self.teacher(obs).to(self.device))  # DAgger: label the visited state
+                obs, reward, done, info = self.env.step(self.act(obs))
+                ended = done | info["diverged"] if "diverged" in info else done
+                self.first = ended.clone()
+                self.stats.add(reward, done, info)
+        self.obs = obs
+
+    def update(self) -> dict:
+        if self.dcfg.normalize_obs:  # statistics frozen during the update
+            self.obs_normalizer.update(self.buf_obs)
+        beta = self.dcfg.beta(self.samples)
+        T, W = self.dcfg.horizon, self.env.num_worlds
+        per_mb = max(1, min(W, self.dcfg.minibatch_size // T))  # worlds per minibatch
+        sums = {k: torch.zeros((), device=self.device) for k in ("loss", "action", "kl", "regu")}
+        steps = 0
+        for _ in range(self.dcfg.mini_epochs):
+            perm = torch.randperm(W, device=self.device)
+            for i in range(0, W, per_mb):
+                idx = perm[i:i + per_mb]
+                terms = self.losses(self.buf_obs[:, idx], self.buf_teacher[:, idx], self.buf_first[:, idx], beta)
+                self.optimizer.zero_grad(set_to_none=True)
+                terms["loss"].backward()
+                torch.nn.utils.clip_grad_norm_(self.nets.parameters(), self.dcfg.max_grad_norm)
+                self.optimizer.step()
+                for k in sums:
+                    sums[k] += terms[k].detach()
+                steps += 1
+        out = {k: v / steps for k, v in sums.items()}
+        out["beta"] = torch.tensor(beta)
+        return out
+
+    # -- checkpoints
+    def checkpoint(self) -> dict:
+        ckpt = {
+            "kind": PULSE_CHECKPOINT_KIND, "version": 1,
+            "iteration": self.iteration, "samples": self.samples,
+            "obs_dim": self.env.obs_dim, "act_dim": self.env.act_dim,
+            "nets": self.nets.state_dict(), "net_meta": _net_meta(self.nets),
+            "optimizer": self.optimizer.state_dict(),
+            "obs_normalizer": self.obs_normalizer.state_dict(), "normalize_obs": self.dcfg.normalize_obs,
+            "config": self.cfg.to_dict(), "env_config": _to_plain(getattr(self.cfg, "env", {})),
+            "rng": {"torch_cpu": torch.get_rng_state(),
+                    **({"torch_cuda": torch.cuda.get_rng_state_all()}
+                       if torch.cuda.is_available() and torch.cuda.is_initialized() else {})},
+            "obs": self.obs.detach().clone() if self.obs is not None else None,
+            "first": self.first.clone(),
+            "episode_return": self.stats.episode_return.clone(),
+        }
+        if hasattr(self.env, "state_dict"):
+            ckpt["env"] = self.env.state_dict()
+        if self.miner is not None:
+            ckpt["mining"] = self.miner.state_dict()
+        return ckpt
+
+    def save(self) -> pathlib.Path:
+        path = self.out_dir / f"ckpt_{self.iteration:06d}.pt"
+        ckpt = self.checkpoint()
+        save_atomic(path, ckpt)
+        save_atomic(self.out_dir / "latest.pt", ckpt)
+        return path
+
+    def load(self, path) -> None:
+        ckpt = read_pulse_checkpoint(path, map_location=self.device)
+        for key in ("optimizer", "rng", "first", "episode_return"):
+            if key not in ckpt:
+                raise ValueError(f"{path}: field {key!r} missing: not a resumable distillation checkpoint")
+        if ckpt["net_meta"] != _net_meta(self.nets):
+            raise ValueError(f"{path}: field 'net_meta' is {ckpt['net_meta']}, this run's networks are "
+                             f"{_net_meta(self.nets)}")
+        if ("mining" in ckpt) != (self.miner is not None):
+            raise ValueError(f"{path}: field 'mining' is {'present' if 'mining' in ckpt else 'missing'} but "
+                             f"PulseConfig.mining.enabled is {self.miner is not None}")
+        self.nets.load_state_dict(ckpt["nets"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.obs_normalizer.load_state_dict(ckpt["obs_normalizer"])
+        if self.miner is not None:
+            self.miner.load_state_dict(ckpt["mining"])
+        self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
+        if "env" in ckpt and hasattr(self.env, "load_state_dict"):
+            self.env.load_state_dict(ckpt["env"])
+        self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
+        self.first = ckpt["first"].to(self.device)
+        self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
+        torch.set_rng_state(ckpt["rng"]["torch_cpu"].cpu())  # last: the env restore may draw
+        if "torch_cuda" in ckpt["rng"] and torch.cuda.is_available() \
+                and len(ckpt["rng"]["torch_cuda"]) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all([s.cpu() for s in ckpt["rng"]["torch_cuda"]])
+
+    # -- logging and the loop
+    def _open_logs(self) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.out_dir / "config.json", json.dumps(self.cfg.to_dict(), indent=2) + "\n")
+        atomic_write_text(self.out_dir / "git.txt", git_revision() + "\n")
+
+    def _append_jsonl(self, record: dict) -> None:
+        plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
+        with open(self.out_dir / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(plain) + "\n")
+
+    def _stop_reason(self) -> str | None:
+        run = self.run_cfg
+        if run.max_iterations and self.iteration >= run.max_iterations:
+            return "max_iterations"
+        if run.max_samples and self.samples >= run.max_samples:
+            return "max_samples"
+        if run.time_limit and self.iteration_seconds:
+            estimate = 1.25 * max(self.iteration_seconds[-5:]) + (self._save_seconds or 1.0)
+            if time.monotonic() - self.start_time + estimate > run.time_limit:
+                return "time_limit"
+        return None
+
+    def _sync(self):
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    def learn(self) -> dict:
+        run = self.run_cfg
+        latest = self.out_dir / "latest.pt"
+        if run.resume:
+            if not latest.exists():
+                raise ValueError(f"{latest}: no checkpoint to resume from")
+            self.env.reset()
+            self.load(latest)
+            print(f"[pulse] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
+        else:
+            if self.miner is not None:
+                self.env.set_clip_weights(self.miner.weights().to(torch.float32))
+            self.obs = self.env.reset()
+            self.first.fill_(True)
+        self._open_logs()
+        record: dict = {}
+        last_time, last_samples = time.perf_counter(), self.samples
+        stop = self._stop_reason()
+        while stop is None:
+            t0 = time.perf_counter()
+            self.collect_rollout()
+            self._sync()
+            t1 = time.perf_counter()
+            losses = self.update()
+            self._sync()
+            t2 = time.perf_counter()
+            self.iteration += 1
+            self.samples += self.samples_per_iteration
+            self.iteration_seconds.append(t2 - t0)
+            extra = {}
+            if self.evaluator is not None and run.eval_every and self.iteration % run.eval_every == 0:
+                result = self.evaluator(self.act_deterministic)
+                extra = {f"eval/{k}": v for k, v in result.items() if isinstance(v, (int, float))}
+                if self.miner is not None:
+                    self.miner.update(result["failed"].to(self.device))
+                    self.env.set_clip_weights(self.miner.weights().to(torch.float32))
+                    hard = self.miner.q_hard.tolist()
+                    extra["mining/q_hard_size"] = len(hard)
+                    extra["mining/q_hard_clips"] = [self.clip_names[i] for i in hard]
+            stop = self._stop_reason()
+            if self.iteration % run.log_every == 0 or stop is not None or extra:
+                now = time.perf_counter()
+                values = torch.stack([losses[k].float().to(self.device)
+                                      for k in ("loss", "action", "kl", "regu")]).cpu().tolist()
+                record = {"iteration": self.iteration, "samples": self.samples,
+                          "samples_per_s": (self.samples - last_samples) / (now - last_time),
+                          "rollout_s": t1 - t0, "update_s": t2 - t1, "wall_s": time.monotonic() - self.start_time,
+                          "beta": float(losses["beta"]),
+                          **{f"loss/{k}": v for k, v in zip(("loss", "action", "kl", "regu"), values)},
+                          **self.stats.read(), **extra}
+                self._append_jsonl(record)
+                print(f"it {self.iteration:6d} | samples {self.samples:.3e} | {record['samples_per_s']:9.0f} samples/s"
+                      f" | action {record['loss/action']:.5f} | kl {record['loss/kl']:.4f} | regu "
+                      f"{record['loss/regu']:.5f} | beta {record['beta']:.4g} | ep len "
+                      f"{record['mean_episode_length']:.1f}", flush=True)
+                self.stats.clear()
+                last_time, last_samples = time.perf_counter(), self.samples
+            if run.checkpoint_every and self.iteration % run.checkpoint_every == 0:
+                ts = time.perf_counter()
+                self.save()
+                self._save_seconds = max(self._save_seconds, time.perf_counter() - ts)
+                stop = self._stop_reason()
+        if not (run.checkpoint_every and self.iteration % run.checkpoint_every == 0 and self.iteration_seconds):
+            self.save()
+        print(f"[pulse] stopped ({stop}) at iteration {self.iteration}, {self.samples} samples")
+        return {**record, "stop_reason": stop}
+
+
+# ---------------------------------------------------------------------------- CLI
+@dataclasses.dataclass
+class DistillArgs:
+    teacher: str  # frozen imitator: exported .safetensors (PPO actor or PHC+) or a training checkpoint
+    motions: str  # motion-cache .npz path
+    run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = dataclasses.field(
+        default_factory=lambda: RunConfig(out="runs/pulse"))
+    net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
+    distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
+    mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
+    export: str | None = None  # after training, write the PULSE model (.safetensors) here
+    export_fp32: bool = False  # the export's networks in float32 instead of bf16
+
+    def config(self) -> PulseConfig:
+        return PulseConfig(teacher=self.teacher, motions=self.motions, net=self.net, distill=self.distill,
+                           run=self.run, env=self.env, mining=self.mining)
+
+
+def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat16,
+          start_time: float | None = None) -> dict:
+    from warp_sim.envs import ImitationEnv
+
+    from train.imitate import make_clip_evaluator
+    from train.policy import load_teacher
+
+    for name in ("teacher", "motions"):
+        if not pathlib.Path(getattr(cfg, name)).is_file():
+            raise FileNotFoundError(f"PulseConfig.{name}: {getattr(cfg, name)}: no such file")
+    teacher = load_teacher(cfg.teacher, cfg.run.device)
+    torch.manual_seed(cfg.run.seed)
+    env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
+    evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None
+    distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
+    record = distiller.learn()
+    if export:
+        path = export_pulse(distiller.out_dir / "latest.pt", export, dtype=export_dtype)
+        print(f"[pulse] wrote {path}")
+    return record
+
+
+def main(argv: list[str] | None = None) -> None:
+    start_time = time.monotonic()
+    args = tyro.cli(DistillArgs, args=argv, description=__doc__)
+    train(args.config(), export=args.export, export_dtype=torch.float32 if args.export_fp32 else torch.bfloat16,
+          start_time=start_time)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,330 @@
+"""PULSE (arXiv 2310.04582): a latent space of motion distilled from an imitator.
+
+    encoder  q(z | s_p, s_g) = N(mu_e, sigma_e)    (normalized self + goal obs)
+    prior    p(z | s_p)      = N(mu_p, sigma_p)    (normalized self obs)
+    decoder  a = D(s_p, z)                          (action mean)
+
+Losses (train/distill_pulse.py): L = L_action + beta KL(q || p) + alpha L_regu.
+
+Export / load:
+
+    export_pulse("runs/pulse/latest.pt", "pulse.safetensors")   # bf16 nets + f32 normalizer
+    model = load_pulse("pulse.safetensors", device)              # frozen
+    mu_e, log_var_e = model.encode(obs)          # obs: raw self + goal obs
+    actions = model.decode(self_obs, z)          # self_obs: raw self obs
+    mu_p, log_var_p = model.prior(self_obs)
+    actions = model.sample_action(self_obs, generator, noise_scale=1.0)   # z ~ N(mu_p, (s sigma_p)^2)
+    actions = model(obs)                         # deterministic: decode(self, mu_e), for evaluation
+
+A safetensors export holds "encoder.<name>", "prior.<name>", "decoder.<name>", the observation
+normalizer "obs_mean" / "obs_var" (float32, over the whole obs) and one metadata entry "pulse":
+a JSON object with kind "pulse", obs_dim, act_dim, self_start, self_stop, latent_dim,
+encoder_hidden, prior_hidden, decoder_hidden, activation, encoder_residual, log_var_min,
+log_var_max, normalize_obs, obs_eps, obs_clip, env_config, samples, iteration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+
+import torch
+from torch import nn
+
+from train.networks import mlp
+from warp_sim.io_atomic import atomic_write_bytes
+
+PULSE_KIND = "pulse"
+PULSE_CHECKPOINT_KIND = "warp-humanoid-pulse-checkpoint"
+
+
+@dataclasses.dataclass
+class PulseNetConfig:
+    latent_dim: int = 32
+    # encoder and prior as PULSE:phc/learning/amp_network_z_builder.py (facts.md 7.1)
+    encoder_hidden: tuple[int, ...] = (1536, 1024, 512)
+    prior_hidden: tuple[int, ...] = (1536, 1024, 512)
+    # the paper's 6-layer SiLU MLP (PHC+'s primitive); the PULSE code's is (3096, 2048, 1024)
+    decoder_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)
+    activation: str = "silu"
+    # False (the PULSE code, facts.md 7.1 / table row 10): mu_e is absolute, the prior enters
+    # only through the KL. True: mu_e is an offset, z ~ N(mu_p + mu_e, sigma_e).
+    encoder_residual: bool = False
+    # the code clamps both log-variances to [-5, 2]
+    log_var_min: float = -5.0
+    log_var_max: float = 2.0
+
+    def __post_init__(self):
+        if self.latent_dim < 1:
+            raise ValueError(f"PulseNetConfig.latent_dim must be >= 1, got {self.latent_dim}")
+        if self.activation not in ("silu", "relu"):
+            raise ValueError(f"PulseNetConfig.activation must be 'silu' or 'relu', got {self.activation!r}")
+        if not self.log_var_min < self.log_var_max:
+            raise ValueError(f"PulseNetConfig: need log_var_min < log_var_max, got {self.log_var_min}, {self.log_var_max}")
+        for name in ("encoder_hidden", "prior_hidden", "decoder_hidden"):
+            setattr(self, name, tuple(int(h) for h in getattr(self, name)))
+
+
+class GaussianHead(nn.Module):
+    """MLP -> (mu, log_var), each (B, latent); log_var clamped."""
+
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], latent: int, activation: str,
+                 log_var_min: float, log_var_max: float):
+        super().__init__()
+        self.net = mlp(in_dim, hidden, 2 * latent, activation)
+        self.latent, self.log_var_min, self.log_var_max = latent, log_var_min, log_var_max
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, log_var = self.net(x).split(self.latent, dim=-1)
+        return mu, log_var.clamp(self.log_var_min, self.log_var_max)
+
+
+class PulseNets(nn.Module):
+    """Encoder, prior and decoder on *normalized* observations."""
+
+    def __init__(self, obs_dim: int, act_dim: int, self_slice: slice, cfg: PulseNetConfig):
+        super().__init__()
+        start, stop = self_slice.start or 0, self_slice.stop
+        if not 0 <= start < stop <= obs_dim:
+            raise ValueError(f"PulseNets: self obs slice {start}:{stop} is not inside the {obs_dim}-D obs")
+        self.obs_dim, self.act_dim, self.cfg = obs_dim, act_dim, cfg
+        self.self_start, self.self_stop = start, stop
+        self.self_dim = stop - start
+        L = cfg.latent_dim
+        self.encoder = GaussianHead(obs_dim, cfg.encoder_hidden, L, cfg.activation, cfg.log_var_min, cfg.log_var_max)
+        self.prior = GaussianHead(self.self_dim, cfg.prior_hidden, L, cfg.activation, cfg.log_var_min, cfg.log_var_max)
+        self.decoder = mlp(self.self_dim + L, cfg.decoder_hidden, act_dim, cfg.activation)
+
+    def self_part(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs[..., self.self_start:self.self_stop]
+
+    def posterior(self, obs_n: torch.Tensor, prior_mu: torch.Tensor | None = None):
+        """(mu_e, log_var_e) of q; with the residual form mu_e includes the prior mean."""
+        mu, log_var = self.encoder(obs_n)
+        if self.cfg.encoder_residual:
+            if prior_mu is None:
+                prior_mu = self.prior(self.self_part(obs_n))[0]
+            mu = mu + prior_mu
+        return mu, log_var
+
+    def decode(self, self_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.decoder(torch.cat([self_n, z.to(self_n.dtype)], dim=-1))
+
+
+# ---------------------------------------------------------------------------- losses
+def gaussian_kl(mu_q, log_var_q, mu_p, log_var_p) -> torch.Tensor:
+    """KL(N(mu_q, var_q) || N(mu_p, var_p)) of diagonal Gaussians, summed over the last dim: (B,)."""
+    return 0.5 * (log_var_p - log_var_q + (log_var_q.exp() + (mu_q - mu_p) ** 2) / log_var_p.exp() - 1.0).sum(-1)
+
+
+def action_loss(student: torch.Tensor, teacher: torch.Tensor, form: str) -> torch.Tensor:
+    """Batch mean of "squared_l2" ||a - a*||^2 (paper), "l2" ||a - a*|| (PULSE code) or "mse" (per-dim mean)."""
+    diff = student - teacher
+    if form == "squared_l2":
+        return (diff**2).sum(-1).mean()
+    if form == "l2":
+        return diff.norm(dim=-1).mean()
+    if form == "mse":
+        return (diff**2).mean()
+    raise ValueError(f"action_loss: unknown form {form!r}")
+
+
+def latent_regu(mu: torch.Tensor, first: torch.Tensor, form: str = "paper") -> torch.Tensor:
+    """Smoothness of consecutive posterior means. mu (T, B, L) in time order, first (T, B) bool:
+    step t starts an episode (no pair (t-1, t) across the boundary).
+    "paper": mean over valid pairs of ||mu_t - mu_{t-1}||^2.
+    "code" (PULSE code): mean of ||mu_t - 0.99 mu_{t-1}|| over pairs whose step t is neither an
+    episode's first nor second step."""
+    if mu.shape[0] < 2:
+        return mu.sum() * 0.0
+    valid = ~first[1:]
+    if form == "paper":
+        term = ((mu[1:] - mu[:-1]) ** 2).sum(-1)
+    elif form == "code":
+        term = (mu[1:] - 0.99 * mu[:-1]).norm(dim=-1)
+        valid = valid & ~first[:-1]  # also not the episode's second step
+    else:
+        raise ValueError(f"latent_regu: unknown form {form!r}")
+    w = valid.to(term.dtype)
+    return (term * w).sum() / w.sum().clamp_min(1.0)
+
+
+# ---------------------------------------------------------------------------- export / load
+def _net_meta(nets: PulseNets) -> dict:
+    c = nets.cfg
+    return {"obs_dim": nets.obs_dim, "act_dim": nets.act_dim, "self_start": nets.self_start,
+            "self_stop": nets.self_stop, "latent_dim": c.latent_dim, "encoder_hidden": list(c.encoder_hidden),
+            "prior_hidden": list(c.prior_hidden), "decoder_hidden": list(c.decoder_hidden),
+            "activation": c.activation, "encoder_residual": c.encoder_residual,
+            "log_var_min": c.log_var_min, "log_var_max": c.log_var_max}
+
+
+def _nets_from_meta(path, meta: dict) -> PulseNets:
+    keys = ("obs_dim", "act_dim", "self_start", "self_stop", "latent_dim", "encoder_hidden", "prior_hidden",
+            "decoder_hidden", "activation", "encoder_residual", "log_var_min", "log_var_max")
+    for key in keys:
+        if key not in meta:
+            raise ValueError(f"{path}: metadata field {key!r} missing")
+    try:
+        cfg = PulseNetConfig(latent_dim=int(meta["latent_dim"]), encoder_hidden=tuple(meta["encoder_hidden"]),
+                             prior_hidden=tuple(meta["prior_hidden"]), decoder_hidden=tuple(meta["decoder_hidden"]),
+                             activation=meta["activation"], encoder_residual=bool(meta["encoder_residual"]),
+                             log_var_min=float(meta["log_var_min"]), log_var_max=float(meta["log_var_max"]))
+        return PulseNets(int(meta["obs_dim"]), int(meta["act_dim"]),
+                         slice(int(meta["self_start"]), int(meta["self_stop"])), cfg)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: PULSE metadata is invalid ({e})") from e
+
+
+def read_pulse_checkpoint(path, map_location="cpu") -> dict:
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint file")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - torch raises many types for a truncated or foreign file
+        raise ValueError(f"{path}: not a readable PULSE checkpoint ({type(e).__name__}: {e})") from e
+    if not isinstance(ckpt, dict) or ckpt.get("kind") != PULSE_CHECKPOINT_KIND:
+        kind = ckpt.get("kind") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise ValueError(f"{path}: field 'kind' is {kind!r}, expected {PULSE_CHECKPOINT_KIND!r}")
+    for key in ("nets", "net_meta", "obs_normalizer", "normalize_obs", "iteration", "samples"):
+        if key not in ckpt:
+            raise ValueError(f"{path}: field {key!r} missing")
+    return ckpt
+
+
+def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
+    """Write encoder, prior, decoder (in dtype) and the f32 normalizer of a distillation
+    checkpoint as safetensors, atomically."""
+    from safetensors.torch import save
+
+    ckpt = read_pulse_checkpoint(checkpoint_path)
+    nets = _nets_from_meta(checkpoint_path, ckpt["net_meta"])
+    _load_nets(checkpoint_path, nets, ckpt["nets"])  # validates names and shapes
+    tensors = {k: v.detach().to(dtype).contiguous() for k, v in nets.state_dict().items()}
+    norm = ckpt["obs_normalizer"]
+    tensors["obs_mean"] = norm["mean"].to(torch.float32).contiguous()
+    tensors["obs_var"] = norm["var"].to(torch.float32).contiguous()
+    meta = {"kind": PULSE_KIND, **ckpt["net_meta"], "normalize_obs": bool(ckpt["normalize_obs"]),
+            "obs_eps": 1e-5, "obs_clip": 5.0, "env_config": ckpt.get("env_config") or {},
+            "samples": int(ckpt["samples"]), "iteration": int(ckpt["iteration"])}
+    out_path = pathlib.Path(out_path)
+    atomic_write_bytes(out_path, save(tensors, metadata={"pulse": json.dumps(meta)}))
+    return out_path
+
+
+def _load_nets(path, nets: PulseNets, state: dict) -> None:
+    expected = nets.state_dict()
+    for name, t in expected.items():
+        if name not in state:
+            raise ValueError(f"{path}: field {name!r} missing")
+        if tuple(state[name].shape) != tuple(t.shape):
+            raise ValueError(f"{path}: field {name!r} has shape {tuple(state[name].shape)}, expected {tuple(t.shape)}")
+    extra = sorted(set(state) - set(expected))
+    if extra:
+        raise ValueError(f"{path}: unexpected fields {extra}")
+    nets.load_state_dict({k: v.float() for k, v in state.items()})
+
+
+class PulseModel:
+    """A frozen PULSE model on raw observations (normalized inside); float32 outputs."""
+
+    def __init__(self, nets: PulseNets, obs_mean: torch.Tensor, obs_var: torch.Tensor, meta: dict, device="cpu"):
+        self.device = torch.device(device)
+        self.nets = nets.float().to(self.device).eval()
+        for p in self.nets.parameters():
+            p.requires_grad_(False)
+        self.meta = meta
+        self.obs_dim, self.act_dim, self.latent_dim = nets.obs_dim, nets.act_dim, nets.cfg.latent_dim
+        self.self_dim = nets.self_dim
+        self.env_config = dict(meta.get("env_config") or {})
+        self.normalize_obs = bool(meta.get("normalize_obs", True))
+        eps, self.obs_clip = float(meta.get("obs_eps", 1e-5)), float(meta.get("obs_clip", 5.0))
+        self.obs_mean = obs_mean.to(self.device, torch.float32)
+        self.obs_std = torch.sqrt(obs_var.to(self.device, torch.float64) + eps).to(torch.float32)
+        s = slice(nets.self_start, nets.self_stop)
+        self.self_mean, self.self_std = self.obs_mean[s], self.obs_std[s]
+
+    def _norm(self, x, mean, std, dim, what):
+        if x.shape[-1] != dim:
+            raise ValueError(f"PulseModel: {what} has {x.shape[-1]} features, the model expects {dim}")
+        x = x.to(self.device, torch.float32)
+        if self.normalize_obs:
+            x = ((x - mean) / std).clamp(-self.obs_clip, self.obs_clip)
+        return x
+
+    @torch.no_grad()
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mu_e, log_var_e) of q(z | self, goal) for raw obs (B, obs_dim)."""
+        return self.nets.posterior(self._norm(obs, self.obs_mean, self.obs_std, self.obs_dim, "obs"))
+
+    @torch.no_grad()
+    def prior(self, self_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mu_p, log_var_p) for raw self obs (B, self_dim)."""
+        return self.nets.prior(self._norm(self_obs, self.self_mean, self.self_std, self.self_dim, "self_obs"))
+
+    @torch.no_grad()
+    def decode(self, self_obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        if z.shape[-1] != self.latent_dim:
+            raise ValueError(f"PulseModel: z has {z.shape[-1]} features, the latent has {self.latent_dim}")
+        s = self._norm(self_obs, self.self_mean, self.self_std, self.self_dim, "self_obs")
+        return self.nets.decode(s, z.to(self.device, torch.float32)).float()
+
+    @torch.no_grad()
+    def sample_action(self, self_obs: torch.Tensor, generator: torch.Generator | None = None,
+                      noise_scale: float = 1.0) -> torch.Tensor:
+        """Random generation: z = mu_p + noise_scale * sigma_p * eps, a = D(self, z)."""
+        mu, log_var = self.prior(self_obs)
+        eps = torch.randn(mu.shape, generator=generator, device=self.device, dtype=mu.dtype)
+        return self.decode(self_obs, mu + noise_scale * torch.exp(0.5 * log_var) * eps)
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic imitator: a = D(self, mu_e) (evaluation, z = mu_e)."""
+        mu, _ = self.encode(obs)
+        return self.decode(obs[..., self.nets.self_start:self.nets.self_stop], mu)
+
+
+def load_pulse(path: str | os.PathLike, device="cpu") -> PulseModel:
+    """A frozen PulseModel from an export (.safetensors) or a distillation checkpoint (.pt)."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such PULSE file")
+    if path.suffix == ".safetensors":
+        from safetensors import SafetensorError, safe_open
+        from safetensors.torch import load
+
+        try:
+            tensors = load(path.read_bytes())
+            with safe_open(str(path), framework="pt") as f:
+                metadata = f.metadata() or {}
+        except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+            raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
+        if "pulse" not in metadata:
+            raise ValueError(f"{path}: metadata field 'pulse' missing (not a PULSE export)")
+        try:
+            meta = json.loads(metadata["pulse"])
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: metadata field 'pulse' is not valid JSON ({e})") from e
+        if not isinstance(meta, dict) or meta.get("kind") != PULSE_KIND:
+            raise ValueError(f"{path}: metadata field 'kind' is not {PULSE_KIND!r}")
+        for key in ("obs_mean", "obs_var"):
+            if key not in tensors:
+                raise ValueError(f"{path}: field {key!r} missing")
+        obs_mean, obs_var = tensors.pop("obs_mean"), tensors.pop("obs_var")
+        state = tensors
+    else:
+        ckpt = read_pulse_checkpoint(path)
+        meta = {"kind": PULSE_KIND, **ckpt["net_meta"], "normalize_obs": bool(ckpt["normalize_obs"]),
+                "env_config": ckpt.get("env_config") or {}, "samples": int(ckpt["samples"]),
+                "iteration": int(ckpt["iteration"])}
+        state = ckpt["nets"]
+        obs_mean, obs_var = ckpt["obs_normalizer"]["mean"], ckpt["obs_normalizer"]["var"]
+    nets = _nets_from_meta(path, meta)
+    _load_nets(path, nets, state)
+    for name, t in (("obs_mean", obs_mean), ("obs_var", obs_var)):
+        if tuple(t.shape) != (nets.obs_dim,):
+            raise ValueError(f"{path}: field {name!r} has shape {tuple(t.shape)}, expected ({nets.obs_dim},)")
+    return PulseModel(nets, obs_mean, obs_var, meta, device=device)
