@@ -396,9 +396,8 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
     from train.imitate import make_clip_evaluator
     from train.policy import load_teacher
 
-    for name in ("teacher", "motions"):
-        if not pathlib.Path(getattr(cfg, name)).is_file():
-            raise FileNotFoundError(f"PulseConfig.{name}: {getattr(cfg, name)}: no such file")
+    if not cfg.teacher:
+        raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
     teacher = load_teacher(cfg.teacher, cfg.run.device)
     torch.manual_seed(cfg.run.seed)
     env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)

@@ -189,3 +189,44 @@ def test_bad_inputs_name_the_field(tmp_path, teacher_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="junk.pt"):
         load_pulse(tmp_path / "junk.pt")
+
+
+def test_mining_reweights_clips(tmp_path, teacher_path):
+    torch.manual_seed(11)
+    env = SelfGoalEnv(32)
+    cfg = _cfg(tmp_path, 2)
+    cfg.run.eval_every = 1
+    cfg.mining.enabled = True
+    seen = []
+
+    def evaluator(policy):  # stands in for ClipEvaluator: clips 1 and 3 fail
+        seen.append(policy(torch.zeros(2, 4)).shape)
+        return {"succ": 0.5, "failed": torch.tensor([False, True, False, True])}
+
+    d = PulseDistiller(env, load_teacher(teacher_path), cfg, evaluator=evaluator)
+    d.learn()
+    assert seen == [(2, 2), (2, 2)]
+    assert torch.equal(env.clip_weight_calls[-1] > 0, torch.tensor([False, True, False, True]))
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["mining/q_hard_clips"] == ["clip1", "clip3"] and rows[-1]["eval/succ"] == 0.5
+    assert "mining" in torch.load(tmp_path / "latest.pt", weights_only=True)
+
+
+def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
+    import warp_sim.envs
+    from train import distill_pulse
+
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda motions, n, device, config, seed: SelfGoalEnv(n))
+    out, export = tmp_path / "run", tmp_path / "pulse.safetensors"
+    distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(out),
+                        "--num-worlds", "16", "--device", "cpu", "--precision", "fp32", "--max-iterations", "2",
+                        "--time-limit", "60", "--distill.horizon", "4", "--distill.minibatch-size", "32",
+                        "--distill.mini-epochs", "1", "--distill.regu-form", "code", "--net.latent-dim", "3",
+                        "--net.encoder-hidden", "8", "--net.prior-hidden", "8", "--net.decoder-hidden", "8",
+                        "--export", str(export)])
+    config = json.loads((out / "config.json").read_text())
+    assert config["distill"]["regu_form"] == "code" and config["net"]["latent_dim"] == 3
+    assert config["teacher"] == str(teacher_path)
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
+    model = load_pulse(export)
+    assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
