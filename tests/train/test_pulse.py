@@ -230,3 +230,16 @@ def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
     model = load_pulse(export)
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
+
+
+def test_time_limit_stops_with_a_checkpoint(tmp_path, teacher_path):
+    import time
+
+    t0 = time.monotonic()
+    cfg = _cfg(tmp_path, 0)
+    cfg.run.time_limit = 2.0
+    d = PulseDistiller(SelfGoalEnv(32), load_teacher(teacher_path), cfg)
+    record = d.learn()
+    assert record["stop_reason"] == "time_limit" and d.iteration >= 2
+    assert time.monotonic() - t0 < 3.0
+    assert torch.load(tmp_path / "latest.pt", weights_only=True)["iteration"] == d.iteration
