@@ -1,0 +1,123 @@
+"""Random generation with a PULSE model (eval/generate.py): the statistics against a numpy oracle
+on a scripted trajectory, and the CLI end to end on the real env with a tiny random model."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from eval import generate
+from train.normalizer import RunningNormalizer
+from train.pulse import PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, export_pulse
+
+
+def test_stats_match_numpy_oracle():
+    """3 worlds, 10 steps, dt 0.1: world 0 stands still, world 1 walks 0.2 m a step along x,
+    world 2 falls (head below 1 m) from step 4 on and slides 0.1 m a step along y."""
+    T, W, NB, dt = 10, 3, 24, 0.1
+    pos = np.zeros((T + 1, W, NB, 3))
+    pos[..., 2] = 1.5  # every body, the head included, 1.5 m up
+    k = np.arange(T + 1)
+    pos[:, 1, :, 0] = 0.2 * k[:, None]
+    pos[:, 2, :, 1] = 0.1 * k[:, None]
+    pos[4:, 2, generate.HEAD, 2] = 0.2
+    jv = np.random.default_rng(0).normal(size=(T, W, 69))
+    got = generate.generation_stats(pos, jv, dt)
+    rows = got["per_world"]
+    # up time over frames 1..10: worlds 0, 1 always up; world 2 up at frames 1, 2, 3 only
+    assert [r["seconds_up"] for r in rows] == pytest.approx([1.0, 1.0, 0.3])
+    assert [r["path_length_m"] for r in rows] == pytest.approx([0.0, 2.0, 1.0])
+    assert [r["displacement_m"] for r in rows] == pytest.approx([0.0, 2.0, 1.0])
+    for w in range(W):
+        assert rows[w]["joint_vel_mean"] == pytest.approx(np.abs(jv[:, w]).mean())
+        assert rows[w]["joint_vel_max"] == pytest.approx(np.abs(jv[:, w]).max())
+    # pairwise horizontal root distances per frame: (0,1) 0.2k, (0,2) 0.1k, (1,2) sqrt(0.05) k
+    d01, d02, d12 = (0.2 * k).mean(), (0.1 * k).mean(), (np.sqrt(0.05) * k).mean()
+    assert got["diversity_root_m"] == pytest.approx((d01 + d02 + d12) / 3)
+    assert generate.generation_stats(pos[:, :1], jv[:, :1], dt)["diversity_root_m"] is None
+    # world 2 flagged by the simulator at step 6: only frames 0..5 count, and not in the diversity
+    cut = generate.generation_stats(pos, jv, dt, diverged_step=[0, 0, 6])
+    r2 = cut["per_world"][2]
+    assert r2["diverged_step"] == 6 and r2["seconds_simulated"] == pytest.approx(0.5)
+    assert r2["seconds_up"] == pytest.approx(0.3) and r2["path_length_m"] == pytest.approx(0.5)
+    assert r2["displacement_m"] == pytest.approx(0.5)
+    assert r2["joint_vel_max"] == pytest.approx(np.abs(jv[:5, 2]).max())
+    assert cut["per_world"][0]["diverged_step"] is None
+    assert cut["diversity_root_m"] == pytest.approx(d01)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """A standing-clip motion file and a tiny random PULSE export of the real env's dimensions."""
+    from warp_sim.data import library as L
+    from warp_sim.envs import ImitationEnv
+    from warp_sim.humanoid import smpl_humanoid, standing_qpos
+
+    tmp = tmp_path_factory.mktemp("generate")
+    model = smpl_humanoid()
+    q = standing_qpos(model)
+    motions = tmp / "m.npz"
+    L.build_motion_data(model, [{"name": "stand", "qpos": np.repeat(q[None], 10, axis=0), "fps": 30.0}]).save(motions)
+    probe = ImitationEnv(str(motions), 1, device="cpu")
+    obs_dim, act_dim, self_slice = probe.obs_dim, probe.act_dim, probe.obs_layout["self"]
+    del probe
+    torch.manual_seed(0)
+    nets = PulseNets(obs_dim, act_dim, self_slice,
+                     PulseNetConfig(latent_dim=4, encoder_hidden=(16,), prior_hidden=(16,), decoder_hidden=(16,)))
+    with torch.no_grad():  # small actions (a random decoder's full range makes the sim diverge)
+        nets.decoder[-1].weight.mul_(0.1)
+        nets.decoder[-1].bias.zero_()
+    norm = RunningNormalizer(obs_dim)
+    ckpt = {"kind": PULSE_CHECKPOINT_KIND, "nets": nets.state_dict(), "net_meta": _net_meta(nets),
+            "obs_normalizer": norm.state_dict(), "normalize_obs": True, "iteration": 0, "samples": 0,
+            "env_config": {}}
+    torch.save(ckpt, tmp / "pulse.pt")
+    export = export_pulse(tmp / "pulse.pt", tmp / "pulse.safetensors", dtype=torch.float32)
+    return motions, export
+
+
+def _run(files, out, seed, *extra):
+    motions, model = files
+    rc = generate.main(["--model", str(model), "--motions", str(motions), "--seconds", "1", "--seed", str(seed),
+                        "--out", str(out), "--worlds", "2", "--device", "cpu", "--no-video", *extra])
+    assert rc == 0
+    return json.loads((out / "stats.json").read_text())
+
+
+def test_cli_end_to_end_and_determinism(tmp_path, files):
+    a = _run(files, tmp_path / "a", 3)
+    assert (tmp_path / "a" / "generate.usdc").is_file() and a["video"] is None
+    assert a["control_steps"] == 30 and len(a["per_world"]) == 2
+    for r in a["per_world"]:
+        assert 0.0 <= r["seconds_up"] <= 1.0 + 1e-9
+        for key in ("path_length_m", "displacement_m", "joint_vel_mean", "joint_vel_max"):
+            assert r[key] is not None and np.isfinite(r[key]) and r[key] >= 0.0, key
+        assert r["displacement_m"] <= r["path_length_m"] + 1e-6
+        assert r["joint_vel_mean"] <= r["joint_vel_max"]
+        assert r["diverged_step"] is None and r["seconds_simulated"] == pytest.approx(1.0)
+    assert np.isfinite(a["diversity_root_m"]) and a["diversity_root_m"] >= 0.0
+    assert "head height" in a["up_rule"]
+    b = _run(files, tmp_path / "b", 3)
+    c = _run(files, tmp_path / "c", 4)
+    assert a["per_world"] == b["per_world"] and a["diversity_root_m"] == b["diversity_root_m"]
+    assert a["per_world"] != c["per_world"]
+
+
+def test_fallen_start(tmp_path, files):
+    d = _run(files, tmp_path / "f", 0, "--start", "fallen", "--seconds", "0.2")
+    assert d["start"] == "fallen" and d["control_steps"] == 6
+    # lying in a pooled fallen pose: a random 0.2 s does not stand the humanoid up
+    assert all(r["seconds_up"] == 0.0 for r in d["per_world"])
+
+
+def test_bad_inputs_name_the_file(tmp_path, files):
+    motions, model = files
+    base = ["--motions", str(motions), "--out", str(tmp_path / "o"), "--seconds", "0.1", "--no-video"]
+    with pytest.raises(SystemExit, match="missing.safetensors"):
+        generate.main(["--model", str(tmp_path / "missing.safetensors"), *base])
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit, match="junk.pt"):
+        generate.main(["--model", str(tmp_path / "junk.pt"), *base])
+    with pytest.raises(SystemExit, match="nope.npz"):
+        generate.main(["--model", str(model), "--motions", str(tmp_path / "nope.npz"), "--out", str(tmp_path)])
