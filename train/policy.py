@@ -156,33 +156,31 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
     return out_path
 
 
-def _read_safetensors(path: pathlib.Path) -> tuple[dict, dict]:
-    """(metadata 'policy' as a dict, tensors) of a safetensors policy file of any kind."""
-    from safetensors import SafetensorError
+def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tuple[dict, dict]:
+    """(metadata `field` parsed as a JSON object, tensors) of a safetensors file; errors name the
+    file and the field. The one reader of our exports (policies, PHC+ and PULSE models)."""
+    from safetensors import SafetensorError, safe_open
     from safetensors.torch import load
 
     try:
-        raw = path.read_bytes()
-        tensors = load(raw)
-        from safetensors import safe_open
-
+        tensors = load(path.read_bytes())
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata() or {}
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
-        raise ValueError(f"{path}: not a readable safetensors policy ({type(e).__name__}: {e})") from e
-    if "policy" not in metadata:
-        raise ValueError(f"{path}: metadata field 'policy' missing")
+        raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
+    if field not in metadata:
+        raise ValueError(f"{path}: metadata field {field!r} missing")
     try:
-        meta = json.loads(metadata["policy"])
+        meta = json.loads(metadata[field])
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: metadata field 'policy' is not valid JSON ({e})") from e
+        raise ValueError(f"{path}: metadata field {field!r} is not valid JSON ({e})") from e
     if not isinstance(meta, dict):
-        raise ValueError(f"{path}: metadata field 'policy' is not a JSON object")
+        raise ValueError(f"{path}: metadata field {field!r} is not a JSON object")
     return meta, tensors
 
 
 def _load_safetensors(path: pathlib.Path):
-    meta, tensors = _read_safetensors(path)
+    meta, tensors = read_safetensors_with_meta(path)
     if meta.get("kind") != POLICY_KIND:
         raise ValueError(f"{path}: metadata field 'kind' is {meta.get('kind')!r}, expected {POLICY_KIND!r}")
     for key in ("obs_mean", "obs_var"):
@@ -378,7 +376,7 @@ def load_teacher(path: str | os.PathLike, device="cpu", expect_obs_dim: int | No
         raise FileNotFoundError(f"{path}: no such policy file")
     if path.suffix != ".safetensors":
         return load_policy(path, device, expect_obs_dim=expect_obs_dim, expect_act_dim=expect_act_dim)
-    meta, tensors = _read_safetensors(path)
+    meta, tensors = read_safetensors_with_meta(path)
     if meta.get("kind") == POLICY_KIND:
         return load_policy(path, device, expect_obs_dim=expect_obs_dim, expect_act_dim=expect_act_dim)
     if meta.get("kind") != PHC_PLUS_KIND:

@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from train.networks import mlp
+from train.policy import read_safetensors_with_meta
 from warp_sim.io_atomic import atomic_write_bytes
 
 PULSE_KIND = "pulse"
@@ -293,22 +294,8 @@ def load_pulse(path: str | os.PathLike, device="cpu") -> PulseModel:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such PULSE file")
     if path.suffix == ".safetensors":
-        from safetensors import SafetensorError, safe_open
-        from safetensors.torch import load
-
-        try:
-            tensors = load(path.read_bytes())
-            with safe_open(str(path), framework="pt") as f:
-                metadata = f.metadata() or {}
-        except (SafetensorError, OSError, ValueError, RuntimeError) as e:
-            raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
-        if "pulse" not in metadata:
-            raise ValueError(f"{path}: metadata field 'pulse' missing (not a PULSE export)")
-        try:
-            meta = json.loads(metadata["pulse"])
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: metadata field 'pulse' is not valid JSON ({e})") from e
-        if not isinstance(meta, dict) or meta.get("kind") != PULSE_KIND:
+        meta, tensors = read_safetensors_with_meta(path, "pulse")
+        if meta.get("kind") != PULSE_KIND:
             raise ValueError(f"{path}: metadata field 'kind' is not {PULSE_KIND!r}")
         for key in ("obs_mean", "obs_var"):
             if key not in tensors:
