@@ -38,22 +38,31 @@ POLICY_KIND = "ppo-mlp"
 PHC_PLUS_KIND = "phc-plus"
 
 
-def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
-    """Load and check a training checkpoint; every problem is a ValueError naming file and field."""
+def load_checked_checkpoint(path: str | os.PathLike, kind: str, fields: tuple[str, ...], what: str,
+                            map_location="cpu") -> dict:
+    """torch.load a checkpoint dict whose 'kind' is `kind` and that holds `fields`; every problem is
+    a ValueError naming the file and the field (`what` names the file's sort in messages)."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint file")
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises many types for a truncated or foreign file
-        raise ValueError(f"{path}: not a readable training checkpoint ({type(e).__name__}: {e})") from e
+        raise ValueError(f"{path}: not a readable {what} ({type(e).__name__}: {e})") from e
     if not isinstance(ckpt, dict):
-        raise ValueError(f"{path}: not a training checkpoint (holds a {type(ckpt).__name__}, not a dict)")
-    if ckpt.get("kind") != CHECKPOINT_KIND:
-        raise ValueError(f"{path}: field 'kind' is {ckpt.get('kind')!r}, expected {CHECKPOINT_KIND!r}")
-    for key in ("obs_dim", "act_dim", "ppo", "network", "ppo_config", "iteration", "samples"):
+        raise ValueError(f"{path}: not a {what} (holds a {type(ckpt).__name__}, not a dict)")
+    if ckpt.get("kind") != kind:
+        raise ValueError(f"{path}: field 'kind' is {ckpt.get('kind')!r}, expected {kind!r}")
+    for key in fields:
         if key not in ckpt:
             raise ValueError(f"{path}: field {key!r} missing")
+    return ckpt
+
+
+def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """Load and check a training checkpoint; every problem is a ValueError naming file and field."""
+    ckpt = load_checked_checkpoint(path, CHECKPOINT_KIND, ("obs_dim", "act_dim", "ppo", "network", "ppo_config",
+                                                           "iteration", "samples"), "training checkpoint", map_location)
     for key in ("actor", "obs_normalizer"):
         if key not in ckpt["ppo"]:
             raise ValueError(f"{path}: field 'ppo.{key}' missing")

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from train.networks import mlp
-from train.policy import read_safetensors_with_meta
+from train.policy import load_checked_checkpoint, read_safetensors_with_meta
 from warp_sim.io_atomic import atomic_write_bytes
 
 PULSE_KIND = "pulse"
@@ -180,20 +180,8 @@ def _nets_from_meta(path, meta: dict) -> PulseNets:
 
 
 def read_pulse_checkpoint(path, map_location="cpu") -> dict:
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such checkpoint file")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # noqa: BLE001 - torch raises many types for a truncated or foreign file
-        raise ValueError(f"{path}: not a readable PULSE checkpoint ({type(e).__name__}: {e})") from e
-    if not isinstance(ckpt, dict) or ckpt.get("kind") != PULSE_CHECKPOINT_KIND:
-        kind = ckpt.get("kind") if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise ValueError(f"{path}: field 'kind' is {kind!r}, expected {PULSE_CHECKPOINT_KIND!r}")
-    for key in ("nets", "net_meta", "obs_normalizer", "normalize_obs", "iteration", "samples"):
-        if key not in ckpt:
-            raise ValueError(f"{path}: field {key!r} missing")
-    return ckpt
+    return load_checked_checkpoint(path, PULSE_CHECKPOINT_KIND, ("nets", "net_meta", "obs_normalizer", "normalize_obs",
+                                                                 "iteration", "samples"), "PULSE checkpoint", map_location)
 
 
 def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
