@@ -20,6 +20,7 @@ out=${OUT:-out/gpu}
 mkdir -p "$out" out/runs
 MOTIONS=${MOTIONS:-.gpu/motions.npz}
 SINGLE=${SINGLE:-.gpu/walk1.npz}
+SUBSET=${SUBSET:-.gpu/sub77.npz}  # 62 training + the 15 test clips: fits one call with a staging part
 WORLDS=${WORLDS:-8192}
 RUNS=${RUNS:-a b_res b_phc}
 DEVICE=${DEVICE:-cuda:0}
@@ -31,6 +32,7 @@ run_args() {
         a) echo "$SINGLE 2048 residual 5e-5" ;;
         b_res) echo "$MOTIONS $WORLDS residual 5e-5" ;;
         b_phc) echo "$MOTIONS $WORLDS phc 5e-5" ;;
+        b_sub) echo "$SUBSET $WORLDS residual 5e-5" ;;
         *) echo "unknown run $1" >&2; return 2 ;;
     esac
 }
@@ -68,10 +70,9 @@ case "${1:-}" in
         ;;
     eval)
         name=${2:?run name}
-        read -r motions worlds mode lr < <(run_args "$name")
-        [ "$name" = a ] && MOTIONS=$SINGLE
+        read -r motions worlds mode lr < <(run_args "$name") || exit 2
         for split in train test; do
-            python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$MOTIONS" --split "$split" \
+            python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$motions" --split "$split" \
                 --device "$DEVICE" --worlds 512 --out "$out/$name.$split.json" 2>&1 | tail -12
         done
         python3 -m train.export_policy "out/runs/$name/latest.pt" "out/runs/$name/policy.safetensors"
