@@ -109,8 +109,12 @@ def _try_graph(env, policy, steps: int) -> dict:
     dev = env.device
     try:
         stream = torch.cuda.Stream(dev)
+        # one Warp stream object for the scope and both capture calls: Warp finds an ongoing
+        # capture by this object, not by the CUDA handle (a second wrapper of the same torch
+        # stream made capture_end fail with "Graph capture is not active on this stream")
+        wp_stream = wp.stream_from_torch(stream)
         actions = policy().clone()
-        with torch.cuda.stream(stream), wp.ScopedStream(wp.stream_from_torch(stream)):
+        with torch.cuda.stream(stream), wp.ScopedStream(wp_stream):
             for _ in range(3):
                 env.step(actions)
             torch.cuda.synchronize(dev)
@@ -118,9 +122,9 @@ def _try_graph(env, policy, steps: int) -> dict:
             if hasattr(g, "register_generator_state"):
                 g.register_generator_state(env._gen)
             with torch.cuda.graph(g, stream=stream):
-                wp.capture_begin(device=env.wp_device, stream=wp.stream_from_torch(stream), external=True)
+                wp.capture_begin(device=env.wp_device, stream=wp_stream, external=True)
                 env.step(actions)
-                wp.capture_end(device=env.wp_device, stream=wp.stream_from_torch(stream))
+                wp.capture_end(device=env.wp_device, stream=wp_stream)
             g.replay()
             torch.cuda.synchronize(dev)
             t0 = time.perf_counter()
