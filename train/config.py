@@ -94,6 +94,9 @@ class RunConfig:
     log_every: int = 1  # iterations
     out: str = "runs/imitate"
     resume: bool = False
+    # a new run (not --resume) starts from the networks and normalisers of this warm-start file
+    # (train/warm_start.py), continuing its iteration and sample counts with fresh Adam moments
+    init_from: str = ""
     precision: str = "bf16"  # "bf16" (autocast + TF32) | "tf32" | "fp32"
     compile: bool = False  # torch.compile of the networks (off: not needed for MLPs this size)
 

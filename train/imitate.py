@@ -3,9 +3,10 @@
     python -m train.imitate --motions motions.npz --out runs/NAME [overrides]
     python -m train.imitate --motions motions.npz --out runs/NAME --resume          # continue latest.pt
     python -m train.imitate --motions motions.npz --out runs/NAME --time-limit 3500 --export policy.safetensors
+    python -m train.imitate --motions motions.npz --out runs/NEW --init-from warm.safetensors   # train/warm_start.py
 
 Run settings (--num-worlds, --device, --seed, --max-iterations, --max-samples, --time-limit,
---checkpoint-every, --log-every, --out, --resume, --precision, --compile) have no prefix; PPO,
+--checkpoint-every, --log-every, --out, --resume, --init-from, --precision, --compile) have no prefix; PPO,
 network and env settings are --ppo.*, --network.*, --env.* (see --help).
 AMP (--amp.enabled, off by default; switches the env's AMP observations on) and hard-negative
 mining (--mining.enabled, with --eval-every N) are --amp.* and --mining.*.

@@ -149,16 +149,21 @@ def _check_normalizer(path, meta: dict, obs_mean: torch.Tensor, obs_var: torch.T
 
 def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLike,
                   dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
-    """Write the act-only weights of a training checkpoint as safetensors (atomically)."""
+    """Write the act-only weights of a training checkpoint (.pt), or of a warm-start file
+    (train/warm_start.py, .safetensors), as safetensors (atomically)."""
     from safetensors.torch import save
 
-    ckpt = read_checkpoint(checkpoint_path)
-    meta = _meta_from_checkpoint(ckpt)
-    actor = _build_actor(checkpoint_path, meta, ckpt["ppo"]["actor"])  # validates shapes
+    if pathlib.Path(checkpoint_path).suffix == ".safetensors":
+        meta, actor_state, obs_mean, obs_var = _load_safetensors(pathlib.Path(checkpoint_path))
+    else:
+        ckpt = read_checkpoint(checkpoint_path)
+        meta = _meta_from_checkpoint(ckpt)
+        actor_state = ckpt["ppo"]["actor"]
+        obs_mean, obs_var = ckpt["ppo"]["obs_normalizer"]["mean"], ckpt["ppo"]["obs_normalizer"]["var"]
+    actor = _build_actor(checkpoint_path, meta, actor_state)  # validates shapes
     tensors = {f"actor.{k}": v.detach().to(dtype).contiguous() for k, v in actor.state_dict().items()}
-    norm = ckpt["ppo"]["obs_normalizer"]
-    tensors["obs_mean"] = norm["mean"].to(torch.float32).contiguous()
-    tensors["obs_var"] = norm["var"].to(torch.float32).contiguous()
+    tensors["obs_mean"] = obs_mean.to(torch.float32).contiguous()
+    tensors["obs_var"] = obs_var.to(torch.float32).contiguous()
     data = save(tensors, metadata={"policy": json.dumps(meta)})
     out_path = pathlib.Path(out_path)
     atomic_write_bytes(out_path, data)

@@ -309,6 +309,31 @@ class Runner:
         save_atomic(self.out_dir / "latest.pt", ckpt)
         return path
 
+    def warm_start(self, path: str | os.PathLike) -> None:
+        """Networks, normalisers, learning rate and counts from a warm-start file; the optimizer's
+        moments start at zero (train/warm_start.py)."""
+        from train.warm_start import read_warm_start
+
+        meta, parts = read_warm_start(path)
+        if self.actor_kind != "mlp":
+            raise ValueError(f"{path}: a warm start holds an MLP actor, this run's actor is {self.actor_kind!r}")
+        if meta["obs_dim"] != self.env.obs_dim or meta["act_dim"] != self.env.act_dim:
+            raise ValueError(f"{path}: field 'warm_start.obs_dim'/'act_dim' is {meta['obs_dim']}/{meta['act_dim']}, "
+                             f"the env has {self.env.obs_dim}/{self.env.act_dim}")
+        network = _to_plain(self.cfg.network)
+        for key, value in network.items():
+            if meta["network"].get(key) != value:
+                raise ValueError(f"{path}: field 'warm_start.network.{key}' is {meta['network'].get(key)!r}, "
+                                 f"this run's NetworkConfig.{key} is {value!r}")
+        # load_state_dict copies into the existing fp32 parameters and float64 buffers
+        self.ppo.actor.load_state_dict(parts["actor"])
+        self.ppo.critic.load_state_dict(parts["critic"])
+        self.ppo.obs_normalizer.load_state_dict(parts["obs_normalizer"])
+        self.ppo.value_normalizer.load_state_dict(parts["value_normalizer"])
+        for group in self.ppo.optimizer.param_groups:
+            group["lr"] = float(meta["learning_rate"])
+        self.iteration, self.samples = int(meta["iteration"]), int(meta["samples"])
+
     def load(self, path: str | os.PathLike) -> None:
         from train.policy import read_checkpoint  # validates and names the file on errors
 
@@ -488,6 +513,11 @@ class Runner:
             if self.is_main:
                 print(f"[runner] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
         else:
+            if run.init_from:
+                self.warm_start(run.init_from)
+                if self.is_main:
+                    print(f"[runner] warm start from {run.init_from} at iteration {self.iteration}, "
+                          f"{self.samples} samples")
             if self.miner is not None:  # the first episodes already sample the miner's clips
                 self.env.set_clip_weights(self.miner.weights().to(torch.float32))
             self.obs = self.env.reset()

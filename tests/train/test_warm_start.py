@@ -1,0 +1,98 @@
+"""Warm starts (train/warm_start.py): export from a checkpoint, the file as a policy, a new run
+started from it, and the errors that name the file and field."""
+
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from fake_tracking_env import FakeTrackingEnv, tiny_config
+from train.config import NetworkConfig
+from train.policy import load_policy
+from train.runner import Runner
+from train.warm_start import export_warm_start, read_warm_start
+
+
+def _runner(out_dir, iterations, **run_fields):
+    torch.manual_seed(7)
+    env = FakeTrackingEnv(64)
+    cfg = tiny_config(out_dir, num_worlds=64, max_iterations=iterations, checkpoint_every=1, **run_fields)
+    return Runner(env, cfg)
+
+
+@pytest.fixture
+def trained(tmp_path):
+    runner = _runner(tmp_path / "first", 3)
+    runner.learn()
+    return runner, tmp_path / "first" / "latest.pt"
+
+
+@pytest.mark.parametrize("dtype, atol", [(torch.float32, 0.0), (torch.bfloat16, 1e-2)])
+def test_export_holds_both_networks_normalizers_and_counts(trained, tmp_path, dtype, atol):
+    runner, latest = trained
+    path = export_warm_start(latest, tmp_path / "warm.safetensors", dtype=dtype)
+    meta, parts = read_warm_start(path)
+    assert meta["iteration"] == 3 and meta["samples"] == 3 * 16 * 64
+    assert meta["learning_rate"] == pytest.approx(runner.ppo.learning_rate)
+    for name in ("actor", "critic"):
+        ours = getattr(runner.ppo, name).state_dict()
+        assert parts[name].keys() == ours.keys()
+        for k, v in ours.items():
+            assert parts[name][k].dtype == dtype
+            torch.testing.assert_close(parts[name][k].float(), v.float(), atol=atol, rtol=atol)
+    for name in ("obs_normalizer", "value_normalizer"):
+        for k, v in getattr(runner.ppo, name).state_dict().items():
+            assert torch.equal(parts[name][k], v), (name, k)  # float64, exact
+    # the same file is a policy: its actor acts like the run's (fp32: exactly)
+    policy = load_policy(path)
+    obs = torch.randn(5, runner.env.obs_dim)
+    with torch.no_grad():
+        expected = runner.ppo.actor(runner.ppo.obs_normalizer.normalize(obs))
+    torch.testing.assert_close(policy(obs), expected, atol=10 * atol + 1e-5, rtol=10 * atol + 1e-5)
+    # and strips to the act-only file that ships, acting the same
+    from train.policy import export_policy
+    shipped = export_policy(path, tmp_path / "policy.safetensors", dtype=dtype)
+    from safetensors.torch import load_file
+    assert not any(k.startswith(("critic.", "value_normalizer.")) for k in load_file(str(shipped)))
+    torch.testing.assert_close(load_policy(shipped)(obs), policy(obs), atol=0.0, rtol=0.0)
+
+
+def test_a_new_run_starts_from_it(trained, tmp_path):
+    first, latest = trained
+    warm = export_warm_start(latest, tmp_path / "warm.safetensors", dtype=torch.float32)
+    second = _runner(tmp_path / "second", 3, init_from=str(warm))
+    # iteration 3 reached: learn() loads the warm start and stops at once, with the loaded state
+    second.learn()
+    assert second.iteration == 3 and second.samples == first.samples
+    for name in ("actor", "critic"):
+        for (k, a), b in zip(getattr(first.ppo, name).state_dict().items(),
+                             getattr(second.ppo, name).state_dict().values()):
+            assert torch.equal(a, b), (name, k)
+    assert torch.equal(first.ppo.obs_normalizer.var, second.ppo.obs_normalizer.var)
+    assert second.ppo.learning_rate == pytest.approx(first.ppo.learning_rate)
+    # and it trains on from there: two more iterations, counts continued, logs from iteration 4
+    third = _runner(tmp_path / "third", 5, init_from=str(warm))
+    third.learn()
+    assert third.iteration == 5 and third.samples == 5 * 16 * 64
+    rows = [json.loads(x) for x in (tmp_path / "third" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [4, 5]
+    assert not torch.equal(third.ppo.actor.state_dict()["net.0.weight"], first.ppo.actor.state_dict()["net.0.weight"])
+
+
+def test_errors_name_the_file_and_field(trained, tmp_path):
+    _, latest = trained
+    warm = export_warm_start(latest, tmp_path / "warm.safetensors")
+    # a different network
+    torch.manual_seed(7)
+    cfg = tiny_config(tmp_path / "other", num_worlds=64, max_iterations=4, init_from=str(warm))
+    cfg = dataclasses.replace(cfg, network=NetworkConfig(actor_hidden=(32,), critic_hidden=(64, 64)))
+    with pytest.raises(ValueError, match=r"warm\.safetensors: field 'warm_start\.network\.actor_hidden'"):
+        Runner(FakeTrackingEnv(64), cfg).learn()
+    # a policy file is not a warm start
+    from train.policy import export_policy
+    policy = export_policy(latest, tmp_path / "policy.safetensors")
+    with pytest.raises(ValueError, match=r"policy\.safetensors: metadata field 'warm_start' missing"):
+        read_warm_start(policy)
+    with pytest.raises(FileNotFoundError, match="nope.safetensors"):
+        read_warm_start(tmp_path / "nope.safetensors")
