@@ -8,7 +8,9 @@
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
-#                                             # results.tar.gz and the best b run's policy in parts
+#                                             # results.tar.gz and the best b run's warm start in
+#                                             # parts (cat them into .gpu/warm/NAME.safetensors: a
+#                                             # fresh machine that carries .gpu/warm starts from it)
 #   bash eval/gpu_session.sh all SECONDS      # bench and finish in one call (8 files come back)
 #
 # MOTIONS (default .gpu/motions.npz) is the cache of `python -m warp_sim.data build --src
@@ -40,7 +42,10 @@ run_args() {
 train_run() {  # name seconds
     local name=$1 secs=$2 motions worlds mode lr resume=()
     read -r motions worlds mode lr < <(run_args "$name") || return 2
-    [ -f "out/runs/$name/latest.pt" ] && resume=(--resume)
+    # resume on this machine; else start from a warm start brought back from an earlier machine
+    if [ -f "out/runs/$name/latest.pt" ]; then resume=(--resume)
+    elif [ -f ".gpu/warm/$name.safetensors" ]; then resume=(--init-from ".gpu/warm/$name.safetensors")
+    fi
     python3 -m train.imitate --motions "$motions" --out "out/runs/$name" --num-worlds "$worlds" \
         --device "$DEVICE" --time-limit "$secs" --checkpoint-every 25 --eval-every 25 --log-every 5 \
         --ppo.learning-rate "$lr" --env.action-mode "$mode" "${resume[@]}" $EXTRA \
@@ -75,9 +80,11 @@ case "${1:-}" in
             python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$motions" --split "$split" \
                 --device "$DEVICE" --worlds 512 --out "$out/$name.$split.json" 2>&1 | tail -12
         done
-        python3 -m train.export_policy "out/runs/$name/latest.pt" "out/runs/$name/policy.safetensors"
-        # a file comes back only under 16 MiB: the bf16 weights travel in two parts
-        split -b 15m -d "out/runs/$name/policy.safetensors" "$out/$name.policy.part"
+        # networks and normalisers without Adam (about 34 MB in bf16; the act-only policy is
+        # `python -m train.export_policy warm.safetensors policy.safetensors` of it); a file comes
+        # back only under 16 MiB, so it travels in parts
+        python3 -m train.warm_start "out/runs/$name/latest.pt" "out/runs/$name/warm.safetensors"
+        split -b 15m -d "out/runs/$name/warm.safetensors" "$out/$name.warm.part"
         cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
         ;;
     all)
@@ -102,8 +109,8 @@ print(max(scores, key=scores.get) if scores else "")
 PY
 )
         echo "best b run: $best"
-        [ -n "$best" ] && cp "$res/$best".policy.part* "$out/" && echo "$best" > "$res/best.txt"
-        rm -f "$res"/*.policy.part*
+        [ -n "$best" ] && cp "$res/$best".warm.part* "$out/" && echo "$best" > "$res/best.txt"
+        rm -f "$res"/*.warm.part*
         tar -czf "$out/results.tar.gz" -C "$res" .
         ;;
     *) echo "usage: $0 bench | train SECONDS | eval RUN | finish SECONDS | all SECONDS" >&2; exit 2 ;;
