@@ -83,7 +83,7 @@ case "${1:-}" in
         # networks and normalisers without Adam (about 34 MB in bf16; the act-only policy is
         # `python -m train.export_policy warm.safetensors policy.safetensors` of it); a file comes
         # back only under 16 MiB, so it travels in parts
-        python3 -m train.warm_start "out/runs/$name/latest.pt" "out/runs/$name/warm.safetensors"
+        python3 -m train.export_policy "out/runs/$name/latest.pt" "out/runs/$name/warm.safetensors" --warm-start
         split -b 15m -d "out/runs/$name/warm.safetensors" "$out/$name.warm.part"
         cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
         ;;

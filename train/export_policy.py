@@ -1,7 +1,9 @@
-"""Write the shipped, act-only weights of a training checkpoint.
+"""Write the shipped, act-only weights of a training checkpoint, or a warm start of it.
 
     python -m train.export_policy runs/NAME/latest.pt policy.safetensors [--dtype bf16|fp32]
     python -m train.export_policy warm.safetensors policy.safetensors    # from a warm-start file
+    python -m train.export_policy runs/NAME/latest.pt warm.safetensors --warm-start
+        # networks and normalisers without Adam, for --init-from (train/warm_start.py)
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import torch
 
 from train.policy import export_policy
+from train.warm_start import export_warm_start
 
 DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32, "fp16": torch.float16}
 
@@ -20,9 +23,12 @@ def main(argv: list[str] | None = None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", help="training checkpoint (.pt) or warm-start file (.safetensors)")
     parser.add_argument("out", help="output .safetensors path")
-    parser.add_argument("--dtype", choices=sorted(DTYPES), default="bf16", help="actor weight dtype")
+    parser.add_argument("--dtype", choices=sorted(DTYPES), default="bf16", help="network weight dtype")
+    parser.add_argument("--warm-start", action="store_true",
+                        help="write actor, critic and both normalisers of a .pt checkpoint (train/warm_start.py)")
     args = parser.parse_args(argv)
-    path = export_policy(args.checkpoint, args.out, dtype=DTYPES[args.dtype])
+    export = export_warm_start if args.warm_start else export_policy
+    path = export(args.checkpoint, args.out, dtype=DTYPES[args.dtype])
     print(f"wrote {path}")
 
 

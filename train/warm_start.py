@@ -2,7 +2,7 @@
 to bring back from a GPU machine (about 34 MB in bf16 for the paper's networks, where a resumable
 checkpoint with Adam's moments is about 200 MB) and to start a new run from.
 
-    python -m train.warm_start runs/NAME/latest.pt warm.safetensors [--dtype bf16|fp32]
+    python -m train.export_policy runs/NAME/latest.pt warm.safetensors --warm-start [--dtype bf16|fp32]
     python -m train.imitate ... --init-from warm.safetensors
 
 The file is also a policy file: `train.policy.load_policy` (and so eval.imitation and the demo)
@@ -14,7 +14,6 @@ resume, not bitwise equal to one (for that, `--resume` on the machine that holds
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import pathlib
@@ -25,7 +24,6 @@ from train.policy import _build_actor, _meta_from_checkpoint, read_checkpoint, r
 from warp_sim.io_atomic import atomic_write_bytes
 
 WARM_START_KIND = "ppo-warm-start"
-DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 NORMALIZERS = ("obs_normalizer", "value_normalizer")
 
 
@@ -82,17 +80,3 @@ def read_warm_start(path: str | os.PathLike) -> tuple[dict, dict]:
         if not parts[name]:
             raise ValueError(f"{path}: no tensors '{name}.*'")
     return meta, parts
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m train.warm_start", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("checkpoint", help="training checkpoint (.pt)")
-    parser.add_argument("out", help="output .safetensors path")
-    parser.add_argument("--dtype", choices=sorted(DTYPES), default="bf16", help="network weight dtype")
-    args = parser.parse_args(argv)
-    print(f"wrote {export_warm_start(args.checkpoint, args.out, dtype=DTYPES[args.dtype])}")
-
-
-if __name__ == "__main__":
-    main()

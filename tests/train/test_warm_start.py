@@ -96,3 +96,12 @@ def test_errors_name_the_file_and_field(trained, tmp_path):
         read_warm_start(policy)
     with pytest.raises(FileNotFoundError, match="nope.safetensors"):
         read_warm_start(tmp_path / "nope.safetensors")
+
+
+def test_cli_writes_a_warm_start(trained, tmp_path, capsys):
+    from train import export_policy as cli
+    _, latest = trained
+    out = tmp_path / "warm.safetensors"
+    cli.main([str(latest), str(out), "--warm-start", "--dtype", "fp32"])
+    meta, parts = read_warm_start(out)
+    assert meta["iteration"] == 3 and parts["critic"] and "wrote" in capsys.readouterr().out
