@@ -97,7 +97,13 @@ class RunConfig:
     # a new run (not --resume) starts from the networks and normalisers of this warm-start file
     # (train/warm_start.py), continuing its iteration and sample counts with fresh Adam moments
     init_from: str = ""
+    # after --init-from an act-only policy file (no critic): iterations in which only the fresh
+    # critic learns, the actor frozen
+    critic_warmup: int = 10
     precision: str = "bf16"  # "bf16" (autocast + TF32) | "tf32" | "fp32"
+    # > 0: profile this iteration (of this process; rollout and update) with torch.profiler and
+    # write the operator table, by device time, to <out>/profile.txt
+    profile_iteration: int = 0
     compile: bool = False  # torch.compile of the networks (off: not needed for MLPs this size)
 
     def __post_init__(self):
@@ -105,6 +111,8 @@ class RunConfig:
             raise ValueError(f"RunConfig.precision must be 'bf16', 'fp32' or 'tf32', got {self.precision!r}")
         if self.num_worlds < 1:
             raise ValueError("RunConfig.num_worlds must be >= 1")
+        if self.critic_warmup < 0:
+            raise ValueError(f"RunConfig.critic_warmup must be >= 0, got {self.critic_warmup}")
         if self.checkpoint_every < 0 or self.log_every < 1:
             raise ValueError("RunConfig: checkpoint_every must be >= 0 and log_every >= 1")
 
@@ -124,12 +132,19 @@ class MiningConfig:
 @dataclasses.dataclass
 class ImitateConfig:
     motions: str = ""  # a motion-cache .npz path
+    # the clips trained on (and evaluated during training): "train", the cache's training split
+    # (its test clips stay unseen), or "all"
+    split: str = "train"
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
     env: ImitationConfig = dataclasses.field(default_factory=_default_env_config)
     amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)
     mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
+
+    def __post_init__(self):
+        if self.split not in ("train", "all"):
+            raise ValueError(f"ImitateConfig.split must be 'train' or 'all', got {self.split!r}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -151,6 +166,7 @@ class ImitateConfig:
             raise ValueError(f"ImitateConfig: unknown fields {unknown}")
         return cls(
             motions=d.get("motions", ""),
+            split=d.get("split", "train"),
             ppo=build(PPOConfig, d.get("ppo", {}), "ImitateConfig.ppo"),
             network=build(NetworkConfig, d.get("network", {}), "ImitateConfig.network"),
             run=build(RunConfig, d.get("run", {}), "ImitateConfig.run"),

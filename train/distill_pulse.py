@@ -87,6 +87,7 @@ class DistillConfig:
 class PulseConfig:
     teacher: str = ""  # exported imitator (.safetensors) or training checkpoint, see train.policy.load_teacher
     motions: str = ""
+    split: str = "train"  # clips distilled on: "train" (the cache's training split) or "all"
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
     run: RunConfig = dataclasses.field(default_factory=lambda: RunConfig(out="runs/pulse"))
@@ -375,6 +376,7 @@ class PulseDistiller:
 class DistillArgs:
     teacher: str  # frozen imitator: exported .safetensors (PPO actor or PHC+) or a training checkpoint
     motions: str  # motion-cache .npz path
+    split: str = "train"  # clips distilled on: "train" (the cache's training split) or "all"
     run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = dataclasses.field(
         default_factory=lambda: RunConfig(out="runs/pulse"))
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
@@ -385,22 +387,25 @@ class DistillArgs:
     export_fp32: bool = False  # the export's networks in float32 instead of bf16
 
     def config(self) -> PulseConfig:
-        return PulseConfig(teacher=self.teacher, motions=self.motions, net=self.net, distill=self.distill,
-                           run=self.run, env=self.env, mining=self.mining)
+        return PulseConfig(teacher=self.teacher, motions=self.motions, split=self.split, net=self.net,
+                           distill=self.distill, run=self.run, env=self.env, mining=self.mining)
 
 
 def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat16,
           start_time: float | None = None) -> dict:
     from warp_sim.envs import ImitationEnv
 
-    from train.imitate import make_clip_evaluator
+    from train.imitate import load_training_motions, make_clip_evaluator
     from train.policy import load_teacher
 
     if not cfg.teacher:
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
     teacher = load_teacher(cfg.teacher, cfg.run.device)
     torch.manual_seed(cfg.run.seed)
-    env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
+    if cfg.split not in ("train", "all"):
+        raise ValueError(f"PulseConfig.split must be 'train' or 'all', got {cfg.split!r}")
+    motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
+    env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
     evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None
     distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
     record = distiller.learn()

@@ -5,6 +5,7 @@
     python -m train.imitate --motions motions.npz --out runs/NAME --time-limit 3500 --export policy.safetensors
     python -m train.imitate --motions motions.npz --out runs/NEW --init-from warm.safetensors   # train/warm_start.py
 
+Only the cache's training split is sampled (and evaluated during training) unless --split all.
 Run settings (--num-worlds, --device, --seed, --max-iterations, --max-samples, --time-limit,
 --checkpoint-every, --log-every, --out, --resume, --init-from, --precision, --compile) have no prefix; PPO,
 network and env settings are --ppo.*, --network.*, --env.* (see --help).
@@ -32,6 +33,8 @@ from warp_sim.envs.config import ImitationConfig  # the config dataclass; the en
 @dataclasses.dataclass
 class ImitateArgs:
     motions: str  # motion-cache .npz path
+    # clips trained on: "train" (the cache's training split; its test clips stay unseen) or "all"
+    split: str = "train"
     run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = dataclasses.field(default_factory=RunConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
@@ -41,8 +44,9 @@ class ImitateArgs:
     export: str | None = None  # after training, write the act-only policy (.safetensors) here
 
     def config(self) -> ImitateConfig:
-        return with_amp_observations(ImitateConfig(motions=self.motions, ppo=self.ppo, network=self.network,
-                                                   run=self.run, env=self.env, amp=self.amp, mining=self.mining))
+        return with_amp_observations(ImitateConfig(motions=self.motions, split=self.split, ppo=self.ppo,
+                                                   network=self.network, run=self.run, env=self.env,
+                                                   amp=self.amp, mining=self.mining))
 
 
 def with_amp_observations(cfg: ImitateConfig) -> ImitateConfig:
@@ -68,7 +72,8 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     try:
         env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical (Runner)
         torch.manual_seed(env_seed)
-        env = ImitationEnv(cfg.motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed)
+        motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
+        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed)
         # rank 0 alone evaluates and logs the result
         evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
         runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
@@ -79,6 +84,16 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     finally:
         distributed.shutdown()
     return record
+
+
+def load_training_motions(path: str, split: str, device: str):
+    """The motion library a run trains on: the cache's training split (split "train") or all of it."""
+    from warp_sim.data.library import SPLIT_TRAIN, MotionData, MotionLibrary
+
+    if split == "train" and not (MotionData.load(path).clip_split == SPLIT_TRAIN).any():
+        raise ValueError(f"{path}: no clip in the training split (field 'clip_split'); "
+                         "pass --split all to train on its clips anyway")
+    return MotionLibrary.load(path, device=device, split=None if split == "all" else "train")
 
 
 def make_clip_evaluator(motions, cfg: ImitateConfig):

@@ -30,12 +30,13 @@ def test_main_trains_and_exports(tmp_path, monkeypatch):
         return FakeTrackingEnv(num_worlds, device=device)
 
     monkeypatch.setattr(warp_sim.envs, "ImitationEnv", fake_env)
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: f"{path}:{split}:{device}")
     out, export = tmp_path / "run", tmp_path / "policy.safetensors"
     imitate.main(["--motions", "m.npz", "--out", str(out), "--num-worlds", "32", "--device", "cpu",
                   "--precision", "fp32", "--max-iterations", "2", "--ppo.horizon", "4", "--ppo.minibatch-size", "64",
                   "--ppo.mini-epochs", "1", "--network.actor-hidden", "16", "--network.critic-hidden", "16",
                   "--env.k-pos", "50", "--export", str(export)])
-    assert built == {"motions": "m.npz", "num_worlds": 32, "k_pos": 50.0, "seed": 0}
+    assert built == {"motions": "m.npz:train:cpu", "num_worlds": 32, "k_pos": 50.0, "seed": 0}
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
     assert json.loads((out / "config.json").read_text())["network"]["actor_hidden"] == [16]
     policy = load_policy(export, expect_obs_dim=4)
@@ -61,3 +62,29 @@ def test_amp_and_mining_switches():
 
     with pytest.raises(ValueError, match=r"ImitateConfig.amp: unknown fields \['disc_size'\]"):
         ImitateConfig.from_dict({"amp": {"disc_size": 3}})
+
+
+def test_a_run_trains_on_the_training_split_only(tmp_path):
+    """The cache's test clips are never sampled (nor evaluated) in training unless --split all."""
+    import numpy as np
+    import pytest
+
+    from warp_sim.data import library as L
+    from warp_sim.humanoid import smpl_humanoid, standing_qpos
+
+    model = smpl_humanoid()
+    q = np.repeat(standing_qpos(model)[None], 6, axis=0)
+    clips = [{"name": n, "qpos": q, "fps": 30.0, "split": s}
+             for n, s in (("a", L.SPLIT_TRAIN), ("b", L.SPLIT_TEST), ("c", L.SPLIT_TRAIN))]
+    path = tmp_path / "m.npz"
+    L.build_motion_data(model, clips).save(path)
+    assert imitate.load_training_motions(str(path), "train", "cpu").clip_names == ["a", "c"]
+    assert imitate.load_training_motions(str(path), "all", "cpu").clip_names == ["a", "b", "c"]
+    only_test = tmp_path / "t.npz"
+    L.build_motion_data(model, clips[1:2]).save(only_test)
+    with pytest.raises(ValueError, match=r"t\.npz: no clip in the training split \(field 'clip_split'\)"):
+        imitate.load_training_motions(str(only_test), "train", "cpu")
+    cfg = imitate.tyro.cli(imitate.ImitateArgs, args=["--motions", "m.npz", "--split", "all"]).config()
+    assert cfg.split == "all"
+    with pytest.raises(ValueError, match="ImitateConfig.split must be 'train' or 'all'"):
+        imitate.ImitateConfig(split="test")

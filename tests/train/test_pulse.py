@@ -216,7 +216,11 @@ def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
     import warp_sim.envs
     from train import distill_pulse
 
+    from train import imitate
+
     monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda motions, n, device, config, seed: SelfGoalEnv(n))
+    loaded = []
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: loaded.append(split) or path)
     out, export = tmp_path / "run", tmp_path / "pulse.safetensors"
     distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(out),
                         "--num-worlds", "16", "--device", "cpu", "--precision", "fp32", "--max-iterations", "2",
@@ -226,7 +230,7 @@ def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
                         "--export", str(export)])
     config = json.loads((out / "config.json").read_text())
     assert config["distill"]["regu_form"] == "code" and config["net"]["latent_dim"] == 3
-    assert config["teacher"] == str(teacher_path)
+    assert config["teacher"] == str(teacher_path) and config["split"] == "train" and loaded == ["train"]
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
     model = load_pulse(export)
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
