@@ -214,9 +214,13 @@ class PPO:
             self.value_normalizer.update(returns.reshape(-1, 1), across_ranks=True)
 
     # -- update
-    def update(self, aux_loss=None) -> dict[str, torch.Tensor]:
+    def update(self, aux_loss=None, train_actor: bool = True) -> dict[str, torch.Tensor]:
         """Mini-epochs of minibatch gradient steps over the stored rollout. Returns means over all
         gradient steps as 0-d device tensors (read them when logging).
+
+        train_actor=False: the critic (and any auxiliary module) learns alone; the actor gets no
+        gradient, the learning rate is not adapted (the policy does not move), and the surrogate,
+        bounds, KL and clip-fraction terms read 0 (a fresh critic's warm-up).
 
         aux_loss(idx) -> (loss, stats): an extra loss on the minibatch's sample indices (into the
         flattened (horizon * worlds) rollout), added to the PPO loss; its stats (0-d tensors)
@@ -240,6 +244,9 @@ class PPO:
         minibatch = min(cfg.minibatch_size, num_samples)
         num_minibatches = num_samples // minibatch
         params = self.params
+        if not train_actor:  # the parameters that get a gradient (the same on every rank)
+            actor_ids = {id(p) for p in self.actor.parameters()}
+            params = [p for p in self.params if id(p) not in actor_ids]
         zero = torch.zeros((), device=self.device)
         sums = {k: zero.clone() for k in ("loss", "surrogate", "value", "bounds", "approx_kl", "clip_fraction",
                                           "grad_norm", "learning_rate")}
@@ -248,17 +255,22 @@ class PPO:
             for i in range(num_minibatches):
                 idx = order[i * minibatch:(i + 1) * minibatch]
                 with self._autocast():
-                    action_mean = self.actor(obs_norm[idx]).float()
+                    action_mean = self.actor(obs_norm[idx]).float() if train_actor else None
                     values = self.critic(obs_norm[idx]).float()
-                log_prob = gaussian_log_prob(actions[idx], action_mean, cfg.action_log_std)
-                # the KL of the policy so far (one host read); the update's first minibatch still
-                # has the rollout's policy (KL 0 by construction), so it is not counted
-                if cfg.lr_schedule == "adaptive" and (epoch, i) != (0, 0):
-                    self._adapt_learning_rate(log_prob.detach() - old_log_prob[idx])
-                surrogate = clipped_surrogate_loss(log_prob, old_log_prob[idx], advantages[idx], cfg.clip_ratio)
                 v_loss = value_loss(values, old_values[idx], returns[idx], cfg.value_clip if cfg.clip_value else None)
-                b_loss = bounds_loss(action_mean, cfg.bounds_soft_limit)
-                loss = surrogate + cfg.critic_coef * v_loss + cfg.bounds_loss_coef * b_loss
+                if train_actor:
+                    log_prob = gaussian_log_prob(actions[idx], action_mean, cfg.action_log_std)
+                    # the KL of the policy so far (one host read); the update's first minibatch still
+                    # has the rollout's policy (KL 0 by construction), so it is not counted
+                    if cfg.lr_schedule == "adaptive" and (epoch, i) != (0, 0):
+                        self._adapt_learning_rate(log_prob.detach() - old_log_prob[idx])
+                    surrogate = clipped_surrogate_loss(log_prob, old_log_prob[idx], advantages[idx], cfg.clip_ratio)
+                    b_loss = bounds_loss(action_mean, cfg.bounds_soft_limit)
+                    loss = surrogate + cfg.critic_coef * v_loss + cfg.bounds_loss_coef * b_loss
+                else:
+                    log_prob = old_log_prob[idx]  # the policy is the rollout's
+                    surrogate, b_loss = zero, zero
+                    loss = cfg.critic_coef * v_loss
                 if cfg.entropy_coef:  # the std is fixed: the entropy is a constant with no gradient
                     entropy = self.act_dim * (cfg.action_log_std + 0.5 * (1.0 + LOG_2PI))
                     loss = loss - cfg.entropy_coef * entropy

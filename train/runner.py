@@ -175,6 +175,9 @@ class Runner:
             self.ppo.critic.compile()
         self.stats = EpisodeStats(env.num_worlds, self.device)
         self.iteration, self.samples = 0, 0
+        # the actor learns from this iteration on (later than 0 after a warm start from a policy
+        # file, whose critic starts fresh: RunConfig.critic_warmup)
+        self.actor_frozen_until = 0
         # samples of all ranks together (each rank steps env.num_worlds worlds)
         self.samples_per_iteration = cfg.ppo.horizon * env.num_worlds * self.world_size
         self.iteration_seconds: list[float] = []
@@ -278,6 +281,8 @@ class Runner:
             "obs": self.obs.detach().clone() if self.obs is not None else None,
             "episode_return": self.stats.episode_return.clone(),
         }
+        if self.actor_frozen_until:  # a run started from a policy file (RunConfig.critic_warmup)
+            ckpt["actor_frozen_until"] = self.actor_frozen_until
         if hasattr(self.env, "state_dict"):
             ckpt["env"] = self.env.state_dict()
         if self.amp is not None:
@@ -311,28 +316,42 @@ class Runner:
 
     def warm_start(self, path: str | os.PathLike) -> None:
         """Networks, normalisers, learning rate and counts from a warm-start file; the optimizer's
-        moments start at zero (train/warm_start.py)."""
-        from train.warm_start import read_warm_start
+        moments start at zero (train/warm_start.py). From an act-only policy file: its actor and
+        observation statistics, a fresh critic that learns alone for run.critic_warmup iterations."""
+        from train.warm_start import read_init_source
 
-        meta, parts = read_warm_start(path)
+        meta, parts = read_init_source(path)
+        field = "warm_start" if "critic" in parts else "policy"
         if self.actor_kind != "mlp":
             raise ValueError(f"{path}: a warm start holds an MLP actor, this run's actor is {self.actor_kind!r}")
         if meta["obs_dim"] != self.env.obs_dim or meta["act_dim"] != self.env.act_dim:
-            raise ValueError(f"{path}: field 'warm_start.obs_dim'/'act_dim' is {meta['obs_dim']}/{meta['act_dim']}, "
+            raise ValueError(f"{path}: field '{field}.obs_dim'/'act_dim' is {meta['obs_dim']}/{meta['act_dim']}, "
                              f"the env has {self.env.obs_dim}/{self.env.act_dim}")
         network = _to_plain(self.cfg.network)
-        for key, value in network.items():
-            if meta["network"].get(key) != value:
-                raise ValueError(f"{path}: field 'warm_start.network.{key}' is {meta['network'].get(key)!r}, "
-                                 f"this run's NetworkConfig.{key} is {value!r}")
+        # a policy file holds no critic: its network fields are the actor's alone
+        keys = network if field == "warm_start" else ("actor_hidden", "activation")
+        for key in keys:
+            if meta["network"].get(key) != network[key]:
+                raise ValueError(f"{path}: field '{field}.network.{key}' is {meta['network'].get(key)!r}, "
+                                 f"this run's NetworkConfig.{key} is {network[key]!r}")
+        # the same obs_dim/act_dim with another action mode would act on a different PD target
+        run_env = self.env_config_dict()
+        saved_mode, run_mode = (meta.get("env_config") or {}).get("action_mode"), run_env.get("action_mode")
+        if saved_mode is not None and run_mode is not None and saved_mode != run_mode:
+            raise ValueError(f"{path}: field 'policy.env_config.action_mode' is {saved_mode!r}, this run's "
+                             f"ImitationConfig.action_mode is {run_mode!r}")
         # load_state_dict copies into the existing fp32 parameters and float64 buffers
         self.ppo.actor.load_state_dict(parts["actor"])
-        self.ppo.critic.load_state_dict(parts["critic"])
         self.ppo.obs_normalizer.load_state_dict(parts["obs_normalizer"])
-        self.ppo.value_normalizer.load_state_dict(parts["value_normalizer"])
-        for group in self.ppo.optimizer.param_groups:
-            group["lr"] = float(meta["learning_rate"])
+        if "critic" in parts:
+            self.ppo.critic.load_state_dict(parts["critic"])
+            self.ppo.value_normalizer.load_state_dict(parts["value_normalizer"])
+        if meta["learning_rate"] is not None:
+            for group in self.ppo.optimizer.param_groups:
+                group["lr"] = float(meta["learning_rate"])
         self.iteration, self.samples = int(meta["iteration"]), int(meta["samples"])
+        if "critic" not in parts:
+            self.actor_frozen_until = self.iteration + self.run_cfg.critic_warmup
 
     def load(self, path: str | os.PathLike) -> None:
         from train.policy import read_checkpoint  # validates and names the file on errors
@@ -358,6 +377,7 @@ class Runner:
         if self.miner is not None:
             self.miner.load_state_dict(ckpt["mining"])
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
+        self.actor_frozen_until = int(ckpt.get("actor_frozen_until", 0))  # absent before critic warm-ups
         if self.world_size > 1:
             # Several ranks: the networks, optimizer and normalizers above are rank 0's and now every
             # rank's. The env state and RNG are per rank: rank 0's in the checkpoint, the others'
@@ -448,6 +468,27 @@ class Runner:
               f"loss {record['loss/loss']:.4f} (surr {record['loss/surrogate']:.4f}, "
               f"value {record['loss/value']:.4f}, bounds {record['loss/bounds']:.4f})", flush=True)
 
+    # -- profiling (RunConfig.profile_iteration)
+    def _start_profiler(self):
+        from torch.profiler import ProfilerActivity, profile
+
+        activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if self.device.type == "cuda" else [])
+        profiler = profile(activities=activities)
+        profiler.__enter__()
+        return profiler
+
+    def _write_profile(self, profiler, rollout_s: float, update_s: float) -> None:
+        profiler.__exit__(None, None, None)
+        if not self.is_main:
+            return
+        sort = "self_cuda_time_total" if self.device.type == "cuda" else "self_cpu_time_total"
+        table = profiler.key_averages().table(sort_by=sort, row_limit=40)
+        header = (f"iteration {self.iteration + 1}: rollout {rollout_s:.3f} s, update {update_s:.3f} s "
+                  f"(wall, profiler on)\n")
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.out_dir / "profile.txt", header + table + "\n")
+        print(f"[runner] wrote {self.out_dir / 'profile.txt'}")
+
     # -- loop
     def _sync(self) -> None:
         if self.device.type == "cuda":
@@ -493,10 +534,11 @@ class Runner:
 
     def update(self) -> dict[str, torch.Tensor]:
         """The PPO update (with the discriminator's loss when AMP is on); 0-d device tensors."""
+        train_actor = self.iteration >= self.actor_frozen_until
         if self.amp is None:
-            return self.ppo.update()
+            return self.ppo.update(train_actor=train_actor)
         self.amp.prepare_update()
-        losses = self.ppo.update(aux_loss=self.amp.minibatch_loss)
+        losses = self.ppo.update(aux_loss=self.amp.minibatch_loss, train_actor=train_actor)
         self.amp.finish_update()
         losses.update(self.amp.rollout_stats())
         return losses
@@ -517,7 +559,8 @@ class Runner:
                 self.warm_start(run.init_from)
                 if self.is_main:
                     print(f"[runner] warm start from {run.init_from} at iteration {self.iteration}, "
-                          f"{self.samples} samples")
+                          f"{self.samples} samples" + (f"; critic alone until iteration {self.actor_frozen_until}"
+                                                       if self.actor_frozen_until > self.iteration else ""))
             if self.miner is not None:  # the first episodes already sample the miner's clips
                 self.env.set_clip_weights(self.miner.weights().to(torch.float32))
             self.obs = self.env.reset()
@@ -525,7 +568,10 @@ class Runner:
         record: dict = {}
         last_log_time, last_log_samples = time.perf_counter(), self.samples
         stop = self._should_stop()
+        iterations_here = 0
         while stop is None:
+            iterations_here += 1
+            profiler = self._start_profiler() if iterations_here == run.profile_iteration else None
             t0 = time.perf_counter()
             self.collect_rollout()
             self._sync()
@@ -533,6 +579,8 @@ class Runner:
             losses = self.update()
             self._sync()
             t2 = time.perf_counter()
+            if profiler is not None:
+                self._write_profile(profiler, t1 - t0, t2 - t1)
             self.iteration += 1
             self.samples += self.samples_per_iteration
             self.iteration_seconds.append(t2 - t0)

@@ -10,6 +10,11 @@ reads its actor and observation statistics, and `python -m train.export_policy w
 policy.safetensors` strips it to the act-only weights that ship. A run started from it continues
 the iteration and sample counts with fresh Adam moments and the saved learning rate: close to a
 resume, not bitwise equal to one (for that, `--resume` on the machine that holds latest.pt).
+
+`--init-from` also takes an act-only policy file (the shipped checkpoints/imitator/policy.safetensors):
+its actor and observation statistics, with a fresh critic and value normaliser. The critic then
+learns alone for `--critic-warmup` iterations (the actor frozen), so the first policy steps do not
+follow the advantages of an untrained critic.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ import pathlib
 
 import torch
 
-from train.policy import _build_actor, _meta_from_checkpoint, read_checkpoint, read_safetensors_with_meta
+from train.policy import (POLICY_KIND, _build_actor, _check_normalizer, _meta_from_checkpoint, read_checkpoint,
+                          read_safetensors_with_meta)
 from warp_sim.io_atomic import atomic_write_bytes
 
 WARM_START_KIND = "ppo-warm-start"
@@ -80,3 +86,43 @@ def read_warm_start(path: str | os.PathLike) -> tuple[dict, dict]:
         if not parts[name]:
             raise ValueError(f"{path}: no tensors '{name}.*'")
     return meta, parts
+
+
+def read_init_source(path: str | os.PathLike) -> tuple[dict, dict]:
+    """What `--init-from` reads: a warm-start file as read_warm_start, or an act-only policy file
+    (kind ppo-mlp) as (metadata with its iteration, samples, network {actor_hidden, activation},
+    env_config and learning_rate None; {"actor": state, "obs_normalizer": {mean, var, count}}),
+    the normaliser's count being the samples it was trained on. Errors name the file and field."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such warm-start or policy file")
+    meta, tensors = read_safetensors_with_meta(path, "policy")
+    if meta.get("kind") != POLICY_KIND:
+        raise ValueError(f"{path}: metadata field 'policy.kind' is {meta.get('kind')!r}, expected {POLICY_KIND!r} "
+                         "(an MLP policy or a warm start)")
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:  # readable: read_safetensors_with_meta opened it
+        is_warm = "warm_start" in (f.metadata() or {})
+    if is_warm:
+        warm_meta, parts = read_warm_start(path)
+        warm_meta = dict(warm_meta, env_config=meta.get("env_config") or {})
+        return warm_meta, parts
+    for key in ("obs_dim", "act_dim", "actor_hidden", "activation", "samples", "iteration"):
+        if key not in meta:
+            raise ValueError(f"{path}: metadata field 'policy.{key}' missing")
+    for key in ("obs_mean", "obs_var"):
+        if key not in tensors:
+            raise ValueError(f"{path}: field {key!r} missing")
+    _check_normalizer(path, meta, tensors["obs_mean"], tensors["obs_var"])
+    actor = {k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")}
+    _build_actor(path, meta, actor)  # validates the actor's fields and shapes
+    samples = int(meta["samples"])
+    normalizer = {"mean": tensors["obs_mean"].to(torch.float64), "var": tensors["obs_var"].to(torch.float64),
+                  # the statistics stand for the samples the policy was trained on
+                  "count": torch.tensor(float(max(samples, 1)), dtype=torch.float64)}
+    init_meta = {"kind": POLICY_KIND, "obs_dim": int(meta["obs_dim"]), "act_dim": int(meta["act_dim"]),
+                 "network": {"actor_hidden": [int(h) for h in meta["actor_hidden"]], "activation": meta["activation"]},
+                 "iteration": int(meta["iteration"]), "samples": samples, "learning_rate": None,
+                 "env_config": meta.get("env_config") or {}}
+    return init_meta, {"actor": actor, "obs_normalizer": normalizer}

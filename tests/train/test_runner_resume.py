@@ -66,3 +66,11 @@ def test_time_limit_stops_with_a_checkpoint(tmp_path):
     assert elapsed < limit + 1.0, elapsed
     ckpt = torch.load(tmp_path / "latest.pt", weights_only=True)
     assert ckpt["iteration"] == runner.iteration
+
+
+def test_profile_iteration_writes_the_operator_table(tmp_path):
+    torch.manual_seed(0)
+    runner = Runner(FakeTrackingEnv(64), tiny_config(tmp_path, num_worlds=64, max_iterations=3, profile_iteration=2))
+    runner.learn()
+    text = (tmp_path / "profile.txt").read_text()
+    assert text.startswith("iteration 2: rollout ") and "aten::addmm" in text

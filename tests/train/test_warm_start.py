@@ -105,3 +105,72 @@ def test_cli_writes_a_warm_start(trained, tmp_path, capsys):
     cli.main([str(latest), str(out), "--warm-start", "--dtype", "fp32"])
     meta, parts = read_warm_start(out)
     assert meta["iteration"] == 3 and parts["critic"] and "wrote" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------- from an act-only policy
+def _policy_file(latest, tmp_path):
+    from train.policy import export_policy
+    return export_policy(latest, tmp_path / "policy.safetensors", dtype=torch.float32)
+
+
+def test_a_run_starts_from_a_policy_file_with_a_fresh_critic(trained, tmp_path):
+    first, latest = trained
+    policy = _policy_file(latest, tmp_path)
+    # iteration 3 reached: learn() loads the policy and stops at once, with the loaded state
+    second = _runner(tmp_path / "second", 3, init_from=str(policy), critic_warmup=2)
+    fresh = _runner(tmp_path / "fresh", 0)  # same seed: the critic a new run starts with
+    second.learn()
+    assert second.iteration == 3 and second.samples == first.samples and second.actor_frozen_until == 5
+    for (k, a), b in zip(first.ppo.actor.state_dict().items(), second.ppo.actor.state_dict().values()):
+        assert torch.equal(a, b), k
+    for (k, a), b in zip(fresh.ppo.critic.state_dict().items(), second.ppo.critic.state_dict().values()):
+        assert torch.equal(a, b), k
+    # the observation statistics are the policy's (stored as float32), counted as its samples
+    torch.testing.assert_close(second.ppo.obs_normalizer.mean, first.ppo.obs_normalizer.mean, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(second.ppo.obs_normalizer.var, first.ppo.obs_normalizer.var, atol=1e-6, rtol=1e-6)
+    assert float(second.ppo.obs_normalizer.count) == first.samples
+    assert second.ppo.learning_rate == pytest.approx(second.cfg.ppo.learning_rate)
+
+
+def test_critic_warmup_freezes_the_actor_and_survives_a_resume(trained, tmp_path):
+    first, latest = trained
+    policy = _policy_file(latest, tmp_path)
+    start_actor = {k: v.clone() for k, v in first.ppo.actor.state_dict().items()}
+    fresh_critic = _runner(tmp_path / "fresh", 0).ppo.critic.state_dict()["net.0.weight"].clone()
+    # 3 -> 4 (one warm-up iteration), killed, resumed to 5 (the second): the actor is unchanged
+    warm = _runner(tmp_path / "warm", 4, init_from=str(policy), critic_warmup=2)
+    warm.learn()
+    ckpt = torch.load(tmp_path / "warm" / "latest.pt", weights_only=True)
+    assert ckpt["actor_frozen_until"] == 5
+    resumed = _runner(tmp_path / "warm", 5, init_from=str(policy), critic_warmup=2, resume=True)
+    resumed.learn()
+    assert resumed.iteration == 5 and resumed.actor_frozen_until == 5
+    for k, v in resumed.ppo.actor.state_dict().items():
+        assert torch.equal(v, start_actor[k]), k
+    assert not torch.equal(resumed.ppo.critic.state_dict()["net.0.weight"], fresh_critic)
+    rows = [json.loads(x) for x in (tmp_path / "warm" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [4, 5]
+    assert all(r["loss/surrogate"] == 0.0 and r["loss/value"] > 0.0 for r in rows)
+    # after the warm-up the actor learns
+    on = _runner(tmp_path / "on", 6, init_from=str(policy), critic_warmup=2)
+    on.learn()
+    assert not torch.equal(on.ppo.actor.state_dict()["net.0.weight"], start_actor["net.0.weight"])
+
+
+def test_policy_file_errors_name_the_file_and_field(trained, tmp_path):
+    _, latest = trained
+    policy = _policy_file(latest, tmp_path)
+    torch.manual_seed(7)
+    cfg = tiny_config(tmp_path / "other", num_worlds=64, max_iterations=4, init_from=str(policy))
+    other_net = dataclasses.replace(cfg, network=NetworkConfig(actor_hidden=(32,), critic_hidden=(64, 64)))
+    with pytest.raises(ValueError, match=r"policy\.safetensors: field 'policy\.network\.actor_hidden'"):
+        Runner(FakeTrackingEnv(64), other_net).learn()
+    # a policy has no critic: another critic size is fine
+    other_critic = dataclasses.replace(cfg, network=NetworkConfig(actor_hidden=(64, 64), critic_hidden=(32,)))
+    Runner(FakeTrackingEnv(64), other_critic).learn()
+    other_mode = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, action_mode="residual"))
+    with pytest.raises(ValueError, match=r"policy\.safetensors: field 'policy\.env_config\.action_mode' is 'phc'"):
+        Runner(FakeTrackingEnv(64), other_mode).learn()
+    from train.warm_start import read_init_source
+    with pytest.raises(FileNotFoundError, match="nope.safetensors"):
+        read_init_source(tmp_path / "nope.safetensors")
