@@ -27,6 +27,8 @@ WORLDS=${WORLDS:-8192}
 RUNS=${RUNS:-a b_res b_phc}
 DEVICE=${DEVICE:-cuda:0}
 EXTRA=${EXTRA:-}  # more train.imitate options (e.g. small networks for a CPU dry run)
+INIT=${INIT:-}  # a new run (no latest.pt, no .gpu/warm/NAME.safetensors) starts from this file
+EVAL_EVERY=${EVAL_EVERY:-25}  # iterations between the runner's clip evaluations (the learning curve)
 
 # name -> "motions worlds action-mode learning-rate" (the start of the adaptive schedule)
 run_args() {
@@ -42,12 +44,14 @@ run_args() {
 train_run() {  # name seconds
     local name=$1 secs=$2 motions worlds mode lr resume=()
     read -r motions worlds mode lr < <(run_args "$name") || return 2
-    # resume on this machine; else start from a warm start brought back from an earlier machine
+    # resume on this machine; else start from a warm start brought back from an earlier machine;
+    # else from INIT (a warm start or an act-only policy such as the shipped one) when given
     if [ -f "out/runs/$name/latest.pt" ]; then resume=(--resume)
     elif [ -f ".gpu/warm/$name.safetensors" ]; then resume=(--init-from ".gpu/warm/$name.safetensors")
+    elif [ -n "$INIT" ]; then resume=(--init-from "$INIT")
     fi
     python3 -m train.imitate --motions "$motions" --out "out/runs/$name" --num-worlds "$worlds" \
-        --device "$DEVICE" --time-limit "$secs" --checkpoint-every 25 --eval-every 25 --log-every 5 \
+        --device "$DEVICE" --time-limit "$secs" --checkpoint-every 25 --eval-every "$EVAL_EVERY" --log-every 5 \
         --ppo.learning-rate "$lr" --env.action-mode "$mode" "${resume[@]}" $EXTRA \
         >> "out/runs/$name.log" 2>&1
     cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl" 2>/dev/null
