@@ -100,7 +100,7 @@ def main(argv=None) -> int:
             else:  # the reference joint angles of the next frame as PD targets
                 actions = wp_to_torch_dof_pos(env)
             obs, _, _, info = env.step(actions)
-            metrics.update(info["body_pos"], info["ref_body_pos"])
+            metrics.update(info["body_pos"], info["ref_body_pos"], info.get("diverged"))
             sim_pos.append(info["body_pos"].cpu().clone())
             sim_quat.append(env.sim.body_quat.cpu().clone())
             ref_pos.append(info["ref_body_pos"].cpu().clone())

@@ -127,7 +127,7 @@ def evaluate(policy, library, make_env, num_worlds: int, device, fail_distance: 
             m.begin(env.current_body_pos, env.current_ref_body_pos)
             for _ in range(int(steps.max())):
                 obs, _reward, _done, info = env.step(policy(obs))
-                m.update(info["body_pos"], info["ref_body_pos"])
+                m.update(info["body_pos"], info["ref_body_pos"], info.get("diverged"))
             parts.append(m.per_clip())
         takes.append(real)
         evaluated.extend(int(c) for c in ids[:real])

@@ -7,7 +7,8 @@ frame ``k``. Per clip:
 
 - success: the clip fails at the first step k in 1 .. S where the mean over the 20 eval bodies
   (all but L/R_Toe and L/R_Hand) of ``||p_k - p_ref_k||`` exceeds ``fail_distance`` (0.5 m);
-  ``fail_step`` = that k, -1 if it never happens. Errors keep accumulating after a failure
+  ``fail_step`` = that k, -1 if it never happens; a step where the simulator flags the world
+  as diverged fails it too. Errors keep accumulating after a failure
   (the "all clips" line of the protocol includes failed clips in full).
 - E_g-mpjpe, E_mpjpe, PA-MPJPE: one sample per step k = 1 .. S (S samples), each the mean over
   all 24 bodies of the world-frame error, the error after subtracting the pelvis (body 0) from
@@ -137,8 +138,12 @@ class ImitationMetrics:
         self._prev_sim = body_pos_sim0.detach().to(self.device, torch.float32).clone()
         self._prev_ref = body_pos_ref0.detach().to(self.device, torch.float32).clone()
 
-    def update(self, body_pos_sim: torch.Tensor, body_pos_ref: torch.Tensor) -> None:
-        """Positions after control step ``self.step + 1``, compared with that reference frame."""
+    def update(self, body_pos_sim: torch.Tensor, body_pos_ref: torch.Tensor,
+               diverged: torch.Tensor | None = None) -> None:
+        """Positions after control step ``self.step + 1``, compared with that reference frame.
+        ``diverged`` (W,) bool: worlds the simulator flagged in this step (the env's
+        ``info["diverged"]``) fail there, whatever their distance: a diverged world is reset to
+        the default pose and parked, which can sit within 0.5 m of an in-place clip."""
         if self._prev_sim is None:
             raise RuntimeError("ImitationMetrics.update: call begin() with frame 0 first")
         self._check("update", body_pos_sim)
@@ -153,7 +158,10 @@ class ImitationMetrics:
         dist = torch.linalg.norm(p - q, dim=-1)  # (W, B)
         # success rule on the eval bodies only; the first exceeding step is kept
         mean_eval = dist @ self._eval_weight
-        newly = active & ~self.failed & (mean_eval > self.fail_distance)
+        exceeded = mean_eval > self.fail_distance
+        if diverged is not None:
+            exceeded = exceeded | diverged.to(self.device, torch.bool)
+        newly = active & ~self.failed & exceeded
         self.fail_step = torch.where(newly, torch.full_like(self.fail_step, k), self.fail_step)
         self.failed = self.failed | newly
 

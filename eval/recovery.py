@@ -48,6 +48,9 @@ class RecoveryTracker:
         # a weighted sum, not a boolean select (which would sync a CUDA device)
         self._weight = (mask.float() / float(mask.sum())).to(self.device)
         self.recover_step = torch.full((self.num_episodes,), -1, dtype=torch.long, device=self.device)
+        # episodes the simulator flagged as diverged before they recovered: reset to the default
+        # pose and parked, they never count as recovered
+        self.diverged = torch.zeros(self.num_episodes, dtype=torch.bool, device=self.device)
         self.step = 0
 
     def mean_distance(self, body_pos: torch.Tensor, ref_body_pos: torch.Tensor) -> torch.Tensor:
@@ -58,8 +61,10 @@ class RecoveryTracker:
         dist = torch.linalg.norm(body_pos.float() - ref_body_pos.float(), dim=-1)  # (N, nbody)
         return dist @ self._weight
 
-    def _mark(self, body_pos, ref_body_pos, k: int) -> None:
-        within = self.mean_distance(body_pos, ref_body_pos) <= self.distance
+    def _mark(self, body_pos, ref_body_pos, k: int, diverged=None) -> None:
+        if diverged is not None:
+            self.diverged = self.diverged | (diverged.to(self.device, torch.bool) & (self.recover_step < 0))
+        within = (self.mean_distance(body_pos, ref_body_pos) <= self.distance) & ~self.diverged
         newly = within & (self.recover_step < 0)
         self.recover_step = torch.where(newly, torch.full_like(self.recover_step, k), self.recover_step)
 
@@ -67,11 +72,12 @@ class RecoveryTracker:
         """The start state (step 0)."""
         self._mark(body_pos, ref_body_pos, 0)
 
-    def update(self, body_pos: torch.Tensor, ref_body_pos: torch.Tensor) -> None:
-        """After each control step; steps beyond max_steps are ignored."""
+    def update(self, body_pos: torch.Tensor, ref_body_pos: torch.Tensor, diverged: torch.Tensor | None = None) -> None:
+        """After each control step; steps beyond max_steps are ignored. ``diverged``: the env's
+        ``info["diverged"]`` of this step."""
         self.step += 1
         if self.step <= self.max_steps:
-            self._mark(body_pos, ref_body_pos, self.step)
+            self._mark(body_pos, ref_body_pos, self.step, diverged)
 
     def result(self) -> dict:
         steps = self.recover_step.cpu()
@@ -113,7 +119,7 @@ def evaluate_recovery(policy, make_env, num_episodes: int, time_limit: float, di
         tracker.begin(env.current_body_pos, env.current_ref_body_pos)
         for _ in range(max_steps):
             obs, _reward, _done, info = env.step(policy(obs))
-            tracker.update(info["body_pos"], info["ref_body_pos"])
+            tracker.update(info["body_pos"], info["ref_body_pos"], info.get("diverged"))
     return tracker.result()
 
 

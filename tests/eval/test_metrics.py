@@ -105,6 +105,21 @@ def test_failure_at_the_step_and_not_before():
     assert pc["fail_step"].tolist() == [2, -1, -1, 3]
 
 
+def test_a_diverged_world_fails_at_that_step_even_on_the_reference():
+    # a diverged world is parked in the default pose, which can lie within 0.5 m of the reference
+    ref = np.zeros((4, 3, NB, 3))
+    m = M.ImitationMetrics(3, torch.tensor([3, 3, 2]), "cpu")
+    m.begin(torch.tensor(ref[0]), torch.tensor(ref[0]))
+    flags = [[False, False, False], [False, True, False], [False, True, False]]
+    for k in range(1, 4):
+        diverged = torch.tensor(flags[k - 1] if k < 3 else [False, False, True])
+        m.update(torch.tensor(ref[k]), torch.tensor(ref[k]), diverged)
+    pc = m.per_clip()
+    # world 2's flag comes at step 3, past its 2 steps: not counted
+    assert pc["failed"].tolist() == [False, True, False]
+    assert pc["fail_step"].tolist() == [-1, 2, -1]
+
+
 def test_failure_only_within_the_clip():
     ref = np.zeros((4, 2, NB, 3))
     sim = ref.copy()

@@ -112,6 +112,24 @@ class ZeroPolicy:
         return torch.zeros(obs.shape[0], 2)
 
 
+def test_a_diverged_episode_never_counts_as_recovered():
+    sim, ref = scripted()
+    tracker = RecoveryTracker(6, 20, 0.5, DT)
+    tracker.begin(torch.tensor(sim[0]), torch.tensor(ref[0]))
+    for k in range(1, 21):
+        # episode 0 diverges at step 3 (before its recovery at 14) and is then parked on the
+        # reference; episode 3 (recovered at step 0) diverges later, which does not undo it
+        diverged = torch.zeros(6, dtype=torch.bool)
+        diverged[0] = k == 3
+        diverged[3] = k == 5
+        pos = torch.tensor(sim[k])
+        if k >= 3:
+            pos[0] = torch.tensor(ref[k][0])
+        tracker.update(pos, torch.tensor(ref[k]), diverged)
+    steps = tracker.recover_step.tolist()
+    assert steps[0] == -1 and steps[3] == 0 and steps[5] == 10
+
+
 def test_evaluate_recovery_and_cli(tmp_path, monkeypatch, capsys):
     sim, ref = scripted()
     result = evaluate_recovery(ZeroPolicy(), lambda n: ScriptedEnv(sim, ref), 6, 1.0, 0.5, DT, "cpu")
