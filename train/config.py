@@ -23,8 +23,11 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95  # GAE lambda ("tau" in rl_games)
     clip_ratio: float = 0.2
-    # Clipped value loss (off in the PHC code; on here, as rsl_rl has it).
-    clip_value: bool = True
+    # Clipped value loss: off, as in the PHC code (facts.md: "no value clipping"). With the running
+    # value normaliser on, the stored values are re-normalised with the statistics updated after
+    # the rollout while the critic still outputs in the old units, so the clip window starts off
+    # centre and the clipped branch (no gradient) wins for most samples of the first updates.
+    clip_value: bool = False
     value_clip: float = 0.2  # max change of the (normalized) value prediction per update
     horizon: int = 32  # control steps per world per iteration
     minibatch_size: int = 16384  # samples per gradient step

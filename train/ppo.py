@@ -65,13 +65,14 @@ def clipped_surrogate_loss(log_prob: torch.Tensor, old_log_prob: torch.Tensor, a
 
 def value_loss(values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor,
                value_clip: float | None) -> torch.Tensor:
-    """0.5 * mean squared error (the 0.5 of rl_games' a2c loss); with value_clip, the PPO2 clipped
+    """Mean squared error, as the public PHC code's critic loss (ASE common_agent: c_loss =
+    mean((V - R)^2), weighted by critic_coef, with no 0.5); with value_clip, the PPO2 clipped
     form: the worse of the new prediction and the prediction kept within value_clip of the old."""
     error_sq = (values - returns) ** 2
     if value_clip is not None:
         values_clipped = old_values + (values - old_values).clamp(-value_clip, value_clip)
         error_sq = torch.maximum(error_sq, (values_clipped - returns) ** 2)
-    return 0.5 * error_sq.mean()
+    return error_sq.mean()
 
 
 def bounds_loss(mean: torch.Tensor, soft_limit: float = 1.0) -> torch.Tensor:

@@ -13,12 +13,12 @@ from train.policy import load_policy
 def test_cli_overrides_reach_the_config():
     args = imitate.tyro.cli(imitate.ImitateArgs, args=[
         "--motions", "m.npz", "--out", "runs/x", "--num-worlds", "8", "--time-limit", "60", "--resume",
-        "--ppo.learning-rate", "1e-4", "--ppo.no-clip-value", "--network.actor-hidden", "32", "16",
+        "--ppo.learning-rate", "1e-4", "--ppo.clip-value", "--network.actor-hidden", "32", "16",
         "--env.k-pos", "50"])
     cfg = args.config()
     assert cfg.motions == "m.npz" and cfg.run.out == "runs/x" and cfg.run.num_worlds == 8
     assert cfg.run.time_limit == 60.0 and cfg.run.resume
-    assert cfg.ppo.learning_rate == 1e-4 and not cfg.ppo.clip_value
+    assert cfg.ppo.learning_rate == 1e-4 and cfg.ppo.clip_value
     assert cfg.network.actor_hidden == (32, 16) and cfg.env.k_pos == 50.0
 
 

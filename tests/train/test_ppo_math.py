@@ -54,8 +54,8 @@ def test_clipped_surrogate_hand_computed():
 def test_value_loss_clipped_and_unclipped():
     values, old, returns = torch.tensor([1.5, 0.0]), torch.tensor([1.0, 0.0]), torch.tensor([2.0, 1.0])
     # clipped: sample 0 prediction kept at 1.2 -> (1.2 - 2)^2 = 0.64 > 0.25; sample 1: 1.0
-    assert abs(value_loss(values, old, returns, 0.2).item() - 0.5 * (0.64 + 1.0) / 2) < 1e-6
-    assert abs(value_loss(values, old, returns, None).item() - 0.5 * (0.25 + 1.0) / 2) < 1e-6
+    assert abs(value_loss(values, old, returns, 0.2).item() - (0.64 + 1.0) / 2) < 1e-6
+    assert abs(value_loss(values, old, returns, None).item() - (0.25 + 1.0) / 2) < 1e-6
 
 
 def test_bounds_loss_hand_computed():
