@@ -21,6 +21,8 @@ def action_to_target_kernel(
     clip_actions: int,
     residual: int,  # 1: targets are offsets of the reference hinge angles
     ref_dof_pos: wp.array2d(dtype=float),  # (world, nu) reference hinge angles of the next step
+    residual_clamp: float,  # residual targets within the current angle +- this (0: no clamp)
+    qpos: wp.array2d(dtype=float),  # (world, nq) current state; hinge a is qpos[7 + a]
     ctrl: wp.array2d(dtype=float),  # out: PD targets (world, nu)
 ):
     w, a = wp.tid()
@@ -32,6 +34,9 @@ def action_to_target_kernel(
     target = action_scale[a] * x
     if residual != 0:
         target = target + ref_dof_pos[w, a]
+        if residual_clamp > 0.0:
+            q = qpos[w, 7 + a]
+            target = wp.clamp(target, q - residual_clamp, q + residual_clamp)
     ctrl[w, a] = target
 
 

@@ -20,10 +20,14 @@ class ImitationConfig:
     substeps: int = 4
 
     # actions -> PD targets. "phc": q* = pi * a (knee flexion 5 * a), a clipped to [-1, 1];
-    # "direct": q* = a (the paper's writing); "residual": q* = q_ref(next step) + pi * a (the
-    # public code's res_action option: the policy starts out replaying the reference).
+    # "direct": q* = a (the paper's writing); "residual": q* = q_ref(next step) + pi * a, clamped
+    # below (the public code's res_action option: the policy starts out replaying the reference).
     action_mode: str = "phc"
     clip_actions: bool = True
+    # "residual" only: the target is clamped to the current joint angle +- this (rad), as the
+    # public code's res_action (pi / 2); 0 = no clamp. A config written before this field (the
+    # shipped policy's) reads as 0, the behaviour it was trained with.
+    residual_clamp: float = 1.5707963267948966
     self_collision: bool = True
 
     # goal observation: tracked bodies (None = all 24; e.g. ("Head", "L_Hand", "R_Hand") for
@@ -77,6 +81,8 @@ class ImitationConfig:
     far_distance: float = 3.0
 
     def __post_init__(self):
+        if not self.residual_clamp >= 0.0:
+            raise ValueError(f"ImitationConfig.residual_clamp must be >= 0 (0: off), got {self.residual_clamp}")
         if self.action_mode not in ("phc", "direct", "residual"):
             raise ValueError("ImitationConfig.action_mode must be 'phc', 'direct' or 'residual', "
                              f"got {self.action_mode!r}")
@@ -109,6 +115,7 @@ class ImitationConfig:
         if unknown:
             raise ValueError(f"ImitationConfig: unknown fields {unknown}")
         d = dict(d)
+        d.setdefault("residual_clamp", 0.0)  # configs from before the clamp: none, as trained
         if d.get("tracked_bodies") is not None:
             d["tracked_bodies"] = tuple(d["tracked_bodies"])
         return cls(**d)

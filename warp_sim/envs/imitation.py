@@ -264,7 +264,8 @@ class ImitationEnv:
         actions = actions.detach().to(device=self.device, dtype=torch.float32).contiguous()
         wp.launch(action_to_target_kernel, dim=(self.num_worlds, self.act_dim),
                   inputs=[wp.from_torch(actions), self._action_scale, int(self.config.clip_actions),
-                          int(self.config.action_mode == "residual"), self._ref_next.clip["dof_pos"]],
+                          int(self.config.action_mode == "residual"), self._ref_next.clip["dof_pos"],
+                          float(self.config.residual_clamp), sim._s.qpos],
                   outputs=[sim._s.ctrl], device=self.wp_device)
         sim.step()
 

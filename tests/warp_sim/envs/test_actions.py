@@ -14,13 +14,16 @@ def _knee_columns(env):
     return [names.index("L_Knee_y"), names.index("R_Knee_y")]
 
 
-@pytest.mark.parametrize("mode", ["phc", "direct", "residual"])
-def test_action_modes_give_the_documented_targets(motions_path, mode):  # noqa: F811
-    env = make_env(motions_path, num_worlds=3, action_mode=mode)
+@pytest.mark.parametrize("mode, residual_clamp", [("phc", None), ("direct", None), ("residual", None),
+                                                   ("residual", 0.0)])
+def test_action_modes_give_the_documented_targets(motions_path, mode, residual_clamp):  # noqa: F811
+    extra = {} if residual_clamp is None else {"residual_clamp": residual_clamp}
+    env = make_env(motions_path, num_worlds=3, action_mode=mode, **extra)
     env.reset()
     g = torch.Generator().manual_seed(3)
     a = torch.rand(3, env.act_dim, generator=g) * 3.0 - 1.5  # some beyond [-1, 1]: clipped
     ref_next = wp.to_torch(env._ref_next.clip["dof_pos"]).clone()  # the goal of this step
+    q_now = env.sim.qpos[:, 7:].clone()  # the joint angles the step starts from
     env.step_physics(a)
     clipped = a.clamp(-1.0, 1.0)
     if mode == "direct":
@@ -29,7 +32,22 @@ def test_action_modes_give_the_documented_targets(motions_path, mode):  # noqa: 
         scale = torch.full((env.act_dim,), math.pi)
         scale[_knee_columns(env)] = 5.0
         want = scale * clipped + (ref_next if mode == "residual" else 0.0)
+        if mode == "residual" and residual_clamp is None:  # the default: within q +- pi / 2
+            assert env.config.residual_clamp == pytest.approx(math.pi / 2)
+            binding = ((want - q_now).abs() > math.pi / 2).float().mean()
+            assert binding > 0.2, "the case exercises the clamp"
+            want = torch.minimum(torch.maximum(want, q_now - math.pi / 2), q_now + math.pi / 2)
     torch.testing.assert_close(env.sim.ctrl, want, atol=1e-5, rtol=1e-6)
+
+
+def test_configs_from_before_the_residual_clamp_read_as_unclamped():
+    from warp_sim.envs import ImitationConfig
+
+    old = ImitationConfig(action_mode="residual").to_dict()
+    del old["residual_clamp"]
+    assert ImitationConfig.from_dict(old).residual_clamp == 0.0
+    with pytest.raises(ValueError, match="residual_clamp must be >= 0"):
+        ImitationConfig(residual_clamp=-1.0)
 
 
 def test_non_finite_actions_become_zero_targets(motions_path):  # noqa: F811
