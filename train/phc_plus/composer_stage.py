@@ -29,7 +29,12 @@ def train_composer(ctx: StageContext) -> bool:
     imitate_cfg = ctx.imitate_config(name, index, env_cfg, cfg.mining, time_limit)
 
     stack = load_primitive_stack(primitive_checkpoints(ctx), device=ctx.device)
-    env = ComposedActionEnv(ctx.make_env(env_cfg, seed=imitate_cfg.run.seed), stack)
+    base_env = ctx.make_env(env_cfg, seed=imitate_cfg.run.seed)
+    if not cfg.mining.enabled:
+        # every clip, uniformly: the stages share one motion library, whose sampling weights the
+        # fail-state primitive left on its own clip subset
+        base_env.set_clip_weights(torch.full((ctx.num_clips,), 1.0 / ctx.num_clips))
+    env = ComposedActionEnv(base_env, stack)
     eval_env, steps = ctx.make_eval_env(env_cfg)
     evaluator = ClipEvaluator(ComposedActionEnv(eval_env, stack), steps)  # the runner's policy gives weights
     torch.manual_seed(imitate_cfg.run.seed)  # the composer's initial weights (a resumed run loads them)
