@@ -240,6 +240,18 @@ def main_recovery(args, policy, library, device: str, t0: float) -> dict:
     return out
 
 
+def trained_overlap(policy, evaluated: list[str]) -> dict | None:
+    """How many evaluated clips the policy was trained on ({"clips", "of", "partial"}), from the
+    training record of its file; None when the file has none (exports before the record)."""
+    meta = getattr(policy, "meta", None) or {}
+    trained = meta.get("trained_clips")
+    if trained is None:
+        return None
+    trained = set(trained)
+    return {"clips": sum(1 for n in evaluated if n in trained), "of": len(evaluated),
+            "partial": bool(meta.get("trained_clips_partial", False))}
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.worlds < 1:
@@ -271,7 +283,14 @@ def main(argv=None) -> dict:
            "ckpt": args.ckpt, "motions": args.motions, "split": args.split, "device": device,
            "worlds": int(min(args.worlds, len(result["per_clip"]))),
            "wall_time_s": t2 - t0, "eval_time_s": t2 - t1, "env_config": config.to_dict()}
+    out["trained_on"] = trained_overlap(policy, [r["name"] for r in result["per_clip"]])
     print(format_table(result["summary"]))
+    if out["trained_on"] is None:
+        print("note: the policy holds no record of the clips it was trained on")
+    elif out["trained_on"]["clips"]:
+        seen = out["trained_on"]
+        print(f"note: {'at least ' if seen['partial'] else ''}{seen['clips']} of the {seen['of']} evaluated clips "
+              "were trained on by this policy" + (" (not held out)" if args.split == "test" else ""))
     if result["failed_clips"]:
         shown = result["failed_clips"][:20]
         more = len(result["failed_clips"]) - len(shown)

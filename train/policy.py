@@ -110,6 +110,9 @@ def _meta_from_checkpoint(ckpt: dict) -> dict:
         "env_config": ckpt.get("env_config") or {},
         "samples": int(ckpt["samples"]),
         "iteration": int(ckpt["iteration"]),
+        # the clips it was trained on (None: no record, as in checkpoints before it)
+        "trained_clips": list(ckpt["trained_clips"]) if "trained_clips" in ckpt else None,
+        "trained_clips_partial": bool(ckpt.get("trained_clips_partial", False)),
     }
 
 
@@ -332,6 +335,12 @@ def export_phc_plus(primitive_checkpoints: list, composer_checkpoint: str | os.P
         "samples": int(ckpt["samples"]) + sum(m["samples"] for m in prim_meta),  # all stages together
         "iteration": int(ckpt["iteration"]),
     }
+    # the clips of every stage (the composer's: all of the run's; the primitives': subsets of them)
+    stage_clips = [m.get("trained_clips") for m in prim_meta] + [ckpt.get("trained_clips")]
+    if all(c is not None for c in stage_clips):
+        meta["trained_clips"] = sorted(set().union(*stage_clips))
+        meta["trained_clips_partial"] = any(m.get("trained_clips_partial", False) for m in prim_meta) or \
+            bool(ckpt.get("trained_clips_partial", False))
     data = save(tensors, metadata={"policy": json.dumps(meta)})
     out_path = pathlib.Path(out_path)
     atomic_write_bytes(out_path, data)

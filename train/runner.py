@@ -178,6 +178,13 @@ class Runner:
         # the actor learns from this iteration on (later than 0 after a warm start from a policy
         # file, whose critic starts fresh: RunConfig.critic_warmup)
         self.actor_frozen_until = 0
+        # the clips this policy has been trained on (this run's and, after --init-from, its
+        # source's), recorded in checkpoints and exports so an evaluation can tell a held-out
+        # clip from a trained one; partial: the source had no record, so there are more
+        motions = getattr(env, "motions", None)
+        names = getattr(motions, "clip_names", None) or getattr(env, "clip_names", None)
+        self.trained_clips: list[str] | None = sorted(names) if names else None
+        self.trained_clips_partial = False
         # samples of all ranks together (each rank steps env.num_worlds worlds)
         self.samples_per_iteration = cfg.ppo.horizon * env.num_worlds * self.world_size
         self.iteration_seconds: list[float] = []
@@ -283,6 +290,9 @@ class Runner:
         }
         if self.actor_frozen_until:  # a run started from a policy file (RunConfig.critic_warmup)
             ckpt["actor_frozen_until"] = self.actor_frozen_until
+        if self.trained_clips is not None:
+            ckpt["trained_clips"] = list(self.trained_clips)
+            ckpt["trained_clips_partial"] = self.trained_clips_partial
         if hasattr(self.env, "state_dict"):
             ckpt["env"] = self.env.state_dict()
         if self.amp is not None:
@@ -350,6 +360,13 @@ class Runner:
             for group in self.ppo.optimizer.param_groups:
                 group["lr"] = float(meta["learning_rate"])
         self.iteration, self.samples = int(meta["iteration"]), int(meta["samples"])
+        inherited = meta.get("trained_clips")
+        if self.trained_clips is not None:
+            if inherited is None:
+                self.trained_clips_partial = True
+            else:
+                self.trained_clips = sorted(set(self.trained_clips) | set(inherited))
+                self.trained_clips_partial = bool(meta.get("trained_clips_partial", False))
         if "critic" not in parts:
             self.actor_frozen_until = self.iteration + self.run_cfg.critic_warmup
 
@@ -378,6 +395,9 @@ class Runner:
             self.miner.load_state_dict(ckpt["mining"])
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
         self.actor_frozen_until = int(ckpt.get("actor_frozen_until", 0))  # absent before critic warm-ups
+        if "trained_clips" in ckpt:
+            self.trained_clips = list(ckpt["trained_clips"])
+            self.trained_clips_partial = bool(ckpt.get("trained_clips_partial", False))
         if self.world_size > 1:
             # Several ranks: the networks, optimizer and normalizers above are rank 0's and now every
             # rank's. The env state and RNG are per rank: rank 0's in the checkpoint, the others'

@@ -106,7 +106,8 @@ def read_init_source(path: str | os.PathLike) -> tuple[dict, dict]:
         is_warm = "warm_start" in (f.metadata() or {})
     if is_warm:
         warm_meta, parts = read_warm_start(path)
-        warm_meta = dict(warm_meta, env_config=meta.get("env_config") or {})
+        warm_meta = dict(warm_meta, env_config=meta.get("env_config") or {}, trained_clips=meta.get("trained_clips"),
+                         trained_clips_partial=bool(meta.get("trained_clips_partial", False)))
         return warm_meta, parts
     for key in ("obs_dim", "act_dim", "actor_hidden", "activation", "samples", "iteration"):
         if key not in meta:
@@ -124,5 +125,6 @@ def read_init_source(path: str | os.PathLike) -> tuple[dict, dict]:
     init_meta = {"kind": POLICY_KIND, "obs_dim": int(meta["obs_dim"]), "act_dim": int(meta["act_dim"]),
                  "network": {"actor_hidden": [int(h) for h in meta["actor_hidden"]], "activation": meta["activation"]},
                  "iteration": int(meta["iteration"]), "samples": samples, "learning_rate": None,
-                 "env_config": meta.get("env_config") or {}}
+                 "env_config": meta.get("env_config") or {}, "trained_clips": meta.get("trained_clips"),
+                 "trained_clips_partial": bool(meta.get("trained_clips_partial", False))}
     return init_meta, {"actor": actor, "obs_normalizer": normalizer}

@@ -174,3 +174,39 @@ def test_policy_file_errors_name_the_file_and_field(trained, tmp_path):
     from train.warm_start import read_init_source
     with pytest.raises(FileNotFoundError, match="nope.safetensors"):
         read_init_source(tmp_path / "nope.safetensors")
+
+
+# ---------------------------------------------------------------------------- the training-clip record
+def test_the_trained_clips_travel_through_checkpoints_exports_and_warm_starts(trained, tmp_path):
+    from safetensors.torch import save_file
+
+    from eval.imitation import trained_overlap
+    from train.policy import read_safetensors_with_meta
+
+    first, latest = trained
+    names = sorted(first.env.clip_names)
+    ckpt = torch.load(latest, weights_only=True)
+    assert ckpt["trained_clips"] == names and ckpt["trained_clips_partial"] is False
+    policy_path = _policy_file(latest, tmp_path)
+    policy = load_policy(policy_path)
+    assert policy.meta["trained_clips"] == names
+    assert trained_overlap(policy, [names[0], "unseen"]) == {"clips": 1, "of": 2, "partial": False}
+    # a run from it on other clips holds both sets
+    torch.manual_seed(7)
+    env = FakeTrackingEnv(64)
+    env.clip_names = ["other"] + env.clip_names[1:]
+    second = Runner(env, tiny_config(tmp_path / "second", num_worlds=64, max_iterations=3,
+                                     init_from=str(policy_path)))
+    second.learn()
+    assert second.trained_clips == sorted(set(names) | {"other"}) and not second.trained_clips_partial
+    # from a file with no record (the policy shipped before it): the list is marked partial
+    meta, tensors = read_safetensors_with_meta(policy_path)
+    meta.pop("trained_clips")
+    bare = tmp_path / "bare.safetensors"
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(bare), metadata={"policy": json.dumps(meta)})
+    third = _runner(tmp_path / "third", 3, init_from=str(bare))
+    third.learn()
+    assert third.trained_clips == names and third.trained_clips_partial
+    assert trained_overlap(load_policy(bare), names) is None
+    exported = load_policy(_policy_file(tmp_path / "third" / "latest.pt", tmp_path / "third"))
+    assert trained_overlap(exported, names[:2]) == {"clips": 2, "of": 2, "partial": True}
