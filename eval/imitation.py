@@ -7,7 +7,8 @@
                              [--far-distance 1 5] [--seed 0] [--out recovery.json]
 
 CKPT is a training checkpoint, an exported policy or an exported PHC+ policy
-(train.policy.load_teacher reads all three).
+(train.policy.load_teacher reads all three), or a PULSE export or distillation checkpoint
+(train.pulse.load_pulse; it imitates with z = mu_e).
 
 Every clip of the split runs once from frame 0 (reference state), with the deterministic
 policy, in the evaluation config (no heading randomisation, no fail-state starts, no auto reset).
@@ -42,7 +43,10 @@ from eval.metrics import ImitationMetrics, concat_per_clip, per_clip_errors, sum
 
 def _load_policy(path: str, device: str):
     from train.policy import load_teacher
+    from train.pulse import is_pulse_file, load_pulse
 
+    if is_pulse_file(path):  # PULSE imitates with z = mu_e (facts.md section 8)
+        return load_pulse(path, device)
     return load_teacher(path, device)
 
 

@@ -276,6 +276,24 @@ class PulseModel:
         return self.decode(obs[..., self.nets.self_start:self.nets.self_stop], mu)
 
 
+def is_pulse_file(path: str | os.PathLike) -> bool:
+    """Whether path is a PULSE export (its safetensors metadata has a "pulse" entry) or a
+    distillation checkpoint (kind PULSE_CHECKPOINT_KIND); False for anything else or unreadable."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return False
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors import safe_open
+
+            with safe_open(str(path), framework="pt") as f:
+                return "pulse" in (f.metadata() or {})
+        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)  # mmap: reads the kind only
+        return isinstance(ckpt, dict) and ckpt.get("kind") == PULSE_CHECKPOINT_KIND
+    except Exception:  # noqa: BLE001 - not ours to diagnose: the policy loader names the problem
+        return False
+
+
 def load_pulse(path: str | os.PathLike, device="cpu") -> PulseModel:
     """A frozen PulseModel from an export (.safetensors) or a distillation checkpoint (.pt)."""
     path = pathlib.Path(path)

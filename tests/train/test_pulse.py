@@ -234,6 +234,17 @@ def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
     model = load_pulse(export)
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
+    # eval.imitation takes either PULSE file and acts with z = mu_e
+    from eval import imitation
+    from train.pulse import PulseModel, is_pulse_file
+
+    assert is_pulse_file(export) and is_pulse_file(out / "latest.pt")
+    assert not is_pulse_file(teacher_path) and not is_pulse_file(tmp_path / "missing.pt")
+    for path in (export, out / "latest.pt"):
+        loaded = imitation._load_policy(str(path), "cpu")
+        assert isinstance(loaded, PulseModel)
+        obs = torch.randn(3, 4, generator=torch.Generator().manual_seed(1))
+        torch.testing.assert_close(loaded(obs), model(obs), atol=1e-2, rtol=1e-2)
 
 
 def test_time_limit_stops_with_a_checkpoint(tmp_path, teacher_path):
