@@ -200,3 +200,17 @@ def test_stage_time_budget_sums_over_runs_and_the_tighter_limit_binds(tmp_path):
     assert ctx(0.0).stage_time_limit("composer") == (0.0, False)  # a samples budget only: no time limit
     with pytest.raises(ValueError, match="num_primitives"):
         StagesRecord(tmp_path, 4)
+
+
+def test_without_mining_the_composer_samples_every_clip(tmp_path, motions_path):  # noqa: F811
+    """The stages share one library: the fail-state primitive's clip subset must not stay the
+    composer's sampling weights."""
+    config = tmp_path / "phc_plus.toml"
+    text = CONFIG.replace("num_primitives = 3", 'num_primitives = 2\nrecovery_clips = ["bow"]')
+    config.write_text(f'motions = "{motions_path}"\n' + text + "[mining]\nenabled = false\n")
+    out = tmp_path / "run"
+    main(["--config", str(config), "--out", str(out)])
+    recovery = read_checkpoint(out / "primitive_1" / "latest.pt")["env"]["clip_weights"]
+    assert 0 < int((recovery > 0).sum()) < recovery.numel(), "the fail-state primitive trains on the bow clips"
+    composer = read_checkpoint(out / "composer" / "latest.pt")["env"]["env"]["clip_weights"]  # inside ComposedActionEnv
+    torch.testing.assert_close(composer, torch.full_like(composer, 1.0 / composer.numel()))
