@@ -402,8 +402,6 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
     teacher = load_teacher(cfg.teacher, cfg.run.device)
     torch.manual_seed(cfg.run.seed)
-    if cfg.split not in ("train", "all"):
-        raise ValueError(f"PulseConfig.split must be 'train' or 'all', got {cfg.split!r}")
     motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
     env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
     evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None

@@ -90,10 +90,16 @@ def load_training_motions(path: str, split: str, device: str):
     """The motion library a run trains on: the cache's training split (split "train") or all of it."""
     from warp_sim.data.library import SPLIT_TRAIN, MotionData, MotionLibrary
 
-    if split == "train" and not (MotionData.load(path).clip_split == SPLIT_TRAIN).any():
-        raise ValueError(f"{path}: no clip in the training split (field 'clip_split'); "
-                         "pass --split all to train on its clips anyway")
-    return MotionLibrary.load(path, device=device, split=None if split == "all" else "train")
+    if split not in ("train", "all"):
+        raise ValueError(f"split must be 'train' or 'all', got {split!r}")
+    data = MotionData.load(path)  # read once: checked, then subset
+    if split == "train":
+        keep = data.clip_split == SPLIT_TRAIN
+        if not keep.any():
+            raise ValueError(f"{path}: no clip in the training split (field 'clip_split'); "
+                             "pass --split all to train on its clips anyway")
+        data = data.subset(keep)
+    return MotionLibrary(data, device=device)
 
 
 def make_clip_evaluator(motions, cfg: ImitateConfig):

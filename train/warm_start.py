@@ -93,22 +93,29 @@ def read_init_source(path: str | os.PathLike) -> tuple[dict, dict]:
     (kind ppo-mlp) as (metadata with its iteration, samples, network {actor_hidden, activation},
     env_config and learning_rate None; {"actor": state, "obs_normalizer": {mean, var, count}}),
     the normaliser's count being the samples it was trained on. Errors name the file and field."""
+    from safetensors import SafetensorError, safe_open
+
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such warm-start or policy file")
+    try:  # the header alone tells the two kinds apart; the tensors are read once below
+        with safe_open(str(path), framework="pt") as f:
+            header = f.metadata() or {}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
+    if "warm_start" in header:
+        warm_meta, parts = read_warm_start(path)
+        try:  # export_warm_start writes the policy's metadata beside its own
+            meta = json.loads(header.get("policy", "{}"))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: metadata field 'policy' is not valid JSON ({e})") from e
+        warm_meta = dict(warm_meta, env_config=meta.get("env_config") or {}, trained_clips=meta.get("trained_clips"),
+                         trained_clips_partial=bool(meta.get("trained_clips_partial", False)))
+        return warm_meta, parts
     meta, tensors = read_safetensors_with_meta(path, "policy")
     if meta.get("kind") != POLICY_KIND:
         raise ValueError(f"{path}: metadata field 'policy.kind' is {meta.get('kind')!r}, expected {POLICY_KIND!r} "
                          "(an MLP policy or a warm start)")
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="pt") as f:  # readable: read_safetensors_with_meta opened it
-        is_warm = "warm_start" in (f.metadata() or {})
-    if is_warm:
-        warm_meta, parts = read_warm_start(path)
-        warm_meta = dict(warm_meta, env_config=meta.get("env_config") or {}, trained_clips=meta.get("trained_clips"),
-                         trained_clips_partial=bool(meta.get("trained_clips_partial", False)))
-        return warm_meta, parts
     for key in ("obs_dim", "act_dim", "actor_hidden", "activation", "samples", "iteration"):
         if key not in meta:
             raise ValueError(f"{path}: metadata field 'policy.{key}' missing")

@@ -26,7 +26,7 @@ def run(cfg: PHCPlusConfig, start_time: float | None = None) -> dict:
     """Run (or resume) the stages; returns stages.json's content."""
     start_time = time.monotonic() if start_time is None else start_time
     cfg.check()
-    from warp_sim.data.library import MotionLibrary
+    from train.imitate import load_training_motions
 
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -34,7 +34,7 @@ def run(cfg: PHCPlusConfig, start_time: float | None = None) -> dict:
     record.save()
     # the config of the latest run of the command (each stage's runner keeps its own config.json)
     atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
-    library = MotionLibrary.load(cfg.motions, device=cfg.run.device, split=None if cfg.split == "all" else "train")
+    library = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
     ctx = StageContext(cfg=cfg, out=out, library=library, record=record, process_start=start_time)
 
     for index, name in enumerate(stage_names(cfg.num_primitives)):
