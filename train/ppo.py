@@ -128,8 +128,11 @@ class PPO:
         self.value_normalizer = RunningNormalizer(1, device=self.device)
         # every trained parameter: actor, critic and any auxiliary module (add_auxiliary)
         self.params = list(self.actor.parameters()) + list(self.critic.parameters())
-        self.optimizer = torch.optim.Adam(self.params, lr=cfg.learning_rate, eps=cfg.adam_eps,
-                                          fused=True if self.device.type == "cuda" else None)
+        # The rate lives on the device (a 0-d float32 tensor, which the fused Adam reads there;
+        # every parameter group holds this one tensor), so the adaptive schedule moves it after
+        # every minibatch without a host read: the CPU keeps queueing work ahead of the GPU.
+        self._lr = torch.tensor(cfg.learning_rate, dtype=torch.float32, device=self.device)
+        self.optimizer = torch.optim.Adam(self.params, lr=self._lr, eps=cfg.adam_eps, fused=True)
         self.storage = RolloutStorage(cfg.horizon, num_worlds, obs_dim, act_dim, self.device)
         self.action_std = math.exp(cfg.action_log_std)
         # Sums of this rollout's raw observations, merged into the normalizer after the rollout.
@@ -141,6 +144,7 @@ class PPO:
         learning rate) in the same gradient steps; its loss comes from update(aux_loss=...)."""
         params = [p for p in module.parameters() if p.requires_grad]
         self.optimizer.add_param_group({"params": params})
+        self.set_learning_rate(self.learning_rate)  # the new group holds the same rate tensor
         self.params += params
 
     # -- helpers
@@ -261,8 +265,8 @@ class PPO:
                 v_loss = value_loss(values, old_values[idx], returns[idx], cfg.value_clip if cfg.clip_value else None)
                 if train_actor:
                     log_prob = gaussian_log_prob(actions[idx], action_mean, cfg.action_log_std)
-                    # the KL of the policy so far (one host read); the update's first minibatch still
-                    # has the rollout's policy (KL 0 by construction), so it is not counted
+                    # the KL of the policy so far; the update's first minibatch still has the
+                    # rollout's policy (KL 0 by construction), so it is not counted
                     if cfg.lr_schedule == "adaptive" and (epoch, i) != (0, 0):
                         self._adapt_learning_rate(log_prob.detach() - old_log_prob[idx])
                     surrogate = clipped_surrogate_loss(log_prob, old_log_prob[idx], advantages[idx], cfg.clip_ratio)
@@ -296,31 +300,34 @@ class PPO:
                     sums["approx_kl"] += ((log_ratio.exp() - 1.0) - log_ratio).mean()
                     sums["clip_fraction"] += ((log_ratio.exp() - 1.0).abs() > cfg.clip_ratio).float().mean()
                     sums["grad_norm"] += grad_norm.detach()
-                    sums["learning_rate"] += self.learning_rate
+                    sums["learning_rate"] += self._lr
         s.step = 0
         steps = cfg.mini_epochs * num_minibatches
         return {k: v / steps for k, v in sums.items()}
 
     @property
     def learning_rate(self) -> float:
-        return self.optimizer.param_groups[0]["lr"]
+        return float(self._lr)  # a host read: for logs and checkpoints, not the update loop
+
+    def set_learning_rate(self, lr: float) -> None:
+        """Every parameter group (the AMP discriminator too) follows this one rate."""
+        self._lr.fill_(float(lr))
+        for group in self.optimizer.param_groups:
+            group["lr"] = self._lr
 
     def _adapt_learning_rate(self, log_ratio: torch.Tensor) -> None:
         """rsl_rl's adaptive rule on the approximate KL ((r - 1) - log r, mean over the minibatch,
-        averaged over ranks so every rank keeps the same rate). Every parameter group (the AMP
-        discriminator too) follows the policy's rate."""
+        averaged over ranks so every rank keeps the same rate), computed on the device. Every
+        parameter group (the AMP discriminator too) follows the policy's rate."""
         cfg = self.cfg
         kl = ((log_ratio.exp() - 1.0) - log_ratio).mean()
         if distributed.is_distributed():
             kl = distributed.all_reduce_sum_(kl.clone()) / distributed.world_size()
-        kl = float(kl)
-        lr = self.learning_rate
-        if kl > 2.0 * cfg.desired_kl:
-            lr = max(cfg.lr_min, lr / cfg.lr_factor)
-        elif kl < 0.5 * cfg.desired_kl:
-            lr = min(cfg.lr_max, lr * cfg.lr_factor)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        lr = self._lr
+        lowered = torch.clamp(lr / cfg.lr_factor, min=cfg.lr_min)
+        raised = torch.clamp(lr * cfg.lr_factor, max=cfg.lr_max)
+        lr.copy_(torch.where(kl > 2.0 * cfg.desired_kl, lowered,
+                             torch.where(kl < 0.5 * cfg.desired_kl, raised, lr)))
 
     @staticmethod
     def _normalize_advantages_across_ranks(advantages: torch.Tensor) -> torch.Tensor:
@@ -340,8 +347,15 @@ class PPO:
             "critic": self.critic.state_dict(),
             "obs_normalizer": self.obs_normalizer.state_dict(),
             "value_normalizer": self.value_normalizer.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": self._optimizer_state(),
         }
+
+    def _optimizer_state(self) -> dict:
+        """Adam's state with the rate as a float (a snapshot; the live tensor keeps moving)."""
+        state = self.optimizer.state_dict()
+        for group in state["param_groups"]:  # fresh dicts: the live groups keep the tensor
+            group["lr"] = float(group["lr"])
+        return state
 
     def load_state_dict(self, d: dict) -> None:
         self.actor.load_state_dict(d["actor"])
@@ -349,3 +363,6 @@ class PPO:
         self.obs_normalizer.load_state_dict(d["obs_normalizer"])
         self.value_normalizer.load_state_dict(d["value_normalizer"])
         self.optimizer.load_state_dict(d["optimizer"])
+        # the loaded groups hold copies of the saved rate (a tensor, or a float in older files):
+        # point them back at the one device tensor the schedule moves
+        self.set_learning_rate(float(self.optimizer.param_groups[0]["lr"]))

@@ -357,8 +357,7 @@ class Runner:
             self.ppo.critic.load_state_dict(parts["critic"])
             self.ppo.value_normalizer.load_state_dict(parts["value_normalizer"])
         if meta["learning_rate"] is not None:
-            for group in self.ppo.optimizer.param_groups:
-                group["lr"] = float(meta["learning_rate"])
+            self.ppo.set_learning_rate(float(meta["learning_rate"]))
         self.iteration, self.samples = int(meta["iteration"]), int(meta["samples"])
         inherited = meta.get("trained_clips")
         if self.trained_clips is not None:

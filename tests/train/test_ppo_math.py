@@ -93,7 +93,8 @@ def test_normalizer_matches_numpy(rng):
 
 def test_adaptive_learning_rate_hand_computed():
     """rsl_rl's rule on the approximate KL mean((r - 1) - log r): above 2 * desired the rate
-    shrinks by the factor, below desired / 2 it grows, in between it stays, always within bounds."""
+    shrinks by the factor, below desired / 2 it grows, in between it stays, always within bounds.
+    The rate is a float32 tensor on the device, so the comparisons allow float32 rounding (1e-6)."""
     cfg = PPOConfig(horizon=1, learning_rate=1e-4, desired_kl=0.01, lr_factor=1.5, lr_min=5e-5, lr_max=2e-4)
     ppo = PPO(obs_dim=2, act_dim=1, num_worlds=1, cfg=cfg, network=NetworkConfig(actor_hidden=(4,), critic_hidden=(4,)))
 
@@ -106,17 +107,22 @@ def test_adaptive_learning_rate_hand_computed():
     assert kl_of(big) > 0.02 and kl_of(small) < 0.005 and 0.005 < kl_of(middle) < 0.02
 
     ppo._adapt_learning_rate(torch.tensor(big))
-    assert math.isclose(ppo.learning_rate, 1e-4 / 1.5, rel_tol=1e-12)
+    assert math.isclose(ppo.learning_rate, 1e-4 / 1.5, rel_tol=1e-6)
     ppo._adapt_learning_rate(torch.tensor(big))  # 4.44e-5 would be under lr_min
-    assert ppo.learning_rate == 5e-5
+    assert math.isclose(ppo.learning_rate, 5e-5, rel_tol=1e-6)
     ppo._adapt_learning_rate(torch.tensor(middle))
-    assert ppo.learning_rate == 5e-5
+    assert math.isclose(ppo.learning_rate, 5e-5, rel_tol=1e-6)
     for _ in range(3):
         ppo._adapt_learning_rate(torch.tensor(small))
-    assert math.isclose(ppo.learning_rate, 5e-5 * 1.5 ** 3, rel_tol=1e-12)  # 1.69e-4
+    assert math.isclose(ppo.learning_rate, 5e-5 * 1.5 ** 3, rel_tol=1e-6)  # 1.69e-4
     ppo._adapt_learning_rate(torch.tensor(small))
-    assert ppo.learning_rate == 2e-4  # 2.53e-4 capped
-    assert all(g["lr"] == 2e-4 for g in ppo.optimizer.param_groups)
+    assert math.isclose(ppo.learning_rate, 2e-4, rel_tol=1e-6)  # 2.53e-4 capped
+    # every group holds the one device tensor, and a checkpoint stores the rate as a float
+    assert all(g["lr"] is ppo.optimizer.param_groups[0]["lr"] for g in ppo.optimizer.param_groups)
+    saved = ppo.state_dict()["optimizer"]["param_groups"][0]["lr"]
+    assert isinstance(saved, float) and math.isclose(saved, 2e-4, rel_tol=1e-6)
+    ppo._adapt_learning_rate(torch.tensor(big))  # the snapshot does not follow the live rate
+    assert saved != ppo.learning_rate
 
 
 def test_constant_schedule_keeps_the_rate_through_an_update():
@@ -132,5 +138,5 @@ def test_constant_schedule_keeps_the_rate_through_an_update():
             ppo.process_step(torch.randn(2), torch.zeros(2, dtype=torch.bool), info)
         ppo.compute_returns(torch.randn(2, 3))
         stats = ppo.update()
-        assert (ppo.learning_rate != 1e-3) == changes, schedule
+        assert (not math.isclose(ppo.learning_rate, 1e-3, rel_tol=1e-6)) == changes, schedule  # float32 rate
         assert math.isclose(float(stats["learning_rate"]), 1e-3, rel_tol=1e-6) == (not changes)
