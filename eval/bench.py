@@ -5,7 +5,8 @@
 Prints one JSON object per measurement as it finishes and a final JSON summary. A world-step
 is one physics step (dt) of one world. Both GPU engines run the same MJCF, dt, world count and
 scenario in the same process; each engine's control step (``--substeps`` physics steps) is one
-launch (ours) or one captured CUDA graph (MuJoCo Warp), timed after warm-up.
+launch (ours; ``--step-layouts staged`` times our step's stage kernels, captured as one CUDA
+graph on a GPU) or one captured CUDA graph (MuJoCo Warp), timed after warm-up.
 
 Scenarios:
   pd-air    humanoid lifted 1 m, contacts off, PD actuators tracking random targets (issue 2)
@@ -71,14 +72,15 @@ def _prepare_model(model, scenario: str):
 
 
 def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=64,
-               self_collision=False):
+               self_collision=False, step_layout="fused"):
     import torch
     import warp as wp
 
     from warp_sim import Simulator
 
     sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps,
-                    contacts=scenario != "pd-air", block_dim=block_dim, self_collision=self_collision)
+                    contacts=scenario != "pd-air", block_dim=block_dim, self_collision=self_collision,
+                    step_layout=step_layout)
     qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
     sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
@@ -123,6 +125,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "root_z_mean": float(sim.qpos[:, 2].mean().item()) if model.nq >= 3 else None,
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
+        "step_layout": step_layout,
     }
     if graph is not None:
         out["cuda_graph"] = True
@@ -132,17 +135,19 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
 
 
 def _kernel_properties(sim):
-    """Registers and local (spill) memory per thread of the step kernel, and the block size
-    the CUDA occupancy calculator suggests for it."""
+    """Registers and local (spill) memory per thread of the step kernel (the staged layout:
+    the most of its kernels), and the block size the CUDA occupancy calculator suggests for it."""
     import warp as wp
 
-    from kernels.step import step_kernel
+    from kernels import step
 
+    kernels = ([step.step_kernel] if sim.step_layout == "fused" else
+               [step.substep_begin_kernel, step.solve_round_kernel, step.substep_end_kernel])
     try:
-        props = wp.get_cuda_kernel_properties(step_kernel, device=sim.device, block_dim=sim.block_dim)
-        suggested, _ = wp.get_suggested_block_size(step_kernel, device=sim.device)
-        return {"registers": props["register_count"], "local_bytes": props["local_memory_size"],
-                "suggested_block_dim": suggested}
+        props = [wp.get_cuda_kernel_properties(k, device=sim.device, block_dim=sim.block_dim) for k in kernels]
+        suggested, _ = wp.get_suggested_block_size(kernels[0], device=sim.device)
+        return {"registers": max(p["register_count"] for p in props),
+                "local_bytes": max(p["local_memory_size"] for p in props), "suggested_block_dim": suggested}
     except Exception as e:  # informational only
         return {"kernel_properties_error": repr(e)[:200]}
 
@@ -253,6 +258,8 @@ def main(argv=None) -> int:
     p.add_argument("--vs", nargs="*", default=[], choices=["mujoco-warp", "mujoco"])
     p.add_argument("--block-dims", type=int, nargs="+", default=[64],
                    help="CUDA block sizes of our step launch to time (each is compared)")
+    p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=["fused", "staged"],
+                   help="our step's kernel layouts to time (kernels/step.py), physics scenarios")
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
                    help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
@@ -315,9 +322,10 @@ def main(argv=None) -> int:
         for W in args.worlds:
             model = _prepare_model(_load(mjcf), scenario)
             for bd in args.block_dims:
-                r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd,
-                               args.self_collision)
-                emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
+                for layout in args.step_layouts:
+                    r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd,
+                                   args.self_collision, layout)
+                    emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
             if "mujoco-warp" in args.vs:
                 try:
                     r = bench_mujoco_warp(mjcf, model, W, args.device, args.dt, args.substeps,

@@ -4,7 +4,7 @@
 # `source .devstage/env.sh || exit 3;`). Run directories live under out/runs on the GPU machine,
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
-#   bash eval/gpu_session.sh bench            # env table + network-only PPO cost (~2 min)
+#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts (~4 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
@@ -65,6 +65,10 @@ case "${1:-}" in
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
+        # the step's two kernel layouts (kernels/step.py), self-collision on, same run
+        timeout 90 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+            --scenario pd-stand ragdoll --self-collision --step-layouts fused staged --cuda-output cubin \
+            --out "$out/layouts.json" 2>&1 | grep '^{"engine' | cut -c1-400
         ;;
     train)
         secs=${2:-400}

@@ -18,13 +18,17 @@ import warp as wp
 from kernels.collision import ContactOut
 from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_batch_kernel, kinematics_kernel
-from kernels.step import forward_kernel, reset_kernel, step_kernel
+from kernels.step import (MAX_SOLVES, forward_kernel, reset_kernel, solve_round_kernel, step_kernel,
+                          substep_begin_kernel, substep_end_kernel)
 from kernels.layout import DEVICE_SIZES, MODEL_FIELDS
 from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
                             JOINT_SLIDE, Model)
 
 _wp_initialized = False
+
+
+STEP_LAYOUTS = ("fused", "staged")  # Simulator(step_layout=...): see kernels/step.py
 
 
 def _init_warp() -> None:
@@ -288,6 +292,9 @@ class Simulator:
     physics step because ``ContactParams.max_contacts`` was full (see
     ``check_contact_overflow``), ``contact_pos``/``contact_normal``/``contact_depth``/
     ``contact_force`` (W, max_contacts, ...), ``body_contact_force`` (W, nbody, 3).
+
+    ``step_layout``: "fused" (a control step is one kernel launch) or "staged" (a launch per
+    stage, substep and active-set round, fewer register spills); both give the same states.
     """
 
     # writable inputs: assignment copies into the kernels' arrays (zero-copy views stay valid)
@@ -319,7 +326,7 @@ class Simulator:
                  limit_stiffness: float = 1000.0, limit_damping: float = 10.0,
                  max_dof_speed: float = 1000.0, contacts: bool = True,
                  contact_params: ContactParams | None = None, terrain=None, world_terrain=None,
-                 self_collision: bool = False, block_dim: int = 64):
+                 self_collision: bool = False, block_dim: int = 64, step_layout: str = "fused"):
         _init_warp()
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
@@ -341,12 +348,21 @@ class Simulator:
         self.block_dim = int(block_dim)
         if self.block_dim < 1:
             raise ValueError(f"block_dim must be >= 1, got {block_dim}")
+        # "fused": a control step is one launch; "staged": a launch per stage, substep and
+        # active-set round (fewer register spills, more launches; kernels/step.py). Same states.
+        if step_layout not in STEP_LAYOUTS:
+            raise ValueError(f"step_layout must be one of {STEP_LAYOUTS}, got {step_layout!r}")
+        self.step_layout = step_layout
         self._m = model_arrays(model, self.device, joint_limits, limit_stiffness, limit_damping)
         self._s = state_arrays(model, self.num_worlds, self.device)
         self.contact_params = contact_params or ContactParams()
         self._cm = contact_model(model, self.num_worlds, self.device, self.contact_params, terrain,
                                  world_terrain, self_collision)
         self._cs = contact_state(model, self.num_worlds, self.contact_params.max_contacts, self.device)
+        # staged layout: one flag per world, still in the active-set loop (allocated here, so
+        # that a CUDA graph capture of step() allocates nothing)
+        self._solving = (wp.zeros(self.num_worlds, dtype=int, device=self.device)
+                         if step_layout == "staged" else None)
         has_geometry = (self._cm.plane_geoms.shape[0] > 0 or self._cm.has_terrain != 0
                         or self._cm.pair_geom_a.shape[0] > 0)
         self.contacts = bool(contacts and has_geometry)
@@ -393,10 +409,25 @@ class Simulator:
 
     def step(self) -> None:
         """Advance every world by ``substeps`` physics steps (implicit PD, torque clamp)."""
+        if self.step_layout == "staged":
+            self._step_staged()
+            return
         wp.launch(step_kernel, dim=self.num_worlds,
                   inputs=[self._m, self._cm, self._s, self._cs, self.dt, self.substeps,
                           int(self.contacts), self.max_dof_speed],
                   device=self.device, block_dim=self.block_dim)
+
+    def _step_staged(self) -> None:
+        W, m, cm, s, cs, contacts = self.num_worlds, self._m, self._cm, self._s, self._cs, int(self.contacts)
+        launch = dict(dim=W, device=self.device, block_dim=self.block_dim)
+        for _sub in range(self.substeps):
+            wp.launch(substep_begin_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self._solving], **launch)
+            for solve_round in range(MAX_SOLVES):
+                # the round before the last makes no new explicit friction force (as the fused loop)
+                wp.launch(solve_round_kernel, inputs=[m, cm, s, cs, self.dt, contacts,
+                                                      int(solve_round == MAX_SOLVES - 2), self._solving], **launch)
+            wp.launch(substep_end_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self.max_dof_speed], **launch)
+        wp.launch(kinematics_kernel, inputs=[m, s], **launch)
 
     def reset(self, world_ids, qpos=None, qvel=None) -> None:
         """Set the state of the listed worlds (default: the model's qpos0 at rest) and clear
