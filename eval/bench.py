@@ -22,6 +22,7 @@ Scenarios:
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -126,6 +127,8 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
         "step_layout": step_layout,
+        # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
+        "qpos_sha1": hashlib.sha1(sim.qpos.cpu().numpy().tobytes()).hexdigest()[:16],
     }
     if graph is not None:
         out["cuda_graph"] = True
@@ -139,10 +142,10 @@ def _kernel_properties(sim):
     the most of its kernels), and the block size the CUDA occupancy calculator suggests for it."""
     import warp as wp
 
-    from kernels import step
+    from kernels import step, step_staged
 
     kernels = ([step.step_kernel] if sim.step_layout == "fused" else
-               [step.substep_begin_kernel, step.solve_round_kernel, step.substep_end_kernel])
+               [step_staged.substep_begin_kernel, step_staged.solve_round_kernel, step_staged.substep_end_kernel])
     try:
         props = [wp.get_cuda_kernel_properties(k, device=sim.device, block_dim=sim.block_dim) for k in kernels]
         suggested, _ = wp.get_suggested_block_size(kernels[0], device=sim.device)
@@ -259,7 +262,8 @@ def main(argv=None) -> int:
     p.add_argument("--block-dims", type=int, nargs="+", default=[64],
                    help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=["fused", "staged"],
-                   help="our step's kernel layouts to time (kernels/step.py), physics scenarios")
+                   help="our step's kernel layouts to time (kernels/step.py, kernels/step_staged.py); "
+                        "pd-air, pd-stand and ragdoll only")
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
                    help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
@@ -271,6 +275,9 @@ def main(argv=None) -> int:
     p.add_argument("--motions", default=None, help="motion cache (.npz) of the imitation scenario")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
+    if args.step_layouts != ["fused"] and {"imitation", "track"} & set(args.scenario):
+        p.error("--step-layouts applies to the pd-air, pd-stand and ragdoll scenarios; the imitation "
+                "and track scenarios step the default (fused) layout")
     for needs_motions in ("imitation", "track"):
         if needs_motions in args.scenario and not args.motions:
             p.error(f"--scenario {needs_motions} needs --motions (a cache from python -m warp_sim.data build)")

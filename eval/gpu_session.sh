@@ -65,10 +65,11 @@ case "${1:-}" in
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
-        # the step's two kernel layouts (kernels/step.py), self-collision on, same run
+        # the step's two kernel layouts (kernels/step.py, step_staged.py), self-collision on, same
+        # run; each record's line is kept as it finishes (the --out summary comes only at the end)
         timeout 90 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll --self-collision --step-layouts fused staged --cuda-output cubin \
-            --out "$out/layouts.json" 2>&1 | grep '^{"engine' | cut -c1-400
+            2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         ;;
     train)
         secs=${2:-400}

@@ -13,8 +13,8 @@ import importlib
 import struct
 import time
 
-MODULES = ("kernels.kinematics", "kernels.step", "kernels.motion", "kernels.episodes", "kernels.observations",
-           "kernels.rewards")
+MODULES = ("kernels.kinematics", "kernels.step", "kernels.step_staged", "kernels.motion", "kernels.episodes",
+           "kernels.observations", "kernels.rewards")
 
 # attributes of the cubin's .nv.info section (values per kernel symbol)
 _EIATTR_FRAME_SIZE = 0x11  # bytes of local memory per thread (register spills, local arrays)

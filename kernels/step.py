@@ -1,14 +1,6 @@
-"""Kernels that sequence the stages for every world. Two layouts of the same arithmetic:
-
-- fused (``step_kernel``): one thread runs one world through all physics substeps of a control
-  step, so a control step is a single launch;
-- staged (``substep_begin_kernel``, ``solve_round_kernel``, ``substep_end_kernel``, then
-  ``kinematics_kernel``): one launch per stage of every substep and per active-set round, still
-  one thread per world. Each kernel holds fewer live values than the fused one, so far fewer
-  registers spill to local memory (sm_90 cubins: docs/perf-notes.md); the per-world scratch is
-  in global arrays in both, so nothing extra travels between the launches but a flag per world.
-  Same functions in the same order: the two layouts give bitwise equal states.
-"""
+"""Kernels that sequence the stages for every world: one thread runs one world through all
+physics substeps of a control step, so a control step is a single launch (the fused layout;
+kernels/step_staged.py launches the same stages separately)."""
 
 import warp as wp
 
@@ -86,64 +78,6 @@ def step_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactSta
                     park_world(m, s, w)
     fk_world(m, s, w)
     velocity_world(m, s, w)
-
-
-@wp.kernel
-def substep_begin_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
-                         contacts: int, solving: wp.array(dtype=int)):
-    """Staged layout, start of a physics step: kinematics, contact detection and contact modes
-    of every live world; marks it ``solving``. A diverged world is skipped (not solving)."""
-    w = wp.tid()
-    if s.diverged[w] != 0:
-        solving[w] = 0
-        return
-    fk_world(m, s, w)
-    velocity_world(m, s, w)
-    for d in range(m.nv):
-        s.dof_saturated[d, w] = 0
-    if contacts != 0:
-        detect_contacts(m, cm, s, cs, w)
-        body_accelerations_from_qacc(m, s, w)
-        init_contact_modes(m, cm, s, cs, w, dt)
-    solving[w] = 1
-
-
-@wp.kernel
-def solve_round_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
-                       contacts: int, last_friction: int, solving: wp.array(dtype=int)):
-    """Staged layout, one active-set round of ``solve_substep`` for the worlds still solving;
-    a world whose round changes no actuator or contact mode stops solving (the fused break)."""
-    w = wp.tid()
-    if solving[w] == 0:
-        return
-    assemble_forces(m, s, w, dt, 1)
-    body_inertias_and_bias(m, s, w)
-    if contacts != 0:
-        add_contact_rows(m, cm, s, cs, w, dt)
-    aba_solve(m, s, w)
-    s.solve_count[w] = s.solve_count[w] + 1
-    changes = mark_saturated_actuators(m, s, w, dt)
-    if contacts != 0:
-        changes += update_contact_modes(m, cm, s, cs, w, dt, last_friction)
-    if changes == 0:
-        solving[w] = 0
-
-
-@wp.kernel
-def substep_end_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
-                       contacts: int, max_speed: float):
-    """Staged layout, end of a physics step: actuator and contact forces, integration, the
-    divergence check (a diverged world is parked and flagged)."""
-    w = wp.tid()
-    if s.diverged[w] != 0:
-        return
-    record_implicit_actuator_forces(m, s, w, dt)
-    if contacts != 0:
-        accumulate_body_forces(m, cm, cs, w)
-    integrate_world(m, s, w, dt)
-    if check_world(m, s, w, max_speed) != 0:
-        s.diverged[w] = 1
-        park_world(m, s, w)
 
 
 @wp.kernel

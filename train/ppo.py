@@ -362,7 +362,13 @@ class PPO:
         self.critic.load_state_dict(d["critic"])
         self.obs_normalizer.load_state_dict(d["obs_normalizer"])
         self.value_normalizer.load_state_dict(d["value_normalizer"])
-        self.optimizer.load_state_dict(d["optimizer"])
+        # Adam takes its group flags from the file: files written on a CPU before the rate became
+        # a tensor say fused=None, and the unfused Adam then reads a tensor rate to the host for
+        # every parameter. This optimizer's own flags win (set before loading, so that the step
+        # counters also land where the fused Adam keeps them).
+        saved = d["optimizer"]
+        saved = {**saved, "param_groups": [{**g, "fused": True, "foreach": None} for g in saved["param_groups"]]}
+        self.optimizer.load_state_dict(saved)
         # the loaded groups hold copies of the saved rate (a tensor, or a float in older files):
         # point them back at the one device tensor the schedule moves
         self.set_learning_rate(float(self.optimizer.param_groups[0]["lr"]))

@@ -1,8 +1,9 @@
 """The Simulator: owns the batched device state of num_worlds copies of one model, exposes it
 as zero-copy torch views, and sequences the kernels.
 
-``step()`` is one kernel launch (every world runs its substeps in one thread), with no host
-synchronisation, so it can be captured in a CUDA graph by the caller.
+``step()`` is one kernel launch (every world runs its substeps in one thread; the "staged"
+layout launches the stages separately), with no host synchronisation, so it can be captured in
+a CUDA graph by the caller.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import warp as wp
 from kernels.collision import ContactOut
 from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_batch_kernel, kinematics_kernel
-from kernels.step import (MAX_SOLVES, forward_kernel, reset_kernel, solve_round_kernel, step_kernel,
-                          substep_begin_kernel, substep_end_kernel)
+from kernels.step import MAX_SOLVES, forward_kernel, reset_kernel, step_kernel
+from kernels.step_staged import solve_round_kernel, substep_begin_kernel, substep_end_kernel
 from kernels.layout import DEVICE_SIZES, MODEL_FIELDS
 from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
@@ -352,7 +353,7 @@ class Simulator:
         # active-set round (fewer register spills, more launches; kernels/step.py). Same states.
         if step_layout not in STEP_LAYOUTS:
             raise ValueError(f"step_layout must be one of {STEP_LAYOUTS}, got {step_layout!r}")
-        self.step_layout = step_layout
+        self._step_layout = step_layout
         self._m = model_arrays(model, self.device, joint_limits, limit_stiffness, limit_damping)
         self._s = state_arrays(model, self.num_worlds, self.device)
         self.contact_params = contact_params or ContactParams()
@@ -407,9 +408,14 @@ class Simulator:
         (the same quantities as MuJoCo's mj_forward, without contacts)."""
         wp.launch(forward_kernel, dim=self.num_worlds, inputs=[self._m, self._s], device=self.device)
 
+    @property
+    def step_layout(self) -> str:
+        """"fused" or "staged", fixed at construction (the staged layout's flags are allocated then)."""
+        return self._step_layout
+
     def step(self) -> None:
         """Advance every world by ``substeps`` physics steps (implicit PD, torque clamp)."""
-        if self.step_layout == "staged":
+        if self._step_layout == "staged":
             self._step_staged()
             return
         wp.launch(step_kernel, dim=self.num_worlds,

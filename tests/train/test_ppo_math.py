@@ -140,3 +140,19 @@ def test_constant_schedule_keeps_the_rate_through_an_update():
         stats = ppo.update()
         assert (not math.isclose(ppo.learning_rate, 1e-3, rel_tol=1e-6)) == changes, schedule  # float32 rate
         assert math.isclose(float(stats["learning_rate"]), 1e-3, rel_tol=1e-6) == (not changes)
+
+
+def test_loading_an_older_checkpoint_keeps_the_fused_adam_and_the_rate_tensor():
+    """Checkpoints written before the rate became a device tensor hold a float rate and, from a
+    CPU, fused=None: loading keeps this optimizer's fused Adam and the one shared rate tensor."""
+    cfg = PPOConfig(horizon=1, learning_rate=1e-4)
+    net = NetworkConfig(actor_hidden=(4,), critic_hidden=(4,))
+    old = PPO(obs_dim=2, act_dim=1, num_worlds=1, cfg=cfg, network=net).state_dict()
+    for group in old["optimizer"]["param_groups"]:
+        group.update(lr=3e-5, fused=None, foreach=None)
+    ppo = PPO(obs_dim=2, act_dim=1, num_worlds=1, cfg=cfg, network=net)
+    ppo.load_state_dict(old)
+    assert all(g["fused"] is True for g in ppo.optimizer.param_groups)
+    assert all(g["lr"] is ppo._lr for g in ppo.optimizer.param_groups)
+    assert math.isclose(ppo.learning_rate, 3e-5, rel_tol=1e-6)
+    assert old["optimizer"]["param_groups"][0]["fused"] is None  # the caller's dict is not changed
