@@ -263,7 +263,7 @@ def main(argv=None) -> int:
                    help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=["fused", "staged"],
                    help="our step's kernel layouts to time (kernels/step.py, kernels/step_staged.py); "
-                        "pd-air, pd-stand and ragdoll only")
+                        "not the track scenario")
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
                    help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
@@ -275,9 +275,8 @@ def main(argv=None) -> int:
     p.add_argument("--motions", default=None, help="motion cache (.npz) of the imitation scenario")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
-    if args.step_layouts != ["fused"] and {"imitation", "track"} & set(args.scenario):
-        p.error("--step-layouts applies to the pd-air, pd-stand and ragdoll scenarios; the imitation "
-                "and track scenarios step the default (fused) layout")
+    if args.step_layouts != ["fused"] and "track" in args.scenario:
+        p.error("--step-layouts does not apply to the track scenario (it steps the default, fused layout)")
     for needs_motions in ("imitation", "track"):
         if needs_motions in args.scenario and not args.motions:
             p.error(f"--scenario {needs_motions} needs --motions (a cache from python -m warp_sim.data build)")
@@ -307,8 +306,9 @@ def main(argv=None) -> int:
 
             for W in args.worlds:
                 for bd in args.block_dims:
-                    emit({"engine": "ours", **bench_imitation(args.motions, W, args.device, args.steps,
-                                                              block_dim=bd)})
+                    for layout in args.step_layouts:
+                        emit({"engine": "ours", **bench_imitation(args.motions, W, args.device, args.steps,
+                                                                  block_dim=bd, step_layout=layout)})
             continue
         if scenario == "track":
             from eval.track_bench import bench_track_mujoco_warp, bench_track_ours

@@ -24,13 +24,14 @@ def _sync(device) -> None:
 
 
 def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: int = 20, seed: int = 0,
-                    self_collision: bool = True, block_dim: int = 64) -> dict:
+                    self_collision: bool = True, block_dim: int = 64, step_layout: str = "fused") -> dict:
     import torch
 
     from warp_sim.envs import ImitationConfig, ImitationEnv
 
     cfg = ImitationConfig(self_collision=self_collision)
-    env = ImitationEnv(motions, num_worlds, device=device, config=cfg, seed=seed, block_dim=block_dim)
+    env = ImitationEnv(motions, num_worlds, device=device, config=cfg, seed=seed, block_dim=block_dim,
+                       step_layout=step_layout)
     dev = env.device
     gen = torch.Generator(device=dev)
     gen.manual_seed(seed)
@@ -89,7 +90,7 @@ def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: i
     n = num_worlds * steps
     return {
         "scenario": "imitation", "worlds": num_worlds, "steps": steps, "device": str(env.sim.device),
-        "self_collision": self_collision, "block_dim": block_dim, "substeps": env.sim.substeps,
+        "self_collision": self_collision, "block_dim": block_dim, "step_layout": step_layout, "substeps": env.sim.substeps,
         "env_control_steps_per_s": n / env_s,
         "physics_only_world_steps_per_s": n * env.sim.substeps / physics_s,
         "physics_only_control_steps_per_s": n / physics_s,

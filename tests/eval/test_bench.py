@@ -2,7 +2,10 @@
 
 import json
 
+import pytest
+
 from eval import bench
+from tests.warp_sim.envs.test_imitation import motions_path  # noqa: F401 (fixture)
 
 
 def test_bench_times_both_step_layouts_on_the_same_state(tmp_path, capsys):
@@ -17,3 +20,15 @@ def test_bench_times_both_step_layouts_on_the_same_state(tmp_path, capsys):
     # the same initial state and the same arithmetic: the same end state and solve count
     for key in ("root_z_mean", "contacts_mean", "solves_per_step"):
         assert fused[key] == staged[key], key
+
+
+def test_imitation_scenario_takes_the_step_layouts(motions_path, tmp_path):  # noqa: F811
+    out = tmp_path / "env.json"
+    assert bench.main(["--device", "cpu", "--worlds", "4", "--steps", "3", "--scenario", "imitation",
+                       "--motions", str(motions_path), "--step-layouts", "fused", "staged", "--out", str(out)]) == 0
+    results = json.loads(out.read_text())["results"]
+    assert [r["step_layout"] for r in results] == ["fused", "staged"]
+    assert all(r["worlds"] == 4 for r in results)
+    with pytest.raises(SystemExit):  # the track scenario steps the fused layout only: refused, not ignored
+        bench.main(["--device", "cpu", "--scenario", "track", "--motions", str(motions_path),
+                    "--step-layouts", "staged"])
