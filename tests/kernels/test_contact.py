@@ -423,3 +423,5 @@ def test_staged_step_layout_equals_the_fused_kernel():
     assert int(fused.solve_count[:5].min()) > 45 * 4  # and active-set rounds past the first
     with pytest.raises(ValueError, match="step_layout"):
         Simulator(model, 1, device="cpu", step_layout="tiled")
+    with pytest.raises(AttributeError):  # fixed at construction: the staged flags are allocated then
+        fused.step_layout = "staged"
