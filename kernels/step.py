@@ -18,6 +18,46 @@ MAX_SOLVES = wp.constant(4)  # active-set rounds (torque clamp, contact on/off, 
 
 
 @wp.func
+def prepare_solve(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
+                  dt: float, contacts: int):
+    """Start of ``solve_substep``: clear the torque-clamp marks; contacts and their modes (the
+    friction prediction from s.qacc, the previous step's)."""
+    for d in range(m.nv):
+        s.dof_saturated[d, w] = 0
+    if contacts != 0:
+        detect_contacts(m, cm, s, cs, w)
+        body_accelerations_from_qacc(m, s, w)
+        init_contact_modes(m, cm, s, cs, w, dt)
+
+
+@wp.func
+def solve_round(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
+                dt: float, contacts: int, last_friction: int) -> int:
+    """One active-set round: assemble, solve, update the torque clamp and contact modes; the
+    number of changes (0: converged). ``last_friction`` 1 in the round before the last, which
+    makes no new explicit friction force."""
+    assemble_forces(m, s, w, dt, 1)
+    body_inertias_and_bias(m, s, w)
+    if contacts != 0:
+        add_contact_rows(m, cm, s, cs, w, dt)
+    aba_solve(m, s, w)
+    s.solve_count[w] = s.solve_count[w] + 1
+    changes = mark_saturated_actuators(m, s, w, dt)
+    if contacts != 0:
+        changes += update_contact_modes(m, cm, s, cs, w, dt, last_friction)
+    return changes
+
+
+@wp.func
+def finish_solve(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
+                 dt: float, contacts: int):
+    """End of ``solve_substep``: the implicit actuator forces and the contact forces per body."""
+    record_implicit_actuator_forces(m, s, w, dt)
+    if contacts != 0:
+        accumulate_body_forces(m, cm, cs, w)
+
+
+@wp.func
 def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
                   dt: float, contacts: int):
     """qacc of one implicit physics step of world w, with torque clamp and contact active sets.
@@ -25,28 +65,20 @@ def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactS
     step's) is the warm start of the friction prediction.
     Reads the public state and fk/velocity scratch; writes s.qacc, s.qfrc_actuator, every solver scratch array, s.solve_count and (contacts) all of cs.
     """
-    for d in range(m.nv):
-        s.dof_saturated[d, w] = 0
-    if contacts != 0:
-        detect_contacts(m, cm, s, cs, w)
-        body_accelerations_from_qacc(m, s, w)
-        init_contact_modes(m, cm, s, cs, w, dt)
+    prepare_solve(m, cm, s, cs, w, dt, contacts)
     for _round in range(MAX_SOLVES):
-        assemble_forces(m, s, w, dt, 1)
-        body_inertias_and_bias(m, s, w)
-        if contacts != 0:
-            add_contact_rows(m, cm, s, cs, w, dt)
-        aba_solve(m, s, w)
-        s.solve_count[w] = s.solve_count[w] + 1
-        changes = mark_saturated_actuators(m, s, w, dt)
-        if contacts != 0:
-            # the round before the last solve makes no new explicit friction force (last: 1)
-            changes += update_contact_modes(m, cm, s, cs, w, dt, int(_round == MAX_SOLVES - 2))
-        if changes == 0:
+        if solve_round(m, cm, s, cs, w, dt, contacts, int(_round == MAX_SOLVES - 2)) == 0:
             break
-    record_implicit_actuator_forces(m, s, w, dt)
-    if contacts != 0:
-        accumulate_body_forces(m, cm, cs, w)
+    finish_solve(m, cm, s, cs, w, dt, contacts)
+
+
+@wp.func
+def integrate_and_check(m: ModelArrays, s: StateArrays, w: int, dt: float, max_speed: float):
+    """Integrate world w; a world that turned non-finite or too fast is flagged and parked."""
+    integrate_world(m, s, w, dt)
+    if check_world(m, s, w, max_speed) != 0:
+        s.diverged[w] = 1
+        park_world(m, s, w)
 
 
 @wp.kernel
@@ -72,10 +104,7 @@ def step_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactSta
                 fk_world(m, s, w)
                 velocity_world(m, s, w)
                 solve_substep(m, cm, s, cs, w, dt, contacts)
-                integrate_world(m, s, w, dt)
-                if check_world(m, s, w, max_speed) != 0:
-                    s.diverged[w] = 1
-                    park_world(m, s, w)
+                integrate_and_check(m, s, w, dt, max_speed)
     fk_world(m, s, w)
     velocity_world(m, s, w)
 

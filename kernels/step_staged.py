@@ -13,12 +13,9 @@ for compiling these.
 
 import warp as wp
 
-from kernels.contact import (ContactModel, ContactState, accumulate_body_forces, add_contact_rows,
-                             detect_contacts, init_contact_modes, update_contact_modes)
-from kernels.dynamics import (aba_solve, assemble_forces, body_accelerations_from_qacc, body_inertias_and_bias,
-                              mark_saturated_actuators, record_implicit_actuator_forces)
-from kernels.integrate import check_world, integrate_world, park_world
+from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_world, velocity_world
+from kernels.step import finish_solve, integrate_and_check, prepare_solve, solve_round
 from kernels.types import ModelArrays, StateArrays
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
@@ -35,12 +32,7 @@ def substep_begin_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
         return
     fk_world(m, s, w)
     velocity_world(m, s, w)
-    for d in range(m.nv):
-        s.dof_saturated[d, w] = 0
-    if contacts != 0:
-        detect_contacts(m, cm, s, cs, w)
-        body_accelerations_from_qacc(m, s, w)
-        init_contact_modes(m, cm, s, cs, w, dt)
+    prepare_solve(m, cm, s, cs, w, dt, contacts)
     solving[w] = 1
 
 
@@ -52,16 +44,7 @@ def solve_round_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
     w = wp.tid()
     if solving[w] == 0:
         return
-    assemble_forces(m, s, w, dt, 1)
-    body_inertias_and_bias(m, s, w)
-    if contacts != 0:
-        add_contact_rows(m, cm, s, cs, w, dt)
-    aba_solve(m, s, w)
-    s.solve_count[w] = s.solve_count[w] + 1
-    changes = mark_saturated_actuators(m, s, w, dt)
-    if contacts != 0:
-        changes += update_contact_modes(m, cm, s, cs, w, dt, last_friction)
-    if changes == 0:
+    if solve_round(m, cm, s, cs, w, dt, contacts, last_friction) == 0:
         solving[w] = 0
 
 
@@ -73,10 +56,5 @@ def substep_end_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
     w = wp.tid()
     if s.diverged[w] != 0:
         return
-    record_implicit_actuator_forces(m, s, w, dt)
-    if contacts != 0:
-        accumulate_body_forces(m, cm, cs, w)
-    integrate_world(m, s, w, dt)
-    if check_world(m, s, w, max_speed) != 0:
-        s.diverged[w] = 1
-        park_world(m, s, w)
+    finish_solve(m, cm, s, cs, w, dt, contacts)
+    integrate_and_check(m, s, w, dt, max_speed)
