@@ -29,7 +29,7 @@ from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GE
 _wp_initialized = False
 
 
-STEP_LAYOUTS = ("fused", "staged")  # Simulator(step_layout=...): see kernels/step.py
+STEP_LAYOUTS = ("fused", "staged")  # Simulator(step_layout=...): kernels/step.py, kernels/step_staged.py
 
 
 def _init_warp() -> None:
@@ -350,7 +350,7 @@ class Simulator:
         if self.block_dim < 1:
             raise ValueError(f"block_dim must be >= 1, got {block_dim}")
         # "fused": a control step is one launch; "staged": a launch per stage, substep and
-        # active-set round (fewer register spills, more launches; kernels/step.py). Same states.
+        # active-set round (fewer register spills, more launches; kernels/step_staged.py). Same states.
         if step_layout not in STEP_LAYOUTS:
             raise ValueError(f"step_layout must be one of {STEP_LAYOUTS}, got {step_layout!r}")
         self._step_layout = step_layout
@@ -410,7 +410,7 @@ class Simulator:
 
     @property
     def step_layout(self) -> str:
-        """"fused" or "staged", fixed at construction (the staged layout's flags are allocated then)."""
+        """The step's kernel layout, fixed at construction (the staged layout's flags are allocated then)."""
         return self._step_layout
 
     def step(self) -> None:
