@@ -122,7 +122,9 @@ class ContactParams:
     friction_tolerance: float = 0.05  # a solve is accepted with friction within 5 % of mu * lambda_n
     margin: float = 0.05  # m: contacts are generated before touching (~ 6 m/s * dt at 120 Hz)
     pair_max_depth: float = 0.01  # m: body-body spring force stops growing beyond this depth
-    max_contacts: int = 64  # per world; extra contacts are dropped and counted in contact_overflow
+    # per world; extra contacts are dropped and counted in contact_overflow. A sprawled humanoid
+    # with self-collision needs up to ~100 (docs/contact.md): 64 dropped contacts in most limp worlds
+    max_contacts: int = 128
 
 
 def _root_of(model: Model, b: int) -> int:

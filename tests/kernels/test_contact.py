@@ -135,7 +135,8 @@ def test_steady_sliding_box_takes_one_solve_per_step_at_mu_g():
 def test_ragdoll_solves_per_step_after_landing():
     """The benchmark's ragdoll (16 of its poses, kp 0, kd 2), 1-2 s after the drop, where it
     lands and settles: at most 3.0 articulated-body solves per physics step (the cap is 4; the
-    previous friction scheme took 3.73 here, 2.60 is measured now), no divergence."""
+    previous friction scheme took 3.73 here, 2.58 is measured now with 128 contact slots, 2.60
+    with 64), no divergence."""
     from eval.bench import _prepare_model, initial_state
 
     model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
