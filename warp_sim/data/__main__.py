@@ -194,6 +194,15 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--out", required=True, help="cache file to write (.npz)")
     s.add_argument("--clip", action="append", required=True, help="clip name suffix (repeatable)")
     args = p.parse_args(argv)
+    # check where the results go before minutes of retargeting, not at the final write
+    from warp_sim.io_atomic import check_output_path
+
+    try:
+        check_output_path(args.out, (".npz",), "motion cache")
+        if getattr(args, "report", None):
+            check_output_path(args.report, (".json",), "build report")
+    except (ValueError, FileNotFoundError) as e:
+        p.error(str(e))
     if args.cmd == "build":
         if not 0.0 <= args.test_fraction <= 1.0:
             p.error("--test-fraction must be in [0, 1]")

@@ -136,3 +136,18 @@ def test_cli_subset_keeps_the_named_clips(tmp_path):
     assert part.clip_names == ["c1"]
     np.testing.assert_array_equal(part.qpos, full.qpos[full.clip_start[1]:full.clip_start[1] + full.clip_len[1]])
     assert cli_main(["subset", "--in", str(src), "--out", str(out), "--clip", "missing"]) == 2
+
+
+@pytest.mark.parametrize("cmd", ["build", "subset"])
+def test_cli_names_a_missing_output_folder_before_any_work(tmp_path, capsys, cmd):
+    src = tmp_path / "all.npz"
+    _tiny_data(C=1).save(src)
+    out = tmp_path / "no-such-folder" / "motions.npz"
+    args = (["build", "--src", str(tmp_path)] if cmd == "build" else ["subset", "--in", str(src), "--clip", "c0"])
+    with pytest.raises(SystemExit) as e:
+        cli_main(args + ["--out", str(out)])
+    assert e.value.code == 2
+    assert "no-such-folder" in capsys.readouterr().err and not out.parent.exists()
+    with pytest.raises(SystemExit):  # and a report of the wrong kind is named as well
+        cli_main(["build", "--src", str(tmp_path), "--out", str(src), "--report", str(tmp_path / "r.txt")])
+    assert "r.txt" in capsys.readouterr().err
