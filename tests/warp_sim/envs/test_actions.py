@@ -131,3 +131,25 @@ def test_fail_state_probabilities_are_checked():
         ImitationConfig(far_init_prob=1.5)
     with pytest.raises(ValueError, match="far_init_min_distance"):
         ImitationConfig(far_init_min_distance=4.0, far_init_max_distance=2.0)
+
+
+def test_fall_pool_is_made_with_the_envs_physics_options(motions_path, monkeypatch):  # noqa: F811
+    import warp_sim
+    from warp_sim.envs.imitation import ImitationConfig, ImitationEnv
+
+    made = []
+    real = warp_sim.Simulator
+
+    def recording(*args, **kwargs):
+        made.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(warp_sim, "Simulator", recording)
+    from warp_sim.simulator import ContactParams
+
+    params = ContactParams(max_contacts=96)
+    ImitationEnv(str(motions_path), 3, device="cpu", config=ImitationConfig(fall_init_prob=1.0, fall_pool_size=3),
+                 contact_params=params, step_layout="staged")
+    assert len(made) == 2, "the env's simulator and the fall pool's"
+    for kwargs in made:
+        assert kwargs["contact_params"] is params and kwargs["step_layout"] == "staged"
