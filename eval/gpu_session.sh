@@ -5,6 +5,7 @@
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
 #   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts (~4 min)
+#   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~3 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
@@ -71,6 +72,24 @@ case "${1:-}" in
             --scenario pd-stand ragdoll --self-collision --step-layouts fused staged --cuda-output cubin \
             2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         ;;
+    profile)
+        # Nsight Compute on the step kernels of the limp ragdoll with self-collision (the slow
+        # case of the physics issue), both layouts: occupancy, registers, spills, stall reasons.
+        # Appended to gpu.txt, so a call that also benches still brings back at most 8 files.
+        # after the 30 warm-up control steps (landed): fused 1 matching launch per control step,
+        # staged 24 (begin, 4 rounds, end per physics step, 4 physics steps); one physics step of each
+        for spec in "fused 30 2" "staged 720 6"; do
+            read -r layout skip count <<< "$spec"
+            echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout" >> "$out/gpu.txt"
+            timeout 150 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end" \
+                --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
+                --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
+                python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \
+                --self-collision --step-layouts "$layout" --cuda-output cubin 2>&1 \
+                | grep -v '^ *{\|^ *}\|^ *"' >> "$out/gpu.txt"
+        done
+        tail -c 6000 "$out/gpu.txt"
+        ;;
     train)
         secs=${2:-400}
         for name in $RUNS; do
@@ -122,5 +141,5 @@ PY
         rm -f "$res"/*.warm.part*
         tar -czf "$out/results.tar.gz" -C "$res" .
         ;;
-    *) echo "usage: $0 bench | train SECONDS | eval RUN | finish SECONDS | all SECONDS" >&2; exit 2 ;;
+    *) echo "usage: $0 bench | profile | train SECONDS | eval RUN | finish SECONDS | all SECONDS" >&2; exit 2 ;;
 esac
