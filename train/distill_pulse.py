@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import pathlib
 import time
@@ -31,7 +30,7 @@ from train.normalizer import RunningNormalizer
 from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, export_pulse,
                          gaussian_kl, latent_regu, read_pulse_checkpoint)
-from train.runner import EpisodeStats, _to_plain, git_revision, save_atomic
+from train.runner import EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason, save_atomic
 from warp_sim.envs.config import ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
@@ -282,22 +281,9 @@ class PulseDistiller:
         atomic_write_text(self.out_dir / "config.json", json.dumps(self.cfg.to_dict(), indent=2) + "\n")
         atomic_write_text(self.out_dir / "git.txt", git_revision() + "\n")
 
-    def _append_jsonl(self, record: dict) -> None:
-        plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
-        with open(self.out_dir / "metrics.jsonl", "a") as f:
-            f.write(json.dumps(plain) + "\n")
-
     def _stop_reason(self) -> str | None:
-        run = self.run_cfg
-        if run.max_iterations and self.iteration >= run.max_iterations:
-            return "max_iterations"
-        if run.max_samples and self.samples >= run.max_samples:
-            return "max_samples"
-        if run.time_limit and self.iteration_seconds:
-            estimate = 1.25 * max(self.iteration_seconds[-5:]) + (self._save_seconds or 1.0)
-            if time.monotonic() - self.start_time + estimate > run.time_limit:
-                return "time_limit"
-        return None
+        return local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
+                                 self.start_time, self._save_seconds)
 
     def _sync(self):
         if self.device.type == "cuda":
@@ -353,7 +339,7 @@ class PulseDistiller:
                           "beta": float(losses["beta"]),
                           **{f"loss/{k}": v for k, v in zip(("loss", "action", "kl", "regu"), values)},
                           **self.stats.read(), **extra}
-                self._append_jsonl(record)
+                append_jsonl(self.out_dir / "metrics.jsonl", record)
                 print(f"it {self.iteration:6d} | samples {self.samples:.3e} | {record['samples_per_s']:9.0f} samples/s"
                       f" | action {record['loss/action']:.5f} | kl {record['loss/kl']:.4f} | regu "
                       f"{record['loss/regu']:.5f} | beta {record['beta']:.4g} | ep len "

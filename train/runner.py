@@ -62,6 +62,31 @@ def rank_state_path(checkpoint_path: pathlib.Path, rank: int) -> pathlib.Path:
     return checkpoint_path.with_name(f"{checkpoint_path.stem}.rank{rank}.pt")
 
 
+def append_jsonl(path: pathlib.Path, record: dict) -> dict:
+    """Append one record as a line of JSON; returns it as written (NaN, e.g. no episode ended
+    yet, becomes null: strict JSON readers reject NaN)."""
+    plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
+    with open(path, "a") as f:
+        f.write(json.dumps(plain) + "\n")
+    return plain
+
+
+def local_stop_reason(run, iteration: int, samples: int, iteration_seconds: list[float], start_time: float,
+                      save_seconds: float) -> str | None:
+    """Why this process should stop now under RunConfig ``run`` (None: go on). The time limit
+    leaves room for the next iteration and a checkpoint, both estimated from the slowest recent
+    iteration and checkpoint (one second for a checkpoint before any was timed)."""
+    if run.max_iterations and iteration >= run.max_iterations:
+        return "max_iterations"
+    if run.max_samples and samples >= run.max_samples:
+        return "max_samples"
+    if run.time_limit and iteration_seconds:
+        estimate = 1.25 * max(iteration_seconds[-5:]) + (save_seconds or 1.0)
+        if time.monotonic() - start_time + estimate > run.time_limit:
+            return "time_limit"
+    return None
+
+
 def _to_plain(x):
     """Dataclass config -> dict of JSON-able values."""
     if dataclasses.is_dataclass(x):
@@ -462,19 +487,10 @@ class Runner:
         with self.ppo._autocast():
             return self.ppo.actor(self.ppo.normalize_obs(obs)).float()
 
-    def _append_jsonl(self, record: dict) -> dict:
-        """One line of metrics.jsonl; returns the record as written."""
-        # NaN (no episode ended) is written as null: strict JSON readers reject NaN
-        plain = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in record.items()}
-        if self.is_main:
-            with open(self.out_dir / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(plain) + "\n")
-        return plain
-
     def _log(self, record: dict) -> None:
         if not self.is_main:
             return
-        plain = self._append_jsonl(record)
+        plain = append_jsonl(self.out_dir / "metrics.jsonl", record)
         if self._writer is not None:
             for k, v in plain.items():
                 if isinstance(v, (int, float)) and k != "iteration":
@@ -524,18 +540,8 @@ class Runner:
         return reason
 
     def _local_stop_reason(self) -> str | None:
-        run = self.run_cfg
-        if run.max_iterations and self.iteration >= run.max_iterations:
-            return "max_iterations"
-        if run.max_samples and self.samples >= run.max_samples:
-            return "max_samples"
-        if run.time_limit and self.iteration_seconds:
-            # the next iteration plus a checkpoint must fit: estimate both from the slowest recent one
-            # (before any checkpoint was timed, allow one second for it)
-            estimate = 1.25 * max(self.iteration_seconds[-5:]) + (self._save_seconds or 1.0)
-            if time.monotonic() - self.start_time + estimate > run.time_limit:
-                return "time_limit"
-        return None
+        return local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
+                                 self.start_time, self._save_seconds)
 
     def collect_rollout(self) -> None:
         """horizon env steps with the sampling policy, then the returns (GAE)."""
@@ -635,8 +641,9 @@ class Runner:
                 eval_record = {}
                 self.stats.clear()
                 last_log_time, last_log_samples = time.perf_counter(), self.samples
-            if eval_record:  # an evaluation in an iteration that logged nothing else
-                self._append_jsonl({"iteration": self.iteration, "samples": self.samples, **eval_record})
+            if eval_record and self.is_main:  # an evaluation in an iteration that logged nothing else
+                append_jsonl(self.out_dir / "metrics.jsonl",
+                             {"iteration": self.iteration, "samples": self.samples, **eval_record})
             if run.checkpoint_every and self.iteration % run.checkpoint_every == 0:
                 ts = time.perf_counter()
                 self.save()
