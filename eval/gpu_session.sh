@@ -74,19 +74,21 @@ case "${1:-}" in
         ;;
     profile)
         # Nsight Compute on the step kernels of the limp ragdoll with self-collision (the slow
-        # case of the physics issue), both layouts: occupancy, registers, spills, stall reasons.
+        # case of the physics issue), both layouts: occupancy, registers, stall reasons, memory;
+        # the bench's own record line (registers, local bytes, solves) is kept.
         # Appended to gpu.txt, so a call that also benches still brings back at most 8 files.
-        # after the 30 warm-up control steps (landed): fused 1 matching launch per control step,
-        # staged 24 (begin, 4 rounds, end per physics step, 4 physics steps); one physics step of each
+        # after the 30 warm-up control steps (landed), counting matching launches only: fused 1
+        # per control step (2 of them profiled), staged 24 (begin, 4 rounds, end per physics step,
+        # 4 physics steps; one physics step profiled). Run after `bench`, which rewrites gpu.txt.
         for spec in "fused 30 2" "staged 720 6"; do
             read -r layout skip count <<< "$spec"
             echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout" >> "$out/gpu.txt"
-            timeout 150 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end" \
+            timeout -k 10 150 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end" \
                 --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
                 --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
                 python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \
                 --self-collision --step-layouts "$layout" --cuda-output cubin 2>&1 \
-                | grep -v '^ *{\|^ *}\|^ *"' >> "$out/gpu.txt"
+                | grep -v '^ *"\|^ *[]{}],\?$' >> "$out/gpu.txt"
         done
         tail -c 6000 "$out/gpu.txt"
         ;;

@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("build", help="retarget, clean and cache motion clips")
     b.add_argument("--src", action="append", required=True, help="folder of .bvh / AMASS .npz files (repeatable)")
     b.add_argument("--out", required=True, help="cache file to write (.npz)")
-    b.add_argument("--report", help="JSON report of accepted and rejected clips")
+    b.add_argument("--report", help="JSON report of accepted and rejected clips (.json)")
     b.add_argument("--test-fraction", type=float, default=0.1)
     b.add_argument("--test-list", help="file of clip names (one per line) that form the test split")
     b.add_argument("--rig", help="JSON/YAML joint map for BVH files of another skeleton")

@@ -65,9 +65,10 @@ class ImitationEnv:
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
         self.model = model if model is not None else warp_sim.smpl_humanoid()
-        # the fall pool's simulator gets the same physics (its worlds all on terrain 0: the
-        # per-world terrain map is sized for this env's worlds)
-        self._sim_options = {k: v for k, v in sim_options.items() if k != "world_terrain"}
+        # the fall pool's simulator gets the same physics on flat ground: its poses are placed
+        # under any reference root keeping their height, and the per-world terrain map is sized
+        # for this env's worlds
+        self._sim_options = {k: v for k, v in sim_options.items() if k not in ("terrain", "world_terrain")}
         self.sim = warp_sim.Simulator(self.model, num_worlds, device=device, dt=cfg.physics_dt,
                                       substeps=cfg.substeps, self_collision=cfg.self_collision, **sim_options)
         sim = self.sim
