@@ -5,7 +5,7 @@
 Prints one JSON object per measurement as it finishes and a final JSON summary. A world-step
 is one physics step (dt) of one world. Both GPU engines run the same MJCF, dt, world count and
 scenario in the same process; each engine's control step (``--substeps`` physics steps) is one
-launch (ours; ``--step-layouts staged`` times our step's stage kernels, captured as one CUDA
+launch (ours; ``--step-layouts staged compact`` time our step's stage kernels, captured as one CUDA
 graph on a GPU) or one captured CUDA graph (MuJoCo Warp), timed after warm-up.
 
 Scenarios:
@@ -144,8 +144,11 @@ def _kernel_properties(sim):
 
     from kernels import step, step_staged
 
-    kernels = ([step.step_kernel] if sim.step_layout == "fused" else
-               [step_staged.substep_begin_kernel, step_staged.solve_round_kernel, step_staged.substep_end_kernel])
+    kernels = [step.step_kernel]
+    if sim.step_layout != "fused":
+        kernels = [step_staged.substep_begin_kernel, step_staged.solve_round_kernel, step_staged.substep_end_kernel]
+    if sim.step_layout == "compact":
+        kernels += [step_staged.list_solving_kernel, step_staged.solve_round_listed_kernel]
     try:
         props = [wp.get_cuda_kernel_properties(k, device=sim.device, block_dim=sim.block_dim) for k in kernels]
         suggested, _ = wp.get_suggested_block_size(kernels[0], device=sim.device)
@@ -250,6 +253,8 @@ def _load(mjcf):
 
 
 def main(argv=None) -> int:
+    from warp_sim.simulator import STEP_LAYOUTS
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--mjcf", default=None, help="MJCF file (default: the built-in SMPL humanoid)")
     p.add_argument("--device", default="cuda:0")
@@ -261,7 +266,7 @@ def main(argv=None) -> int:
     p.add_argument("--vs", nargs="*", default=[], choices=["mujoco-warp", "mujoco"])
     p.add_argument("--block-dims", type=int, nargs="+", default=[64],
                    help="CUDA block sizes of our step launch to time (each is compared)")
-    p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=["fused", "staged"],
+    p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=list(STEP_LAYOUTS),
                    help="our step's kernel layouts to time (kernels/step.py, kernels/step_staged.py); "
                         "not the track scenario")
     p.add_argument("--mujoco-steps", type=int, default=2000)

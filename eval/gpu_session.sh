@@ -4,8 +4,8 @@
 # `source .devstage/env.sh || exit 3;`). Run directories live under out/runs on the GPU machine,
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
-#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts (~4 min)
-#   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~3 min)
+#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts (~5 min)
+#   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~5 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
@@ -66,21 +66,22 @@ case "${1:-}" in
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
-        # the step's two kernel layouts (kernels/step.py, step_staged.py), self-collision on, same
+        # the step's kernel layouts (kernels/step.py, step_staged.py), self-collision on, same
         # run; each record's line is kept as it finishes (the --out summary comes only at the end)
-        timeout 90 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
-            --scenario pd-stand ragdoll --self-collision --step-layouts fused staged --cuda-output cubin \
+        timeout 130 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+            --scenario pd-stand ragdoll --self-collision --step-layouts fused staged compact --cuda-output cubin \
             2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         ;;
     profile)
         # Nsight Compute on the step kernels of the limp ragdoll with self-collision (the slow
-        # case of the physics issue), both layouts: occupancy, registers, stall reasons, memory;
+        # case of the physics issue), each layout: occupancy, registers, stall reasons, memory;
         # the bench's own record line (registers, local bytes, solves) is kept.
         # Appended to gpu.txt, so a call that also benches still brings back at most 8 files.
         # after the 30 warm-up control steps (landed), counting matching launches only: fused 1
         # per control step (2 of them profiled), staged 24 (begin, 4 rounds, end per physics step,
-        # 4 physics steps; one physics step profiled). Run after `bench`, which rewrites gpu.txt.
-        for spec in "fused 30 2" "staged 720 6"; do
+        # 4 physics steps; one physics step profiled; compact likewise: its listed rounds match
+        # solve_round). Run after `bench`, which rewrites gpu.txt.
+        for spec in "fused 30 2" "staged 720 6" "compact 720 6"; do
             read -r layout skip count <<< "$spec"
             echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout" >> "$out/gpu.txt"
             timeout -k 10 150 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end" \

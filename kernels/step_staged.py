@@ -1,4 +1,4 @@
-"""The staged layout of the step (``Simulator(step_layout="staged")``): the stages of
+"""The staged and compact layouts of the step (``Simulator(step_layout="staged")``): the stages of
 kernels/step.py's fused ``step_kernel`` as separate launches, still one thread per world. Per
 physics step: ``substep_begin_kernel``, ``MAX_SOLVES`` x ``solve_round_kernel``,
 ``substep_end_kernel``; after the last, ``kinematics_kernel``. Each kernel holds fewer live
@@ -7,6 +7,9 @@ docs/perf-notes.md); the per-world scratch is in global arrays in both layouts, 
 travels between the launches but a flag per world. Same functions in the same order: on the CPU
 the two layouts give bitwise equal states (a compiler may contract floating-point operations
 differently inside one fused CUDA kernel, so on a GPU they may differ by rounding).
+The compact layout (``step_layout="compact"``) runs the rounds after the first over a list of
+the worlds still solving, rebuilt before each round (``list_solving_kernel``): same functions,
+same states.
 A module of its own: Warp compiles a module as one unit, and the fused default should not pay
 for compiling these.
 """
@@ -44,6 +47,31 @@ def solve_round_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
     w = wp.tid()
     if solving[w] == 0:
         return
+    if solve_round(m, cm, s, cs, w, dt, contacts, last_friction) == 0:
+        solving[w] = 0
+
+
+@wp.kernel
+def list_solving_kernel(solving: wp.array(dtype=int), count: wp.array(dtype=int), worlds: wp.array(dtype=int)):
+    """Compact layout, between rounds: the worlds still solving into worlds[0 : count[0]]
+    (count zeroed before). The order is the atomics' (on a GPU ascending within a warp of 32);
+    the results do not depend on it, every world being solved on its own."""
+    w = wp.tid()
+    if solving[w] != 0:
+        worlds[wp.atomic_add(count, 0, 1)] = w
+
+
+@wp.kernel
+def solve_round_listed_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
+                              contacts: int, last_friction: int, solving: wp.array(dtype=int),
+                              count: wp.array(dtype=int), worlds: wp.array(dtype=int)):
+    """Compact layout, one active-set round of the listed worlds: thread i solves worlds[i], so
+    the worlds still solving fill whole warps and the threads past count[0] return at once (in
+    the staged round a warp runs as long as any of its 32 worlds still solves)."""
+    i = wp.tid()
+    if i >= count[0]:
+        return
+    w = worlds[i]
     if solve_round(m, cm, s, cs, w, dt, contacts, last_friction) == 0:
         solving[w] = 0
 

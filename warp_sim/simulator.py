@@ -20,7 +20,8 @@ from kernels.collision import ContactOut
 from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_batch_kernel, kinematics_kernel
 from kernels.step import MAX_SOLVES, forward_kernel, reset_kernel, step_kernel
-from kernels.step_staged import solve_round_kernel, substep_begin_kernel, substep_end_kernel
+from kernels.step_staged import (list_solving_kernel, solve_round_kernel, solve_round_listed_kernel,
+                                 substep_begin_kernel, substep_end_kernel)
 from kernels.layout import DEVICE_SIZES, MODEL_FIELDS
 from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
@@ -29,7 +30,7 @@ from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GE
 _wp_initialized = False
 
 
-STEP_LAYOUTS = ("fused", "staged")  # Simulator(step_layout=...): kernels/step.py, kernels/step_staged.py
+STEP_LAYOUTS = ("fused", "staged", "compact")  # Simulator(step_layout=...): kernels/step.py, kernels/step_staged.py
 
 
 def _init_warp() -> None:
@@ -296,8 +297,9 @@ class Simulator:
     ``check_contact_overflow``), ``contact_pos``/``contact_normal``/``contact_depth``/
     ``contact_force`` (W, max_contacts, ...), ``body_contact_force`` (W, nbody, 3).
 
-    ``step_layout``: "fused" (a control step is one kernel launch) or "staged" (a launch per
-    stage, substep and active-set round, fewer register spills); both give the same states.
+    ``step_layout``: "fused" (a control step is one kernel launch), "staged" (a launch per
+    stage, substep and active-set round, fewer register spills) or "compact" (staged, with the
+    rounds after the first over a list of the worlds still solving); all give the same states.
     """
 
     # writable inputs: assignment copies into the kernels' arrays (zero-copy views stay valid)
@@ -352,7 +354,8 @@ class Simulator:
         if self.block_dim < 1:
             raise ValueError(f"block_dim must be >= 1, got {block_dim}")
         # "fused": a control step is one launch; "staged": a launch per stage, substep and
-        # active-set round (fewer register spills, more launches; kernels/step_staged.py). Same states.
+        # active-set round (fewer register spills, more launches; kernels/step_staged.py);
+        # "compact": staged, later rounds over the worlds still solving. Same states.
         if step_layout not in STEP_LAYOUTS:
             raise ValueError(f"step_layout must be one of {STEP_LAYOUTS}, got {step_layout!r}")
         self._step_layout = step_layout
@@ -362,10 +365,14 @@ class Simulator:
         self._cm = contact_model(model, self.num_worlds, self.device, self.contact_params, terrain,
                                  world_terrain, self_collision)
         self._cs = contact_state(model, self.num_worlds, self.contact_params.max_contacts, self.device)
-        # staged layout: one flag per world, still in the active-set loop (allocated here, so
-        # that a CUDA graph capture of step() allocates nothing)
-        self._solving = (wp.zeros(self.num_worlds, dtype=int, device=self.device)
-                         if step_layout == "staged" else None)
+        # staged layouts: one flag per world, still in the active-set loop, and (compact) the
+        # list of those worlds with its length (allocated here, so that a CUDA graph capture of
+        # step() allocates nothing)
+        staged = step_layout != "fused"
+        self._solving = wp.zeros(self.num_worlds, dtype=int, device=self.device) if staged else None
+        compact = step_layout == "compact"
+        self._solving_worlds = wp.zeros(self.num_worlds, dtype=int, device=self.device) if compact else None
+        self._solving_count = wp.zeros(1, dtype=int, device=self.device) if compact else None
         has_geometry = (self._cm.plane_geoms.shape[0] > 0 or self._cm.has_terrain != 0
                         or self._cm.pair_geom_a.shape[0] > 0)
         self.contacts = bool(contacts and has_geometry)
@@ -417,7 +424,7 @@ class Simulator:
 
     def step(self) -> None:
         """Advance every world by ``substeps`` physics steps (implicit PD, torque clamp)."""
-        if self._step_layout == "staged":
+        if self._step_layout != "fused":
             self._step_staged()
             return
         wp.launch(step_kernel, dim=self.num_worlds,
@@ -428,12 +435,22 @@ class Simulator:
     def _step_staged(self) -> None:
         W, m, cm, s, cs, contacts = self.num_worlds, self._m, self._cm, self._s, self._cs, int(self.contacts)
         launch = dict(dim=W, device=self.device, block_dim=self.block_dim)
+        compact = self._step_layout == "compact"
         for _sub in range(self.substeps):
             wp.launch(substep_begin_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self._solving], **launch)
             for solve_round in range(MAX_SOLVES):
                 # the round before the last makes no new explicit friction force (as the fused loop)
-                wp.launch(solve_round_kernel, inputs=[m, cm, s, cs, self.dt, contacts,
-                                                      int(solve_round == MAX_SOLVES - 2), self._solving], **launch)
+                last_friction = int(solve_round == MAX_SOLVES - 2)
+                if compact and solve_round > 0:  # every live world solves the first round
+                    self._solving_count.zero_()
+                    wp.launch(list_solving_kernel, inputs=[self._solving, self._solving_count,
+                                                           self._solving_worlds], **launch)
+                    wp.launch(solve_round_listed_kernel,
+                              inputs=[m, cm, s, cs, self.dt, contacts, last_friction, self._solving,
+                                      self._solving_count, self._solving_worlds], **launch)
+                else:
+                    wp.launch(solve_round_kernel, inputs=[m, cm, s, cs, self.dt, contacts, last_friction,
+                                                          self._solving], **launch)
             wp.launch(substep_end_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self.max_dof_speed], **launch)
         wp.launch(kinematics_kernel, inputs=[m, s], **launch)
 

@@ -8,18 +8,20 @@ from eval import bench
 from tests.warp_sim.envs.test_imitation import motions_path  # noqa: F401 (fixture)
 
 
-def test_bench_times_both_step_layouts_on_the_same_state(tmp_path, capsys):
+def test_bench_times_the_step_layouts_on_the_same_state(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert bench.main(["--device", "cpu", "--worlds", "8", "--steps", "2", "--scenario", "ragdoll",
-                       "--self-collision", "--step-layouts", "fused", "staged", "--out", str(out)]) == 0
+                       "--self-collision", "--step-layouts", "fused", "staged", "compact", "--out", str(out)]) == 0
     results = json.loads(out.read_text())["results"]
-    assert [(r["engine"], r["step_layout"]) for r in results] == [("ours", "fused"), ("ours", "staged")]
-    fused, staged = results
+    assert [(r["engine"], r["step_layout"]) for r in results] == [
+        ("ours", "fused"), ("ours", "staged"), ("ours", "compact")]
+    fused = results[0]
     for r in results:
         assert r["worlds"] == 8 and r["finite"] and r["diverged_worlds"] == 0 and r["world_steps_per_s"] > 0
     # the same initial state and the same arithmetic: the same end state and solve count
-    for key in ("root_z_mean", "contacts_mean", "solves_per_step"):
-        assert fused[key] == staged[key], key
+    for other in results[1:]:
+        for key in ("root_z_mean", "contacts_mean", "solves_per_step", "qpos_sha1"):
+            assert fused[key] == other[key], (other["step_layout"], key)
 
 
 def test_imitation_scenario_takes_the_step_layouts(motions_path, tmp_path):  # noqa: F811

@@ -398,27 +398,31 @@ def test_humanoid_stands_on_a_heightfield_and_reports_local_heights():
     assert abs(z - 0.05 - bumpy.height_at(x, y)) < 0.02
 
 
-def test_staged_step_layout_equals_the_fused_kernel():
+def test_staged_step_layouts_equal_the_fused_kernel():
     """Simulator(step_layout="staged") launches the fused kernel's stages separately (kernels/
-    step.py): the humanoid dropped limp with self-collision on (contacts, stick/slide rounds up to
-    the cap, body-body pairs) and one world made to diverge give bitwise equal states, contacts
-    and solve counts after every control step."""
+    step.py), "compact" also lists the worlds still solving before each later round: the humanoid
+    dropped limp with self-collision on (contacts, stick/slide rounds up to the cap, body-body
+    pairs) and one world made to diverge give bitwise equal states, contacts and solve counts
+    after every control step (a world listed once too often or too rarely would change its
+    solve count)."""
     from eval.bench import _prepare_model, initial_state
 
     model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
     q, _, _ = initial_state(model, 6, "ragdoll")
     sims = [Simulator(model, 6, device="cpu", dt=DT, substeps=4, self_collision=True, step_layout=layout)
-            for layout in ("fused", "staged")]
+            for layout in ("fused", "staged", "compact")]
     for sim in sims:
         sim.reset(list(range(6)), torch.as_tensor(q, dtype=torch.float32))
         sim.qvel[5, 6:] = 5.0e4  # over max_dof_speed: world 5 diverges in its first substep
     for step in range(45):  # falls, lands at ~0.45 s, settles
         for sim in sims:
             sim.step()
-        fused, staged = sims
-        for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "body_pos", "body_lin_vel", "diverged",
-                     "contact_count", "contact_force", "solve_count"):
-            assert torch.equal(getattr(fused, name), getattr(staged, name)), f"{name} at control step {step}"
+        fused = sims[0]
+        for other in sims[1:]:
+            for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "body_pos", "body_lin_vel", "diverged",
+                         "contact_count", "contact_force", "solve_count"):
+                assert torch.equal(getattr(fused, name), getattr(other, name)), \
+                    f"{other.step_layout}: {name} at control step {step}"
     assert int(fused.diverged[5]) == 1 and int(fused.diverged[:5].sum()) == 0
     assert int(fused.contact_count[:5].min()) > 0  # landed: the comparison covered contacts
     assert int(fused.solve_count[:5].min()) > 45 * 4  # and active-set rounds past the first
