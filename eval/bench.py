@@ -73,15 +73,17 @@ def _prepare_model(model, scenario: str):
 
 
 def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=64,
-               self_collision=False, step_layout="fused"):
+               self_collision=False, step_layout="fused", friction_tolerance_growth=1.0):
     import torch
     import warp as wp
 
     from warp_sim import Simulator
+    from warp_sim.simulator import ContactParams
 
     sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps,
                     contacts=scenario != "pd-air", block_dim=block_dim, self_collision=self_collision,
-                    step_layout=step_layout)
+                    step_layout=step_layout,
+                    contact_params=ContactParams(friction_tolerance_growth=friction_tolerance_growth))
     qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
     sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
@@ -126,7 +128,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "root_z_mean": float(sim.qpos[:, 2].mean().item()) if model.nq >= 3 else None,
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
-        "step_layout": step_layout,
+        "step_layout": step_layout, "friction_tolerance_growth": friction_tolerance_growth,
         # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
         "qpos_sha1": hashlib.sha1(sim.qpos.cpu().numpy().tobytes()).hexdigest()[:16],
     }
@@ -269,6 +271,8 @@ def main(argv=None) -> int:
     p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=list(STEP_LAYOUTS),
                    help="our step's kernel layouts to time (kernels/step.py, kernels/step_staged.py); "
                         "not the track scenario")
+    p.add_argument("--friction-tolerance-growths", type=float, nargs="+", default=[1.0],
+                   help="ContactParams.friction_tolerance_growth values to time (physics scenarios, ours)")
     p.add_argument("--mujoco-steps", type=int, default=2000)
     p.add_argument("--integrator", default="implicitfast", choices=["implicitfast", "euler"],
                    help="MuJoCo's integrator (implicitfast keeps its explicit PD stable at 120 Hz)")
@@ -280,6 +284,8 @@ def main(argv=None) -> int:
     p.add_argument("--motions", default=None, help="motion cache (.npz) of the imitation scenario")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
+    if args.friction_tolerance_growths != [1.0] and ({"track", "imitation"} & set(args.scenario)):
+        p.error("--friction-tolerance-growths applies to the physics scenarios only")
     if args.step_layouts != ["fused"] and "track" in args.scenario:
         p.error("--step-layouts does not apply to the track scenario (it steps the default, fused layout)")
     for needs_motions in ("imitation", "track"):
@@ -335,9 +341,10 @@ def main(argv=None) -> int:
             model = _prepare_model(_load(mjcf), scenario)
             for bd in args.block_dims:
                 for layout in args.step_layouts:
-                    r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd,
-                                   args.self_collision, layout)
-                    emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
+                    for growth in args.friction_tolerance_growths:
+                        r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd,
+                                       args.self_collision, layout, growth)
+                        emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
             if "mujoco-warp" in args.vs:
                 try:
                     r = bench_mujoco_warp(mjcf, model, W, args.device, args.dt, args.substeps,

@@ -4,7 +4,7 @@
 # `source .devstage/env.sh || exit 3;`). Run directories live under out/runs on the GPU machine,
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
-#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts (~5 min)
+#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts (~6 min)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~5 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
@@ -71,6 +71,11 @@ case "${1:-}" in
         timeout 130 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll --self-collision --step-layouts fused staged compact --cuda-output cubin \
             2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
+        # the friction tolerance doubling with each solve of a step (ContactParams, off by
+        # default): fewer solves on average, which the compact layout should turn into time
+        timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
+            --self-collision --step-layouts fused compact --friction-tolerance-growths 2 --cuda-output cubin \
+            2>&1 | grep -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
         ;;
     profile)
         # Nsight Compute on the step kernels of the limp ragdoll with self-collision (the slow

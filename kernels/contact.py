@@ -46,7 +46,8 @@ class ContactModel:
     stiffness: float  # N/m per contact point
     damping: float  # N s/m per contact point
     friction_damping: float  # N s/m: viscous friction below the Coulomb limit ("stick")
-    friction_tolerance: float  # relative miss of mu * lambda_n that a solve accepts
+    friction_tolerance: float  # relative miss of mu * lambda_n that a step's first solve accepts
+    friction_tolerance_growth: float  # factor on it for each further solve of the step
     pair_max_depth: float  # m: body-body penetration beyond this adds no spring force
 
     geom_type: wp.array(dtype=int)
@@ -452,10 +453,10 @@ def init_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
 
 @wp.func
 def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
-                         dt: float, last: int) -> int:
+                         dt: float, last: int, tolerance: float) -> int:
     """After a solve: the force of every contact as the solve applied it, and the changes for
     the next solve; returns their number. A solve is accepted when no normal switches and every
-    friction force is within friction_tolerance of what Coulomb asks:
+    friction force is within ``tolerance`` (relative) of what Coulomb asks:
     - a normal that would pull is switched off; a newly penetrating one is switched on (without
       friction if it slips: its force in a solve without it overestimates what it carries);
     - a sticking contact beyond the cone slides: with the viscous coefficient that gives the
@@ -495,7 +496,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
             changes += 1
         else:
             mag = wp.length(friction)
-            slack = cm.friction_tolerance * limit + 1.0e-3  # N
+            slack = tolerance * limit + 1.0e-3  # N
             if mode == CONTACT_STICK:
                 if mag > limit + slack and (flags & REVERSED) == 0:
                     coef = sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt)

@@ -32,10 +32,11 @@ def prepare_solve(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactS
 
 @wp.func
 def solve_round(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
-                dt: float, contacts: int, last_friction: int) -> int:
-    """One active-set round: assemble, solve, update the torque clamp and contact modes; the
-    number of changes (0: converged). ``last_friction`` 1 in the round before the last, which
-    makes no new explicit friction force."""
+                dt: float, contacts: int, round_index: int) -> int:
+    """Active-set round ``round_index`` (0 .. MAX_SOLVES - 1) of a physics step: assemble,
+    solve, update the torque clamp and contact modes; the number of changes (0: converged).
+    The round before the last makes no new explicit friction force; the friction tolerance is
+    friction_tolerance * friction_tolerance_growth ** round_index."""
     assemble_forces(m, s, w, dt, 1)
     body_inertias_and_bias(m, s, w)
     if contacts != 0:
@@ -44,7 +45,8 @@ def solve_round(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactSta
     s.solve_count[w] = s.solve_count[w] + 1
     changes = mark_saturated_actuators(m, s, w, dt)
     if contacts != 0:
-        changes += update_contact_modes(m, cm, s, cs, w, dt, last_friction)
+        tolerance = cm.friction_tolerance * wp.pow(cm.friction_tolerance_growth, float(round_index))
+        changes += update_contact_modes(m, cm, s, cs, w, dt, int(round_index == MAX_SOLVES - 2), tolerance)
     return changes
 
 
@@ -67,7 +69,7 @@ def solve_substep(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactS
     """
     prepare_solve(m, cm, s, cs, w, dt, contacts)
     for _round in range(MAX_SOLVES):
-        if solve_round(m, cm, s, cs, w, dt, contacts, int(_round == MAX_SOLVES - 2)) == 0:
+        if solve_round(m, cm, s, cs, w, dt, contacts, _round) == 0:
             break
     finish_solve(m, cm, s, cs, w, dt, contacts)
 

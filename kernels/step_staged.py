@@ -41,13 +41,13 @@ def substep_begin_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
 
 @wp.kernel
 def solve_round_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
-                       contacts: int, last_friction: int, solving: wp.array(dtype=int)):
+                       contacts: int, round_index: int, solving: wp.array(dtype=int)):
     """Staged layout, one active-set round of ``solve_substep`` for the worlds still solving;
     a world whose round changes no actuator or contact mode stops solving (the fused break)."""
     w = wp.tid()
     if solving[w] == 0:
         return
-    if solve_round(m, cm, s, cs, w, dt, contacts, last_friction) == 0:
+    if solve_round(m, cm, s, cs, w, dt, contacts, round_index) == 0:
         solving[w] = 0
 
 
@@ -63,7 +63,7 @@ def list_solving_kernel(solving: wp.array(dtype=int), count: wp.array(dtype=int)
 
 @wp.kernel
 def solve_round_listed_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
-                              contacts: int, last_friction: int, solving: wp.array(dtype=int),
+                              contacts: int, round_index: int, solving: wp.array(dtype=int),
                               count: wp.array(dtype=int), worlds: wp.array(dtype=int)):
     """Compact layout, one active-set round of the listed worlds: thread i solves worlds[i], so
     the worlds still solving fill whole warps and the threads past count[0] return at once (in
@@ -72,7 +72,7 @@ def solve_round_listed_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, 
     if i >= count[0]:
         return
     w = worlds[i]
-    if solve_round(m, cm, s, cs, w, dt, contacts, last_friction) == 0:
+    if solve_round(m, cm, s, cs, w, dt, contacts, round_index) == 0:
         solving[w] = 0
 
 

@@ -121,6 +121,10 @@ class ContactParams:
     damping: float = 1.0e3  # N s/m per contact point
     friction_damping: float = 2.0e4  # N s/m: viscous "stick" below the Coulomb limit
     friction_tolerance: float = 0.05  # a solve is accepted with friction within 5 % of mu * lambda_n
+    # ... in a step's first solve, times this factor for each further solve of the step (1: the
+    # same in every solve; 2: 5, 10, 20 % before the 2nd, 3rd, 4th; the cap's solve is accepted
+    # whatever its error). An experiment for the compact layout (docs/perf-notes.md), off by default
+    friction_tolerance_growth: float = 1.0
     margin: float = 0.05  # m: contacts are generated before touching (~ 6 m/s * dt at 120 Hz)
     pair_max_depth: float = 0.01  # m: body-body spring force stops growing beyond this depth
     # per world; extra contacts are dropped and counted in contact_overflow. A sprawled humanoid
@@ -174,6 +178,9 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     cm.damping = float(params.damping)
     cm.friction_damping = float(params.friction_damping)
     cm.friction_tolerance = float(params.friction_tolerance)
+    if params.friction_tolerance_growth < 1.0:
+        raise ValueError(f"ContactParams.friction_tolerance_growth must be >= 1, got {params.friction_tolerance_growth}")
+    cm.friction_tolerance_growth = float(params.friction_tolerance_growth)
     cm.pair_max_depth = float(params.pair_max_depth)
     cm.geom_type = _i32(model.geom_type, device)
     cm.body_inv_mass = _f32(1.0 / np.maximum(model.body_mass, 1e-9), float, device)
@@ -439,17 +446,15 @@ class Simulator:
         for _sub in range(self.substeps):
             wp.launch(substep_begin_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self._solving], **launch)
             for solve_round in range(MAX_SOLVES):
-                # the round before the last makes no new explicit friction force (as the fused loop)
-                last_friction = int(solve_round == MAX_SOLVES - 2)
                 if compact and solve_round > 0:  # every live world solves the first round
                     self._solving_count.zero_()
                     wp.launch(list_solving_kernel, inputs=[self._solving, self._solving_count,
                                                            self._solving_worlds], **launch)
                     wp.launch(solve_round_listed_kernel,
-                              inputs=[m, cm, s, cs, self.dt, contacts, last_friction, self._solving,
+                              inputs=[m, cm, s, cs, self.dt, contacts, solve_round, self._solving,
                                       self._solving_count, self._solving_worlds], **launch)
                 else:
-                    wp.launch(solve_round_kernel, inputs=[m, cm, s, cs, self.dt, contacts, last_friction,
+                    wp.launch(solve_round_kernel, inputs=[m, cm, s, cs, self.dt, contacts, solve_round,
                                                           self._solving], **launch)
             wp.launch(substep_end_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self.max_dof_speed], **launch)
         wp.launch(kinematics_kernel, inputs=[m, s], **launch)

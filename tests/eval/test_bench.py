@@ -22,6 +22,7 @@ def test_bench_times_the_step_layouts_on_the_same_state(tmp_path, capsys):
     for other in results[1:]:
         for key in ("root_z_mean", "contacts_mean", "solves_per_step", "qpos_sha1"):
             assert fused[key] == other[key], (other["step_layout"], key)
+    assert all(r["friction_tolerance_growth"] == 1.0 for r in results)
 
 
 def test_imitation_scenario_takes_the_step_layouts(motions_path, tmp_path):  # noqa: F811
@@ -34,3 +35,6 @@ def test_imitation_scenario_takes_the_step_layouts(motions_path, tmp_path):  # n
     with pytest.raises(SystemExit):  # the track scenario steps the fused layout only: refused, not ignored
         bench.main(["--device", "cpu", "--scenario", "track", "--motions", str(motions_path),
                     "--step-layouts", "staged"])
+    with pytest.raises(SystemExit):  # nor do the env scenarios take other contact options
+        bench.main(["--device", "cpu", "--scenario", "imitation", "--motions", str(motions_path),
+                    "--friction-tolerance-growths", "2"])

@@ -430,3 +430,27 @@ def test_staged_step_layouts_equal_the_fused_kernel():
         Simulator(model, 1, device="cpu", step_layout="tiled")
     with pytest.raises(AttributeError):  # fixed at construction: the staged flags are allocated then
         fused.step_layout = "staged"
+
+
+def test_friction_tolerance_growth_accepts_later_solves_sooner():
+    """ContactParams.friction_tolerance_growth: the k-th solve of a physics step accepts friction
+    within friction_tolerance * growth**k of Coulomb. 1 is the plain rule (the default); 2 lets
+    the limp ragdoll's steps that need several solves stop earlier: fewer solves over the same
+    drop, every world finite and none diverged."""
+    from eval.bench import _prepare_model, initial_state
+    from warp_sim.simulator import ContactParams
+
+    model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
+    q, _, _ = initial_state(model, 6, "ragdoll")
+    solves = {}
+    for growth in (1.0, 2.0):
+        sim = Simulator(model, 6, device="cpu", dt=DT, substeps=4, self_collision=True,
+                        contact_params=ContactParams(friction_tolerance_growth=growth))
+        sim.reset(list(range(6)), torch.as_tensor(q, dtype=torch.float32))
+        for _ in range(40):  # falls, lands at ~0.45 s, settles
+            sim.step()
+        assert torch.isfinite(sim.qpos).all() and int(sim.diverged.sum()) == 0
+        solves[growth] = int(sim.solve_count.sum())
+    assert solves[2.0] < 0.97 * solves[1.0], solves
+    with pytest.raises(ValueError, match="friction_tolerance_growth"):
+        Simulator(model, 1, device="cpu", contact_params=ContactParams(friction_tolerance_growth=0.5))
