@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import os
 import platform
 import sys
@@ -284,6 +285,8 @@ def main(argv=None) -> int:
     p.add_argument("--motions", default=None, help="motion cache (.npz) of the imitation scenario")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
+    if not all(math.isfinite(g) and g >= 1.0 for g in args.friction_tolerance_growths):
+        p.error("--friction-tolerance-growths: each value must be >= 1")
     if args.friction_tolerance_growths != [1.0] and ({"track", "imitation"} & set(args.scenario)):
         p.error("--friction-tolerance-growths applies to the physics scenarios only")
     if args.step_layouts != ["fused"] and "track" in args.scenario:

@@ -73,7 +73,7 @@ case "${1:-}" in
             2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time
-        timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
+        timeout 50 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
             --self-collision --step-layouts fused compact --friction-tolerance-growths 2 --cuda-output cubin \
             2>&1 | grep -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
         ;;
@@ -89,7 +89,7 @@ case "${1:-}" in
         for spec in "fused 30 2" "staged 720 6" "compact 720 6"; do
             read -r layout skip count <<< "$spec"
             echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout" >> "$out/gpu.txt"
-            timeout -k 10 150 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end" \
+            timeout -k 10 140 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end" \
                 --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
                 --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
                 python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \

@@ -3,9 +3,9 @@ kernels/step.py's fused ``step_kernel`` as separate launches, still one thread p
 physics step: ``substep_begin_kernel``, ``MAX_SOLVES`` x ``solve_round_kernel``,
 ``substep_end_kernel``; after the last, ``kinematics_kernel``. Each kernel holds fewer live
 values than the fused one, so far fewer registers spill to local memory (sm_90 cubins:
-docs/perf-notes.md); the per-world scratch is in global arrays in both layouts, so nothing else
+docs/perf-notes.md); the per-world scratch is in global arrays in every layout, so nothing else
 travels between the launches but a flag per world. Same functions in the same order: on the CPU
-the two layouts give bitwise equal states (a compiler may contract floating-point operations
+the staged and fused layouts give bitwise equal states (a compiler may contract floating-point operations
 differently inside one fused CUDA kernel, so on a GPU they may differ by rounding).
 The compact layout (``step_layout="compact"``) runs the rounds after the first over a list of
 the worlds still solving, rebuilt before each round (``list_solving_kernel``): same functions,
@@ -54,7 +54,8 @@ def solve_round_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
 @wp.kernel
 def list_solving_kernel(solving: wp.array(dtype=int), count: wp.array(dtype=int), worlds: wp.array(dtype=int)):
     """Compact layout, between rounds: the worlds still solving into worlds[0 : count[0]]
-    (count zeroed before). The order is the atomics' (on a GPU ascending within a warp of 32);
+    (count zeroed before). The order is the atomics' (on a GPU typically ascending within a warp
+    of 32, where the compiler aggregates a warp's atomics);
     the results do not depend on it, every world being solved on its own."""
     w = wp.tid()
     if solving[w] != 0:

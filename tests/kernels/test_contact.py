@@ -407,22 +407,29 @@ def test_staged_step_layouts_equal_the_fused_kernel():
     solve count)."""
     from eval.bench import _prepare_model, initial_state
 
+    from warp_sim.simulator import ContactParams
+
     model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
     q, _, _ = initial_state(model, 6, "ragdoll")
-    sims = [Simulator(model, 6, device="cpu", dt=DT, substeps=4, self_collision=True, step_layout=layout)
-            for layout in ("fused", "staged", "compact")]
+    # the growing friction tolerance makes each round's own index matter, not only the last flag
+    sims = [Simulator(model, 6, device="cpu", dt=DT, substeps=4, self_collision=True, step_layout=layout,
+                      contact_params=ContactParams(friction_tolerance_growth=growth))
+            for growth in (1.0, 2.0) for layout in ("fused", "staged", "compact")]
     for sim in sims:
         sim.reset(list(range(6)), torch.as_tensor(q, dtype=torch.float32))
         sim.qvel[5, 6:] = 5.0e4  # over max_dof_speed: world 5 diverges in its first substep
     for step in range(45):  # falls, lands at ~0.45 s, settles
         for sim in sims:
             sim.step()
-        fused = sims[0]
-        for other in sims[1:]:
-            for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "body_pos", "body_lin_vel", "diverged",
-                         "contact_count", "contact_force", "solve_count"):
-                assert torch.equal(getattr(fused, name), getattr(other, name)), \
-                    f"{other.step_layout}: {name} at control step {step}"
+        for fused, *others in (sims[:3], sims[3:]):
+            for other in others:
+                for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "body_pos", "body_lin_vel", "diverged",
+                             "contact_count", "contact_force", "solve_count"):
+                    assert torch.equal(getattr(fused, name), getattr(other, name)), \
+                        f"{other.step_layout}, growth {other.contact_params.friction_tolerance_growth}: " \
+                        f"{name} at control step {step}"
+    fused = sims[0]
+    assert not torch.equal(sims[0].solve_count, sims[3].solve_count)  # the growth did change the rounds
     assert int(fused.diverged[5]) == 1 and int(fused.diverged[:5].sum()) == 0
     assert int(fused.contact_count[:5].min()) > 0  # landed: the comparison covered contacts
     assert int(fused.solve_count[:5].min()) > 45 * 4  # and active-set rounds past the first
@@ -452,5 +459,6 @@ def test_friction_tolerance_growth_accepts_later_solves_sooner():
         assert torch.isfinite(sim.qpos).all() and int(sim.diverged.sum()) == 0
         solves[growth] = int(sim.solve_count.sum())
     assert solves[2.0] < 0.97 * solves[1.0], solves
-    with pytest.raises(ValueError, match="friction_tolerance_growth"):
-        Simulator(model, 1, device="cpu", contact_params=ContactParams(friction_tolerance_growth=0.5))
+    for bad in (0.5, float("nan")):
+        with pytest.raises(ValueError, match="friction_tolerance_growth"):
+            Simulator(model, 1, device="cpu", contact_params=ContactParams(friction_tolerance_growth=bad))

@@ -147,9 +147,14 @@ def test_fall_pool_is_made_with_the_envs_physics_options(motions_path, monkeypat
     monkeypatch.setattr(warp_sim, "Simulator", recording)
     from warp_sim.simulator import ContactParams
 
+    from warp_sim import terrain
+
     params = ContactParams(max_contacts=96)
+    flat = terrain.flat(size=8.0, spacing=0.5)
     ImitationEnv(str(motions_path), 3, device="cpu", config=ImitationConfig(fall_init_prob=1.0, fall_pool_size=3),
-                 contact_params=params, step_layout="staged")
+                 contact_params=params, step_layout="staged", terrain=flat, world_terrain=[0, 0, 0])
     assert len(made) == 2, "the env's simulator and the fall pool's"
     for kwargs in made:
         assert kwargs["contact_params"] is params and kwargs["step_layout"] == "staged"
+    # the pool's poses lie on flat ground: no terrain, and no per-world map sized for the env
+    assert made[0]["terrain"] is flat and "terrain" not in made[1] and "world_terrain" not in made[1]
