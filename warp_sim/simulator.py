@@ -2,8 +2,8 @@
 as zero-copy torch views, and sequences the kernels.
 
 ``step()`` is one kernel launch (every world runs its substeps in one thread; the "staged"
-and "compact" layouts launch the stages separately), with no host synchronisation, so it can be captured in
-a CUDA graph by the caller.
+and "compact" layouts launch the stages separately), with no host synchronisation, so it can be
+captured in a CUDA graph by the caller.
 """
 
 from __future__ import annotations
@@ -180,7 +180,8 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     cm.friction_damping = float(params.friction_damping)
     cm.friction_tolerance = float(params.friction_tolerance)
     if not (math.isfinite(params.friction_tolerance_growth) and params.friction_tolerance_growth >= 1.0):
-        raise ValueError(f"ContactParams.friction_tolerance_growth must be >= 1, got {params.friction_tolerance_growth}")
+        raise ValueError("ContactParams.friction_tolerance_growth must be finite and >= 1, "
+                         f"got {params.friction_tolerance_growth}")
     cm.friction_tolerance_growth = float(params.friction_tolerance_growth)
     cm.pair_max_depth = float(params.pair_max_depth)
     cm.geom_type = _i32(model.geom_type, device)
