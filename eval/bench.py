@@ -270,8 +270,7 @@ def main(argv=None) -> int:
     p.add_argument("--block-dims", type=int, nargs="+", default=[64],
                    help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=list(STEP_LAYOUTS),
-                   help="our step's kernel layouts to time (kernels/step.py, kernels/step_staged.py); "
-                        "not the track scenario")
+                   help="our step's kernel layouts to time (kernels/step.py, kernels/step_staged.py)")
     p.add_argument("--friction-tolerance-growths", type=float, nargs="+", default=[1.0],
                    help="ContactParams.friction_tolerance_growth values to time (physics scenarios, ours)")
     p.add_argument("--mujoco-steps", type=int, default=2000)
@@ -289,8 +288,6 @@ def main(argv=None) -> int:
         p.error("--friction-tolerance-growths: each value must be >= 1")
     if args.friction_tolerance_growths != [1.0] and ({"track", "imitation"} & set(args.scenario)):
         p.error("--friction-tolerance-growths applies to the physics scenarios only")
-    if args.step_layouts != ["fused"] and "track" in args.scenario:
-        p.error("--step-layouts does not apply to the track scenario (it steps the default, fused layout)")
     for needs_motions in ("imitation", "track"):
         if needs_motions in args.scenario and not args.motions:
             p.error(f"--scenario {needs_motions} needs --motions (a cache from python -m warp_sim.data build)")
@@ -330,8 +327,10 @@ def main(argv=None) -> int:
             model = _load(mjcf)
             for W in args.worlds:
                 for bd in args.block_dims:
-                    r = bench_track_ours(args.motions, model, W, args.device, args.dt, args.substeps, args.steps, bd)
-                    emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
+                    for layout in args.step_layouts:
+                        r = bench_track_ours(args.motions, model, W, args.device, args.dt, args.substeps,
+                                             args.steps, bd, step_layout=layout)
+                        emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
                 if "mujoco-warp" in args.vs:
                     try:
                         r = bench_track_mujoco_warp(mjcf, args.motions, model, W, args.device, args.dt, args.substeps,

@@ -67,9 +67,11 @@ case "${1:-}" in
         timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
         # the step's kernel layouts (kernels/step.py, step_staged.py), self-collision on, same
-        # run; each record's line is kept as it finishes (the --out summary comes only at the end)
-        timeout 130 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
-            --scenario pd-stand ragdoll --self-collision --step-layouts fused staged compact --cuda-output cubin \
+        # run, the training workload (track) included; each record's line is kept as it finishes
+        # (the --out summary comes only at the end)
+        timeout 160 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+            --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
+            --step-layouts fused staged compact --cuda-output cubin \
             2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time

@@ -27,6 +27,7 @@ margin, as the other scenarios; MuJoCo: its active contacts, margin 0), our solv
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import time
 
 import numpy as np
@@ -146,11 +147,11 @@ def _drive(tracker, engine, steps: int, warmup: int) -> dict:
 
 
 class _Ours:
-    def __init__(self, model, num_worlds, device, dt, substeps, block_dim):
+    def __init__(self, model, num_worlds, device, dt, substeps, block_dim, step_layout="fused"):
         from warp_sim import Simulator
 
         self.sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps, self_collision=True,
-                             block_dim=block_dim)
+                             block_dim=block_dim, step_layout=step_layout)
         self.substeps, self.device = substeps, self.sim.device
 
     def set_targets(self, targets):
@@ -187,14 +188,17 @@ class _Ours:
         sim = self.sim
         solves = (sim.solve_count.sum() - self.solves0).item() / (sim.num_worlds * steps * self.substeps)
         return {"solves_per_step": solves, "finite": bool(torch.isfinite(sim.qpos).all().item()),
-                "self_collision": True, "contact_overflow_worlds_now": int((sim.contact_overflow > 0).sum().item())}
+                "self_collision": True, "contact_overflow_worlds_now": int((sim.contact_overflow > 0).sum().item()),
+                "step_layout": sim.step_layout,
+                # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
+                "qpos_sha1": hashlib.sha1(sim.qpos.cpu().numpy().tobytes()).hexdigest()[:16]}
 
 
 def bench_track_ours(motions, model, num_worlds, device, dt, substeps, steps, block_dim=64, seed=0,
-                     warmup=WARMUP) -> dict:
+                     warmup=WARMUP, step_layout="fused") -> dict:
     from warp_sim.data.library import MotionLibrary
 
-    engine = _Ours(model, num_worlds, device, dt, substeps, block_dim)
+    engine = _Ours(model, num_worlds, device, dt, substeps, block_dim, step_layout)
     lib = MotionLibrary.load(motions, device=str(engine.sim.device))
     tracker = ReferenceTracker(lib, model, num_worlds, dt * substeps, seed)
     return {"block_dim": block_dim, **_run(tracker, engine, steps, warmup)}

@@ -32,9 +32,19 @@ def test_imitation_scenario_takes_the_step_layouts(motions_path, tmp_path):  # n
     results = json.loads(out.read_text())["results"]
     assert [r["step_layout"] for r in results] == ["fused", "staged"]
     assert all(r["worlds"] == 4 for r in results)
-    with pytest.raises(SystemExit):  # the track scenario steps the fused layout only: refused, not ignored
-        bench.main(["--device", "cpu", "--scenario", "track", "--motions", str(motions_path),
-                    "--step-layouts", "staged"])
     with pytest.raises(SystemExit):  # nor do the env scenarios take other contact options
         bench.main(["--device", "cpu", "--scenario", "imitation", "--motions", str(motions_path),
                     "--friction-tolerance-growths", "2"])
+
+
+def test_track_scenario_takes_the_step_layouts(motions_path, tmp_path):  # noqa: F811
+    """The training workload (reference tracking with resets, self-collision) in each layout:
+    the same targets and resets, so bitwise the same end state and solve count on the CPU."""
+    out = tmp_path / "track.json"
+    assert bench.main(["--device", "cpu", "--worlds", "4", "--steps", "3", "--scenario", "track",
+                       "--motions", str(motions_path), "--step-layouts", "fused", "compact", "--out", str(out)]) == 0
+    fused, compact = json.loads(out.read_text())["results"]
+    assert (fused["step_layout"], compact["step_layout"]) == ("fused", "compact")
+    assert fused["finite"] and fused["solves_per_step"] >= 1.0
+    for key in ("qpos_sha1", "solves_per_step", "resets_per_control_step", "contacts_mean"):
+        assert fused[key] == compact[key], key
