@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import os
 import platform
 import sys
@@ -64,6 +63,11 @@ def initial_state(model, num_worlds: int, scenario: str, seed: int = 0):
         hinge_q = [int(model.jnt_qpos_adr[j]) for j in range(model.njnt) if model.jnt_type[j] == 3]
         qpos[:, hinge_q] = rng.uniform(-0.2, 0.2, (num_worlds, len(hinge_q)))
     return qpos, qvel, ctrl
+
+
+def state_digest(qpos) -> str:
+    """Short digest of a state tensor: equal digests = bitwise equal states (e.g. across layouts)."""
+    return hashlib.sha1(qpos.detach().cpu().numpy().tobytes()).hexdigest()[:16]
 
 
 def _prepare_model(model, scenario: str):
@@ -131,7 +135,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
         "step_layout": step_layout, "friction_tolerance_growth": friction_tolerance_growth,
         # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
-        "qpos_sha1": hashlib.sha1(sim.qpos.cpu().numpy().tobytes()).hexdigest()[:16],
+        "qpos_sha1": state_digest(sim.qpos),
     }
     if graph is not None:
         out["cuda_graph"] = True
@@ -256,7 +260,7 @@ def _load(mjcf):
 
 
 def main(argv=None) -> int:
-    from warp_sim.simulator import STEP_LAYOUTS
+    from warp_sim.simulator import STEP_LAYOUTS, ContactParams
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--mjcf", default=None, help="MJCF file (default: the built-in SMPL humanoid)")
@@ -284,8 +288,11 @@ def main(argv=None) -> int:
     p.add_argument("--motions", default=None, help="motion cache (.npz) of the imitation scenario")
     p.add_argument("--out", default=None, help="also write the summary JSON here")
     args = p.parse_args(argv)
-    if not all(math.isfinite(g) and g >= 1.0 for g in args.friction_tolerance_growths):
-        p.error("--friction-tolerance-growths: each value must be >= 1")
+    try:  # the values ContactParams refuses are refused before anything runs
+        for g in args.friction_tolerance_growths:
+            ContactParams(friction_tolerance_growth=g)
+    except ValueError as e:
+        p.error(f"--friction-tolerance-growths: {e}")
     if args.friction_tolerance_growths != [1.0] and ({"track", "imitation"} & set(args.scenario)):
         p.error("--friction-tolerance-growths applies to the physics scenarios only")
     for needs_motions in ("imitation", "track"):

@@ -27,7 +27,6 @@ margin, as the other scenarios; MuJoCo: its active contacts, margin 0), our solv
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import time
 
 import numpy as np
@@ -185,13 +184,13 @@ class _Ours:
         wp.synchronize_device(self.sim.device)
 
     def summary(self, steps):
+        from eval.bench import state_digest
+
         sim = self.sim
         solves = (sim.solve_count.sum() - self.solves0).item() / (sim.num_worlds * steps * self.substeps)
         return {"solves_per_step": solves, "finite": bool(torch.isfinite(sim.qpos).all().item()),
                 "self_collision": True, "contact_overflow_worlds_now": int((sim.contact_overflow > 0).sum().item()),
-                "step_layout": sim.step_layout,
-                # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
-                "qpos_sha1": hashlib.sha1(sim.qpos.cpu().numpy().tobytes()).hexdigest()[:16]}
+                "step_layout": sim.step_layout, "qpos_sha1": state_digest(sim.qpos)}
 
 
 def bench_track_ours(motions, model, num_worlds, device, dt, substeps, steps, block_dim=64, seed=0,

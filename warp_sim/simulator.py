@@ -132,6 +132,11 @@ class ContactParams:
     # with self-collision needs up to ~100 (docs/contact.md): 64 dropped contacts in most limp worlds
     max_contacts: int = 128
 
+    def __post_init__(self):
+        g = self.friction_tolerance_growth
+        if not (math.isfinite(g) and g >= 1.0):
+            raise ValueError(f"ContactParams.friction_tolerance_growth must be finite and >= 1, got {g}")
+
 
 def _root_of(model: Model, b: int) -> int:
     while model.body_parent[b] >= 0:
@@ -179,9 +184,6 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     cm.damping = float(params.damping)
     cm.friction_damping = float(params.friction_damping)
     cm.friction_tolerance = float(params.friction_tolerance)
-    if not (math.isfinite(params.friction_tolerance_growth) and params.friction_tolerance_growth >= 1.0):
-        raise ValueError("ContactParams.friction_tolerance_growth must be finite and >= 1, "
-                         f"got {params.friction_tolerance_growth}")
     cm.friction_tolerance_growth = float(params.friction_tolerance_growth)
     cm.pair_max_depth = float(params.pair_max_depth)
     cm.geom_type = _i32(model.geom_type, device)
