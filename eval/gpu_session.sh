@@ -4,7 +4,8 @@
 # `source .devstage/env.sh || exit 3;`). Run directories live under out/runs on the GPU machine,
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
-#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts (~6 min)
+#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts vs
+#                                             # MuJoCo Warp (~6-9 min)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~5 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
@@ -67,11 +68,13 @@ case "${1:-}" in
         timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
         # the step's kernel layouts (kernels/step.py, step_staged.py), self-collision on, same
-        # run, the training workload (track) included; each record's line is kept as it finishes
-        # (the --out summary comes only at the end)
-        timeout 160 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        # run, the training workload (track) included, MuJoCo Warp beside each (it collides the
+        # humanoid's own bodies as ours does with --self-collision; its kernels compile here, the
+        # first scenario pays for that); each record's line is kept as it finishes (the --out
+        # summary comes only at the end)
+        timeout 300 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
-            --step-layouts fused staged compact --cuda-output cubin \
+            --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
             2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time
