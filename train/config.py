@@ -108,6 +108,9 @@ class RunConfig:
     # write the operator table, by device time, to <out>/profile.txt
     profile_iteration: int = 0
     compile: bool = False  # torch.compile of the networks (off: not needed for MLPs this size)
+    # how the simulator's physics step is launched (Simulator(step_layout=...): "fused", "staged"
+    # or "compact"); it changes speed, not results (the CPU states agree bitwise)
+    step_layout: str = "fused"
 
     def __post_init__(self):
         if self.precision not in ("bf16", "fp32", "tf32"):

@@ -389,7 +389,8 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
     teacher = load_teacher(cfg.teacher, cfg.run.device)
     torch.manual_seed(cfg.run.seed)
     motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
-    env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed)
+    env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed,
+                       step_layout=cfg.run.step_layout)
     evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None
     distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
     record = distiller.learn()

@@ -73,7 +73,8 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
         env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical (Runner)
         torch.manual_seed(env_seed)
         motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
-        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed)
+        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed,
+                           step_layout=cfg.run.step_layout)
         # rank 0 alone evaluates and logs the result
         evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
         runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
@@ -109,7 +110,8 @@ def make_clip_evaluator(motions, cfg: ImitateConfig):
     from train.clip_eval import ClipEvaluator
 
     eval_cfg = eval_config(cfg.env)
-    env = ImitationEnv(motions, motions.num_clips, device=cfg.run.device, config=eval_cfg, seed=cfg.run.seed)
+    env = ImitationEnv(motions, motions.num_clips, device=cfg.run.device, config=eval_cfg, seed=cfg.run.seed,
+                       step_layout=cfg.run.step_layout)
     steps = torch.floor(motions.clip_durations / eval_cfg.control_dt + 1e-4).long()
     return ClipEvaluator(env, steps)
 

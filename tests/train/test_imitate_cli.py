@@ -25,8 +25,8 @@ def test_cli_overrides_reach_the_config():
 def test_main_trains_and_exports(tmp_path, monkeypatch):
     built = {}
 
-    def fake_env(motions, num_worlds, device, config, seed):
-        built.update(motions=motions, num_worlds=num_worlds, k_pos=config.k_pos, seed=seed)
+    def fake_env(motions, num_worlds, device, config, seed, step_layout):
+        built.update(motions=motions, num_worlds=num_worlds, k_pos=config.k_pos, seed=seed, step_layout=step_layout)
         return FakeTrackingEnv(num_worlds, device=device)
 
     monkeypatch.setattr(warp_sim.envs, "ImitationEnv", fake_env)
@@ -35,8 +35,8 @@ def test_main_trains_and_exports(tmp_path, monkeypatch):
     imitate.main(["--motions", "m.npz", "--out", str(out), "--num-worlds", "32", "--device", "cpu",
                   "--precision", "fp32", "--max-iterations", "2", "--ppo.horizon", "4", "--ppo.minibatch-size", "64",
                   "--ppo.mini-epochs", "1", "--network.actor-hidden", "16", "--network.critic-hidden", "16",
-                  "--env.k-pos", "50", "--export", str(export)])
-    assert built == {"motions": "m.npz:train:cpu", "num_worlds": 32, "k_pos": 50.0, "seed": 0}
+                  "--env.k-pos", "50", "--step-layout", "compact", "--export", str(export)])
+    assert built == {"motions": "m.npz:train:cpu", "num_worlds": 32, "k_pos": 50.0, "seed": 0, "step_layout": "compact"}
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
     assert json.loads((out / "config.json").read_text())["network"]["actor_hidden"] == [16]
     policy = load_policy(export, expect_obs_dim=4)

@@ -218,7 +218,7 @@ def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
 
     from train import imitate
 
-    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda motions, n, device, config, seed: SelfGoalEnv(n))
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda motions, n, device, config, seed, step_layout: SelfGoalEnv(n))
     loaded = []
     monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: loaded.append(split) or path)
     out, export = tmp_path / "run", tmp_path / "pulse.safetensors"

@@ -127,14 +127,16 @@ class StageContext:
     def make_env(self, env_cfg: ImitationConfig, seed: int):
         from warp_sim.envs import ImitationEnv
 
-        return ImitationEnv(self.library, self.cfg.run.num_worlds, device=self.device, config=env_cfg, seed=seed)
+        return ImitationEnv(self.library, self.cfg.run.num_worlds, device=self.device, config=env_cfg, seed=seed,
+                            step_layout=self.cfg.run.step_layout)
 
     def make_eval_env(self, env_cfg: ImitationConfig):
         """One world per training clip, in the evaluation protocol (train/clip_eval.py)."""
         from warp_sim.envs import ImitationEnv
 
         ev = eval_config(env_cfg)
-        env = ImitationEnv(self.library, self.num_clips, device=self.device, config=ev, seed=self.cfg.run.seed)
+        env = ImitationEnv(self.library, self.num_clips, device=self.device, config=ev, seed=self.cfg.run.seed,
+                            step_layout=self.cfg.run.step_layout)
         steps = torch.floor(self.library.clip_durations / ev.control_dt + 1e-4).long()
         return env, steps
 
