@@ -62,20 +62,20 @@ train_run() {  # name seconds
 case "${1:-}" in
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
+        # first, so that a call cut short still brings it back: the step's kernel layouts
+        # (kernels/step.py, step_staged.py), self-collision on, same run, the training workload
+        # (track) included, MuJoCo Warp beside each (it collides the humanoid's own bodies as ours
+        # does with --self-collision; its kernels compile here, the first scenario pays for that);
+        # each record's line is kept as it finishes (the --out summary comes only at the end)
+        timeout 300 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+            --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
+            --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
+            2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         timeout 120 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
-        # the step's kernel layouts (kernels/step.py, step_staged.py), self-collision on, same
-        # run, the training workload (track) included, MuJoCo Warp beside each (it collides the
-        # humanoid's own bodies as ours does with --self-collision; its kernels compile here, the
-        # first scenario pays for that); each record's line is kept as it finishes (the --out
-        # summary comes only at the end)
-        timeout 300 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
-            --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
-            --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
-            2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time
         timeout 50 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
