@@ -133,6 +133,10 @@ class ContactParams:
     max_contacts: int = 128
 
     def __post_init__(self):
+        self.check()
+
+    def check(self):
+        """Also run when a simulator is built: the fields may have been set after construction."""
         g = self.friction_tolerance_growth
         if not (math.isfinite(g) and g >= 1.0):
             raise ValueError(f"ContactParams.friction_tolerance_growth must be finite and >= 1, got {g}")
@@ -177,6 +181,7 @@ def collision_pairs(model: Model, self_collision: bool):
 def contact_model(model: Model, num_worlds: int, device, params: ContactParams, terrain=None,
                   world_terrain=None, self_collision: bool = False) -> ContactModel:
     planes, plane_geoms, body_geoms, pairs = collision_pairs(model, self_collision)
+    params.check()
     cm = ContactModel()
     cm.max_contacts = int(params.max_contacts)
     cm.margin = float(params.margin)

@@ -462,3 +462,7 @@ def test_friction_tolerance_growth_accepts_later_solves_sooner():
     for bad in (0.5, float("nan")):
         with pytest.raises(ValueError, match="friction_tolerance_growth"):
             Simulator(model, 1, device="cpu", contact_params=ContactParams(friction_tolerance_growth=bad))
+    params = ContactParams()
+    params.friction_tolerance_growth = 0.5  # set after construction: the simulator checks again
+    with pytest.raises(ValueError, match="friction_tolerance_growth"):
+        Simulator(model, 1, device="cpu", contact_params=params)
