@@ -32,6 +32,13 @@ AMP_KEY_BODIES = ("R_Ankle", "L_Ankle", "R_Wrist", "L_Wrist")
 KNEE_FLEXION_SCALE = 5.0  # the public code's "stronger knee": knee y targets are 5 a, not pi a
 
 
+def _has_ground_plane(model) -> bool:
+    """Whether some body of ``model`` collides with a plane (a heightfield may replace the floor)."""
+    from warp_sim.simulator import collision_pairs
+
+    return len(collision_pairs(model, self_collision=False)[1]) > 0
+
+
 class _Reference:
     """Device buffers of one reference query (clip frame and placed in the world)."""
 
@@ -67,8 +74,13 @@ class ImitationEnv:
         self.model = model if model is not None else warp_sim.smpl_humanoid()
         # the fall pool's simulator gets the same physics on flat ground: its poses are placed
         # under any reference root keeping their height, and the per-world terrain map is sized
-        # for this env's worlds
+        # for this env's worlds. A model without a floor plane (a heightfield replaces it) gets
+        # a flat heightfield there, else its poses would fall forever.
         self._sim_options = {k: v for k, v in sim_options.items() if k not in ("terrain", "world_terrain")}
+        if sim_options.get("terrain") is not None and not _has_ground_plane(self.model):
+            from warp_sim import terrain
+
+            self._sim_options["terrain"] = terrain.flat(size=8.0, spacing=0.5)
         self.sim = warp_sim.Simulator(self.model, num_worlds, device=device, dt=cfg.physics_dt,
                                       substeps=cfg.substeps, self_collision=cfg.self_collision, **sim_options)
         sim = self.sim

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 import warp as wp
@@ -158,3 +159,13 @@ def test_fall_pool_is_made_with_the_envs_physics_options(motions_path, monkeypat
         assert kwargs["contact_params"] is params and kwargs["step_layout"] == "staged"
     # the pool's poses lie on flat ground: no terrain, and no per-world map sized for the env
     assert made[0]["terrain"] is flat and "terrain" not in made[1] and "world_terrain" not in made[1]
+    # with the model's floor switched off (the heightfield replaces it), the pool gets a flat
+    # heightfield of its own, and its fallen poses lie on it
+    made.clear()
+    model = warp_sim.smpl_humanoid()
+    floor = model.geom_index("floor")
+    model.geom_contype[floor] = model.geom_conaffinity[floor] = 0
+    env = ImitationEnv(str(motions_path), 3, device="cpu", model=model, terrain=flat, world_terrain=[0, 0, 0],
+                       config=ImitationConfig(fall_init_prob=1.0, fall_pool_size=3))
+    assert made[1]["terrain"] is not flat and float(np.abs(made[1]["terrain"].heights).max()) == 0.0
+    assert float(env._fall_pool[:, 2].min()) > 0.05, "a fallen root lies on the ground, not below it"
