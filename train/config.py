@@ -4,9 +4,13 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, get_args
 
 from train.amp import AMPConfig
+
+# the simulator's step layouts (warp_sim.simulator.STEP_LAYOUTS, which a test keeps equal to this),
+# named here so that a bad --step-layout fails before anything loads, without importing warp
+StepLayout = Literal["fused", "staged", "compact"]
 
 if TYPE_CHECKING:  # imported lazily: PPO, the runner and the benches must not need warp_sim (nor warp)
     from warp_sim.envs.config import ImitationConfig
@@ -108,9 +112,9 @@ class RunConfig:
     # write the operator table, by device time, to <out>/profile.txt
     profile_iteration: int = 0
     compile: bool = False  # torch.compile of the networks (off: not needed for MLPs this size)
-    # how the simulator's physics step is launched (Simulator(step_layout=...): "fused", "staged"
-    # or "compact"); it changes speed, not results (the CPU states agree bitwise)
-    step_layout: str = "fused"
+    # how the simulator's physics step is launched (Simulator(step_layout=...)): speed, not what is
+    # computed (the CPU states agree bitwise; on a GPU the fused kernel may round differently)
+    step_layout: StepLayout = "fused"
 
     def __post_init__(self):
         if self.precision not in ("bf16", "fp32", "tf32"):
@@ -121,6 +125,8 @@ class RunConfig:
             raise ValueError(f"RunConfig.critic_warmup must be >= 0, got {self.critic_warmup}")
         if self.checkpoint_every < 0 or self.log_every < 1:
             raise ValueError("RunConfig: checkpoint_every must be >= 0 and log_every >= 1")
+        if self.step_layout not in get_args(StepLayout):
+            raise ValueError(f"RunConfig.step_layout must be one of {get_args(StepLayout)}, got {self.step_layout!r}")
 
 
 @dataclasses.dataclass

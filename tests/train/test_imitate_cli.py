@@ -88,3 +88,19 @@ def test_a_run_trains_on_the_training_split_only(tmp_path):
     assert cfg.split == "all"
     with pytest.raises(ValueError, match="ImitateConfig.split must be 'train' or 'all'"):
         imitate.ImitateConfig(split="test")
+
+
+def test_step_layout_choices_are_the_simulators():
+    """train/ names the layouts without importing warp; they must stay the simulator's."""
+    import typing
+
+    import pytest
+
+    from train.config import RunConfig, StepLayout
+    from warp_sim.simulator import STEP_LAYOUTS
+
+    assert typing.get_args(StepLayout) == STEP_LAYOUTS
+    with pytest.raises(ValueError, match="RunConfig.step_layout"):
+        RunConfig(step_layout="tiled")
+    with pytest.raises(SystemExit):  # the CLI refuses it before anything loads
+        imitate.tyro.cli(imitate.ImitateArgs, args=["--motions", "m.npz", "--step-layout", "tiled"])
