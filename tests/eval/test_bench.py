@@ -45,6 +45,8 @@ def test_track_scenario_takes_the_step_layouts(motions_path, tmp_path):  # noqa:
                        "--motions", str(motions_path), "--step-layouts", "fused", "compact", "--out", str(out)]) == 0
     fused, compact = json.loads(out.read_text())["results"]
     assert (fused["step_layout"], compact["step_layout"]) == ("fused", "compact")
-    assert fused["finite"] and fused["solves_per_step"] >= 1.0
+    # contacts, and later active-set rounds (the ones the compact layout runs over its list of
+    # worlds still solving) in these steps, so the equality below says something about them
+    assert fused["finite"] and fused["contacts_mean"] > 0 and fused["solves_per_step"] > 1.0
     for key in ("qpos_sha1", "solves_per_step", "resets_per_control_step", "contacts_mean"):
         assert fused[key] == compact[key], key
