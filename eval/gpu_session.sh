@@ -13,7 +13,6 @@
 #                                             # results.tar.gz and the best b run's warm start in
 #                                             # parts (cat them into .gpu/warm/NAME.safetensors: a
 #                                             # fresh machine that carries .gpu/warm starts from it)
-#   bash eval/gpu_session.sh all SECONDS      # bench and finish in one call (8 files come back)
 #
 # MOTIONS (default .gpu/motions.npz) is the cache of `python -m warp_sim.data build --src
 # ../shared/data/bandai-namco --src ../shared/data/cmu`; SINGLE (default .gpu/walk1.npz) holds the
@@ -70,7 +69,7 @@ case "${1:-}" in
         timeout 300 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
             --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
-            2>&1 | grep -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
+            2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
         timeout 120 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
@@ -80,7 +79,7 @@ case "${1:-}" in
         # default): fewer solves on average, which the compact layout should turn into time
         timeout 50 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
             --self-collision --step-layouts fused compact --friction-tolerance-growths 2 --cuda-output cubin \
-            2>&1 | grep -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
+            2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
         ;;
     profile)
         # Nsight Compute on the step kernels of the limp ragdoll with self-collision (the slow
@@ -128,11 +127,6 @@ case "${1:-}" in
         split -b 15m -d "out/runs/$name/warm.safetensors" "$out/$name.warm.part"
         cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
         ;;
-    all)
-        rm -rf out/gpu-results; mkdir -p out/gpu-results
-        OUT=out/gpu-results bash "$0" bench
-        KEEP=1 bash "$0" finish "${2:-400}"
-        ;;
     finish)
         res=out/gpu-results
         [ -n "${KEEP:-}" ] || rm -rf "$res"
@@ -154,5 +148,5 @@ PY
         rm -f "$res"/*.warm.part*
         tar -czf "$out/results.tar.gz" -C "$res" .
         ;;
-    *) echo "usage: $0 bench | profile | train SECONDS | eval RUN | finish SECONDS | all SECONDS" >&2; exit 2 ;;
+    *) echo "usage: $0 bench | profile | train SECONDS | eval RUN | finish SECONDS" >&2; exit 2 ;;
 esac
