@@ -412,6 +412,12 @@ class Runner:
                 raise ValueError(f"{path}: field {key!r} is {'present' if key in ckpt else 'missing'} but "
                                  f"ImitateConfig.{switch}.enabled is {part is not None}: resume with the "
                                  "switches the run was started with")
+        saved_layout = (ckpt.get("config") or {}).get("run", {}).get("step_layout", "fused")
+        layout = getattr(self.run_cfg, "step_layout", "fused")
+        if saved_layout != layout and self.is_main:
+            # the layouts compute the same step; only a GPU's rounding may differ between them
+            print(f"[runner] note: {path} was written with --step-layout {saved_layout}, this run uses "
+                  f"{layout}: on a GPU the continuation need not be bitwise that of the original run")
         self.ppo.load_state_dict(ckpt["ppo"])
         if self.amp is not None:
             self.amp.load_state_dict(ckpt["amp"], where=str(path))

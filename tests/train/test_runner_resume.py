@@ -9,11 +9,11 @@ from fake_tracking_env import FakeTrackingEnv, tiny_config
 from train.runner import Runner
 
 
-def _train(out_dir, iterations, resume=False, checkpoint_every=2):
+def _train(out_dir, iterations, resume=False, checkpoint_every=2, **run_fields):
     torch.manual_seed(123)  # the env is built before the runner seeds, as in the CLI
     env = FakeTrackingEnv(64)
     cfg = tiny_config(out_dir, num_worlds=64, max_iterations=iterations, resume=resume,
-                      checkpoint_every=checkpoint_every)
+                      checkpoint_every=checkpoint_every, **run_fields)
     runner = Runner(env, cfg)
     runner.learn()
     return runner
@@ -50,6 +50,16 @@ def test_resume_continues_to_the_same_numbers(tmp_path):
     assert [r["iteration"] for r in m_split] == [1, 2, 3, 4]
     assert [r["mean_reward"] for r in m_split] == [r["mean_reward"] for r in m_straight]
     assert [r["loss/loss"] for r in m_split] == [r["loss/loss"] for r in m_straight]
+
+
+def test_resume_with_another_step_layout_says_so(tmp_path, capsys):
+    _train(tmp_path, 2)  # the default, fused
+    capsys.readouterr()
+    _train(tmp_path, 3, resume=True, step_layout="compact")
+    out = capsys.readouterr().out
+    assert "written with --step-layout fused, this run uses compact" in out
+    _train(tmp_path, 4, resume=True, step_layout="compact")  # the latest checkpoint is compact's now
+    assert "--step-layout" not in capsys.readouterr().out
 
 
 def test_time_limit_stops_with_a_checkpoint(tmp_path):
