@@ -134,6 +134,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
         "step_layout": step_layout, "friction_tolerance_growth": friction_tolerance_growth,
+        "max_unroll": _step_max_unroll(),  # WARP_SIM_MAX_UNROLL (kernels/types.py)
         # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
         "qpos_sha1": state_digest(sim.qpos),
     }
@@ -142,6 +143,15 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         out["graph_replay_equals_step"] = graph_matches
         out.update(_kernel_properties(sim))
     return out
+
+
+def _step_max_unroll() -> int:
+    """Warp's loop-unroll limit the step kernels were built with."""
+    import warp as wp
+
+    from kernels import step
+
+    return int(wp.get_module(step.__name__).options["max_unroll"])
 
 
 def _kernel_properties(sim):

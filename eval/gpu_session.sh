@@ -70,6 +70,12 @@ case "${1:-}" in
             --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
             --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
             2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
+        # the step kernels with Warp's loop-unroll limit at 2 instead of 16 (kernels/types.py: a
+        # local-memory frame of 552 instead of 944 bytes in the sm_90 cubin), against the
+        # default records above; each record carries its max_unroll
+        WARP_SIM_MAX_UNROLL=2 timeout 80 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+            --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin \
+            2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
         timeout 120 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000

@@ -10,9 +10,9 @@ from kernels.dynamics import (aba_solve, assemble_forces, body_accelerations_fro
                               mark_saturated_actuators, record_implicit_actuator_forces)
 from kernels.integrate import check_world, integrate_world, park_world
 from kernels.kinematics import fk_world, velocity_world
-from kernels.types import ModelArrays, StateArrays
+from kernels.types import ModelArrays, StateArrays, step_module_options
 
-wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
 
 MAX_SOLVES = wp.constant(4)  # active-set rounds (torque clamp, contact on/off, stick/slide)
 

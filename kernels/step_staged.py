@@ -19,9 +19,9 @@ import warp as wp
 from kernels.contact import ContactModel, ContactState
 from kernels.kinematics import fk_world, velocity_world
 from kernels.step import finish_solve, integrate_and_check, prepare_solve, solve_round
-from kernels.types import ModelArrays, StateArrays
+from kernels.types import ModelArrays, StateArrays, step_module_options
 
-wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
 
 
 @wp.kernel

@@ -7,11 +7,30 @@ Both structs are generated from tables, so that each field is declared once with
 once by ``warp_sim.Simulator`` (``warp_sim.simulator.state_arrays`` loops over the tables).
 """
 
+import os
+
 import warp as wp
 
 from kernels.layout import device_struct_annotations
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
+
+
+def step_module_options() -> dict:
+    """Warp module options of the step modules (kernels/step.py, kernels/step_staged.py).
+
+    ``WARP_SIM_MAX_UNROLL=N`` (read at import) sets Warp's limit on unrolled loop trip counts
+    (Warp's own default is 16) for the kernels that run the physics step and every function
+    they call. Unrolling fewer loops shrinks the sm_90 step kernel's local-memory frame (944
+    bytes at 16, 552 at 2: docs/perf-notes.md); whether that is faster is for the GPU bench to
+    say. The arithmetic is the same either way (on the CPU the states are bitwise equal)."""
+    options = {"enable_backward": False}  # forward simulation only: halves compile time
+    value = os.environ.get("WARP_SIM_MAX_UNROLL", "").strip()
+    if value:
+        if not value.isdigit() or int(value) < 1:
+            raise ValueError(f"WARP_SIM_MAX_UNROLL must be a whole number >= 1, got {value!r}")
+        options["max_unroll"] = int(value)
+    return options
 
 
 def _model_arrays_struct():
