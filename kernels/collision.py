@@ -6,7 +6,9 @@ capsule ``(r, half length, 0)`` along its local z, box half extents) against B (
 heightfield or another primitive) and writes at most ``MAX_CONTACTS[(a, b)]`` contacts into the
 caller's :class:`ContactOut` arrays at slots ``base, base + 1, ...``; it returns the number ``n`` written (slots past
 ``base + n - 1`` are left untouched). The caller must have room for the pair's maximum at
-``base``. Contacts are packed: only those with ``depth > -margin`` are written.
+``base``. Contacts are packed: only those with ``depth > -margin`` are written. Slots are the
+world ``out.world``'s; ``contact_index`` maps a slot to its place in the arrays ([contact, world]),
+so ``out.pos[k]`` below reads ``out.pos[contact_index(out, k)]`` when ``out.worlds > 1``.
 
 Contact semantics (world frame), for ``out: ContactOut``:
 
@@ -98,6 +100,11 @@ class ContactOut:
     pos: wp.array(dtype=wp.vec3)  # witness point on A
     normal: wp.array(dtype=wp.vec3)  # unit, from B into A
     depth: wp.array(dtype=float)  # penetration along normal, > 0 when penetrating
+    # storage [contact, world] (contact_index): a world's slot k is stored at k * worlds + world,
+    # so that adjacent worlds (the threads of a warp) touch adjacent memory. The caller sets
+    # world on its own copy of the struct; worlds 0 (a struct left at its defaults) counts as 1.
+    worlds: int
+    world: int
 
 
 _EPS = wp.constant(1.0e-9)
@@ -108,13 +115,20 @@ _GOLDEN_ITERS = wp.constant(24)  # golden-section steps for capsule-box: bracket
 # small helpers
 # --------------------------------------------------------------------------------------------
 @wp.func
+def contact_index(out: ContactOut, slot: int) -> int:
+    """Storage index of slot ``slot`` of world ``out.world``."""
+    return slot * wp.max(out.worlds, 1) + out.world
+
+
+@wp.func
 def _emit(pos: wp.vec3, normal: wp.vec3, depth: float, margin: float, slot: int,
           out: ContactOut) -> int:
     """Write one contact into out at slot if depth > -margin; returns 1 if written."""
     if depth > -margin:
-        out.pos[slot] = pos
-        out.normal[slot] = normal
-        out.depth[slot] = depth
+        i = contact_index(out, slot)
+        out.pos[i] = pos
+        out.normal[i] = normal
+        out.depth[i] = depth
         return 1
     return 0
 
@@ -142,7 +156,7 @@ def _mat_col(m: wp.mat33, i: int) -> wp.vec3:
 def swap_contacts(base: int, n: int, out: ContactOut):
     """Turn n contacts of pair (A, B) at base into contacts of pair (B, A), in place."""
     for k in range(n):
-        s = base + k
+        s = contact_index(out, base + k)
         nrm = out.normal[s]
         out.pos[s] = out.pos[s] + nrm * out.depth[s]
         out.normal[s] = -nrm

@@ -79,8 +79,11 @@ class ContactModel:
 class ContactState:
     count: wp.array(dtype=int)  # (world,) contacts found this substep
     overflow: wp.array(dtype=int)  # (world,) contacts dropped for lack of room
-    points: ContactOut  # flat (world * max_contacts): witness point on body a, normal from b into a, depth
-    body_a: wp.array2d(dtype=int)  # (world, contact)
+    # Per-contact arrays are stored [contact, world] (and body_force [body, world]), as the
+    # solver scratch, so that adjacent worlds (the threads of a warp) touch adjacent memory;
+    # the Simulator's torch views are their (world, contact) transposes.
+    points: ContactOut  # flat [contact, world] (contact_index): witness point on body a, normal from b into a, depth
+    body_a: wp.array2d(dtype=int)  # [contact, world]
     body_b: wp.array2d(dtype=int)  # -1: static scene
     mu: wp.array2d(dtype=float)
     mode: wp.array2d(dtype=int)  # CONTACT_OFF / STICK / SLIDE
@@ -88,7 +91,7 @@ class ContactState:
     friction_coef: wp.array2d(dtype=float)  # N s/m: viscous coefficient of the two tangent rows
     slide_force: wp.array2d(dtype=wp.vec3)  # explicit friction force (a contact that left sticking this step)
     flags: wp.array2d(dtype=int)  # EXPLICIT / REVERSED bits of this step
-    body_force: wp.array2d(dtype=wp.vec3)  # (world, body) sum of contact forces on the body
+    body_force: wp.array2d(dtype=wp.vec3)  # [body, world] sum of contact forces on the body
 
 
 @wp.func
@@ -100,19 +103,19 @@ def geom_world_pose(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, g:
 
 
 @wp.func
-def _label(cs: ContactState, w: int, base: int, first: int, n: int, room: int, body_a: int,
+def _label(cs: ContactState, w: int, first: int, n: int, room: int, body_a: int,
            body_b: int, mu: float) -> int:
-    """Tag the n contacts just written at flat slots base+first.. with their bodies.
+    """Tag the n contacts just written at world w's slots first.. with their bodies.
     Writes cs.body_a, cs.body_b, cs.mu, cs.mode, cs.force, cs.overflow.
     """
     kept = wp.min(n, room)
     for k in range(kept):
         c = first + k
-        cs.body_a[w, c] = body_a
-        cs.body_b[w, c] = body_b
-        cs.mu[w, c] = mu
-        cs.mode[w, c] = CONTACT_OFF
-        cs.force[w, c] = wp.vec3(0.0)
+        cs.body_a[c, w] = body_a
+        cs.body_b[c, w] = body_b
+        cs.mu[c, w] = mu
+        cs.mode[c, w] = CONTACT_OFF
+        cs.force[c, w] = wp.vec3(0.0)
     if n > kept:
         cs.overflow[w] = cs.overflow[w] + (n - kept)
     return kept
@@ -124,7 +127,8 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
     Reads s.body_pos, s.body_quat; writes cs.points, cs.count, cs.overflow and the per-contact labels.
     """
     cap = cm.max_contacts
-    base = w * cap
+    pts = cs.points  # this world's copy: the narrow phase writes its slots (collision.contact_index)
+    pts.world = w
     count = int(0)
     cs.overflow[w] = 0
     # A pair is tested only with room for its maximum (collision.max_contacts_*) so the
@@ -135,9 +139,9 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
             if count + max_contacts_plane(cm.geom_type[g]) <= cap:
                 gp, gq = geom_world_pose(m, cm, s, w, g)
                 n = collide_geom_plane(cm.geom_type[g], gp, gq, cm.geom_size[g], cm.plane_pos[p],
-                                       cm.plane_normal[p], cm.margin, base + count, cs.points)
+                                       cm.plane_normal[p], cm.margin, count, pts)
                 mu = wp.max(cm.geom_friction[g], cm.plane_friction[p])
-                count += _label(cs, w, base, count, n, cap - count, cm.geom_body[g], -1, mu)
+                count += _label(cs, w, count, n, cap - count, cm.geom_body[g], -1, mu)
             else:
                 cs.overflow[w] = cs.overflow[w] + 1
     if cm.has_terrain != 0:
@@ -147,10 +151,9 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
             if count + max_contacts_hfield(cm.geom_type[g]) <= cap:
                 gp, gq = geom_world_pose(m, cm, s, w, g)
                 n = collide_geom_hfield(cm.geom_type[g], gp, gq, cm.geom_size[g], cm.terrain_heights, t,
-                                        cm.terrain_origin, cm.terrain_spacing, cm.margin, base + count,
-                                        cs.points)
+                                        cm.terrain_origin, cm.terrain_spacing, cm.margin, count, pts)
                 mu = wp.max(cm.geom_friction[g], cm.terrain_friction)
-                count += _label(cs, w, base, count, n, cap - count, cm.geom_body[g], -1, mu)
+                count += _label(cs, w, count, n, cap - count, cm.geom_body[g], -1, mu)
             else:
                 cs.overflow[w] = cs.overflow[w] + 1
     for i in range(cm.pair_geom_a.shape[0]):
@@ -164,9 +167,9 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
             rb = wp.length(cm.geom_size[gb])
             if wp.length(pa - pb) < ra + rb:
                 n = collide_geoms(cm.geom_type[ga], pa, qa, cm.geom_size[ga], cm.geom_type[gb], pb, qb,
-                                  cm.geom_size[gb], cm.margin, base + count, cs.points)
+                                  cm.geom_size[gb], cm.margin, count, pts)
                 mu = wp.max(cm.geom_friction[ga], cm.geom_friction[gb])
-                count += _label(cs, w, base, count, n, cap - count, cm.geom_body[ga], cm.geom_body[gb], mu)
+                count += _label(cs, w, count, n, cap - count, cm.geom_body[ga], cm.geom_body[gb], mu)
         else:
             cs.overflow[w] = cs.overflow[w] + 1
     cs.count[w] = count
@@ -273,16 +276,16 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     Reads cs (points, bodies, modes, friction_coef, slide_force), s.body_pos, s.body_vel; adds into s.body_IA, s.body_pA (scratch).
     """
     origin = s.body_pos[w, 0]
-    base = w * cm.max_contacts
+    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
     kn = (cm.stiffness * dt + cm.damping) * dt
     run_body = int(-1)
     run_ia = wp.spatial_matrix()
     run_pa = wp.spatial_vector()
     for c in range(cs.count[w]):
-        mode = cs.mode[w, c]
+        mode = cs.mode[c, w]
         if mode != CONTACT_OFF:
-            a = cs.body_a[w, c]
-            b = cs.body_b[w, c]
+            a = cs.body_a[c, w]
+            b = cs.body_b[c, w]
             if a != run_body:
                 if run_body >= 0:
                     s.body_IA[run_body, w] = s.body_IA[run_body, w] + run_ia
@@ -290,12 +293,12 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
                 run_body = a
                 run_ia = wp.spatial_matrix()
                 run_pa = wp.spatial_vector()
-            n = cs.points.normal[base + c]
-            p = cs.points.pos[base + c] - origin
+            n = cs.points.normal[c * W + w]
+            p = cs.points.pos[c * W + w] - origin
             v = relative_velocity(s, w, a, b)
             fn = row_force(p, n)
             vn = wp.dot(fn, v)
-            lam0 = normal_force_at_rest_acc(cm, cs.points.depth[base + c], vn, dt, b)
+            lam0 = normal_force_at_rest_acc(cm, cs.points.depth[c * W + w], vn, dt, b)
             scale_n = _row_scale(cm, b, kn)
             run_ia = run_ia + _row_inertia(fn, kn, scale_n)
             run_pa = run_pa + _row_bias(m, fn, lam0, kn, scale_n)
@@ -305,9 +308,9 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
             t1, t2 = tangent_basis(n)
             f1 = row_force(p, t1)
             f2 = row_force(p, t2)
-            coef = cs.friction_coef[w, c]
+            coef = cs.friction_coef[c, w]
             kt = coef * dt
-            sf = cs.slide_force[w, c]
+            sf = cs.slide_force[c, w]
             scale_t = _row_scale(cm, b, kt)
             lam1 = -coef * wp.dot(f1, v) + wp.dot(sf, t1)
             lam2 = -coef * wp.dot(f2, v) + wp.dot(sf, t2)
@@ -339,14 +342,14 @@ def evaluate_contact(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     returns (lambda_n, friction of the rows, slip, end-of-step slip, end-of-step slip as the
     rows see it, inverse mass of body b or 0 against static geometry)."""
     origin = s.body_pos[w, 0]
-    base = w * cm.max_contacts
-    a = cs.body_a[w, c]
-    b = cs.body_b[w, c]
-    n = cs.points.normal[base + c]
-    p = cs.points.pos[base + c] - origin
+    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
+    a = cs.body_a[c, w]
+    b = cs.body_b[c, w]
+    n = cs.points.normal[c * W + w]
+    p = cs.points.pos[c * W + w] - origin
     v = relative_velocity(s, w, a, b)
     acc = relative_acceleration(m, s, w, a, b)
-    coef = cs.friction_coef[w, c]
+    coef = cs.friction_coef[c, w]
     kn = (cm.stiffness * dt + cm.damping) * dt
     acc_force = acc
     scale_n = float(1.0)
@@ -357,7 +360,7 @@ def evaluate_contact(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
         inv_mass_b = cm.body_inv_mass[b]
     fn = row_force(p, n)
     vn = wp.dot(fn, v)
-    lam = scale_n * (normal_force_at_rest_acc(cm, cs.points.depth[base + c], vn, dt, b) - kn * wp.dot(fn, acc_force))
+    lam = scale_n * (normal_force_at_rest_acc(cm, cs.points.depth[c * W + w], vn, dt, b) - kn * wp.dot(fn, acc_force))
     slip_row = tangential_velocity(n, p, v + acc_force * dt)
     friction = slip_row * (-_effective_coef(coef, inv_mass_b, dt))
     return lam, friction, tangential_velocity(n, p, v), tangential_velocity(n, p, v + acc * dt), slip_row, inv_mass_b
@@ -416,13 +419,13 @@ def sliding_coef(cm: ContactModel, limit: float, mag: float, slip: wp.vec3, slip
 @wp.func
 def _set_coef(cm: ContactModel, cs: ContactState, w: int, c: int, coef: float):
     """Store a viscous friction coefficient (no explicit force) and the mode it means."""
-    cs.friction_coef[w, c] = coef
-    cs.slide_force[w, c] = wp.vec3(0.0)
-    cs.flags[w, c] = cs.flags[w, c] & ~EXPLICIT
+    cs.friction_coef[c, w] = coef
+    cs.slide_force[c, w] = wp.vec3(0.0)
+    cs.flags[c, w] = cs.flags[c, w] & ~EXPLICIT
     if coef >= cm.friction_damping:
-        cs.mode[w, c] = CONTACT_STICK
+        cs.mode[c, w] = CONTACT_STICK
     else:
-        cs.mode[w, c] = CONTACT_SLIDE
+        cs.mode[c, w] = CONTACT_SLIDE
 
 
 @wp.func
@@ -436,19 +439,19 @@ def init_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
     Reads cs.points, cs.body_a/b, cs.mu, s.body_pos, s.body_vel, s.body_acc; writes cs.mode, cs.friction_coef, cs.slide_force, cs.flags.
     """
     origin = s.body_pos[w, 0]
-    base = w * cm.max_contacts
+    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
     for c in range(cs.count[w]):
-        n = cs.points.normal[base + c]
-        p = cs.points.pos[base + c] - origin
-        v = relative_velocity(s, w, cs.body_a[w, c], cs.body_b[w, c])
+        n = cs.points.normal[c * W + w]
+        p = cs.points.pos[c * W + w] - origin
+        v = relative_velocity(s, w, cs.body_a[c, w], cs.body_b[c, w])
         vn = wp.dot(row_force(p, n), v)
-        cs.flags[w, c] = 0
+        cs.flags[c, w] = 0
         _set_coef(cm, cs, w, c, cm.friction_damping)
-        if cs.points.depth[base + c] - dt * vn > 0.0:
+        if cs.points.depth[c * W + w] - dt * vn > 0.0:
             lam, _friction, slip, _slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
-            _set_coef(cm, cs, w, c, coulomb_coef(cm, cs.mu[w, c] * lam, slip, slip_row, inv_mass_b, dt))
+            _set_coef(cm, cs, w, c, coulomb_coef(cm, cs.mu[c, w] * lam, slip, slip_row, inv_mass_b, dt))
         else:
-            cs.mode[w, c] = CONTACT_OFF
+            cs.mode[c, w] = CONTACT_OFF
 
 
 @wp.func
@@ -472,27 +475,27 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
     Reads cs.points, cs.mu, cs.body_a/b, cs.friction_coef, cs.slide_force, cs.flags, s.body_pos, s.body_vel, s.body_acc; writes cs.force, cs.mode, cs.friction_coef, cs.slide_force, cs.flags; returns the number of changes.
     """
     origin = s.body_pos[w, 0]
-    base = w * cm.max_contacts
+    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
     changes = int(0)
     for c in range(cs.count[w]):
-        n = cs.points.normal[base + c]
+        n = cs.points.normal[c * W + w]
         lam, friction, slip, slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
-        friction = friction + cs.slide_force[w, c]
-        mode = cs.mode[w, c]
-        flags = cs.flags[w, c]
-        limit = cs.mu[w, c] * lam
+        friction = friction + cs.slide_force[c, w]
+        mode = cs.mode[c, w]
+        flags = cs.flags[c, w]
+        limit = cs.mu[c, w] * lam
         if mode == CONTACT_OFF:
-            p = cs.points.pos[base + c] - origin
-            v = relative_velocity(s, w, cs.body_a[w, c], cs.body_b[w, c])
-            acc = relative_acceleration(m, s, w, cs.body_a[w, c], cs.body_b[w, c])
+            p = cs.points.pos[c * W + w] - origin
+            v = relative_velocity(s, w, cs.body_a[c, w], cs.body_b[c, w])
+            acc = relative_acceleration(m, s, w, cs.body_a[c, w], cs.body_b[c, w])
             fn = row_force(p, n)
-            if lam > 0.0 and cs.points.depth[base + c] - dt * (wp.dot(fn, v) + dt * wp.dot(fn, acc)) > 0.0:
+            if lam > 0.0 and cs.points.depth[c * W + w] - dt * (wp.dot(fn, v) + dt * wp.dot(fn, acc)) > 0.0:
                 _set_coef(cm, cs, w, c, coulomb_coef(cm, 0.0, slip, slip_row, inv_mass_b, dt))
                 changes += 1
-            cs.force[w, c] = wp.vec3(0.0)
+            cs.force[c, w] = wp.vec3(0.0)
         elif lam <= 0.0:
-            cs.mode[w, c] = CONTACT_OFF
-            cs.force[w, c] = wp.vec3(0.0)
+            cs.mode[c, w] = CONTACT_OFF
+            cs.force[c, w] = wp.vec3(0.0)
             changes += 1
         else:
             mag = wp.length(friction)
@@ -512,25 +515,25 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
                         # a resting contact: its sticking force projected onto the cone is its
                         # Coulomb force (along the sticking force and smaller, it cannot reverse
                         # the slip of that contact alone)
-                        cs.mode[w, c] = CONTACT_SLIDE
-                        cs.friction_coef[w, c] = 0.0
-                        cs.slide_force[w, c] = friction * (limit / mag)
-                        cs.flags[w, c] = flags | EXPLICIT
+                        cs.mode[c, w] = CONTACT_SLIDE
+                        cs.friction_coef[c, w] = 0.0
+                        cs.slide_force[c, w] = friction * (limit / mag)
+                        cs.flags[c, w] = flags | EXPLICIT
                         changes += 1
             elif (flags & EXPLICIT) == 0:
                 if wp.abs(mag - limit) > slack:
                     _set_coef(cm, cs, w, c, sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt))
                     changes += 1
             else:
-                sf = cs.slide_force[w, c]
+                sf = cs.slide_force[c, w]
                 if wp.dot(sf, slip_end) > 0.0:
-                    cs.flags[w, c] = flags | REVERSED
+                    cs.flags[c, w] = flags | REVERSED
                     _set_coef(cm, cs, w, c, cm.friction_damping)
                     changes += 1
                 elif wp.abs(mag - limit) > slack:
-                    cs.slide_force[w, c] = sf * (limit / wp.max(mag, 1.0e-9))
+                    cs.slide_force[c, w] = sf * (limit / wp.max(mag, 1.0e-9))
                     changes += 1
-            cs.force[w, c] = n * lam + friction
+            cs.force[c, w] = n * lam + friction
     return changes
 
 
@@ -538,12 +541,12 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
 def accumulate_body_forces(m: ModelArrays, cm: ContactModel, cs: ContactState, w: int):
     """Reads cs.force, cs.mode, cs.body_a/b; writes cs.body_force (per body, world frame)."""
     for b in range(m.nbody):
-        cs.body_force[w, b] = wp.vec3(0.0)
+        cs.body_force[b, w] = wp.vec3(0.0)
     for c in range(cs.count[w]):
-        if cs.mode[w, c] != CONTACT_OFF:
-            a = cs.body_a[w, c]
-            f = cs.force[w, c]
-            cs.body_force[w, a] = cs.body_force[w, a] + f
-            b = cs.body_b[w, c]
+        if cs.mode[c, w] != CONTACT_OFF:
+            a = cs.body_a[c, w]
+            f = cs.force[c, w]
+            cs.body_force[a, w] = cs.body_force[a, w] + f
+            b = cs.body_b[c, w]
             if b >= 0:
-                cs.body_force[w, b] = cs.body_force[w, b] - f
+                cs.body_force[b, w] = cs.body_force[b, w] - f

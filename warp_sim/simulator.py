@@ -241,19 +241,21 @@ def contact_state(model: Model, num_worlds: int, max_contacts: int, device) -> C
     cs = ContactState()
     cs.count = wp.zeros(W, dtype=int, device=device)
     cs.overflow = wp.zeros(W, dtype=int, device=device)
+    # [contact, world] storage (kernels/contact.py ContactState); the views transpose it back
     cs.points = ContactOut()
-    cs.points.pos = wp.zeros(W * C, dtype=wp.vec3, device=device)
-    cs.points.normal = wp.zeros(W * C, dtype=wp.vec3, device=device)
-    cs.points.depth = wp.zeros(W * C, dtype=float, device=device)
-    cs.body_a = wp.zeros((W, C), dtype=int, device=device)
-    cs.body_b = wp.zeros((W, C), dtype=int, device=device)
-    cs.mu = wp.zeros((W, C), dtype=float, device=device)
-    cs.mode = wp.zeros((W, C), dtype=int, device=device)
-    cs.force = wp.zeros((W, C), dtype=wp.vec3, device=device)
-    cs.friction_coef = wp.zeros((W, C), dtype=float, device=device)
-    cs.slide_force = wp.zeros((W, C), dtype=wp.vec3, device=device)
-    cs.flags = wp.zeros((W, C), dtype=int, device=device)
-    cs.body_force = wp.zeros((W, model.nbody), dtype=wp.vec3, device=device)
+    cs.points.pos = wp.zeros(C * W, dtype=wp.vec3, device=device)
+    cs.points.normal = wp.zeros(C * W, dtype=wp.vec3, device=device)
+    cs.points.depth = wp.zeros(C * W, dtype=float, device=device)
+    cs.points.worlds = W
+    cs.body_a = wp.zeros((C, W), dtype=int, device=device)
+    cs.body_b = wp.zeros((C, W), dtype=int, device=device)
+    cs.mu = wp.zeros((C, W), dtype=float, device=device)
+    cs.mode = wp.zeros((C, W), dtype=int, device=device)
+    cs.force = wp.zeros((C, W), dtype=wp.vec3, device=device)
+    cs.friction_coef = wp.zeros((C, W), dtype=float, device=device)
+    cs.slide_force = wp.zeros((C, W), dtype=wp.vec3, device=device)
+    cs.flags = wp.zeros((C, W), dtype=int, device=device)
+    cs.body_force = wp.zeros((model.nbody, W), dtype=wp.vec3, device=device)
     return cs
 
 
@@ -311,7 +313,8 @@ class Simulator:
     Contacts: ``contact_count`` (W,), ``contact_overflow`` (W,) candidates dropped in the last
     physics step because ``ContactParams.max_contacts`` was full (see
     ``check_contact_overflow``), ``contact_pos``/``contact_normal``/``contact_depth``/
-    ``contact_force`` (W, max_contacts, ...), ``body_contact_force`` (W, nbody, 3).
+    ``contact_force`` (W, max_contacts, ...), ``body_contact_force`` (W, nbody, 3): transposed
+    views of [contact, world] storage, so not contiguous (index them, or ``.contiguous()``).
 
     ``step_layout``: "fused" (a control step is one kernel launch), "staged" (a launch per
     stage, substep and active-set round, fewer register spills) or "compact" (staged, with the
@@ -413,14 +416,15 @@ class Simulator:
         cs = self._cs
         self.contact_count = t(cs.count)  # (W,) contacts found in the last physics step
         self.contact_overflow = t(cs.overflow)  # (W,) candidates dropped for lack of room
-        self.body_contact_force = t(cs.body_force)  # (W, nbody, 3) N, world: sum on each body
+        # (world, ...) views of the [contact, world] storage: transposed, so not contiguous
+        self.body_contact_force = t(cs.body_force).transpose(0, 1)  # (W, nbody, 3) N, world: sum on each body
         C = self.contact_params.max_contacts
-        self.contact_pos = t(cs.points.pos).view(self.num_worlds, C, 3)
-        self.contact_normal = t(cs.points.normal).view(self.num_worlds, C, 3)
-        self.contact_depth = t(cs.points.depth).view(self.num_worlds, C)
-        self.contact_body = t(cs.body_a)  # (W, C) body index of side a
-        self.contact_mode = t(cs.mode)  # 0 off, 1 stick, 2 slide
-        self.contact_force = t(cs.force)  # (W, C, 3) force on body a, N
+        self.contact_pos = t(cs.points.pos).view(C, self.num_worlds, 3).transpose(0, 1)  # (W, C, 3)
+        self.contact_normal = t(cs.points.normal).view(C, self.num_worlds, 3).transpose(0, 1)
+        self.contact_depth = t(cs.points.depth).view(C, self.num_worlds).transpose(0, 1)  # (W, C)
+        self.contact_body = t(cs.body_a).transpose(0, 1)  # (W, C) body index of side a
+        self.contact_mode = t(cs.mode).transpose(0, 1)  # 0 off, 1 stick, 2 slide
+        self.contact_force = t(cs.force).transpose(0, 1)  # (W, C, 3) force on body a, N
         self.kinematics()
 
     # --- stages -----------------------------------------------------------------------------

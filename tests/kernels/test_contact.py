@@ -466,3 +466,36 @@ def test_friction_tolerance_growth_accepts_later_solves_sooner():
     params.friction_tolerance_growth = 0.5  # set after construction: the simulator checks again
     with pytest.raises(ValueError, match="friction_tolerance_growth"):
         Simulator(model, 1, device="cpu", contact_params=params)
+
+
+def test_each_world_gets_the_contacts_a_one_world_simulator_gives_it():
+    # the contact arrays are stored [contact, world] (kernels/collision.py contact_index); each
+    # world's rows of the (world, contact) views must be what a simulator of that world alone
+    # (storage index = slot) finds and applies, bit for bit
+    from eval.bench import _prepare_model, initial_state
+
+    model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
+    q, _, _ = initial_state(model, 3, "ragdoll")
+    q = torch.as_tensor(q, dtype=torch.float32)
+    many = Simulator(model, 3, device="cpu", dt=DT, substeps=4, self_collision=True)
+    many.reset([0, 1, 2], q)
+    alone = []
+    for w in range(3):
+        sim = Simulator(model, 1, device="cpu", dt=DT, substeps=4, self_collision=True)
+        sim.reset([0], q[w:w + 1])
+        alone.append(sim)
+    for _ in range(20):  # lands at ~0.45 s: contacts with the ground and between the limbs
+        many.step()
+        for sim in alone:
+            sim.step()
+    assert int(many.contact_count.min()) > 0
+    for w, sim in enumerate(alone):
+        n = int(sim.contact_count[0])
+        assert int(many.contact_count[w]) == n
+        for name in ("contact_pos", "contact_normal", "contact_depth", "contact_body", "contact_mode",
+                     "contact_force", "body_contact_force"):
+            a, b = getattr(many, name)[w], getattr(sim, name)[0]
+            if name != "body_contact_force":
+                a, b = a[:n], b[:n]
+            assert torch.equal(a, b), f"world {w}: {name}"
+        assert torch.equal(many.qpos[w], sim.qpos[0])
