@@ -70,15 +70,24 @@ case "${1:-}" in
             --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
             --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
             2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
+        # the same layouts from the source before the contacts were stored [contact, world]
+        # (2d2df42), when carried: `mkdir -p .gpu/base; git archive d089bab kernels warp_sim eval
+        # | tar -x -C .gpu/base`, its cubins precompiled from there into the same kernel cache
+        if [ -d .gpu/base ]; then
+            (cd .gpu/base && timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+                --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin) \
+                2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | sed -u 's/^{"engine"/{"source": "d089bab", "engine"/' \
+                | tee -a "$out/layouts.jsonl" | cut -c1-400
+        fi
+        timeout 120 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
+            --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
+            2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         # the step kernels with Warp's loop-unroll limit at 2 instead of 16 (kernels/types.py: a
         # local-memory frame of 552 instead of 944 bytes in the sm_90 cubin), against the
         # default records above; each record carries its max_unroll
         WARP_SIM_MAX_UNROLL=2 timeout 80 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin \
             2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
-        timeout 120 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
-            --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
-            2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
