@@ -156,7 +156,9 @@ def _step_max_unroll() -> int:
 
 def _kernel_properties(sim):
     """Registers and local (spill) memory per thread of the step kernel (the staged layout:
-    the most of its kernels), and the block size the CUDA occupancy calculator suggests for it."""
+    the most of its kernels), for the block size launched (asking for another, e.g. the
+    occupancy calculator's suggestion, would load, and on a GPU without the precompiled cubin
+    compile, the module a second time)."""
     import warp as wp
 
     from kernels import step, step_staged
@@ -168,9 +170,8 @@ def _kernel_properties(sim):
         kernels += [step_staged.list_solving_kernel, step_staged.solve_round_listed_kernel]
     try:
         props = [wp.get_cuda_kernel_properties(k, device=sim.device, block_dim=sim.block_dim) for k in kernels]
-        suggested, _ = wp.get_suggested_block_size(kernels[0], device=sim.device)
         return {"registers": max(p["register_count"] for p in props),
-                "local_bytes": max(p["local_memory_size"] for p in props), "suggested_block_dim": suggested}
+                "local_bytes": max(p["local_memory_size"] for p in props)}
     except Exception as e:  # informational only
         return {"kernel_properties_error": repr(e)[:200]}
 

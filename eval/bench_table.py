@@ -7,7 +7,8 @@ keeps them in layouts.jsonl; other lines are skipped) or a bench `--out` summary
 records gets a row: scenario, worlds, step layout and what else sets it apart from the default
 (source tree, loop-unroll limit, friction-tolerance growth, block size), world-steps/s and its
 ratio to MuJoCo Warp's record of the same scenario and worlds. Ratios are only meaningful
-between records of one run on one card: give this one file per run.
+between records of one run on one card: give it one run's records (a second MuJoCo Warp record
+of a scenario and batch size is refused).
 """
 
 import argparse
@@ -19,13 +20,14 @@ DEFAULTS = {"source": None, "max_unroll": 16, "friction_tolerance_growth": 1.0, 
 
 
 def read_records(paths) -> list[dict]:
+    """The bench records of every file, each tagged with its file (``_file``)."""
     records = []
     for path in paths:
         text = pathlib.Path(path).read_text()
         try:  # a bench --out summary
             whole = json.loads(text)
             if isinstance(whole, dict) and "results" in whole:
-                records += whole["results"]
+                records += [{**r, "_file": str(path)} for r in whole["results"]]
                 continue
         except json.JSONDecodeError:
             pass
@@ -39,7 +41,7 @@ def read_records(paths) -> list[dict]:
                 print(f"{path}:{line_no}: skipped, not a whole JSON record ({e.msg})", file=sys.stderr)
                 continue
             if isinstance(rec, dict) and "engine" in rec:
-                records.append(rec)
+                records.append({**rec, "_file": str(path)})
     return records
 
 
@@ -58,10 +60,14 @@ def _num(x, fmt="{:,.0f}"):
 
 
 def table(records: list[dict]) -> str:
-    reference = {}  # (scenario, worlds) -> MuJoCo Warp's world-steps/s
+    reference, where = {}, {}  # (scenario, worlds) -> MuJoCo Warp's world-steps/s, its file
     for rec in records:
         if rec.get("engine") == "mujoco-warp" and "world_steps_per_s" in rec:
-            reference.setdefault((rec["scenario"], rec["worlds"]), rec["world_steps_per_s"])
+            key = (rec["scenario"], rec["worlds"])
+            if key in reference:
+                raise ValueError(f"{rec.get('_file')}: a second MuJoCo Warp record of {key[0]} at {key[1]} worlds "
+                                 f"(the first in {where[key]}): one run per table")
+            reference[key], where[key] = rec["world_steps_per_s"], rec.get("_file")
     rows = ["| scenario | worlds | layout | variant | world-steps/s | MuJoCo Warp | ours / MJW | solves per "
             "step | contacts | registers / local B |",
             "|---|---|---|---|---|---|---|---|---|---|"]
@@ -93,7 +99,10 @@ def main(argv=None) -> int:
     records = read_records(args.paths)
     if not records:
         raise SystemExit(f"{', '.join(args.paths)}: no eval.bench records found")
-    text = table(records)
+    try:
+        text = table(records)
+    except ValueError as e:  # records of two runs
+        raise SystemExit(str(e)) from None
     print(text, end="")
     if args.out:
         pathlib.Path(args.out).write_text(text)

@@ -4,8 +4,8 @@
 # `source .devstage/env.sh || exit 3;`). Run directories live under out/runs on the GPU machine,
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
-#   bash eval/gpu_session.sh bench            # env table, network-only PPO cost, step layouts vs
-#                                             # MuJoCo Warp (~6-9 min)
+#   bash eval/gpu_session.sh bench            # step layouts vs MuJoCo Warp and their A/Bs, env
+#                                             # table, network-only PPO cost (at most 575 s)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~5 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
@@ -66,33 +66,35 @@ case "${1:-}" in
         # (track) included, MuJoCo Warp beside each (it collides the humanoid's own bodies as ours
         # does with --self-collision; its kernels compile here, the first scenario pays for that);
         # each record's line is kept as it finishes (the --out summary comes only at the end)
-        timeout 300 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        timeout 280 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
             --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
             2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
-        # the same layouts from the source before the contacts were stored [contact, world]
-        # (2d2df42), when carried: `mkdir -p .gpu/base; git archive d089bab kernels warp_sim eval
-        # | tar -x -C .gpu/base`, its cubins precompiled from there into the same kernel cache
-        if [ -d .gpu/base ]; then
-            (cd .gpu/base && timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        # fused and compact built from another source, when carried: .gpu/base holds the
+        # kernels/ and warp_sim/ of the commit in .gpu/base/SOURCE (the one before the contacts
+        # were stored [contact, world]: docs/training.md "The GPU runs") and this tree's eval/,
+        # its cubins precompiled from there into the same kernel cache
+        if [ -f .gpu/base/SOURCE ]; then
+            base=$(cat .gpu/base/SOURCE)
+            (cd .gpu/base && timeout 55 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
                 --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin) \
-                2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | sed -u 's/^{"engine"/{"source": "d089bab", "engine"/' \
+                2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | sed -u "s/^{\"engine\"/{\"source\": \"$base\", \"engine\"/" \
                 | tee -a "$out/layouts.jsonl" | cut -c1-400
         fi
-        timeout 120 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
+        timeout 100 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         # the step kernels with Warp's loop-unroll limit at 2 instead of 16 (kernels/types.py: a
         # local-memory frame of 552 instead of 944 bytes in the sm_90 cubin), against the
         # default records above; each record carries its max_unroll
-        WARP_SIM_MAX_UNROLL=2 timeout 80 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        WARP_SIM_MAX_UNROLL=2 timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin \
             2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
-        timeout 60 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
+        timeout 45 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time
-        timeout 50 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
+        timeout 35 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
             --self-collision --step-layouts fused compact --friction-tolerance-growths 2 --cuda-output cubin \
             2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
         ;;

@@ -276,7 +276,7 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     Reads cs (points, bodies, modes, friction_coef, slide_force), s.body_pos, s.body_vel; adds into s.body_IA, s.body_pA (scratch).
     """
     origin = s.body_pos[w, 0]
-    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
+    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     kn = (cm.stiffness * dt + cm.damping) * dt
     run_body = int(-1)
     run_ia = wp.spatial_matrix()
@@ -342,7 +342,7 @@ def evaluate_contact(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     returns (lambda_n, friction of the rows, slip, end-of-step slip, end-of-step slip as the
     rows see it, inverse mass of body b or 0 against static geometry)."""
     origin = s.body_pos[w, 0]
-    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
+    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     a = cs.body_a[c, w]
     b = cs.body_b[c, w]
     n = cs.points.normal[c * W + w]
@@ -439,7 +439,7 @@ def init_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
     Reads cs.points, cs.body_a/b, cs.mu, s.body_pos, s.body_vel, s.body_acc; writes cs.mode, cs.friction_coef, cs.slide_force, cs.flags.
     """
     origin = s.body_pos[w, 0]
-    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
+    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     for c in range(cs.count[w]):
         n = cs.points.normal[c * W + w]
         p = cs.points.pos[c * W + w] - origin
@@ -475,7 +475,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
     Reads cs.points, cs.mu, cs.body_a/b, cs.friction_coef, cs.slide_force, cs.flags, s.body_pos, s.body_vel, s.body_acc; writes cs.force, cs.mode, cs.friction_coef, cs.slide_force, cs.flags; returns the number of changes.
     """
     origin = s.body_pos[w, 0]
-    W = cs.points.worlds  # storage [contact, world] (collision.contact_index)
+    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     changes = int(0)
     for c in range(cs.count[w]):
         n = cs.points.normal[c * W + w]

@@ -54,3 +54,12 @@ def test_cli_writes_the_table_and_names_an_empty_file(tmp_path):
     empty.write_text("no records here\n")
     with pytest.raises(SystemExit, match="empty.jsonl: no eval.bench records found"):
         main([str(empty)])
+
+
+def test_two_runs_in_one_table_are_refused(tmp_path):
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    rec = {"engine": "mujoco-warp", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 1.0e6}
+    a.write_text(json.dumps(rec) + "\n")
+    b.write_text(json.dumps(rec) + "\n")
+    with pytest.raises(ValueError, match="b.jsonl: a second MuJoCo Warp record of ragdoll at 4096 worlds"):
+        table(read_records([a, b]))

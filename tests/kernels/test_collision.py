@@ -20,10 +20,14 @@ def _pair_kernel(pair: wp.array(dtype=int), type_a: wp.array(dtype=int),
                  b_pos: wp.array(dtype=wp.vec3), b_quat: wp.array(dtype=wp.quat),
                  b_size: wp.array(dtype=wp.vec3), heights: wp.array3d(dtype=float),
                  terrain: wp.array(dtype=int), origin: wp.vec2, spacing: float,
-                 margin: wp.array(dtype=float), out: col.ContactOut,
-                 out_n: wp.array(dtype=int)):
+                 margin: wp.array(dtype=float), out_all: col.ContactOut,
+                 out_n: wp.array(dtype=int), strided: int):
     i = wp.tid()
+    out = out_all
     base = i * SLOTS
+    if strided != 0:  # the simulator's storage: case i is world i, slots [contact, world]
+        out.world = i
+        base = 0
     p = pair[i]
     pa = a_pos[i]
     qa = a_quat[i]
@@ -116,8 +120,10 @@ def _test_heights():
     return np.stack([flat, slope, step]).astype(np.float32), (coords[0], coords[0])
 
 
-def run(cases):
-    """Launch the kernel over the cases; returns a list of (pos, normal, depth) per case."""
+def run(cases, strided=False):
+    """Launch the kernel over the cases; returns a list of (pos, normal, depth) per case.
+    strided: each case is a world of ContactOut's [contact, world] storage (contact_index), as in
+    the simulator; else case i owns the flat slots i * SLOTS .. (a struct left at worlds 0)."""
     heights, origin = _test_heights()
     dev = "cpu"
 
@@ -130,16 +136,24 @@ def run(cases):
     out.normal = wp.zeros(nc * SLOTS, dtype=wp.vec3, device=dev)
     out.depth = wp.zeros(nc * SLOTS, dtype=float, device=dev)
     out_n = wp.zeros(nc, dtype=int, device=dev)
+    if strided:
+        out.worlds = nc
     wp.launch(_pair_kernel, dim=nc, device=dev, inputs=[
         arr("pair", int), arr("type_a", int), arr("a_pos", wp.vec3), arr("a_quat", wp.quat),
         arr("a_size", wp.vec3), arr("type_b", int), arr("b_pos", wp.vec3), arr("b_quat", wp.quat),
         arr("b_size", wp.vec3), wp.array(heights, dtype=float, device=dev), arr("terrain", int),
         wp.vec2(*origin), _SPACING, arr("margin", float),
-        out, out_n])
+        out, out_n, int(strided)])
     n = out_n.numpy()
-    pos = out.pos.numpy().reshape(nc, SLOTS, 3)
-    nrm = out.normal.numpy().reshape(nc, SLOTS, 3)
-    dep = out.depth.numpy().reshape(nc, SLOTS)
+    pos, nrm, dep = out.pos.numpy(), out.normal.numpy(), out.depth.numpy()
+    if strided:  # [contact, world] -> [world, contact]
+        pos, nrm, dep = (a.reshape(SLOTS, nc, *a.shape[1:]).swapaxes(0, 1) for a in (pos, nrm, dep))
+    pos = pos.reshape(nc, SLOTS, 3)
+    nrm = nrm.reshape(nc, SLOTS, 3)
+    dep = dep.reshape(nc, SLOTS)
+    if strided:  # nothing past a world's own contacts was written (the arrays start at zero)
+        for i in range(nc):
+            assert not pos[i, n[i]:].any() and not nrm[i, n[i]:].any() and not dep[i, n[i]:].any(), i
     return [(pos[i, :n[i]], nrm[i, :n[i]], dep[i, :n[i]]) for i in range(nc)]
 
 
@@ -376,6 +390,28 @@ def test_box_box_edge_edge():
     np.testing.assert_allclose(dep, [0.01], atol=TOL)
     np.testing.assert_allclose(nrm, [[0, 0, 1]], atol=TOL)
     np.testing.assert_allclose(pos, [[0, 0, za - h * np.sqrt(2)]], atol=TOL)
+
+
+def test_world_strided_storage_gives_each_world_its_own_contacts():
+    # the simulator's [contact, world] storage (collision.contact_index): every narrow-phase path
+    # (emit, swap of a reversed pair, heightfield samples, box-box clipping) writes world i's
+    # slot k at k * worlds + i, and nothing of another world's
+    r = 0.05
+    cap = ((0, 0, 0), TO_Y, (0.08, 0.3, 0))
+    sph = ((0.12, 0.1, 0), IDENT, (r, 0, 0))
+    cases = [
+        case("box_plane", (0.0, 0.0, 0.03), quat([1, 1, 0], 0.3), (0.1, 0.05, 0.04)),
+        case("geoms", *cap, *sph, type_a="capsule", type_b="sphere"),  # reversed: swap_contacts
+        case("box_hfield", (0.1, 0.0, FLAT_HEIGHT + 0.03), quat([0, 1, 1], 0.2), (0.1, 0.08, 0.05)),
+        case("geoms", (0.1, -0.2, 0.14), IDENT, (0.1, 0.1, 0.05), (0, 0, 0), IDENT, (0.5, 0.5, 0.1),
+             type_a="box", type_b="box"),
+        case("sphere_plane", (0, 0, 0.5), IDENT, (r, 0, 0)),  # none: a world with no contacts
+    ]
+    flat, strided = run(cases), run(cases, strided=True)
+    assert [len(c[2]) for c in flat][:4] == [len(c[2]) for c in strided][:4] and min(len(c[2]) for c in flat[:4]) > 0
+    for a, b in zip(flat, strided):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_collide_geoms_dispatch_and_swap():
