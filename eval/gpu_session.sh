@@ -6,6 +6,8 @@
 #
 #   bash eval/gpu_session.sh bench            # step layouts vs MuJoCo Warp and their A/Bs, env
 #                                             # table, network-only PPO cost (at most 575 s)
+#   bash eval/gpu_session.sh bench-short [S]  # fused and compact vs MuJoCo Warp (S s, default
+#                                             # 200), then the base A/B (55 s)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~5 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
@@ -58,29 +60,48 @@ train_run() {  # name seconds
     cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl" 2>/dev/null
 }
 
+keep() {  # the bench's record lines (a killed call keeps those it finished), appended to $1
+    grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$1" | cut -c1-400
+}
+
+layouts_vs_mjw() {  # seconds layouts...
+    # the step's kernel layouts (kernels/step.py, step_staged.py), self-collision on, same run,
+    # the training workload (track) included, MuJoCo Warp beside each (it collides the
+    # humanoid's own bodies as ours does with --self-collision; its kernels compile here, the
+    # first scenario pays for that)
+    local secs=$1; shift
+    timeout "$secs" python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
+        --step-layouts "$@" --vs mujoco-warp --cuda-output cubin 2>&1 | keep "$out/layouts.jsonl"
+}
+
+base_ab() {  # seconds
+    # fused and compact built from another source, when carried: .gpu/base holds the kernels/
+    # and warp_sim/ of the commit in .gpu/base/SOURCE (the one before the contacts were stored
+    # [contact, world]: docs/training.md "The GPU runs") and this tree's eval/, its cubins
+    # precompiled from there into the same kernel cache; its records are tagged with the commit
+    [ -f .gpu/base/SOURCE ] || return 0
+    local base
+    base=$(cat .gpu/base/SOURCE)
+    (cd .gpu/base && timeout "$1" python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin) 2>&1 \
+        | sed -u "s/^{\"engine\"/{\"source\": \"$base\", \"engine\"/" | keep "$out/layouts.jsonl"
+}
+
 case "${1:-}" in
+    bench-short)
+        # for a call with little device time: fused and compact beside MuJoCo Warp, then the base A/B
+        nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
+        : > "$out/layouts.jsonl"
+        layouts_vs_mjw "${2:-200}" fused compact
+        base_ab 55
+        ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
-        # first, so that a call cut short still brings it back: the step's kernel layouts
-        # (kernels/step.py, step_staged.py), self-collision on, same run, the training workload
-        # (track) included, MuJoCo Warp beside each (it collides the humanoid's own bodies as ours
-        # does with --self-collision; its kernels compile here, the first scenario pays for that);
-        # each record's line is kept as it finishes (the --out summary comes only at the end)
-        timeout 280 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
-            --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
-            --step-layouts fused staged compact --vs mujoco-warp --cuda-output cubin \
-            2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee "$out/layouts.jsonl" | cut -c1-400
-        # fused and compact built from another source, when carried: .gpu/base holds the
-        # kernels/ and warp_sim/ of the commit in .gpu/base/SOURCE (the one before the contacts
-        # were stored [contact, world]: docs/training.md "The GPU runs") and this tree's eval/,
-        # its cubins precompiled from there into the same kernel cache
-        if [ -f .gpu/base/SOURCE ]; then
-            base=$(cat .gpu/base/SOURCE)
-            (cd .gpu/base && timeout 55 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
-                --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin) \
-                2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | sed -u "s/^{\"engine\"/{\"source\": \"$base\", \"engine\"/" \
-                | tee -a "$out/layouts.jsonl" | cut -c1-400
-        fi
+        : > "$out/layouts.jsonl"
+        # first, so that a call cut short still brings it back
+        layouts_vs_mjw 280 fused staged compact
+        base_ab 55
         timeout 100 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
@@ -89,14 +110,14 @@ case "${1:-}" in
         # default records above; each record carries its max_unroll
         WARP_SIM_MAX_UNROLL=2 timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin \
-            2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
+            2>&1 | keep "$out/layouts.jsonl"
         timeout 45 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time
         timeout 35 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
             --self-collision --step-layouts fused compact --friction-tolerance-growths 2 --cuda-output cubin \
-            2>&1 | grep --line-buffered -v '^ \|^{$\|^}$' | tee -a "$out/layouts.jsonl" | cut -c1-400
+            2>&1 | keep "$out/layouts.jsonl"
         ;;
     profile)
         # Nsight Compute on the step kernels of the limp ragdoll with self-collision (the slow
