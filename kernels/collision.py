@@ -115,9 +115,16 @@ _GOLDEN_ITERS = wp.constant(24)  # golden-section steps for capsule-box: bracket
 # small helpers
 # --------------------------------------------------------------------------------------------
 @wp.func
+def storage_index(worlds: int, world: int, slot: int) -> int:
+    """Where contact slot ``slot`` of world ``world`` lies in arrays of ``worlds`` worlds stored
+    [contact, world] (worlds 0 counts as 1)."""
+    return slot * wp.max(worlds, 1) + world
+
+
+@wp.func
 def contact_index(out: ContactOut, slot: int) -> int:
     """Storage index of slot ``slot`` of world ``out.world``."""
-    return slot * wp.max(out.worlds, 1) + out.world
+    return storage_index(out.worlds, out.world, slot)
 
 
 @wp.func

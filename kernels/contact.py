@@ -24,7 +24,7 @@ body-body contact).
 import warp as wp
 
 from kernels.collision import (ContactOut, collide_geom_hfield, collide_geom_plane, collide_geoms, max_contacts_hfield,
-                               max_contacts_pair, max_contacts_plane)
+                               max_contacts_pair, max_contacts_plane, storage_index)
 from kernels.types import ModelArrays, StateArrays
 
 wp.set_module_options({"enable_backward": False})  # forward simulation only: halves compile time
@@ -100,6 +100,12 @@ def geom_world_pose(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, g:
     b = cm.geom_body[g]
     bq = s.body_quat[w, b]
     return s.body_pos[w, b] + wp.quat_rotate(bq, cm.geom_pos[g]), bq * cm.geom_quat[g]
+
+
+@wp.func
+def _point(cs: ContactState, w: int, c: int) -> int:
+    """Index of world w's contact c in cs.points (stored [contact, world])."""
+    return storage_index(cs.points.worlds, w, c)
 
 
 @wp.func
@@ -276,7 +282,6 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     Reads cs (points, bodies, modes, friction_coef, slide_force), s.body_pos, s.body_vel; adds into s.body_IA, s.body_pA (scratch).
     """
     origin = s.body_pos[w, 0]
-    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     kn = (cm.stiffness * dt + cm.damping) * dt
     run_body = int(-1)
     run_ia = wp.spatial_matrix()
@@ -293,12 +298,12 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
                 run_body = a
                 run_ia = wp.spatial_matrix()
                 run_pa = wp.spatial_vector()
-            n = cs.points.normal[c * W + w]
-            p = cs.points.pos[c * W + w] - origin
+            n = cs.points.normal[_point(cs, w, c)]
+            p = cs.points.pos[_point(cs, w, c)] - origin
             v = relative_velocity(s, w, a, b)
             fn = row_force(p, n)
             vn = wp.dot(fn, v)
-            lam0 = normal_force_at_rest_acc(cm, cs.points.depth[c * W + w], vn, dt, b)
+            lam0 = normal_force_at_rest_acc(cm, cs.points.depth[_point(cs, w, c)], vn, dt, b)
             scale_n = _row_scale(cm, b, kn)
             run_ia = run_ia + _row_inertia(fn, kn, scale_n)
             run_pa = run_pa + _row_bias(m, fn, lam0, kn, scale_n)
@@ -342,11 +347,10 @@ def evaluate_contact(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     returns (lambda_n, friction of the rows, slip, end-of-step slip, end-of-step slip as the
     rows see it, inverse mass of body b or 0 against static geometry)."""
     origin = s.body_pos[w, 0]
-    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     a = cs.body_a[c, w]
     b = cs.body_b[c, w]
-    n = cs.points.normal[c * W + w]
-    p = cs.points.pos[c * W + w] - origin
+    n = cs.points.normal[_point(cs, w, c)]
+    p = cs.points.pos[_point(cs, w, c)] - origin
     v = relative_velocity(s, w, a, b)
     acc = relative_acceleration(m, s, w, a, b)
     coef = cs.friction_coef[c, w]
@@ -360,7 +364,7 @@ def evaluate_contact(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
         inv_mass_b = cm.body_inv_mass[b]
     fn = row_force(p, n)
     vn = wp.dot(fn, v)
-    lam = scale_n * (normal_force_at_rest_acc(cm, cs.points.depth[c * W + w], vn, dt, b) - kn * wp.dot(fn, acc_force))
+    lam = scale_n * (normal_force_at_rest_acc(cm, cs.points.depth[_point(cs, w, c)], vn, dt, b) - kn * wp.dot(fn, acc_force))
     slip_row = tangential_velocity(n, p, v + acc_force * dt)
     friction = slip_row * (-_effective_coef(coef, inv_mass_b, dt))
     return lam, friction, tangential_velocity(n, p, v), tangential_velocity(n, p, v + acc * dt), slip_row, inv_mass_b
@@ -439,15 +443,14 @@ def init_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
     Reads cs.points, cs.body_a/b, cs.mu, s.body_pos, s.body_vel, s.body_acc; writes cs.mode, cs.friction_coef, cs.slide_force, cs.flags.
     """
     origin = s.body_pos[w, 0]
-    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     for c in range(cs.count[w]):
-        n = cs.points.normal[c * W + w]
-        p = cs.points.pos[c * W + w] - origin
+        n = cs.points.normal[_point(cs, w, c)]
+        p = cs.points.pos[_point(cs, w, c)] - origin
         v = relative_velocity(s, w, cs.body_a[c, w], cs.body_b[c, w])
         vn = wp.dot(row_force(p, n), v)
         cs.flags[c, w] = 0
         _set_coef(cm, cs, w, c, cm.friction_damping)
-        if cs.points.depth[c * W + w] - dt * vn > 0.0:
+        if cs.points.depth[_point(cs, w, c)] - dt * vn > 0.0:
             lam, _friction, slip, _slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
             _set_coef(cm, cs, w, c, coulomb_coef(cm, cs.mu[c, w] * lam, slip, slip_row, inv_mass_b, dt))
         else:
@@ -475,21 +478,20 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
     Reads cs.points, cs.mu, cs.body_a/b, cs.friction_coef, cs.slide_force, cs.flags, s.body_pos, s.body_vel, s.body_acc; writes cs.force, cs.mode, cs.friction_coef, cs.slide_force, cs.flags; returns the number of changes.
     """
     origin = s.body_pos[w, 0]
-    W = wp.max(cs.points.worlds, 1)  # storage [contact, world], as collision.contact_index
     changes = int(0)
     for c in range(cs.count[w]):
-        n = cs.points.normal[c * W + w]
+        n = cs.points.normal[_point(cs, w, c)]
         lam, friction, slip, slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
         friction = friction + cs.slide_force[c, w]
         mode = cs.mode[c, w]
         flags = cs.flags[c, w]
         limit = cs.mu[c, w] * lam
         if mode == CONTACT_OFF:
-            p = cs.points.pos[c * W + w] - origin
+            p = cs.points.pos[_point(cs, w, c)] - origin
             v = relative_velocity(s, w, cs.body_a[c, w], cs.body_b[c, w])
             acc = relative_acceleration(m, s, w, cs.body_a[c, w], cs.body_b[c, w])
             fn = row_force(p, n)
-            if lam > 0.0 and cs.points.depth[c * W + w] - dt * (wp.dot(fn, v) + dt * wp.dot(fn, acc)) > 0.0:
+            if lam > 0.0 and cs.points.depth[_point(cs, w, c)] - dt * (wp.dot(fn, v) + dt * wp.dot(fn, acc)) > 0.0:
                 _set_coef(cm, cs, w, c, coulomb_coef(cm, 0.0, slip, slip_row, inv_mass_b, dt))
                 changes += 1
             cs.force[c, w] = wp.vec3(0.0)
