@@ -30,7 +30,8 @@ from train.normalizer import RunningNormalizer
 from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, export_pulse,
                          gaussian_kl, latent_regu, read_pulse_checkpoint)
-from train.runner import EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason, save_atomic
+from train.runner import (EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason,
+                          note_step_layout_change, save_atomic)
 from warp_sim.envs.config import ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
@@ -259,6 +260,7 @@ class PulseDistiller:
         if ("mining" in ckpt) != (self.miner is not None):
             raise ValueError(f"{path}: field 'mining' is {'present' if 'mining' in ckpt else 'missing'} but "
                              f"PulseConfig.mining.enabled is {self.miner is not None}")
+        note_step_layout_change(path, ckpt, self.run_cfg, "pulse")
         self.nets.load_state_dict(ckpt["nets"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.obs_normalizer.load_state_dict(ckpt["obs_normalizer"])

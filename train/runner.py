@@ -35,6 +35,17 @@ CHECKPOINT_VERSION = 1
 
 
 # ---------------------------------------------------------------------------- file helpers
+def note_step_layout_change(path, ckpt: dict, run_cfg, who: str) -> None:
+    """Say so when a run resumes with another --step-layout than its checkpoint was written with:
+    the layouts compute the same step, but on a GPU their rounding may differ, so the
+    continuation need not be bitwise that of the original run."""
+    saved = (ckpt.get("config") or {}).get("run", {}).get("step_layout", "fused")
+    layout = getattr(run_cfg, "step_layout", "fused")
+    if saved != layout:
+        print(f"[{who}] note: {path} was written with --step-layout {saved}, this run uses {layout}: "
+              "on a GPU the continuation need not be bitwise that of the original run")
+
+
 def save_atomic(path: pathlib.Path, obj) -> None:
     """torch.save through a temp file in the same folder, moved into place when complete."""
     path = pathlib.Path(path)
@@ -412,12 +423,8 @@ class Runner:
                 raise ValueError(f"{path}: field {key!r} is {'present' if key in ckpt else 'missing'} but "
                                  f"ImitateConfig.{switch}.enabled is {part is not None}: resume with the "
                                  "switches the run was started with")
-        saved_layout = (ckpt.get("config") or {}).get("run", {}).get("step_layout", "fused")
-        layout = getattr(self.run_cfg, "step_layout", "fused")
-        if saved_layout != layout and self.is_main:
-            # the layouts compute the same step; only a GPU's rounding may differ between them
-            print(f"[runner] note: {path} was written with --step-layout {saved_layout}, this run uses "
-                  f"{layout}: on a GPU the continuation need not be bitwise that of the original run")
+        if self.is_main:
+            note_step_layout_change(path, ckpt, self.run_cfg, "runner")
         self.ppo.load_state_dict(ckpt["ppo"])
         if self.amp is not None:
             self.amp.load_state_dict(ckpt["amp"], where=str(path))

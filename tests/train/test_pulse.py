@@ -34,14 +34,14 @@ def _teacher(tmp_path):
     return export_policy(tmp_path / "teacher_run" / "latest.pt", tmp_path / "teacher.safetensors")
 
 
-def _cfg(out, iterations, resume=False, checkpoint_every=0, **distill):
+def _cfg(out, iterations, resume=False, checkpoint_every=0, step_layout="fused", **distill):
     d = dict(horizon=8, minibatch_size=128, mini_epochs=2, learning_rate=3e-3)
     d.update(distill)
     return PulseConfig(
         net=PulseNetConfig(latent_dim=4, encoder_hidden=(32, 32), prior_hidden=(32,), decoder_hidden=(32, 32)),
         distill=DistillConfig(**d),
         run=RunConfig(num_worlds=32, device="cpu", precision="fp32", checkpoint_every=checkpoint_every,
-                      max_iterations=iterations, resume=resume, out=str(out)))
+                      max_iterations=iterations, resume=resume, out=str(out), step_layout=step_layout))
 
 
 def _distill(out, teacher_path, iterations, **kw):
@@ -162,6 +162,15 @@ def test_export_load_round_trip_and_prior_sampling(tmp_path, teacher_path):
         exact.prior(obs)
     with pytest.raises(ValueError, match="metadata field 'pulse' missing"):
         load_pulse(teacher_path)
+
+
+def test_resume_with_another_step_layout_says_so(tmp_path, teacher_path, capsys):
+    _distill(tmp_path, teacher_path, 2, checkpoint_every=2)
+    capsys.readouterr()
+    _distill(tmp_path, teacher_path, 3, checkpoint_every=1, resume=True, step_layout="compact")
+    assert "[pulse] note:" in capsys.readouterr().out
+    _distill(tmp_path, teacher_path, 4, checkpoint_every=1, resume=True, step_layout="compact")
+    assert "--step-layout" not in capsys.readouterr().out
 
 
 def test_resume_continues_to_the_same_numbers(tmp_path, teacher_path):
