@@ -55,6 +55,7 @@ class ContactModel:
     geom_pos: wp.array(dtype=wp.vec3)
     geom_quat: wp.array(dtype=wp.quat)
     geom_size: wp.array(dtype=wp.vec3)
+    geom_rbound: wp.array(dtype=float)  # m: radius of a sphere about the geom's centre that holds it
     geom_friction: wp.array(dtype=float)  # sliding friction coefficient
     body_inv_mass: wp.array(dtype=float)  # 1 / body mass, for body-body contact rows
 
@@ -168,10 +169,8 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
         if count + max_contacts_pair(cm.geom_type[ga], cm.geom_type[gb]) <= cap:
             pa, qa = geom_world_pose(m, cm, s, w, ga)
             pb, qb = geom_world_pose(m, cm, s, w, gb)
-            # cheap bounding-sphere reject before the narrow phase
-            ra = wp.length(cm.geom_size[ga]) + cm.margin
-            rb = wp.length(cm.geom_size[gb])
-            if wp.length(pa - pb) < ra + rb:
+            # cheap bounding-sphere reject before the narrow phase (each sphere holds its geom)
+            if wp.length(pa - pb) < cm.geom_rbound[ga] + cm.geom_rbound[gb] + cm.margin:
                 n = collide_geoms(cm.geom_type[ga], pa, qa, cm.geom_size[ga], cm.geom_type[gb], pb, qb,
                                   cm.geom_size[gb], cm.margin, count, pts)
                 mu = wp.max(cm.geom_friction[ga], cm.geom_friction[gb])

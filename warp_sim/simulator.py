@@ -178,6 +178,19 @@ def collision_pairs(model: Model, self_collision: bool):
     return planes, plane_geoms, body_geoms, pairs
 
 
+def geom_bounding_radius(model: Model) -> np.ndarray:
+    """(ngeom,) radius about each geom's centre of a sphere that holds the whole geom (MuJoCo's
+    geom_rbound): sphere r, capsule r + half length (its end caps reach that far along the axis),
+    box |half extents|; 0 for planes (never in a pair)."""
+    size = np.asarray(model.geom_size, dtype=np.float64).reshape(-1, 3)
+    kind = np.asarray(model.geom_type)
+    rbound = np.zeros(len(size))
+    rbound[kind == GEOM_SPHERE] = size[kind == GEOM_SPHERE, 0]
+    rbound[kind == GEOM_CAPSULE] = size[kind == GEOM_CAPSULE, 0] + size[kind == GEOM_CAPSULE, 1]
+    rbound[kind == GEOM_BOX] = np.linalg.norm(size[kind == GEOM_BOX], axis=1)
+    return rbound
+
+
 def contact_model(model: Model, num_worlds: int, device, params: ContactParams, terrain=None,
                   world_terrain=None, self_collision: bool = False) -> ContactModel:
     planes, plane_geoms, body_geoms, pairs = collision_pairs(model, self_collision)
@@ -197,6 +210,7 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     cm.geom_pos = _f32(model.geom_pos.reshape(-1, 3), wp.vec3, device)
     cm.geom_quat = _f32(model.geom_quat.reshape(-1, 4), wp.quat, device)
     cm.geom_size = _f32(model.geom_size.reshape(-1, 3), wp.vec3, device)
+    cm.geom_rbound = _f32(geom_bounding_radius(model), float, device)
     cm.geom_friction = _f32(model.geom_friction[:, 0] if model.ngeom else np.zeros(0), float, device)
     plane_normals = []
     for g in planes:

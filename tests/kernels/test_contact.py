@@ -499,3 +499,48 @@ def test_each_world_gets_the_contacts_a_one_world_simulator_gives_it():
                 a, b = a[:n], b[:n]
             assert torch.equal(a, b), f"world {w}: {name}"
         assert torch.equal(many.qpos[w], sim.qpos[0])
+
+
+CAPSULE_TIPS_XML = """
+<mujoco>
+  <option timestep="0.008333333" gravity="0 0 0"/>
+  <worldbody>
+    <body name="lower" pos="0 0 1">
+      <freejoint/>
+      <geom name="lower" type="capsule" size="0.04 0.3" mass="1"/>
+    </body>
+    <body name="upper" pos="0.01 0 {z}">
+      <freejoint/>
+      <geom name="upper" type="capsule" size="0.04 0.3" mass="1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize("gap", [-0.004, 0.02])
+def test_capsules_touching_end_to_end_make_the_contact_mujoco_makes(tmp_path, gap):
+    """Two long capsules along z, tip to tip (1 cm apart sideways): their only contact is
+    between the end caps, 0.34 m from either centre. The pair's bounding-sphere reject must
+    hold the whole capsule (r + half length = 0.34 m, not |(r, half length)| = 0.303 m, which
+    dropped this contact). Oracle: MuJoCo's contact of the same pair (margin set to ours);
+    4 mm deep and 2 cm apart (inside our 5 cm margin)."""
+    from warp_sim.simulator import ContactParams
+
+    z = 1.0 + 2 * (0.3 + 0.04) + gap
+    path = tmp_path / "tips.xml"
+    path.write_text(CAPSULE_TIPS_XML.format(z=z))
+    margin = ContactParams().margin
+    mj = mujoco.MjModel.from_xml_path(str(path))
+    mj.geom_margin[:] = margin / 2  # MuJoCo adds both geoms' margins
+    d = mujoco.MjData(mj)
+    mujoco.mj_forward(mj, d)
+    assert d.ncon >= 1  # MuJoCo writes this one contact twice (its near-parallel capsule case)
+    mj_depth = -min(d.contact[i].dist for i in range(d.ncon))
+    sim = Simulator(load_ours(path), 1, device="cpu", dt=DT, substeps=1)
+    sim.step()  # contacts of the start state (zero gravity, nothing moves before detection)
+    n = int(sim.contact_count[0])
+    assert n >= 1, "no contact between the capsule tips"
+    k = int(torch.argmax(sim.contact_depth[0, :n]))
+    assert sim.contact_depth[0, k].item() == pytest.approx(mj_depth, abs=1e-4)
+    np.testing.assert_allclose(np.abs(sim.contact_normal[0, k].numpy()), np.abs(d.contact[0].frame[:3]), atol=1e-3)
