@@ -544,3 +544,61 @@ def test_capsules_touching_end_to_end_make_the_contact_mujoco_makes(tmp_path, ga
     k = int(torch.argmax(sim.contact_depth[0, :n]))
     assert sim.contact_depth[0, k].item() == pytest.approx(mj_depth, abs=1e-4)
     np.testing.assert_allclose(np.abs(sim.contact_normal[0, k].numpy()), np.abs(d.contact[0].frame[:3]), atol=1e-3)
+
+
+def test_self_collision_contacts_of_random_poses_match_mujoco():
+    """128 random humanoid poses in the air (hinges uniform in +-1.2 rad, so limbs cross the
+    body and each other): the body pairs that MuJoCo finds within the contact margin, with
+    the same pair filtering, against ours, and the depth of each pair's deepest contact.
+    Every pair MuJoCo reports we report, except box-box pairs that are still apart (a
+    corner-to-corner near miss inside the margin, collide_box_box's documented gap); none
+    beyond MuJoCo's. Where MuJoCo's depth is under 1 cm both compute the same geometry and the
+    depths agree within 0.1 mm (capsule pairs) and 0.5 mm (box-box); deeper overlaps have no
+    unique depth and are not compared. (Before the capsule bound of 7e8954a, 17 % of the pairs
+    in contact, all still apart, were missed.)"""
+    from oracle import qpos_ours_to_mj
+    from warp_sim.model import GEOM_BOX
+    from warp_sim.simulator import ContactParams
+
+    W = 128
+    rng = np.random.default_rng(1)
+    model = load_ours(HUMANOID_XML)
+    mj = mujoco.MjModel.from_xml_path(str(HUMANOID_XML))
+    mj.geom_margin[:] = ContactParams().margin / 2  # MuJoCo adds the margins of both geoms
+    d = mujoco.MjData(mj)
+    q = np.tile(model.qpos0, (W, 1))
+    q[:, 2] += 1.0  # off the floor: body-body contacts only
+    hinges = [int(model.jnt_qpos_adr[j]) for j in range(model.njnt) if model.jnt_type[j] == 3]
+    q[:, hinges] = rng.uniform(-1.2, 1.2, (W, len(hinges)))
+    sim = Simulator(model, W, device="cpu", dt=DT, substeps=1, self_collision=True)
+    sim.reset(list(range(W)), torch.as_tensor(q, dtype=torch.float32), torch.zeros(W, model.nv))
+    sim.step()  # detection sees the reset state; the contacts stay in the views
+    box = {int(model.geom_body[g]) for g in range(model.ngeom) if model.geom_type[g] == GEOM_BOX}
+    matched, missed = 0, []
+    for w in range(W):
+        ours = {}
+        for k in range(int(sim.contact_count[w])):
+            a, b = int(sim.contact_body[w, k]), int(sim._cs.body_b.numpy()[k, w])
+            if b >= 0:
+                key = tuple(sorted((a, b)))
+                ours[key] = max(ours.get(key, -1.0), float(sim.contact_depth[w, k]))
+        d.qpos[:] = qpos_ours_to_mj(mj, q[w])
+        mujoco.mj_forward(mj, d)
+        theirs = {}
+        for c in d.contact[:d.ncon]:
+            a, b = int(mj.geom_bodyid[c.geom1]) - 1, int(mj.geom_bodyid[c.geom2]) - 1  # ours has no world body
+            if a >= 0 and b >= 0:
+                key = tuple(sorted((a, b)))
+                theirs[key] = max(theirs.get(key, -1.0), -float(c.dist))
+        assert set(ours) <= set(theirs), f"world {w}: pairs MuJoCo does not find: {set(ours) - set(theirs)}"
+        for key, depth in theirs.items():
+            both_boxes = key[0] in box and key[1] in box
+            if key not in ours:
+                missed.append((w, key, depth))
+                assert both_boxes and depth < 0.0, f"world {w}: missed pair {key}, MuJoCo depth {depth:.4f} m"
+                continue
+            matched += 1
+            if depth < 0.01:
+                tol = 5e-4 if both_boxes else 1e-4
+                assert abs(ours[key] - depth) < tol, (w, key, ours[key], depth)
+    assert matched > 1000 and len(missed) <= 0.01 * matched, (matched, missed)
