@@ -166,7 +166,10 @@ def _kernel_properties(sim):
     kernels = [step.step_kernel]
     if sim.step_layout != "fused":
         kernels = [step_staged.substep_begin_kernel, step_staged.solve_round_kernel, step_staged.substep_end_kernel]
-    if sim.step_layout == "compact":
+    if sim.step_layout == "pairs":
+        kernels[0:1] = [step_staged.substep_kinematics_kernel, step_staged.pair_contacts_kernel,
+                        step_staged.substep_contacts_kernel]
+    if sim.step_layout in ("compact", "pairs"):
         kernels += [step_staged.list_solving_kernel, step_staged.solve_round_listed_kernel]
     try:
         props = [wp.get_cuda_kernel_properties(k, device=sim.device, block_dim=sim.block_dim) for k in kernels]

@@ -90,17 +90,17 @@ base_ab() {  # seconds
 
 case "${1:-}" in
     bench-short)
-        # for a call with little device time: fused and compact beside MuJoCo Warp, then the base A/B
+        # for a call with little device time: fused, compact and pairs beside MuJoCo Warp, then the base A/B
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
-        layouts_vs_mjw "${2:-200}" fused compact
+        layouts_vs_mjw "${2:-200}" fused compact pairs
         base_ab 55
         ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
         # first, so that a call cut short still brings it back
-        layouts_vs_mjw 280 fused staged compact
+        layouts_vs_mjw 280 fused compact pairs staged
         base_ab 55
         timeout 100 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
@@ -127,11 +127,12 @@ case "${1:-}" in
         # after the 30 warm-up control steps (landed), counting matching launches only: fused 1
         # per control step (2 of them profiled), staged 24 (begin, 4 rounds, end per physics step,
         # 4 physics steps; one physics step profiled; compact likewise: its listed rounds match
-        # solve_round). Run after `bench`, which rewrites gpu.txt.
-        for spec in "fused 30 2" "staged 720 6" "compact 720 6"; do
+        # solve_round; pairs: its pair_contacts launch and the rounds). Run after `bench`, which
+        # rewrites gpu.txt.
+        for spec in "fused 30 2" "staged 720 6" "compact 720 6" "pairs 720 6"; do
             read -r layout skip count <<< "$spec"
             echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout" >> "$out/gpu.txt"
-            timeout -k 10 140 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end" \
+            timeout -k 10 110 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end|pair_contacts" \
                 --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
                 --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
                 python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \

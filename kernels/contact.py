@@ -129,17 +129,15 @@ def _label(cs: ContactState, w: int, first: int, n: int, room: int, body_a: int,
 
 
 @wp.func
-def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int):
-    """All contact candidates of world w (within the margin) into cs.
-    Reads s.body_pos, s.body_quat; writes cs.points, cs.count, cs.overflow and the per-contact labels.
-    """
+def _detect_static(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
+                   pts: ContactOut) -> int:
+    """The first part of detect_contacts: world w's body geoms against the planes and its
+    terrain, into its slots from 0; the number of slots used. Clears cs.overflow[w] first.
+    A pair is tested only with room for its maximum (collision.max_contacts_*) so the narrow
+    phase never writes past this world's slots."""
     cap = cm.max_contacts
-    pts = cs.points  # this world's copy: the narrow phase writes its slots (collision.contact_index)
-    pts.world = w
     count = int(0)
     cs.overflow[w] = 0
-    # A pair is tested only with room for its maximum (collision.max_contacts_*) so the
-    # narrow phase never writes past this world's slots.
     for p in range(cm.plane_pos.shape[0]):
         for i in range(cm.plane_geoms.shape[0]):
             g = cm.plane_geoms[i]
@@ -163,18 +161,95 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
                 count += _label(cs, w, count, n, cap - count, cm.geom_body[g], -1, mu)
             else:
                 cs.overflow[w] = cs.overflow[w] + 1
+    return count
+
+
+@wp.func
+def _pair_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, i: int, base: int,
+                   pts: ContactOut) -> int:
+    """The narrow phase of body-body pair i of world w into pts' slots from base; the number
+    written (at most max_contacts_pair of its types)."""
+    ga = cm.pair_geom_a[i]
+    gb = cm.pair_geom_b[i]
+    pa, qa = geom_world_pose(m, cm, s, w, ga)
+    pb, qb = geom_world_pose(m, cm, s, w, gb)
+    n = int(0)
+    # cheap bounding-sphere reject before the narrow phase (each sphere holds its geom)
+    if wp.length(pa - pb) < cm.geom_rbound[ga] + cm.geom_rbound[gb] + cm.margin:
+        n = collide_geoms(cm.geom_type[ga], pa, qa, cm.geom_size[ga], cm.geom_type[gb], pb, qb,
+                          cm.geom_size[gb], cm.margin, base, pts)
+    return n
+
+
+@wp.func
+def _label_pair(cm: ContactModel, cs: ContactState, w: int, i: int, first: int, n: int) -> int:
+    """_label for the n contacts of body-body pair i at world w's slots first.."""
+    ga = cm.pair_geom_a[i]
+    gb = cm.pair_geom_b[i]
+    mu = wp.max(cm.geom_friction[ga], cm.geom_friction[gb])
+    return _label(cs, w, first, n, cm.max_contacts - first, cm.geom_body[ga], cm.geom_body[gb], mu)
+
+
+@wp.func
+def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int):
+    """All contact candidates of world w (within the margin) into cs.
+    Reads s.body_pos, s.body_quat; writes cs.points, cs.count, cs.overflow and the per-contact labels.
+    """
+    pts = cs.points  # this world's copy: the narrow phase writes its slots (collision.contact_index)
+    pts.world = w
+    count = _detect_static(m, cm, s, cs, w, pts)
     for i in range(cm.pair_geom_a.shape[0]):
         ga = cm.pair_geom_a[i]
         gb = cm.pair_geom_b[i]
-        if count + max_contacts_pair(cm.geom_type[ga], cm.geom_type[gb]) <= cap:
-            pa, qa = geom_world_pose(m, cm, s, w, ga)
-            pb, qb = geom_world_pose(m, cm, s, w, gb)
-            # cheap bounding-sphere reject before the narrow phase (each sphere holds its geom)
-            if wp.length(pa - pb) < cm.geom_rbound[ga] + cm.geom_rbound[gb] + cm.margin:
-                n = collide_geoms(cm.geom_type[ga], pa, qa, cm.geom_size[ga], cm.geom_type[gb], pb, qb,
-                                  cm.geom_size[gb], cm.margin, count, pts)
-                mu = wp.max(cm.geom_friction[ga], cm.geom_friction[gb])
-                count += _label(cs, w, count, n, cap - count, cm.geom_body[ga], cm.geom_body[gb], mu)
+        if count + max_contacts_pair(cm.geom_type[ga], cm.geom_type[gb]) <= cm.max_contacts:
+            n = _pair_contacts(m, cm, s, w, i, count, pts)
+            count += _label_pair(cm, cs, w, i, count, n)
+        else:
+            cs.overflow[w] = cs.overflow[w] + 1
+    cs.count[w] = count
+
+
+@wp.struct
+class PairScratch:
+    """The body-body narrow phase run a thread per (pair, world) (``step_layout="pairs"``):
+    pair i's contacts of world w in slots slot[i] .. slot[i] + max_contacts_pair - 1 of
+    points (stored [slot, world] as ContactState's), their number in count[i, w]."""
+
+    points: ContactOut
+    slot: wp.array(dtype=int)  # (pairs,) first slot of each pair
+    count: wp.array2d(dtype=int)  # [pair, world]
+
+
+@wp.func
+def pair_contacts_into_scratch(m: ModelArrays, cm: ContactModel, s: StateArrays, ps: PairScratch,
+                               w: int, i: int):
+    """Pair i of world w into its own slots of ps (every pair, whatever room the world has
+    left: detect_contacts_from_pairs keeps only those detect_contacts would have tested)."""
+    pts = ps.points
+    pts.world = w
+    ps.count[i, w] = _pair_contacts(m, cm, s, w, i, ps.slot[i], pts)
+
+
+@wp.func
+def detect_contacts_from_pairs(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState,
+                               ps: PairScratch, w: int):
+    """detect_contacts with its body-body narrow phase already run into ps: the same contacts in
+    the same slots, the same labels and overflow counts."""
+    pts = cs.points
+    pts.world = w
+    count = _detect_static(m, cm, s, cs, w, pts)
+    for i in range(cm.pair_geom_a.shape[0]):
+        ga = cm.pair_geom_a[i]
+        gb = cm.pair_geom_b[i]
+        if count + max_contacts_pair(cm.geom_type[ga], cm.geom_type[gb]) <= cm.max_contacts:
+            n = ps.count[i, w]
+            for k in range(n):
+                src = storage_index(ps.points.worlds, w, ps.slot[i] + k)
+                dst = storage_index(cs.points.worlds, w, count + k)
+                cs.points.pos[dst] = ps.points.pos[src]
+                cs.points.normal[dst] = ps.points.normal[src]
+                cs.points.depth[dst] = ps.points.depth[src]
+            count += _label_pair(cm, cs, w, i, count, n)
         else:
             cs.overflow[w] = cs.overflow[w] + 1
     cs.count[w] = count

@@ -9,19 +9,37 @@ the staged and fused layouts give bitwise equal states (a compiler may contract 
 differently inside one fused CUDA kernel, so on a GPU they may differ by rounding).
 The compact layout (``step_layout="compact"``) runs the rounds after the first over a list of
 the worlds still solving, rebuilt before each round (``list_solving_kernel``): same functions,
-same states.
+same states. The pairs layout (``step_layout="pairs"``) is the compact one with the body-body
+narrow phase taken out of the per-world kernel: ``substep_kinematics_kernel``, then
+``pair_contacts_kernel`` with a thread per (pair, world) into a scratch of its own slots per
+pair, then ``substep_contacts_kernel`` copying them into the world's slots in pair order (the
+slots the loop of detect_contacts fills): same states again.
 A module of its own: Warp compiles a module as one unit, and the fused default should not pay
 for compiling these.
 """
 
 import warp as wp
 
-from kernels.contact import ContactModel, ContactState
+from kernels.contact import (ContactModel, ContactState, PairScratch, detect_contacts_from_pairs,
+                             init_contact_modes, pair_contacts_into_scratch)
+from kernels.dynamics import body_accelerations_from_qacc
 from kernels.kinematics import fk_world, velocity_world
 from kernels.step import finish_solve, integrate_and_check, prepare_solve, solve_round
 from kernels.types import ModelArrays, StateArrays, step_module_options
 
 wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
+
+
+@wp.func
+def prepare_solve_from_pairs(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState,
+                             ps: PairScratch, w: int, dt: float, contacts: int):
+    """prepare_solve with the body-body narrow phase already run into ps (the pairs layout)."""
+    for d in range(m.nv):
+        s.dof_saturated[d, w] = 0
+    if contacts != 0:
+        detect_contacts_from_pairs(m, cm, s, cs, ps, w)
+        body_accelerations_from_qacc(m, s, w)
+        init_contact_modes(m, cm, s, cs, w, dt)
 
 
 @wp.kernel
@@ -36,6 +54,44 @@ def substep_begin_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
     fk_world(m, s, w)
     velocity_world(m, s, w)
     prepare_solve(m, cm, s, cs, w, dt, contacts)
+    solving[w] = 1
+
+
+@wp.kernel
+def substep_kinematics_kernel(m: ModelArrays, s: StateArrays, solving: wp.array(dtype=int)):
+    """Pairs layout, start of a physics step: kinematics of every live world (a diverged one is
+    not solving)."""
+    w = wp.tid()
+    if s.diverged[w] != 0:
+        solving[w] = 0
+        return
+    fk_world(m, s, w)
+    velocity_world(m, s, w)
+
+
+@wp.kernel
+def pair_contacts_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, ps: PairScratch):
+    """Pairs layout: the body-body narrow phase, a thread per (pair, world), pair-major so that
+    adjacent threads are adjacent worlds of one pair (the same geom types, the same branch)."""
+    t = wp.tid()
+    worlds = s.diverged.shape[0]
+    i = t // worlds
+    w = t - i * worlds
+    if s.diverged[w] != 0:
+        return
+    pair_contacts_into_scratch(m, cm, s, ps, w, i)
+
+
+@wp.kernel
+def substep_contacts_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState,
+                            ps: PairScratch, dt: float, contacts: int, solving: wp.array(dtype=int)):
+    """Pairs layout, after pair_contacts_kernel: the rest of detection (planes, terrain, the
+    pairs' contacts copied into the world's slots in pair order) and the contact modes; marks
+    the world solving."""
+    w = wp.tid()
+    if s.diverged[w] != 0:
+        return
+    prepare_solve_from_pairs(m, cm, s, cs, ps, w, dt, contacts)
     solving[w] = 1
 
 

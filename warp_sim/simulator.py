@@ -17,12 +17,13 @@ import numpy as np
 import torch
 import warp as wp
 
-from kernels.collision import ContactOut
-from kernels.contact import ContactModel, ContactState
+from kernels.collision import MAX_CONTACTS, ContactOut
+from kernels.contact import ContactModel, ContactState, PairScratch
 from kernels.kinematics import fk_batch_kernel, kinematics_kernel
 from kernels.step import MAX_SOLVES, forward_kernel, reset_kernel, step_kernel
-from kernels.step_staged import (list_solving_kernel, solve_round_kernel, solve_round_listed_kernel,
-                                 substep_begin_kernel, substep_end_kernel)
+from kernels.step_staged import (list_solving_kernel, pair_contacts_kernel, solve_round_kernel,
+                                 solve_round_listed_kernel, substep_begin_kernel, substep_contacts_kernel,
+                                 substep_end_kernel, substep_kinematics_kernel)
 from kernels.layout import DEVICE_SIZES, MODEL_FIELDS
 from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
@@ -31,7 +32,8 @@ from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GE
 _wp_initialized = False
 
 
-STEP_LAYOUTS = ("fused", "staged", "compact")  # Simulator(step_layout=...): kernels/step.py, kernels/step_staged.py
+# Simulator(step_layout=...): kernels/step.py, kernels/step_staged.py
+STEP_LAYOUTS = ("fused", "staged", "compact", "pairs")
 
 
 def _init_warp() -> None:
@@ -250,6 +252,29 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     return cm
 
 
+_GEOM_NAMES = {GEOM_SPHERE: "sphere", GEOM_CAPSULE: "capsule", GEOM_BOX: "box"}
+
+
+def pair_scratch(model: Model, cm: ContactModel, num_worlds: int, device) -> PairScratch:
+    """The pairs layout's scratch: each body-body pair's own contact slots (as many as its
+    types can write, collision.MAX_CONTACTS), [slot, world] as the contact state's."""
+    kinds = model.geom_type
+    widths = [MAX_CONTACTS.get((_GEOM_NAMES[int(kinds[a])], _GEOM_NAMES[int(kinds[b])]))
+              or MAX_CONTACTS[(_GEOM_NAMES[int(kinds[b])], _GEOM_NAMES[int(kinds[a])])]
+              for a, b in zip(cm.pair_geom_a.numpy(), cm.pair_geom_b.numpy())]
+    slots = max(int(sum(widths)), 1)
+    ps = PairScratch()
+    ps.points = ContactOut()
+    ps.points.pos = wp.zeros(slots * num_worlds, dtype=wp.vec3, device=device)
+    ps.points.normal = wp.zeros(slots * num_worlds, dtype=wp.vec3, device=device)
+    ps.points.depth = wp.zeros(slots * num_worlds, dtype=float, device=device)
+    ps.points.worlds = num_worlds
+    ps.slot = _i32(np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(np.int32) if widths
+                   else np.zeros(0, np.int32), device)
+    ps.count = wp.zeros((len(widths), num_worlds), dtype=int, device=device)
+    return ps
+
+
 def contact_state(model: Model, num_worlds: int, max_contacts: int, device) -> ContactState:
     W, C = num_worlds, max_contacts
     cs = ContactState()
@@ -331,8 +356,9 @@ class Simulator:
     views of [contact, world] storage, so not contiguous (index them, or ``.contiguous()``).
 
     ``step_layout``: "fused" (a control step is one kernel launch), "staged" (a launch per
-    stage, substep and active-set round, fewer register spills) or "compact" (staged, with the
-    rounds after the first over a list of the worlds still solving); all give the same states.
+    stage, substep and active-set round, fewer register spills), "compact" (staged, with the
+    rounds after the first over a list of the worlds still solving) or "pairs" (compact, with
+    the body-body narrow phase a thread per pair and world); all give the same states.
     """
 
     # writable inputs: assignment copies into the kernels' arrays (zero-copy views stay valid)
@@ -388,7 +414,8 @@ class Simulator:
             raise ValueError(f"block_dim must be >= 1, got {block_dim}")
         # "fused": a control step is one launch; "staged": a launch per stage, substep and
         # active-set round (fewer register spills, more launches; kernels/step_staged.py);
-        # "compact": staged, later rounds over the worlds still solving. Same states.
+        # "compact": staged, later rounds over the worlds still solving; "pairs": compact, with
+        # the body-body narrow phase a thread per (pair, world). Same states.
         if step_layout not in STEP_LAYOUTS:
             raise ValueError(f"step_layout must be one of {STEP_LAYOUTS}, got {step_layout!r}")
         self._step_layout = step_layout
@@ -403,7 +430,8 @@ class Simulator:
         # step() allocates nothing)
         staged = step_layout != "fused"
         self._solving = wp.zeros(self.num_worlds, dtype=int, device=self.device) if staged else None
-        compact = step_layout == "compact"
+        compact = step_layout in ("compact", "pairs")
+        self._pairs = pair_scratch(model, self._cm, self.num_worlds, self.device) if step_layout == "pairs" else None
         self._solving_worlds = wp.zeros(self.num_worlds, dtype=int, device=self.device) if compact else None
         self._solving_count = wp.zeros(1, dtype=int, device=self.device) if compact else None
         has_geometry = (self._cm.plane_geoms.shape[0] > 0 or self._cm.has_terrain != 0
@@ -469,9 +497,18 @@ class Simulator:
     def _step_staged(self) -> None:
         W, m, cm, s, cs, contacts = self.num_worlds, self._m, self._cm, self._s, self._cs, int(self.contacts)
         launch = dict(dim=W, device=self.device, block_dim=self.block_dim)
-        compact = self._step_layout == "compact"
+        compact = self._step_layout in ("compact", "pairs")
+        pairs = self._pairs
         for _sub in range(self.substeps):
-            wp.launch(substep_begin_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self._solving], **launch)
+            if pairs is None:
+                wp.launch(substep_begin_kernel, inputs=[m, cm, s, cs, self.dt, contacts, self._solving], **launch)
+            else:
+                wp.launch(substep_kinematics_kernel, inputs=[m, s, self._solving], **launch)
+                if contacts and cm.pair_geom_a.shape[0] > 0:
+                    wp.launch(pair_contacts_kernel, dim=cm.pair_geom_a.shape[0] * W, inputs=[m, cm, s, pairs],
+                              device=self.device, block_dim=self.block_dim)
+                wp.launch(substep_contacts_kernel, inputs=[m, cm, s, cs, pairs, self.dt, contacts,
+                                                           self._solving], **launch)
             for solve_round in range(MAX_SOLVES):
                 if compact and solve_round > 0:  # every live world solves the first round
                     self._solving_count.zero_()

@@ -400,36 +400,43 @@ def test_humanoid_stands_on_a_heightfield_and_reports_local_heights():
 
 def test_staged_step_layouts_equal_the_fused_kernel():
     """Simulator(step_layout="staged") launches the fused kernel's stages separately (kernels/
-    step.py), "compact" also lists the worlds still solving before each later round: the humanoid
-    dropped limp with self-collision on (contacts, stick/slide rounds up to the cap, body-body
-    pairs) and one world made to diverge give bitwise equal states, contacts and solve counts
-    after every control step (a world listed once too often or too rarely would change its
-    solve count)."""
+    step.py), "compact" also lists the worlds still solving before each later round, "pairs"
+    runs the body-body narrow phase a thread per (pair, world) and copies the contacts into the
+    world's slots afterwards: the humanoid dropped limp with self-collision on (contacts,
+    stick/slide rounds up to the cap, body-body pairs) and one world made to diverge give
+    bitwise equal states, contacts and solve counts after every control step (a world listed
+    once too often or too rarely would change its solve count), also with too few contact
+    slots (the pairs that find no room must be the same ones, and so the overflow counts)."""
     from eval.bench import _prepare_model, initial_state
 
-    from warp_sim.simulator import ContactParams
+    from warp_sim.simulator import STEP_LAYOUTS, ContactParams
 
     model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
     q, _, _ = initial_state(model, 6, "ragdoll")
     # the growing friction tolerance makes each round's own index matter, not only the last flag
+    configs = [ContactParams(friction_tolerance_growth=1.0), ContactParams(friction_tolerance_growth=2.0),
+               ContactParams(max_contacts=40)]
+    L = len(STEP_LAYOUTS)
     sims = [Simulator(model, 6, device="cpu", dt=DT, substeps=4, self_collision=True, step_layout=layout,
-                      contact_params=ContactParams(friction_tolerance_growth=growth))
-            for growth in (1.0, 2.0) for layout in ("fused", "staged", "compact")]
+                      contact_params=params)
+            for params in configs for layout in STEP_LAYOUTS]
     for sim in sims:
         sim.reset(list(range(6)), torch.as_tensor(q, dtype=torch.float32))
         sim.qvel[5, 6:] = 5.0e4  # over max_dof_speed: world 5 diverges in its first substep
     for step in range(45):  # falls, lands at ~0.45 s, settles
         for sim in sims:
             sim.step()
-        for fused, *others in (sims[:3], sims[3:]):
+        for fused, *others in (sims[k * L:(k + 1) * L] for k in range(len(configs))):
             for other in others:
                 for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "body_pos", "body_lin_vel", "diverged",
-                             "contact_count", "contact_force", "solve_count"):
+                             "contact_count", "contact_overflow", "contact_pos", "contact_normal",
+                             "contact_depth", "contact_body", "contact_force", "solve_count"):
                     assert torch.equal(getattr(fused, name), getattr(other, name)), \
                         f"{other.step_layout}, growth {other.contact_params.friction_tolerance_growth}: " \
                         f"{name} at control step {step}"
     fused = sims[0]
-    assert not torch.equal(sims[0].solve_count, sims[3].solve_count)  # the growth did change the rounds
+    assert not torch.equal(sims[0].solve_count, sims[L].solve_count)  # the growth did change the rounds
+    assert int(sims[2 * L].contact_overflow.sum()) > 0  # and the 40 slots did overflow
     assert int(fused.diverged[5]) == 1 and int(fused.diverged[:5].sum()) == 0
     assert int(fused.contact_count[:5].min()) > 0  # landed: the comparison covered contacts
     assert int(fused.solve_count[:5].min()) > 45 * 4  # and active-set rounds past the first
