@@ -6,9 +6,10 @@
 #
 #   bash eval/gpu_session.sh bench            # step layouts vs MuJoCo Warp and their A/Bs, env
 #                                             # table, network-only PPO cost (at most 575 s)
-#   bash eval/gpu_session.sh bench-short [S]  # fused and compact vs MuJoCo Warp (S s, default
-#                                             # 200), then the base A/B (55 s)
-#   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll (~5 min)
+#   bash eval/gpu_session.sh bench-short [S]  # fused, compact and pairs vs MuJoCo Warp (S s,
+#                                             # default 200), then the base A/B (55 s)
+#   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll, 4
+#                                             # layouts (at most 8 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets

@@ -24,7 +24,7 @@ from kernels.step import MAX_SOLVES, forward_kernel, reset_kernel, step_kernel
 from kernels.step_staged import (list_solving_kernel, pair_contacts_kernel, solve_round_kernel,
                                  solve_round_listed_kernel, substep_begin_kernel, substep_contacts_kernel,
                                  substep_end_kernel, substep_kinematics_kernel)
-from kernels.layout import DEVICE_SIZES, MODEL_FIELDS
+from kernels.layout import DEVICE_SIZES, GEOM_TYPE_NAMES, MODEL_FIELDS
 from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
                             JOINT_SLIDE, Model)
@@ -252,15 +252,13 @@ def contact_model(model: Model, num_worlds: int, device, params: ContactParams, 
     return cm
 
 
-_GEOM_NAMES = {GEOM_SPHERE: "sphere", GEOM_CAPSULE: "capsule", GEOM_BOX: "box"}
-
-
 def pair_scratch(model: Model, cm: ContactModel, num_worlds: int, device) -> PairScratch:
     """The pairs layout's scratch: each body-body pair's own contact slots (as many as its
-    types can write, collision.MAX_CONTACTS), [slot, world] as the contact state's."""
-    kinds = model.geom_type
-    widths = [MAX_CONTACTS.get((_GEOM_NAMES[int(kinds[a])], _GEOM_NAMES[int(kinds[b])]))
-              or MAX_CONTACTS[(_GEOM_NAMES[int(kinds[b])], _GEOM_NAMES[int(kinds[a])])]
+    types can write, collision.MAX_CONTACTS), [slot, world] as the contact state's. Allocated
+    with the layout even where contacts are off: 642 slots of 28 bytes per world for the
+    humanoid with self-collision (1.2 GB at 65,536 worlds)."""
+    name = [GEOM_TYPE_NAMES[int(t)] for t in model.geom_type]
+    widths = [MAX_CONTACTS.get((name[a], name[b])) or MAX_CONTACTS[(name[b], name[a])]
               for a, b in zip(cm.pair_geom_a.numpy(), cm.pair_geom_b.numpy())]
     slots = max(int(sum(widths)), 1)
     ps = PairScratch()

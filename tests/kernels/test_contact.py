@@ -403,7 +403,8 @@ def test_staged_step_layouts_equal_the_fused_kernel():
     step.py), "compact" also lists the worlds still solving before each later round, "pairs"
     runs the body-body narrow phase a thread per (pair, world) and copies the contacts into the
     world's slots afterwards: the humanoid dropped limp with self-collision on (contacts,
-    stick/slide rounds up to the cap, body-body pairs) and one world made to diverge give
+    stick/slide rounds up to the cap, body-body pairs) and two worlds made to diverge (one at
+    the start, one in a later control step while the others go on) give
     bitwise equal states, contacts and solve counts after every control step (a world listed
     once too often or too rarely would change its solve count), also with too few contact
     slots (the pairs that find no room must be the same ones, and so the overflow counts)."""
@@ -423,23 +424,27 @@ def test_staged_step_layouts_equal_the_fused_kernel():
     for sim in sims:
         sim.reset(list(range(6)), torch.as_tensor(q, dtype=torch.float32))
         sim.qvel[5, 6:] = 5.0e4  # over max_dof_speed: world 5 diverges in its first substep
+    overflowed = 0
     for step in range(45):  # falls, lands at ~0.45 s, settles
         for sim in sims:
+            if step == 40:  # world 4 diverges in the first substep of a control step: the rest skip it
+                sim.qfrc_applied[4, 6:] = 1.0e9
             sim.step()
+        overflowed += int(sims[2 * L].contact_overflow.sum())
         for fused, *others in (sims[k * L:(k + 1) * L] for k in range(len(configs))):
             for other in others:
                 for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "body_pos", "body_lin_vel", "diverged",
                              "contact_count", "contact_overflow", "contact_pos", "contact_normal",
-                             "contact_depth", "contact_body", "contact_force", "solve_count"):
+                             "contact_depth", "contact_body", "contact_mode", "contact_force", "solve_count"):
                     assert torch.equal(getattr(fused, name), getattr(other, name)), \
                         f"{other.step_layout}, growth {other.contact_params.friction_tolerance_growth}: " \
                         f"{name} at control step {step}"
     fused = sims[0]
     assert not torch.equal(sims[0].solve_count, sims[L].solve_count)  # the growth did change the rounds
-    assert int(sims[2 * L].contact_overflow.sum()) > 0  # and the 40 slots did overflow
-    assert int(fused.diverged[5]) == 1 and int(fused.diverged[:5].sum()) == 0
-    assert int(fused.contact_count[:5].min()) > 0  # landed: the comparison covered contacts
-    assert int(fused.solve_count[:5].min()) > 45 * 4  # and active-set rounds past the first
+    assert overflowed > 0  # and the 40 slots did overflow
+    assert fused.diverged.tolist() == [0, 0, 0, 0, 1, 1]
+    assert int(fused.contact_count[:4].min()) > 0  # landed: the comparison covered contacts
+    assert int(fused.solve_count[:4].min()) > 45 * 4  # and active-set rounds past the first
     with pytest.raises(ValueError, match="step_layout"):
         Simulator(model, 1, device="cpu", step_layout="tiled")
     with pytest.raises(AttributeError):  # fixed at construction: the staged flags are allocated then
