@@ -191,6 +191,14 @@ def _label_pair(cm: ContactModel, cs: ContactState, w: int, i: int, first: int, 
 
 
 @wp.func
+def _pair_fits(cm: ContactModel, i: int, count: int) -> int:
+    """1 when a world with count slots used has room for all that body-body pair i can write
+    (the rule of both detection paths, which must agree slot for slot)."""
+    need = max_contacts_pair(cm.geom_type[cm.pair_geom_a[i]], cm.geom_type[cm.pair_geom_b[i]])
+    return int(count + need <= cm.max_contacts)
+
+
+@wp.func
 def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int):
     """All contact candidates of world w (within the margin) into cs.
     Reads s.body_pos, s.body_quat; writes cs.points, cs.count, cs.overflow and the per-contact labels.
@@ -199,9 +207,7 @@ def detect_contacts(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Contac
     pts.world = w
     count = _detect_static(m, cm, s, cs, w, pts)
     for i in range(cm.pair_geom_a.shape[0]):
-        ga = cm.pair_geom_a[i]
-        gb = cm.pair_geom_b[i]
-        if count + max_contacts_pair(cm.geom_type[ga], cm.geom_type[gb]) <= cm.max_contacts:
+        if _pair_fits(cm, i, count) != 0:
             n = _pair_contacts(m, cm, s, w, i, count, pts)
             count += _label_pair(cm, cs, w, i, count, n)
         else:
@@ -239,9 +245,7 @@ def detect_contacts_from_pairs(m: ModelArrays, cm: ContactModel, s: StateArrays,
     pts.world = w
     count = _detect_static(m, cm, s, cs, w, pts)
     for i in range(cm.pair_geom_a.shape[0]):
-        ga = cm.pair_geom_a[i]
-        gb = cm.pair_geom_b[i]
-        if count + max_contacts_pair(cm.geom_type[ga], cm.geom_type[gb]) <= cm.max_contacts:
+        if _pair_fits(cm, i, count) != 0:
             n = ps.count[i, w]
             for k in range(n):
                 src = storage_index(ps.points.worlds, w, ps.slot[i] + k)

@@ -42,31 +42,34 @@ def prepare_solve_from_pairs(m: ModelArrays, cm: ContactModel, s: StateArrays, c
         init_contact_modes(m, cm, s, cs, w, dt)
 
 
+@wp.func
+def kinematics_if_live(m: ModelArrays, s: StateArrays, solving: wp.array(dtype=int), w: int) -> int:
+    """Kinematics of world w at the start of a physics step, 1 if it is live; a diverged world
+    is skipped and marked not solving (0)."""
+    if s.diverged[w] != 0:
+        solving[w] = 0
+        return 0
+    fk_world(m, s, w)
+    velocity_world(m, s, w)
+    return 1
+
+
 @wp.kernel
 def substep_begin_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
                          contacts: int, solving: wp.array(dtype=int)):
     """Staged layout, start of a physics step: kinematics, contact detection and contact modes
     of every live world; marks it ``solving``. A diverged world is skipped (not solving)."""
     w = wp.tid()
-    if s.diverged[w] != 0:
-        solving[w] = 0
-        return
-    fk_world(m, s, w)
-    velocity_world(m, s, w)
-    prepare_solve(m, cm, s, cs, w, dt, contacts)
-    solving[w] = 1
+    if kinematics_if_live(m, s, solving, w) != 0:
+        prepare_solve(m, cm, s, cs, w, dt, contacts)
+        solving[w] = 1
 
 
 @wp.kernel
 def substep_kinematics_kernel(m: ModelArrays, s: StateArrays, solving: wp.array(dtype=int)):
     """Pairs layout, start of a physics step: kinematics of every live world (a diverged one is
     not solving)."""
-    w = wp.tid()
-    if s.diverged[w] != 0:
-        solving[w] = 0
-        return
-    fk_world(m, s, w)
-    velocity_world(m, s, w)
+    kinematics_if_live(m, s, solving, wp.tid())
 
 
 @wp.kernel
