@@ -135,6 +135,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
         "step_layout": step_layout, "friction_tolerance_growth": friction_tolerance_growth,
         "max_unroll": _step_max_unroll(),  # WARP_SIM_MAX_UNROLL (kernels/types.py)
+        "spill_to_shared": _step_spill_to_shared(),  # WARP_SIM_SPILL_TO_SHARED (kernels/types.py)
         # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
         "qpos_sha1": state_digest(sim.qpos),
     }
@@ -152,6 +153,13 @@ def _step_max_unroll() -> int:
     from kernels import step
 
     return int(wp.get_module(step.__name__).options["max_unroll"])
+
+
+def _step_spill_to_shared():
+    """The launch bound of the step kernels built to spill registers to shared memory, or None."""
+    from kernels.types import STEP_MAX_BLOCK_DIM
+
+    return STEP_MAX_BLOCK_DIM
 
 
 def _kernel_properties(sim):

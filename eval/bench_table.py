@@ -16,7 +16,8 @@ import json
 import pathlib
 import sys
 
-DEFAULTS = {"source": None, "max_unroll": 16, "friction_tolerance_growth": 1.0, "block_dim": 64}
+DEFAULTS = {"source": None, "max_unroll": 16, "spill_to_shared": None, "friction_tolerance_growth": 1.0,
+            "block_dim": 64}
 
 
 def read_records(paths) -> list[dict]:

@@ -5,11 +5,11 @@
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
 #   bash eval/gpu_session.sh bench            # step layouts vs MuJoCo Warp and their A/Bs, env
-#                                             # table, network-only PPO cost (at most 575 s)
+#                                             # table, network-only PPO cost (at most 570 s)
 #   bash eval/gpu_session.sh bench-short [S]  # fused, compact and pairs vs MuJoCo Warp (S s,
 #                                             # default 200), then the base A/B (55 s)
-#   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll, 4
-#                                             # layouts (at most 8 min)
+#   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
+#                                             # compact, pairs, fused spilling to shared (at most 8 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
@@ -101,39 +101,47 @@ case "${1:-}" in
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
         # first, so that a call cut short still brings it back
-        layouts_vs_mjw 280 fused compact pairs staged
-        base_ab 55
-        timeout 100 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
+        layouts_vs_mjw 250 fused compact pairs
+        base_ab 50
+        timeout 90 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         # the step kernels with Warp's loop-unroll limit at 2 instead of 16 (kernels/types.py: a
         # local-memory frame of 552 instead of 944 bytes in the sm_90 cubin), against the
         # default records above; each record carries its max_unroll
-        WARP_SIM_MAX_UNROLL=2 timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        WARP_SIM_MAX_UNROLL=2 timeout 50 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin \
             2>&1 | keep "$out/layouts.jsonl"
-        timeout 45 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
+        # the step kernels with launch bounds of 64 and register spills in shared memory
+        # (kernels/types.py: 168 registers instead of 255, six blocks per SM instead of four);
+        # each record carries its spill_to_shared
+        WARP_SIM_SPILL_TO_SHARED=64 timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 \
+            --steps 10 --scenario pd-stand ragdoll --self-collision --step-layouts fused compact pairs \
+            --cuda-output cubin 2>&1 | keep "$out/layouts.jsonl"
+        timeout 40 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time
-        timeout 35 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
+        timeout 30 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
             --self-collision --step-layouts fused compact --friction-tolerance-growths 2 --cuda-output cubin \
             2>&1 | keep "$out/layouts.jsonl"
         ;;
     profile)
         # Nsight Compute on the step kernels of the limp ragdoll with self-collision (the slow
-        # case of the physics issue), each layout: occupancy, registers, stall reasons, memory;
-        # the bench's own record line (registers, local bytes, solves) is kept.
+        # case of the physics issue), each layout (the fused one also spilling to shared
+        # memory): occupancy, registers, stall reasons, memory; the bench's own record line
+        # (registers, local bytes, solves) is kept.
         # Appended to gpu.txt, so a call that also benches still brings back at most 8 files.
         # after the 30 warm-up control steps (landed), counting matching launches only: fused 1
-        # per control step (2 of them profiled), staged 24 (begin, 4 rounds, end per physics step,
-        # 4 physics steps; one physics step profiled; compact likewise: its listed rounds match
+        # per control step (2 of them profiled), compact 24 (begin, 4 rounds, end per physics
+        # step, 4 physics steps; one physics step profiled; its listed rounds match
         # solve_round; pairs: its pair_contacts launch and the rounds). Run after `bench`, which
         # rewrites gpu.txt.
-        for spec in "fused 30 2" "staged 720 6" "compact 720 6" "pairs 720 6"; do
-            read -r layout skip count <<< "$spec"
-            echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout" >> "$out/gpu.txt"
-            timeout -k 10 110 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end|pair_contacts" \
+        for spec in "fused 30 2" "compact 720 6" "pairs 720 6" "fused 30 2 64"; do
+            read -r layout skip count spill <<< "$spec"
+            echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout${spill:+, spill to shared $spill}" \
+                >> "$out/gpu.txt"
+            WARP_SIM_SPILL_TO_SHARED=${spill:-} timeout -k 10 110 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end|pair_contacts" \
                 --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
                 --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
                 python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \

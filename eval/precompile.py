@@ -1,6 +1,6 @@
 """Compile our CUDA kernels ahead of time into Warp's kernel cache, on a machine without a GPU.
 
-    WARP_CACHE_PATH=.devstage/kernel-cache python -m eval.precompile --arch 90 --block-dims 64 256
+    WARP_CACHE_PATH=.devstage/kernel-cache python -m eval.precompile --arch 90
 
 A GPU machine whose kernel cache holds these files (same Warp version, same sources) loads them
 instead of compiling (run the program with ``wp.config.cuda_output = "cubin"``, e.g.
@@ -13,8 +13,9 @@ import importlib
 import struct
 import time
 
-MODULES = ("kernels.kinematics", "kernels.step", "kernels.step_staged", "kernels.motion", "kernels.episodes",
-           "kernels.observations", "kernels.rewards")
+MODULES = ("kernels.kinematics", "kernels.motion", "kernels.episodes", "kernels.observations", "kernels.rewards")
+# the Simulator launches every kernel of these at its own block_dim (default 64)
+STEP_MODULES = ("kernels.step", "kernels.step_staged")
 
 # attributes of the cubin's .nv.info section (values per kernel symbol)
 _EIATTR_FRAME_SIZE = 0x11  # bytes of local memory per thread (register spills, local arrays)
@@ -68,16 +69,18 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", type=int, nargs="+", default=[90], help="SM architectures (90: H100/H200)")
     p.add_argument("--block-dims", type=int, nargs="+", default=[64, 256],
-                   help="the step launch uses 64 (Simulator default); the env kernels the Warp default 256")
+                   help="the env and kinematics kernels: 256 (Warp's default) and 64 (the staged step's)")
+    p.add_argument("--step-block-dims", type=int, nargs="+", default=[64],
+                   help="the step modules: the Simulator's block_dim (default 64)")
     args = p.parse_args(argv)
 
     import warp as wp
 
     wp.config.quiet = True
     wp.init()
-    for name in MODULES:
+    for name in MODULES + STEP_MODULES:
         module = wp.get_module(importlib.import_module(name).__name__)
-        for block_dim in args.block_dims:
+        for block_dim in args.step_block_dims if name in STEP_MODULES else args.block_dims:
             module.options["block_dim"] = block_dim
             for arch in args.arch:
                 t0 = time.perf_counter()

@@ -10,7 +10,7 @@ from kernels.dynamics import (aba_solve, assemble_forces, body_accelerations_fro
                               mark_saturated_actuators, record_implicit_actuator_forces)
 from kernels.integrate import check_world, integrate_world, park_world
 from kernels.kinematics import fk_world, velocity_world
-from kernels.types import ModelArrays, StateArrays, step_module_options
+from kernels.types import STEP_KERNEL_OPTIONS, ModelArrays, StateArrays, step_module_options
 
 wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
 
@@ -95,7 +95,7 @@ def forward_kernel(m: ModelArrays, s: StateArrays):
     aba_solve(m, s, w)
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)  # WARP_SIM_SPILL_TO_SHARED: see kernels/types.py
 def step_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
                 substeps: int, contacts: int, max_speed: float):
     """``substeps`` physics steps of length dt, then kinematics of the new state."""

@@ -25,7 +25,7 @@ from kernels.contact import (ContactModel, ContactState, PairScratch, detect_con
 from kernels.dynamics import body_accelerations_from_qacc
 from kernels.kinematics import fk_world, velocity_world
 from kernels.step import finish_solve, integrate_and_check, prepare_solve, solve_round
-from kernels.types import ModelArrays, StateArrays, step_module_options
+from kernels.types import STEP_KERNEL_OPTIONS, ModelArrays, StateArrays, step_module_options
 
 wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
 
@@ -54,7 +54,7 @@ def kinematics_if_live(m: ModelArrays, s: StateArrays, solving: wp.array(dtype=i
     return 1
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def substep_begin_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
                          contacts: int, solving: wp.array(dtype=int)):
     """Staged layout, start of a physics step: kinematics, contact detection and contact modes
@@ -65,14 +65,14 @@ def substep_begin_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
         solving[w] = 1
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def substep_kinematics_kernel(m: ModelArrays, s: StateArrays, solving: wp.array(dtype=int)):
     """Pairs layout, start of a physics step: kinematics of every live world (a diverged one is
     not solving)."""
     kinematics_if_live(m, s, solving, wp.tid())
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def pair_contacts_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, ps: PairScratch):
     """Pairs layout: the body-body narrow phase, a thread per (pair, world), pair-major so that
     adjacent threads are adjacent worlds of one pair (the same geom types, the same branch)."""
@@ -85,7 +85,7 @@ def pair_contacts_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, ps: P
     pair_contacts_into_scratch(m, cm, s, ps, w, i)
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def substep_contacts_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState,
                             ps: PairScratch, dt: float, contacts: int, solving: wp.array(dtype=int)):
     """Pairs layout, after pair_contacts_kernel: the rest of detection (planes, terrain, the
@@ -98,7 +98,7 @@ def substep_contacts_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs
     solving[w] = 1
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def solve_round_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
                        contacts: int, round_index: int, solving: wp.array(dtype=int)):
     """Staged layout, one active-set round of ``solve_substep`` for the worlds still solving;
@@ -110,7 +110,7 @@ def solve_round_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
         solving[w] = 0
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def list_solving_kernel(solving: wp.array(dtype=int), count: wp.array(dtype=int), worlds: wp.array(dtype=int)):
     """Compact layout, between rounds: the worlds still solving into worlds[0 : count[0]]
     (count zeroed before). The order is the atomics' (on a GPU typically ascending within a warp
@@ -121,7 +121,7 @@ def list_solving_kernel(solving: wp.array(dtype=int), count: wp.array(dtype=int)
         worlds[wp.atomic_add(count, 0, 1)] = w
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def solve_round_listed_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
                               contacts: int, round_index: int, solving: wp.array(dtype=int),
                               count: wp.array(dtype=int), worlds: wp.array(dtype=int)):
@@ -136,7 +136,7 @@ def solve_round_listed_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, 
         solving[w] = 0
 
 
-@wp.kernel
+@wp.kernel(**STEP_KERNEL_OPTIONS)
 def substep_end_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
                        contacts: int, max_speed: float):
     """Staged layout, end of a physics step: actuator and contact forces, integration, the

@@ -33,6 +33,30 @@ def step_module_options() -> dict:
     return options
 
 
+def step_kernel_options() -> dict:
+    """Per-kernel CUDA options of the kernels the Simulator launches with its ``block_dim`` (the
+    step kernels of kernels/step.py and kernels/step_staged.py).
+
+    ``WARP_SIM_SPILL_TO_SHARED=B`` (read at import) declares launch bounds of ``B`` threads per
+    block and lets the compiler (CUDA 13 or later; Warp 1.19 ships 13.4) put register spills in
+    shared memory instead of local memory. In the sm_90 cubin of the fused step kernel at block
+    64 that gives 168 registers, 880 local bytes and 27.9 KB of shared memory per block, against
+    255 / 944 / 1.3 KB by default (docs/perf-notes.md): six blocks per SM instead of four, and
+    the spills on chip. A Simulator built with it refuses a larger ``block_dim``. No effect on
+    the CPU, where the arithmetic is the same."""
+    value = os.environ.get("WARP_SIM_SPILL_TO_SHARED", "").strip()
+    if not value:
+        return {}
+    if not value.isdigit() or not 1 <= int(value) <= 1024:
+        raise ValueError(f"WARP_SIM_SPILL_TO_SHARED must be a block size from 1 to 1024, got {value!r}")
+    return {"launch_bounds": int(value), "enable_cuda_smem_spilling": True}
+
+
+STEP_KERNEL_OPTIONS = step_kernel_options()
+# the most threads per block a step kernel may be launched with (None: CUDA's 1024)
+STEP_MAX_BLOCK_DIM = STEP_KERNEL_OPTIONS.get("launch_bounds")
+
+
 def _model_arrays_struct():
     # Generated from kernels.layout.MODEL_FIELDS so that the table is the one declaration.
     cls = type("ModelArrays", (), {

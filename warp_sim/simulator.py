@@ -25,7 +25,7 @@ from kernels.step_staged import (list_solving_kernel, pair_contacts_kernel, solv
                                  solve_round_listed_kernel, substep_begin_kernel, substep_contacts_kernel,
                                  substep_end_kernel, substep_kinematics_kernel)
 from kernels.layout import DEVICE_SIZES, GEOM_TYPE_NAMES, MODEL_FIELDS
-from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, ModelArrays, StateArrays
+from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, STEP_MAX_BLOCK_DIM, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
                             JOINT_SLIDE, Model)
 
@@ -410,6 +410,10 @@ class Simulator:
         self.block_dim = int(block_dim)
         if self.block_dim < 1:
             raise ValueError(f"block_dim must be >= 1, got {block_dim}")
+        if STEP_MAX_BLOCK_DIM is not None and self.block_dim > STEP_MAX_BLOCK_DIM:
+            raise ValueError(f"block_dim {block_dim} exceeds the step kernels' launch bounds of "
+                             f"{STEP_MAX_BLOCK_DIM} threads (WARP_SIM_SPILL_TO_SHARED={STEP_MAX_BLOCK_DIM}; "
+                             "kernels/types.py)")
         # "fused": a control step is one launch; "staged": a launch per stage, substep and
         # active-set round (fewer register spills, more launches; kernels/step_staged.py);
         # "compact": staged, later rounds over the worlds still solving; "pairs": compact, with
@@ -475,7 +479,8 @@ class Simulator:
     def forward(self) -> None:
         """Kinematics and explicit accelerations ``qacc`` of the current state, no integration
         (the same quantities as MuJoCo's mj_forward, without contacts)."""
-        wp.launch(forward_kernel, dim=self.num_worlds, inputs=[self._m, self._s], device=self.device)
+        wp.launch(forward_kernel, dim=self.num_worlds, inputs=[self._m, self._s], device=self.device,
+                  block_dim=self.block_dim)  # every step-module launch at one block size: one module build
 
     @property
     def step_layout(self) -> str:
@@ -551,7 +556,7 @@ class Simulator:
                                  None if qvel is not None else torch.zeros(n, self.model.nv, device=dev))
         wp.launch(reset_kernel, dim=n,
                   inputs=[self._m, wp.from_torch(ids), wp.from_torch(qpos), wp.from_torch(qvel), self._s],
-                  device=self.device)
+                  device=self.device, block_dim=self.block_dim)
 
     def _reset_state(self, name, value, n, width, default):
         if default is not None:

@@ -13,7 +13,9 @@ def _lines(tmp_path):
          "max_unroll": 16, "friction_tolerance_growth": 1.0, "block_dim": 64, "solves_per_step": 2.5,
          "contacts_mean": 57.0, "registers": 255, "local_bytes": 944},
         {"engine": "ours", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 4.5e6, "step_layout": "compact",
-         "max_unroll": 2, "friction_tolerance_growth": 1.0, "block_dim": 64},
+         "max_unroll": 2, "spill_to_shared": None, "friction_tolerance_growth": 1.0, "block_dim": 64},
+        {"engine": "ours", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 4.0e6, "step_layout": "fused",
+         "max_unroll": 16, "spill_to_shared": 64, "block_dim": 64, "registers": 168, "local_bytes": 880},
         {"source": "d089bab", "engine": "ours", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 1.5e6,
          "step_layout": "fused", "max_unroll": 16},
         {"engine": "mujoco-warp", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 1.0e6},
@@ -31,16 +33,18 @@ def _lines(tmp_path):
 def test_rows_ratios_and_variants(tmp_path, capsys):
     path = _lines(tmp_path)
     records = read_records([path])
-    assert len(records) == 6  # the log line and the cut-off record are skipped
+    assert len(records) == 7  # the log line and the cut-off record are skipped
     assert "not a whole JSON record" in capsys.readouterr().err
     assert variant(records[0]) == ""
     assert variant(records[1]) == "max_unroll 2"
-    assert variant(records[2]) == "source d089bab"
+    assert variant(records[2]) == "spill_to_shared 64"
+    assert variant(records[3]) == "source d089bab"
     rows = table(records).splitlines()
     by_variant = {r.split(" | ")[3]: r for r in rows[2:] if r.startswith("| ragdoll")}
     assert " 3.00x " in by_variant[""] and " 255 / 944 |" in by_variant[""] and " 2.50 " in by_variant[""]
     assert " 4.50x " in by_variant["max_unroll 2"] and "compact" in by_variant["max_unroll 2"]
     assert " 1.50x " in by_variant["source d089bab"]
+    assert " 4.00x " in by_variant["spill_to_shared 64"] and " 168 / 880 |" in by_variant["spill_to_shared 64"]
     stand = [r for r in rows if r.startswith("| pd-stand | 65,536 | fused")]
     assert len(stand) == 1 and "20,000,000" in stand[0] and "x |" not in stand[0]  # no reference, no ratio
     assert any("MuJoCo Warp failed: RuntimeError('out of memory')" in r for r in rows)
