@@ -134,6 +134,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
         "step_layout": step_layout, "friction_tolerance_growth": friction_tolerance_growth,
+        "device_bytes_per_world": device_bytes(sim) / num_worlds,  # model included, shared by all
         "max_unroll": _step_max_unroll(),  # WARP_SIM_MAX_UNROLL (kernels/types.py)
         "spill_to_shared": _step_spill_to_shared(),  # WARP_SIM_SPILL_TO_SHARED (kernels/types.py)
         # the end state's digest: equal digests = bitwise equal states (e.g. across layouts)
@@ -144,6 +145,39 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         out["graph_replay_equals_step"] = graph_matches
         out.update(_kernel_properties(sim))
     return out
+
+
+def device_bytes(*roots) -> int:
+    """Bytes of the Warp arrays that ``roots`` own, found through Warp structs, dataclasses
+    (MuJoCo Warp's Model and Data), containers and plain objects' attributes (the Simulator),
+    each allocation counted once (views own nothing and are skipped). Host-side bookkeeping, the
+    same on every device; what the CUDA graph or the caching allocator add is not in it."""
+    import dataclasses
+
+    import warp as wp
+
+    seen_objects, seen_ptrs, total = set(), set(), 0
+    stack = list(roots)
+    while stack:
+        obj = stack.pop()
+        if obj is None or isinstance(obj, (int, float, str, bytes, bool, np.ndarray)) or id(obj) in seen_objects:
+            continue
+        seen_objects.add(id(obj))
+        if isinstance(obj, wp.array):
+            if obj.deleter is not None and obj.ptr and obj.ptr not in seen_ptrs:
+                seen_ptrs.add(obj.ptr)
+                total += int(obj.capacity)
+        elif hasattr(obj, "_cls") and hasattr(obj._cls, "vars"):  # a Warp struct instance
+            stack += [getattr(obj, name) for name in obj._cls.vars]
+        elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+            stack += [getattr(obj, f.name) for f in dataclasses.fields(obj)]
+        elif isinstance(obj, (list, tuple)):
+            stack += list(obj)
+        elif isinstance(obj, dict):
+            stack += list(obj.values())
+        elif hasattr(obj, "__dict__") and type(obj).__module__.startswith(("warp_sim", "kernels", "eval")):
+            stack += list(vars(obj).values())
+    return total
 
 
 def _step_max_unroll() -> int:
@@ -246,7 +280,9 @@ def bench_mujoco_warp(mjcf_path, model, num_worlds, device, dt, substeps, steps,
         elapsed = time.perf_counter() - t0
         q = d.qpos.numpy()
         ncon = int(d.nacon.numpy()[0]) if hasattr(d, "nacon") else None
+        nbytes = device_bytes(m, d)
     return {
+        "device_bytes_per_world": nbytes / num_worlds,  # model included, as for ours
         "world_steps_per_s": num_worlds * steps * substeps / elapsed,
         "elapsed_s": elapsed, "finite": bool(np.isfinite(q).all()),
         "root_z_mean": float(q[:, 2].mean()), "contacts_total": ncon,

@@ -62,6 +62,7 @@ def _num(x, fmt="{:,.0f}"):
 
 def table(records: list[dict]) -> str:
     reference, where = {}, {}  # (scenario, worlds) -> MuJoCo Warp's world-steps/s, its file
+    reference_bytes = {}  # (scenario, worlds) -> MuJoCo Warp's device bytes per world
     for rec in records:
         if rec.get("engine") == "mujoco-warp" and "world_steps_per_s" in rec:
             key = (rec["scenario"], rec["worlds"])
@@ -69,9 +70,10 @@ def table(records: list[dict]) -> str:
                 raise ValueError(f"{rec.get('_file')}: a second MuJoCo Warp record of {key[0]} at {key[1]} worlds "
                                  f"(the first in {where[key]}): one run per table")
             reference[key], where[key] = rec["world_steps_per_s"], rec.get("_file")
+            reference_bytes[key] = rec.get("device_bytes_per_world")
     rows = ["| scenario | worlds | layout | variant | world-steps/s | MuJoCo Warp | ours / MJW | solves per "
-            "step | contacts | registers / local B |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "step | contacts | registers / local B | KB per world (MJW) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     ours = [r for r in records if r.get("engine") == "ours" and "scenario" in r]
     ours.sort(key=lambda r: (r["scenario"], r.get("worlds", 0), variant(r), r.get("step_layout", "")))
     for rec in ours:
@@ -81,14 +83,19 @@ def table(records: list[dict]) -> str:
         ratio = f"{speed / ref:.2f}x" if ref and isinstance(speed, (int, float)) else ""
         regs = (f"{rec['registers']} / {rec['local_bytes']}" if "registers" in rec and "local_bytes" in rec
                 else "")
+        kb, ref_bytes = "", reference_bytes.get(key)
+        if isinstance(rec.get("device_bytes_per_world"), (int, float)):
+            kb = f"{rec['device_bytes_per_world'] / 1024:.1f}"
+            if isinstance(ref_bytes, (int, float)):
+                kb += f" ({ref_bytes / 1024:.1f})"
         rows.append(f"| {rec['scenario']} | {_num(rec.get('worlds'))} | {rec.get('step_layout', '')} | "
                     f"{variant(rec)} | {_num(speed) if 'error' not in rec else 'error'} | {_num(ref)} | {ratio} | "
                     f"{_num(rec.get('solves_per_step'), '{:.2f}')} | {_num(rec.get('contacts_mean'), '{:.1f}')} | "
-                    f"{regs} |")
+                    f"{regs} | {kb} |")
     for rec in records:
         if rec.get("engine") == "mujoco-warp" and "error" in rec:
             rows.append(f"| {rec['scenario']} | {_num(rec.get('worlds'))} | MuJoCo Warp failed: "
-                        f"{rec['error'][:120]} | | | | | | | |")
+                        f"{rec['error'][:120]} | | | | | | | | |")
     return "\n".join(rows) + "\n"
 
 

@@ -184,11 +184,12 @@ class _Ours:
         wp.synchronize_device(self.sim.device)
 
     def summary(self, steps):
-        from eval.bench import state_digest
+        from eval.bench import device_bytes, state_digest
 
         sim = self.sim
         solves = (sim.solve_count.sum() - self.solves0).item() / (sim.num_worlds * steps * self.substeps)
         return {"solves_per_step": solves, "finite": bool(torch.isfinite(sim.qpos).all().item()),
+                "device_bytes_per_world": device_bytes(sim) / sim.num_worlds,
                 "self_collision": True, "contact_overflow_worlds_now": int((sim.contact_overflow > 0).sum().item()),
                 "step_layout": sim.step_layout, "qpos_sha1": state_digest(sim.qpos)}
 
@@ -277,8 +278,11 @@ class _MujocoWarp:
         wp.synchronize_device(self.device)
 
     def summary(self, steps):
+        from eval.bench import device_bytes
+
         return {"finite": bool(torch.isfinite(self.qpos).all().item()), "integrator": self.integrator,
-                "solver": self.solver, "self_collision": True}
+                "solver": self.solver, "self_collision": True,
+                "device_bytes_per_world": device_bytes(self.m, self.d) / self.num_worlds}
 
 
 def bench_track_mujoco_warp(mjcf_path, motions, model, num_worlds, device, dt, substeps, steps,

@@ -23,6 +23,10 @@ def test_bench_times_the_step_layouts_on_the_same_state(tmp_path, capsys):
         for key in ("root_z_mean", "contacts_mean", "solves_per_step", "qpos_sha1"):
             assert fused[key] == other[key], (other["step_layout"], key)
     assert all(r["friction_tolerance_growth"] == 1.0 for r in results)
+    # memory per world: staged adds a solving flag per world, compact also the list of those
+    # worlds and its length (4 bytes for all 8)
+    fused_bytes, staged_bytes, compact_bytes = (r["device_bytes_per_world"] for r in results)
+    assert fused_bytes > 10_000 and staged_bytes - fused_bytes == 4 and compact_bytes - fused_bytes == 8 + 4 / 8
 
 
 def test_imitation_scenario_takes_the_step_layouts(motions_path, tmp_path):  # noqa: F811
@@ -50,3 +54,34 @@ def test_track_scenario_takes_the_step_layouts(motions_path, tmp_path):  # noqa:
     assert fused["finite"] and fused["contacts_mean"] > 0 and fused["solves_per_step"] > 1.0
     for key in ("qpos_sha1", "solves_per_step", "resets_per_control_step", "contacts_mean"):
         assert fused[key] == compact[key], key
+
+
+def test_device_bytes_count_each_allocation_once_and_grow_with_the_worlds():
+    import numpy as np
+
+    from kernels.collision import MAX_CONTACTS
+    from kernels.layout import GEOM_TYPE_NAMES
+    from warp_sim import Simulator, smpl_humanoid
+
+    model = smpl_humanoid()
+
+    def nbytes(layout, worlds):
+        return bench.device_bytes(Simulator(model, worlds, device="cpu", self_collision=True, step_layout=layout))
+
+    compact = [nbytes("compact", w) for w in (4, 8)]
+    pairs = [nbytes("pairs", w) for w in (4, 8)]
+    per_world = (compact[1] - compact[0]) / 4
+    assert per_world > 0 and compact[0] - 4 * per_world > 0  # per-world state, and the model once
+    # the pairs layout adds, per world, each body-body pair's own slots (pos, normal, depth:
+    # 28 bytes) and a count per pair, counted here from the pair table, not from the arrays
+    sim = Simulator(model, 1, device="cpu", self_collision=True)
+    names = [GEOM_TYPE_NAMES[int(t)] for t in model.geom_type]
+    pair_types = [(names[a], names[b]) for a, b in zip(sim._cm.pair_geom_a.numpy(), sim._cm.pair_geom_b.numpy())]
+    slots = sum(MAX_CONTACTS.get(t) or MAX_CONTACTS[t[::-1]] for t in pair_types)
+    expected = slots * 28 + len(pair_types) * 4
+    assert (pairs[1] - pairs[0]) / 4 - per_world == expected
+    # a Warp view, a torch view or a second reference of an array already counted adds nothing
+    import warp as wp
+
+    arr = wp.zeros(10, dtype=wp.vec3, device="cpu")
+    assert bench.device_bytes(arr, arr[2:5], wp.to_torch(arr), [arr]) == 10 * 3 * np.dtype(np.float32).itemsize

@@ -11,14 +11,15 @@ def _lines(tmp_path):
     recs = [
         {"engine": "ours", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 3.0e6, "step_layout": "fused",
          "max_unroll": 16, "friction_tolerance_growth": 1.0, "block_dim": 64, "solves_per_step": 2.5,
-         "contacts_mean": 57.0, "registers": 255, "local_bytes": 944},
+         "contacts_mean": 57.0, "registers": 255, "local_bytes": 944, "device_bytes_per_world": 26012.0},
         {"engine": "ours", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 4.5e6, "step_layout": "compact",
          "max_unroll": 2, "spill_to_shared": None, "friction_tolerance_growth": 1.0, "block_dim": 64},
         {"engine": "ours", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 4.0e6, "step_layout": "fused",
          "max_unroll": 16, "spill_to_shared": 64, "block_dim": 64, "registers": 168, "local_bytes": 880},
         {"source": "d089bab", "engine": "ours", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 1.5e6,
          "step_layout": "fused", "max_unroll": 16},
-        {"engine": "mujoco-warp", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 1.0e6},
+        {"engine": "mujoco-warp", "scenario": "ragdoll", "worlds": 4096, "world_steps_per_s": 1.0e6,
+         "device_bytes_per_world": 102400.0},
         {"engine": "ours", "scenario": "pd-stand", "worlds": 65536, "world_steps_per_s": 2.0e7, "step_layout": "fused"},
         {"engine": "mujoco-warp", "scenario": "pd-stand", "worlds": 65536, "error": "RuntimeError('out of memory')"},
     ]
@@ -42,6 +43,8 @@ def test_rows_ratios_and_variants(tmp_path, capsys):
     rows = table(records).splitlines()
     by_variant = {r.split(" | ")[3]: r for r in rows[2:] if r.startswith("| ragdoll")}
     assert " 3.00x " in by_variant[""] and " 255 / 944 |" in by_variant[""] and " 2.50 " in by_variant[""]
+    assert by_variant[""].endswith("| 25.4 (100.0) |")  # KB per world, ours (MuJoCo Warp's)
+    assert all(r.count("|") == rows[0].count("|") for r in rows)
     assert " 4.50x " in by_variant["max_unroll 2"] and "compact" in by_variant["max_unroll 2"]
     assert " 1.50x " in by_variant["source d089bab"]
     assert " 4.00x " in by_variant["spill_to_shared 64"] and " 168 / 880 |" in by_variant["spill_to_shared 64"]
