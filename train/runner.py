@@ -123,6 +123,8 @@ class EpisodeStats:
         z = lambda: torch.zeros((), dtype=torch.float64, device=self.device)  # noqa: E731
         self.reward_sum, self.steps = z(), 0
         self.finished, self.truncated, self.length_sum, self.return_sum = z(), z(), z(), z()
+        # world-steps that diverged (flagged and reset) and whose contacts overflowed their slots
+        self.diverged, self.overflowed = z(), z()
         self.term_sums: dict[str, torch.Tensor] = {}
 
     @torch.no_grad()
@@ -142,6 +144,10 @@ class EpisodeStats:
         self.truncated += success.to(torch.float64).sum()
         if "episode_length" in info:
             self.length_sum += info["episode_length"].to(torch.float64).sum()
+        if "diverged" in info:
+            self.diverged += info["diverged"].sum(dtype=torch.float64)
+        if "contact_overflow" in info:
+            self.overflowed += info["contact_overflow"].sum(dtype=torch.float64)
         for name, term in info.get("reward_terms", {}).items():
             if name not in self.term_sums:
                 self.term_sums[name] = torch.zeros((), dtype=torch.float64, device=self.device)
@@ -150,11 +156,11 @@ class EpisodeStats:
     def read(self) -> dict:
         """One host read for everything of this iteration."""
         names = sorted(self.term_sums)
-        packed = torch.stack([self.reward_sum, self.finished, self.truncated, self.length_sum, self.return_sum]
-                             + [self.term_sums[n] for n in names])
+        packed = torch.stack([self.reward_sum, self.finished, self.truncated, self.length_sum, self.return_sum,
+                              self.diverged, self.overflowed] + [self.term_sums[n] for n in names])
         # summed over ranks (every rank has the same reward terms and steps): the statistics of all worlds
         packed = distributed.all_reduce_sum_(packed).cpu().tolist()
-        reward_sum, finished, truncated, length_sum, return_sum = packed[:5]
+        reward_sum, finished, truncated, length_sum, return_sum, diverged, overflowed = packed[:7]
         steps = max(self.steps * distributed.world_size(), 1)
         out = {
             "mean_reward": reward_sum / steps,
@@ -163,8 +169,11 @@ class EpisodeStats:
             "mean_episode_length": length_sum / finished if finished else float("nan"),
             "mean_episode_return": return_sum / finished if finished else float("nan"),
             "success": truncated / finished if finished else float("nan"),
+            # fractions of the iteration's world-steps
+            "diverged": diverged / steps,
+            "contact_overflow": overflowed / steps,
         }
-        for n, v in zip(names, packed[5:]):
+        for n, v in zip(names, packed[7:]):
             out[f"reward_terms/{n}"] = v / steps
         return out
 
@@ -514,7 +523,9 @@ class Runner:
               f"update {record['update_s']:.2f} s) | reward {record['mean_reward']:.4f} | "
               f"ep len {record['mean_episode_length']:.1f} | success {record['success']:.3f} | "
               f"loss {record['loss/loss']:.4f} (surr {record['loss/surrogate']:.4f}, "
-              f"value {record['loss/value']:.4f}, bounds {record['loss/bounds']:.4f})", flush=True)
+              f"value {record['loss/value']:.4f}, bounds {record['loss/bounds']:.4f})"
+              + "".join(f" | {k} {record[k]:.2e}" for k in ("diverged", "contact_overflow") if record.get(k)),
+              flush=True)
 
     # -- profiling (RunConfig.profile_iteration)
     def _start_profiler(self):

@@ -176,6 +176,7 @@ class ImitationEnv:
         self._clip_id_before_reset = torch.zeros(W, dtype=torch.long, device=self.device)
         self._episode_length = torch.zeros(W, dtype=torch.int32, device=self.device)
         self._diverged_out = torch.zeros(W, dtype=torch.bool, device=self.device)
+        self._overflow_out = torch.zeros(W, dtype=torch.bool, device=self.device)
         self._last_ref = self._ref_start
 
         rp = RewardParams()
@@ -265,6 +266,9 @@ class ImitationEnv:
             "reward_terms": {n: t["terms"][:, i] for i, n in enumerate(REWARD_TERM_NAMES)},
             "clip_id": self._clip_id_before_reset, "episode_length": self._episode_length,
             "body_pos": self._body_pos_before_reset, "ref_body_pos": wp.to_torch(self._ref_now.pos),
+            # contact candidates dropped for lack of slots in the last physics step (a sprawled
+            # humanoid can overflow ContactParams.max_contacts): that world's contacts are incomplete
+            "contact_overflow": self._overflow_out,
         }
         if amp:
             # a diverged world's last frame may hold non-finite values: it gets its new episode's
@@ -306,6 +310,7 @@ class ImitationEnv:
         done = t["done"]
         torch.mul(t["progress"], done, out=self._episode_length)
         self._diverged_out.copy_(sim.diverged)
+        torch.gt(sim.contact_overflow, 0, out=self._overflow_out)
         self._last_ref = self._ref_now
         if self.config.compute_amp_obs:
             self._record_amp()

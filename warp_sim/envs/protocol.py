@@ -8,6 +8,9 @@ VecEnv). All tensors are torch, on the env's device, shaped (num_worlds, ...).
 - ``info["terminated"]`` (W,) bool: the episode failed (no bootstrap);
   ``info["truncated"]`` (W,) bool: time-out / clip end (bootstrap V(s) there);
   ``info["diverged"]`` (W,) bool: the simulator flagged the world (it was reset, never NaN);
+  ``info["contact_overflow"]`` (W,) bool, optional: the world dropped contact candidates for
+  lack of slots in the last physics step (its contacts were incomplete; the trainers log the
+  fraction of world-steps, as for ``diverged``);
   ``info["reward_terms"]`` dict name -> (W,) float32 of this step's terms (before weighting);
   ``info["clip_id"]`` (W,) int64: the clip each world tracked in this step;
   ``info["episode_length"]`` (W,) int32: control steps of the episode that just ended where

@@ -196,7 +196,7 @@ def test_shapes_and_dtypes(motions_path, cfg, goal_dim):
     assert obs.shape == (W, 358 + goal_dim) and obs.dtype == torch.float32
     assert reward.shape == (W,) and reward.dtype == torch.float32
     assert done.shape == (W,) and done.dtype == torch.bool
-    for k in ("terminated", "truncated", "diverged"):
+    for k in ("terminated", "truncated", "diverged", "contact_overflow"):
         assert info[k].shape == (W,) and info[k].dtype == torch.bool, k
     assert set(info["reward_terms"]) == set(TERM_NAMES)
     for v in info["reward_terms"].values():
@@ -205,6 +205,19 @@ def test_shapes_and_dtypes(motions_path, cfg, goal_dim):
     assert info["episode_length"].shape == (W,) and info["episode_length"].dtype == torch.int32
     assert info["body_pos"].shape == (W, 24, 3) and info["ref_body_pos"].shape == (W, 24, 3)
     assert torch.equal(done, info["terminated"] | info["truncated"])
+
+
+def test_info_flags_the_worlds_whose_contacts_overflowed(motions_path):
+    """A standing humanoid has about 30 contacts: 128 slots hold them, 8 do not, and the worlds
+    that dropped some say so in info (the Simulator's per-world count of the last physics step)."""
+    from warp_sim.simulator import ContactParams
+
+    for slots, any_overflow in ((128, False), (8, True)):
+        env = ImitationEnv(str(motions_path), 4, device="cpu", contact_params=ContactParams(max_contacts=slots))
+        env.reset()
+        _, _, _, info = env.step(torch.zeros(4, env.act_dim))
+        assert torch.equal(info["contact_overflow"], env.sim.contact_overflow > 0)
+        assert bool(info["contact_overflow"].any()) == any_overflow, slots
 
 
 # --- 2. invariance under a turn about z and a horizontal shift of the whole scene ----------
