@@ -39,18 +39,18 @@ wp.set_module_options({"enable_backward": False})  # forward simulation only: ha
 
 # maximum contacts written per pair (A, B)
 MAX_CONTACTS = {
-    ("sphere", "plane"): 1, ("capsule", "plane"): 2, ("box", "plane"): 8,
+    ("sphere", "plane"): 1, ("capsule", "plane"): 2, ("box", "plane"): 4,
     ("sphere", "hfield"): 1, ("capsule", "hfield"): 3, ("box", "hfield"): 13,
     ("sphere", "sphere"): 1, ("sphere", "capsule"): 1, ("capsule", "capsule"): 2,
     ("sphere", "box"): 1, ("capsule", "box"): 2, ("box", "box"): 8,
 }
 MAX_CONTACTS_PRIMITIVE_PAIR = wp.constant(8)  # max over collide_geoms pairs
-MAX_CONTACTS_PLANE = wp.constant(8)  # max over collide_geom_plane
+MAX_CONTACTS_PLANE = wp.constant(4)  # max over collide_geom_plane
 MAX_CONTACTS_HFIELD = wp.constant(13)  # max over collide_geom_hfield
 
 
 # The same table per geom type, so that a caller reserves room for what a pair can write and
-# not for the largest pair: a capsule against the floor needs 2 slots, not a box's 8.
+# not for the largest pair: a capsule against the floor needs 2 slots, not a box's 4.
 @wp.func
 def max_contacts_plane(type_a: int) -> int:
     """MAX_CONTACTS[(type_a, "plane")] (0 for unsupported types) (pure)."""
@@ -60,7 +60,7 @@ def max_contacts_plane(type_a: int) -> int:
     elif type_a == GEOM_CAPSULE:
         n = 2
     elif type_a == GEOM_BOX:
-        n = 8
+        n = 4
     return n
 
 
@@ -277,15 +277,19 @@ def collide_capsule_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plan
 def collide_box_plane(a_pos: wp.vec3, a_quat: wp.quat, a_size: wp.vec3, plane_pos: wp.vec3,
                       plane_normal: wp.vec3, margin: float, base: int,
                       out: ContactOut) -> int:
-    """Box vs infinite plane: up to 8 contacts, the corners within margin (exact for a plane)."""
+    """Box vs infinite plane: up to 4 contacts, the corners within margin on the plane's side of
+    the box centre, the first 4 in corner order (x fastest), as MuJoCo's mjc_PlaneBox. A corner
+    on the far side is never the deepest: a resting box gets its 4 bottom corners, not also the
+    top ones that a margin deeper than the box (a toe box 4 cm high, margin 5 cm) would reach."""
     n = wp.normalize(plane_normal)
     k = int(0)
     for i in range(8):
         local = wp.vec3(a_size[0] * float((i & 1) * 2 - 1), a_size[1] * float(((i >> 1) & 1) * 2 - 1),
                         a_size[2] * float(((i >> 2) & 1) * 2 - 1))
-        corner = a_pos + wp.quat_rotate(a_quat, local)
-        k += _emit(corner, n, -wp.dot(corner - plane_pos, n), margin, base + k,
-                   out)
+        offset = wp.quat_rotate(a_quat, local)
+        if wp.dot(offset, n) <= 0.0 and k < 4:
+            corner = a_pos + offset
+            k += _emit(corner, n, -wp.dot(corner - plane_pos, n), margin, base + k, out)
     return k
 
 

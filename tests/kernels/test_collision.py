@@ -241,6 +241,40 @@ def test_box_plane_tilted():
     np.testing.assert_allclose(dep, exp_dep, atol=TOL)
 
 
+def test_box_plane_matches_mujoco_corner_for_corner():
+    """MuJoCo's mjc_PlaneBox as the oracle: the corners within margin on the plane's side of the
+    box centre, at most 4, in corner order. A toe-like box 4 cm high with a 5 cm margin over 64
+    random poses, so that corners on the far side are within the margin too (and are left out)."""
+    mujoco = pytest.importorskip("mujoco")
+    size, margin = np.array([0.05, 0.048, 0.02]), 0.05
+    mj = mujoco.MjModel.from_xml_string(f"""
+<mujoco><worldbody><geom type="plane" size="5 5 0.1"/>
+  <body><freejoint/><geom type="box" size="{size[0]} {size[1]} {size[2]}" margin="{margin}"/></body>
+</worldbody></mujoco>""")
+    md = mujoco.MjData(mj)
+    rng = np.random.default_rng(11)
+    cases, expected, far_side_within_margin = [], [], 0
+    for _ in range(64):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)  # xyzw
+        centre = np.array([*rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.01, 0.08)])
+        md.qpos[:3], md.qpos[3:7] = centre, [q[3], q[0], q[1], q[2]]
+        mujoco.mj_forward(mj, md)
+        con = md.contact[:md.ncon]
+        # MuJoCo's point is midway between the corner and the plane: corner = pos + n dist / 2
+        expected.append((np.array([c.pos + c.frame[:3] * c.dist / 2 for c in con]).reshape(-1, 3),
+                         np.array([-c.dist for c in con])))
+        offsets = np.array([rotate(q, size * [sx, sy, sz]) for sz in (-1, 1) for sy in (-1, 1) for sx in (-1, 1)])
+        far_side_within_margin += int(((offsets[:, 2] > 0) & (centre[2] + offsets[:, 2] < margin)).any())
+        cases.append(case("box_plane", centre, q, size, margin=margin))
+    assert far_side_within_margin > 10 and sum(len(d) for _, d in expected) > 100
+    for (pos, nrm, dep), (mj_pos, mj_dep) in zip(run(cases), expected):
+        assert len(dep) == len(mj_dep) <= 4
+        np.testing.assert_allclose(pos, mj_pos, atol=1e-5)
+        np.testing.assert_allclose(dep, mj_dep, atol=1e-5)
+        np.testing.assert_allclose(nrm, np.tile([0.0, 0.0, 1.0], (len(dep), 1)), atol=1e-6)
+
+
 # ---------------------------------------------------------------------------------- primitives
 def test_sphere_sphere_and_sphere_capsule():
     ca, cb = np.array([0.1, 0.2, 0.3]), np.array([0.1, 0.2, 0.3]) + 0.15 * np.array([0.6, 0.0, 0.8])
