@@ -6,7 +6,9 @@
 
 Every control step (30 Hz) each world draws z ~ N(mu_p, (noise_scale sigma_p)^2) from the
 learned prior of its own self observation and applies the decoder's action (no reference
-tracking: the humanoid acts freely). The imitation env is used only for its humanoid, its start
+tracking: the humanoid acts freely). The ablation latents have no prior (train/pulse.py): a
+"sphere" model draws z uniformly on the sphere, a "vq" model a uniform code per part; the
+noise scale is not used there. The imitation env is used only for its humanoid, its start
 states, its action mapping and its observation kernels; its motion library gives the start pose.
 
 Starts: "standing" = frame 0 of clip --clip in every world (reference state init, no heading
@@ -203,7 +205,8 @@ def main(argv=None) -> int:
     summary = {
         "model": str(args.model), "motions": str(args.motions), "seed": args.seed, "worlds": args.worlds,
         "seconds": args.seconds, "control_steps": int(run["joint_vel"].shape[0]), "control_dt": run["dt"],
-        "noise_scale": args.noise_scale, "start": args.start, "clip": args.clip if args.start == "standing" else None,
+        "noise_scale": args.noise_scale, "latent": str(model.meta.get("latent", "vae")), "start": args.start,
+        "clip": args.clip if args.start == "standing" else None,
         "up_rule": f"head height >= {HEAD_UP_HEIGHT} m, counted over control frames 1..T",
         "diversity_rule": ("mean over pairs of non-diverged worlds of the mean over frames 0..T of the "
                            "horizontal root distance (m)"),

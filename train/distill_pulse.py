@@ -7,7 +7,10 @@
 The student acts: every step z = mu_e + sigma_e eps (reparameterised) and the decoder's mean
 action go to the env (no action noise); the teacher labels every visited obs. After each
 horizon the student is fit on the rollout: L = L_action + beta KL(q || prior) + alpha L_regu,
-minibatches of whole per-world sequences (L_regu needs consecutive steps). Run settings have no
+minibatches of whole per-world sequences (L_regu needs consecutive steps). The ablation latents
+(--net.latent sphere|vq, seed C.3) act with their deterministic code; "sphere" drops the KL,
+"vq" replaces it with VQ-VAE's codebook + vq_commitment x commitment losses; L_regu then
+smooths the encoder output e. Run settings have no
 prefix (--num-worlds, --time-limit, --resume, ...); --net.*, --distill.*, --env.*, --mining.*.
 One process only (no torchrun).
 """
@@ -29,7 +32,7 @@ from train.hard_negatives import HardNegativeMiner
 from train.normalizer import RunningNormalizer
 from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, export_pulse,
-                         gaussian_kl, latent_regu, read_pulse_checkpoint)
+                         gaussian_kl, latent_regu, read_pulse_checkpoint, vq_losses)
 from train.runner import (EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason,
                           note_step_layout_change, save_atomic)
 from warp_sim.envs.config import ImitationConfig
@@ -39,6 +42,7 @@ from warp_sim.io_atomic import atomic_write_text
 # (3072 envs x 32 steps); the seed's 2.5e9..5e9 is most likely an exponent typo (facts.md 7.2).
 BETA_START_SAMPLES = 2500 * 98_304
 BETA_END_SAMPLES = 5000 * 98_304
+LOSS_TERMS = ("loss", "action", "kl", "regu", "vq")  # logged as loss/<term>
 
 
 @dataclasses.dataclass
@@ -55,6 +59,7 @@ class DistillConfig:
     beta_anneal_start: int = BETA_START_SAMPLES  # samples
     beta_anneal_end: int = BETA_END_SAMPLES
     alpha: float = 0.005  # weight of L_regu
+    vq_commitment: float = 0.25  # latent "vq": weight of the commitment loss (VQ-VAE's beta)
     # "paper": ||mu_t - mu_{t-1}||^2; "code": ||mu_t - 0.99 mu_{t-1}|| (not in an episode's first 2 steps)
     regu_form: str = "paper"
     normalize_obs: bool = True
@@ -69,6 +74,8 @@ class DistillConfig:
             raise ValueError(f"DistillConfig.regu_form must be 'paper' or 'code', got {self.regu_form!r}")
         if self.learning_rate <= 0.0:
             raise ValueError(f"DistillConfig.learning_rate must be > 0, got {self.learning_rate}")
+        if self.vq_commitment < 0.0:
+            raise ValueError(f"DistillConfig.vq_commitment must be >= 0, got {self.vq_commitment}")
         if self.beta_anneal_end < self.beta_anneal_start:
             raise ValueError(f"DistillConfig: beta_anneal_end ({self.beta_anneal_end}) < beta_anneal_start "
                              f"({self.beta_anneal_start})")
@@ -151,35 +158,48 @@ class PulseDistiller:
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """The student's training action: decoder mean for z sampled from q."""
+        """The student's training action: decoder mean for z sampled from q (the other latent
+        forms: their deterministic code)."""
         with self._autocast():
             x = self.normalize(obs)
+            if self.nets.latent_form != "vae":
+                return self.nets.decode(self.nets.self_part(x), self.nets.latent_mean(x)).float()
             mu, log_var = self.nets.posterior(x)
             z = mu + torch.exp(0.5 * log_var) * torch.randn_like(mu)
             return self.nets.decode(self.nets.self_part(x), z).float()
 
     @torch.no_grad()
     def act_deterministic(self, obs: torch.Tensor) -> torch.Tensor:
-        """z = mu_e (evaluation)."""
+        """z = mu_e (evaluation), or the projected / quantised code."""
         with self._autocast():
             x = self.normalize(obs)
-            return self.nets.decode(self.nets.self_part(x), self.nets.posterior(x)[0]).float()
+            return self.nets.decode(self.nets.self_part(x), self.nets.latent_mean(x)).float()
 
     def losses(self, obs: torch.Tensor, teacher: torch.Tensor, first: torch.Tensor, beta: float) -> dict:
-        """obs (T, B, obs_dim) raw, teacher (T, B, act), first (T, B): the loss terms of whole sequences."""
+        """obs (T, B, obs_dim) raw, teacher (T, B, act), first (T, B): the loss terms of whole
+        sequences ("kl" is 0 for the latents without a prior, "vq" 0 for all but "vq")."""
+        form = self.nets.latent_form
         with self._autocast():
             x = self.normalize(obs)
             s = self.nets.self_part(x)
-            mu_p, lv_p = self.nets.prior(s)
-            mu_e, lv_e = self.nets.posterior(x, prior_mu=mu_p)
-            z = mu_e + torch.exp(0.5 * lv_e) * torch.randn_like(mu_e)  # reparameterisation
+            if form == "vae":
+                mu_p, lv_p = self.nets.prior(s)
+                mu_e, lv_e = self.nets.posterior(x, prior_mu=mu_p)
+                z = mu_e + torch.exp(0.5 * lv_e) * torch.randn_like(mu_e)  # reparameterisation
+            else:
+                mu_e, z = self.nets.encode_point(x)  # mu_e: the encoder output e
             a = self.nets.decode(s, z)
-        a, mu_e, lv_e, mu_p, lv_p = (t.float() for t in (a, mu_e, lv_e, mu_p, lv_p))
+        a, mu_e = a.float(), mu_e.float()
         l_act = action_loss(a, teacher, self.dcfg.action_loss)
-        l_kl = gaussian_kl(mu_e, lv_e, mu_p, lv_p).mean()
+        zero = l_act.new_zeros(())
+        l_kl = gaussian_kl(mu_e, lv_e.float(), mu_p.float(), lv_p.float()).mean() if form == "vae" else zero
+        l_vq = zero
+        if form == "vq":
+            codebook, commitment = vq_losses(mu_e, self.nets.codebook, self.nets.cfg.vq_partitions)
+            l_vq = codebook + self.dcfg.vq_commitment * commitment
         l_regu = latent_regu(mu_e, first, self.dcfg.regu_form)
-        total = l_act + beta * l_kl + self.dcfg.alpha * l_regu
-        return {"loss": total, "action": l_act, "kl": l_kl, "regu": l_regu}
+        total = l_act + beta * l_kl + l_vq + self.dcfg.alpha * l_regu
+        return {"loss": total, "action": l_act, "kl": l_kl, "regu": l_regu, "vq": l_vq}
 
     # -- loop pieces
     def collect_rollout(self) -> None:
@@ -201,7 +221,7 @@ class PulseDistiller:
         beta = self.dcfg.beta(self.samples)
         T, W = self.dcfg.horizon, self.env.num_worlds
         per_mb = max(1, min(W, self.dcfg.minibatch_size // T))  # worlds per minibatch
-        sums = {k: torch.zeros((), device=self.device) for k in ("loss", "action", "kl", "regu")}
+        sums = {k: torch.zeros((), device=self.device) for k in LOSS_TERMS}
         steps = 0
         for _ in range(self.dcfg.mini_epochs):
             perm = torch.randperm(W, device=self.device)
@@ -333,13 +353,12 @@ class PulseDistiller:
             stop = self._stop_reason()
             if self.iteration % run.log_every == 0 or stop is not None or extra:
                 now = time.perf_counter()
-                values = torch.stack([losses[k].float().to(self.device)
-                                      for k in ("loss", "action", "kl", "regu")]).cpu().tolist()
+                values = torch.stack([losses[k].float().to(self.device) for k in LOSS_TERMS]).cpu().tolist()
                 record = {"iteration": self.iteration, "samples": self.samples,
                           "samples_per_s": (self.samples - last_samples) / (now - last_time),
                           "rollout_s": t1 - t0, "update_s": t2 - t1, "wall_s": time.monotonic() - self.start_time,
                           "beta": float(losses["beta"]),
-                          **{f"loss/{k}": v for k, v in zip(("loss", "action", "kl", "regu"), values)},
+                          **{f"loss/{k}": v for k, v in zip(LOSS_TERMS, values)},
                           **self.stats.read(), **extra}
                 append_jsonl(self.out_dir / "metrics.jsonl", record)
                 print(f"it {self.iteration:6d} | samples {self.samples:.3e} | {record['samples_per_s']:9.0f} samples/s"

@@ -6,6 +6,16 @@
 
 Losses (train/distill_pulse.py): L = L_action + beta KL(q || p) + alpha L_regu.
 
+The latent form is ``PulseNetConfig.latent`` (seed C.3 compares the three):
+
+* "vae" (PULSE): the Gaussian posterior and the learned conditional prior above;
+* "sphere" (as ASE): z = e / ||e|| for the encoder output e, no prior, no KL; random samples
+  are uniform on the sphere;
+* "vq" (product quantisation, as the seed's NCP-like variant): e is cut into
+  ``vq_partitions`` parts, each replaced by its nearest entry of one shared codebook of
+  ``vq_codebook_size`` vectors (straight-through gradient; codebook and commitment losses of
+  VQ-VAE replace the KL); random samples draw each part's code uniformly.
+
 Export / load:
 
     export_pulse("runs/pulse/latest.pt", "pulse.safetensors")   # bf16 nets + f32 normalizer
@@ -39,6 +49,7 @@ from warp_sim.io_atomic import atomic_write_bytes
 
 PULSE_KIND = "pulse"
 PULSE_CHECKPOINT_KIND = "warp-humanoid-pulse-checkpoint"
+LATENT_FORMS = ("vae", "sphere", "vq")
 
 
 @dataclasses.dataclass
@@ -56,10 +67,25 @@ class PulseNetConfig:
     # the code clamps both log-variances to [-5, 2]
     log_var_min: float = -5.0
     log_var_max: float = 2.0
+    # "vae" (PULSE), "sphere" (unit-normalised, as ASE) or "vq" (product-quantised); the seed's
+    # C.3 variants are latent_dim 32 "sphere" and latent_dim 64 "vq" with 8 parts, 64 codes
+    latent: str = "vae"
+    vq_partitions: int = 8
+    vq_codebook_size: int = 64
 
     def __post_init__(self):
         if self.latent_dim < 1:
             raise ValueError(f"PulseNetConfig.latent_dim must be >= 1, got {self.latent_dim}")
+        if self.latent not in LATENT_FORMS:
+            raise ValueError(f"PulseNetConfig.latent must be one of {LATENT_FORMS}, got {self.latent!r}")
+        if self.latent == "vq":
+            if self.vq_partitions < 1 or self.latent_dim % self.vq_partitions:
+                raise ValueError(f"PulseNetConfig.vq_partitions ({self.vq_partitions}) must divide latent_dim "
+                                 f"({self.latent_dim})")
+            if self.vq_codebook_size < 2:
+                raise ValueError(f"PulseNetConfig.vq_codebook_size must be >= 2, got {self.vq_codebook_size}")
+        if self.encoder_residual and self.latent != "vae":
+            raise ValueError(f"PulseNetConfig.encoder_residual needs the prior of latent 'vae', not {self.latent!r}")
         if self.activation not in ("silu", "relu"):
             raise ValueError(f"PulseNetConfig.activation must be 'silu' or 'relu', got {self.activation!r}")
         if not self.log_var_min < self.log_var_max:
@@ -82,8 +108,35 @@ class GaussianHead(nn.Module):
         return mu, log_var.clamp(self.log_var_min, self.log_var_max)
 
 
+class PointHead(nn.Module):
+    """MLP -> e (B, latent): the encoder of the "sphere" and "vq" latents."""
+
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], latent: int, activation: str):
+        super().__init__()
+        self.net = mlp(in_dim, hidden, latent, activation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def quantize(e: torch.Tensor, codebook: torch.Tensor, partitions: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Product quantisation: e (..., L) cut into ``partitions`` parts of L / partitions, each
+    replaced by its nearest (L2) row of codebook (K, L / partitions); ties go to the lower index.
+    Returns (e_q with e's shape, codes (..., partitions) int64). No gradient flows to e."""
+    parts = e.reshape(*e.shape[:-1], partitions, -1)
+    # ||p||^2 - 2 p.c + ||c||^2: (..., P, K) without a (..., P, K, D) difference tensor
+    d2 = parts.pow(2).sum(-1, keepdim=True) - 2.0 * parts @ codebook.T + codebook.pow(2).sum(-1)
+    codes = d2.argmin(-1)
+    return codebook[codes].reshape(e.shape), codes
+
+
+def sphere_project(e: torch.Tensor) -> torch.Tensor:
+    """e / ||e|| over the last dim (a zero vector stays finite)."""
+    return e / e.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+
+
 class PulseNets(nn.Module):
-    """Encoder, prior and decoder on *normalized* observations."""
+    """Encoder, prior (latent "vae" only) and decoder on *normalized* observations."""
 
     def __init__(self, obs_dim: int, act_dim: int, self_slice: slice, cfg: PulseNetConfig):
         super().__init__()
@@ -94,21 +147,67 @@ class PulseNets(nn.Module):
         self.self_start, self.self_stop = start, stop
         self.self_dim = stop - start
         L = cfg.latent_dim
-        self.encoder = GaussianHead(obs_dim, cfg.encoder_hidden, L, cfg.activation, cfg.log_var_min, cfg.log_var_max)
-        self.prior = GaussianHead(self.self_dim, cfg.prior_hidden, L, cfg.activation, cfg.log_var_min, cfg.log_var_max)
+        self.latent_form = cfg.latent
+        if cfg.latent == "vae":
+            self.encoder = GaussianHead(obs_dim, cfg.encoder_hidden, L, cfg.activation, cfg.log_var_min,
+                                        cfg.log_var_max)
+            self.prior = GaussianHead(self.self_dim, cfg.prior_hidden, L, cfg.activation, cfg.log_var_min,
+                                      cfg.log_var_max)
+        else:
+            self.encoder = PointHead(obs_dim, cfg.encoder_hidden, L, cfg.activation)
+            self.prior = None
+        if cfg.latent == "vq":
+            # VQ-VAE's initialisation, uniform in +-1/K
+            k = cfg.vq_codebook_size
+            self.codebook = nn.Parameter(torch.empty(k, L // cfg.vq_partitions).uniform_(-1.0 / k, 1.0 / k))
         self.decoder = mlp(self.self_dim + L, cfg.decoder_hidden, act_dim, cfg.activation)
 
     def self_part(self, obs: torch.Tensor) -> torch.Tensor:
         return obs[..., self.self_start:self.self_stop]
 
     def posterior(self, obs_n: torch.Tensor, prior_mu: torch.Tensor | None = None):
-        """(mu_e, log_var_e) of q; with the residual form mu_e includes the prior mean."""
+        """(mu_e, log_var_e) of q; with the residual form mu_e includes the prior mean. Latent
+        "vae" only (the others have ``encode_point``)."""
+        if self.latent_form != "vae":
+            raise ValueError(f"PulseNets.posterior: latent {self.latent_form!r} has no Gaussian posterior")
         mu, log_var = self.encoder(obs_n)
         if self.cfg.encoder_residual:
             if prior_mu is None:
                 prior_mu = self.prior(self.self_part(obs_n))[0]
             mu = mu + prior_mu
         return mu, log_var
+
+    def encode_point(self, obs_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latents "sphere" and "vq": (e, z) with e the encoder output and z the latent the
+        decoder reads (e projected on the sphere; e quantised, with the straight-through gradient)."""
+        e = self.encoder(obs_n)
+        if self.latent_form == "sphere":
+            return e, sphere_project(e)
+        if self.latent_form == "vq":
+            e_q, _ = quantize(e.float(), self.codebook, self.cfg.vq_partitions)
+            return e, e + (e_q.to(e.dtype) - e).detach()
+        raise ValueError("PulseNets.encode_point: latent 'vae' has a Gaussian posterior (posterior())")
+
+    def latent_mean(self, obs_n: torch.Tensor) -> torch.Tensor:
+        """The deterministic latent of evaluation: mu_e ("vae"), or encode_point's z."""
+        if self.latent_form == "vae":
+            return self.posterior(obs_n)[0]
+        return self.encode_point(obs_n)[1]
+
+    def sample_prior_latent(self, self_n: torch.Tensor, generator: torch.Generator | None = None,
+                            noise_scale: float = 1.0) -> torch.Tensor:
+        """Random generation's z for normalized self obs (B, self_dim): mu_p + s sigma_p eps
+        ("vae"); uniform on the sphere ("sphere"; s is not used); a uniform code per part ("vq")."""
+        batch, L = self_n.shape[:-1], self.cfg.latent_dim
+        if self.latent_form == "vae":
+            mu, log_var = self.prior(self_n)
+            eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+            return mu + noise_scale * torch.exp(0.5 * log_var) * eps
+        if self.latent_form == "sphere":
+            return sphere_project(torch.randn(*batch, L, generator=generator, device=self_n.device))
+        codes = torch.randint(0, self.cfg.vq_codebook_size, (*batch, self.cfg.vq_partitions), generator=generator,
+                              device=self_n.device)
+        return self.codebook[codes].reshape(*batch, L)
 
     def decode(self, self_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return self.decoder(torch.cat([self_n, z.to(self_n.dtype)], dim=-1))
@@ -118,6 +217,14 @@ class PulseNets(nn.Module):
 def gaussian_kl(mu_q, log_var_q, mu_p, log_var_p) -> torch.Tensor:
     """KL(N(mu_q, var_q) || N(mu_p, var_p)) of diagonal Gaussians, summed over the last dim: (B,)."""
     return 0.5 * (log_var_p - log_var_q + (log_var_q.exp() + (mu_q - mu_p) ** 2) / log_var_p.exp() - 1.0).sum(-1)
+
+
+def vq_losses(e: torch.Tensor, codebook: torch.Tensor, partitions: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """VQ-VAE's (codebook, commitment) losses, each the batch mean of a squared L2 norm over the
+    latent: ||sg(e) - e_q||^2 moves the codes, ||e - sg(e_q)||^2 the encoder."""
+    e = e.float()
+    e_q, _ = quantize(e.detach(), codebook, partitions)
+    return (e.detach() - e_q).pow(2).sum(-1).mean(), (e - e_q.detach()).pow(2).sum(-1).mean()
 
 
 def action_loss(student: torch.Tensor, teacher: torch.Tensor, form: str) -> torch.Tensor:
@@ -159,7 +266,8 @@ def _net_meta(nets: PulseNets) -> dict:
             "self_stop": nets.self_stop, "latent_dim": c.latent_dim, "encoder_hidden": list(c.encoder_hidden),
             "prior_hidden": list(c.prior_hidden), "decoder_hidden": list(c.decoder_hidden),
             "activation": c.activation, "encoder_residual": c.encoder_residual,
-            "log_var_min": c.log_var_min, "log_var_max": c.log_var_max}
+            "log_var_min": c.log_var_min, "log_var_max": c.log_var_max, "latent": c.latent,
+            "vq_partitions": c.vq_partitions, "vq_codebook_size": c.vq_codebook_size}
 
 
 def _nets_from_meta(path, meta: dict) -> PulseNets:
@@ -172,7 +280,11 @@ def _nets_from_meta(path, meta: dict) -> PulseNets:
         cfg = PulseNetConfig(latent_dim=int(meta["latent_dim"]), encoder_hidden=tuple(meta["encoder_hidden"]),
                              prior_hidden=tuple(meta["prior_hidden"]), decoder_hidden=tuple(meta["decoder_hidden"]),
                              activation=meta["activation"], encoder_residual=bool(meta["encoder_residual"]),
-                             log_var_min=float(meta["log_var_min"]), log_var_max=float(meta["log_var_max"]))
+                             log_var_min=float(meta["log_var_min"]), log_var_max=float(meta["log_var_max"]),
+                             # files written before the latent forms hold a "vae"
+                             latent=str(meta.get("latent", "vae")),
+                             vq_partitions=int(meta.get("vq_partitions", 8)),
+                             vq_codebook_size=int(meta.get("vq_codebook_size", 64)))
         return PulseNets(int(meta["obs_dim"]), int(meta["act_dim"]),
                          slice(int(meta["self_start"]), int(meta["self_stop"])), cfg)
     except (TypeError, ValueError) as e:
@@ -246,12 +358,20 @@ class PulseModel:
 
     @torch.no_grad()
     def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mu_e, log_var_e) of q(z | self, goal) for raw obs (B, obs_dim)."""
+        """(mu_e, log_var_e) of q(z | self, goal) for raw obs (B, obs_dim); latent "vae" only
+        (``latent(obs)`` is the z of any form)."""
         return self.nets.posterior(self._norm(obs, self.obs_mean, self.obs_std, self.obs_dim, "obs"))
 
     @torch.no_grad()
+    def latent(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic z the imitator decodes: mu_e, or the projected / quantised code."""
+        return self.nets.latent_mean(self._norm(obs, self.obs_mean, self.obs_std, self.obs_dim, "obs"))
+
+    @torch.no_grad()
     def prior(self, self_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mu_p, log_var_p) for raw self obs (B, self_dim)."""
+        """(mu_p, log_var_p) for raw self obs (B, self_dim); latent "vae" only."""
+        if self.nets.prior is None:
+            raise ValueError(f"PulseModel.prior: latent {self.nets.latent_form!r} has no learned prior")
         return self.nets.prior(self._norm(self_obs, self.self_mean, self.self_std, self.self_dim, "self_obs"))
 
     @torch.no_grad()
@@ -264,16 +384,17 @@ class PulseModel:
     @torch.no_grad()
     def sample_action(self, self_obs: torch.Tensor, generator: torch.Generator | None = None,
                       noise_scale: float = 1.0) -> torch.Tensor:
-        """Random generation: z = mu_p + noise_scale * sigma_p * eps, a = D(self, z)."""
-        mu, log_var = self.prior(self_obs)
-        eps = torch.randn(mu.shape, generator=generator, device=self.device, dtype=mu.dtype)
-        return self.decode(self_obs, mu + noise_scale * torch.exp(0.5 * log_var) * eps)
+        """Random generation, a = D(self, z): z = mu_p + noise_scale * sigma_p * eps ("vae"),
+        uniform on the sphere ("sphere"), a uniform code per part ("vq")."""
+        s = self._norm(self_obs, self.self_mean, self.self_std, self.self_dim, "self_obs")
+        z = self.nets.sample_prior_latent(s, generator, noise_scale)
+        return self.nets.decode(s, z.to(torch.float32)).float()
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
-        """The deterministic imitator: a = D(self, mu_e) (evaluation, z = mu_e)."""
-        mu, _ = self.encode(obs)
-        return self.decode(obs[..., self.nets.self_start:self.nets.self_stop], mu)
+        """The deterministic imitator: a = D(self, z) with z = mu_e (evaluation), or the
+        projected / quantised code."""
+        return self.decode(obs[..., self.nets.self_start:self.nets.self_stop], self.latent(obs))
 
 
 def is_pulse_file(path: str | os.PathLike) -> bool:

@@ -9,7 +9,7 @@ import torch
 
 from eval import generate
 from train.normalizer import RunningNormalizer
-from train.pulse import PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, export_pulse
+from train.pulse import PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, export_pulse, load_pulse
 
 
 def test_stats_match_numpy_oracle():
@@ -102,6 +102,28 @@ def test_cli_end_to_end_and_determinism(tmp_path, files):
     c = _run(files, tmp_path / "c", 4)
     assert a["per_world"] == b["per_world"] and a["diversity_root_m"] == b["diversity_root_m"]
     assert a["per_world"] != c["per_world"]
+
+
+def test_ablation_latent_models_generate(tmp_path, files):
+    """A "sphere" and a "vq" model (no prior) sample their own latents through the same CLI."""
+    motions, vae = files
+    for latent, dim in (("sphere", 4), ("vq", 8)):
+        meta = dict(load_pulse(vae).meta)
+        torch.manual_seed(1)
+        nets = PulseNets(meta["obs_dim"], meta["act_dim"], slice(meta["self_start"], meta["self_stop"]),
+                         PulseNetConfig(latent_dim=dim, latent=latent, vq_partitions=4, vq_codebook_size=8,
+                                        encoder_hidden=(16,), decoder_hidden=(16,)))
+        with torch.no_grad():
+            nets.decoder[-1].weight.mul_(0.1)
+            nets.decoder[-1].bias.zero_()
+        ckpt = {"kind": PULSE_CHECKPOINT_KIND, "nets": nets.state_dict(), "net_meta": _net_meta(nets),
+                "obs_normalizer": RunningNormalizer(meta["obs_dim"]).state_dict(), "normalize_obs": True,
+                "iteration": 0, "samples": 0, "env_config": {}}
+        torch.save(ckpt, tmp_path / f"{latent}.pt")
+        d = _run((motions, tmp_path / f"{latent}.pt"), tmp_path / latent, 0, "--seconds", "0.2")
+        assert d["latent"] == latent and d["control_steps"] == 6
+        assert all(r["diverged_step"] is None for r in d["per_world"])
+        assert np.isfinite(d["diversity_root_m"])
 
 
 def test_fallen_start(tmp_path, files):

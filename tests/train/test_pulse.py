@@ -11,7 +11,8 @@ from fake_tracking_env import FakeTrackingEnv, tiny_config
 from train.config import RunConfig
 from train.distill_pulse import DistillConfig, PulseConfig, PulseDistiller
 from train.policy import export_policy, load_teacher
-from train.pulse import (PulseNetConfig, PulseNets, export_pulse, gaussian_kl, latent_regu, load_pulse)
+from train.pulse import (PulseNetConfig, PulseNets, export_pulse, gaussian_kl, latent_regu, load_pulse, quantize,
+                         vq_losses)
 from train.runner import Runner
 
 
@@ -34,11 +35,12 @@ def _teacher(tmp_path):
     return export_policy(tmp_path / "teacher_run" / "latest.pt", tmp_path / "teacher.safetensors")
 
 
-def _cfg(out, iterations, resume=False, checkpoint_every=0, step_layout="fused", **distill):
+def _cfg(out, iterations, resume=False, checkpoint_every=0, step_layout="fused", net=None, **distill):
     d = dict(horizon=8, minibatch_size=128, mini_epochs=2, learning_rate=3e-3)
     d.update(distill)
+    net = {**dict(latent_dim=4, encoder_hidden=(32, 32), prior_hidden=(32,), decoder_hidden=(32, 32)), **(net or {})}
     return PulseConfig(
-        net=PulseNetConfig(latent_dim=4, encoder_hidden=(32, 32), prior_hidden=(32,), decoder_hidden=(32, 32)),
+        net=PulseNetConfig(**net),
         distill=DistillConfig(**d),
         run=RunConfig(num_worlds=32, device="cpu", precision="fp32", checkpoint_every=checkpoint_every,
                       max_iterations=iterations, resume=resume, out=str(out), step_layout=step_layout))
@@ -267,3 +269,92 @@ def test_time_limit_stops_with_a_checkpoint(tmp_path, teacher_path):
     assert record["stop_reason"] == "time_limit" and d.iteration >= 2
     assert time.monotonic() - t0 < 3.0
     assert torch.load(tmp_path / "latest.pt", weights_only=True)["iteration"] == d.iteration
+
+
+# ---------------------------------------------------------------------------- latent forms (seed C.3)
+def test_quantize_matches_numpy_nearest_code():
+    rng = np.random.default_rng(4)
+    e = rng.normal(size=(5, 3, 12))  # (..., L) with 4 parts of 3
+    codebook = rng.normal(size=(7, 3))
+    e_q, codes = quantize(torch.tensor(e), torch.tensor(codebook), 4)
+    assert e_q.shape == e.shape and codes.shape == (5, 3, 4)
+    parts = e.reshape(5, 3, 4, 3)
+    ref_codes = np.argmin(((parts[..., None, :] - codebook) ** 2).sum(-1), axis=-1)
+    np.testing.assert_array_equal(codes.numpy(), ref_codes)
+    np.testing.assert_allclose(e_q.numpy(), codebook[ref_codes].reshape(e.shape), rtol=0, atol=0)
+
+
+def test_vq_losses_hand_computed():
+    codebook = torch.tensor([[0.0, 0.0], [1.0, 1.0]])
+    e = torch.tensor([[0.2, 0.1, 0.9, 0.6]], requires_grad=True)  # parts (0.2, 0.1) -> code 0, (0.9, 0.6) -> code 1
+    book = codebook.clone().requires_grad_(True)
+    cb, commit = vq_losses(e, book, 2)
+    want = 0.2**2 + 0.1**2 + 0.1**2 + 0.4**2  # ||e - e_q||^2 summed over the latent, one sample
+    assert abs(cb.item() - want) < 1e-6 and abs(commit.item() - want) < 1e-6
+    (cb + 0.25 * commit).backward()
+    # commitment moves e toward its codes, the codebook loss moves the codes toward e
+    torch.testing.assert_close(e.grad, 0.25 * 2 * (e.detach() - torch.tensor([[0.0, 0.0, 1.0, 1.0]])))
+    torch.testing.assert_close(book.grad, 2 * torch.tensor([[-0.2, -0.1], [0.1, 0.4]]))
+
+
+def test_sphere_and_vq_latents():
+    torch.manual_seed(0)
+    x = torch.randn(7, 10)
+    small = dict(encoder_hidden=(16,), prior_hidden=(16,), decoder_hidden=(16,))
+    sphere = PulseNets(10, 3, slice(0, 6), PulseNetConfig(latent_dim=5, latent="sphere", **small))
+    assert sphere.prior is None and not any(n.startswith("prior.") for n in sphere.state_dict())
+    e, z = sphere.encode_point(x)
+    torch.testing.assert_close(z.norm(dim=-1), torch.ones(7))
+    torch.testing.assert_close(z, e / e.norm(dim=-1, keepdim=True))
+    z_rand = sphere.sample_prior_latent(x[:, :6], torch.Generator().manual_seed(1))
+    torch.testing.assert_close(z_rand.norm(dim=-1), torch.ones(7))
+    with pytest.raises(ValueError, match="no Gaussian posterior"):
+        sphere.posterior(x)
+
+    vq = PulseNets(10, 3, slice(0, 6), PulseNetConfig(latent_dim=8, latent="vq", vq_partitions=4, vq_codebook_size=6,
+                                                      **small))
+    assert tuple(vq.codebook.shape) == (6, 2)
+    e, z = vq.encode_point(x)
+    codes = quantize(e.detach(), vq.codebook.detach(), 4)[1]
+    torch.testing.assert_close(z.detach(), vq.codebook.detach()[codes].reshape(7, 8))
+    # straight-through: the decoder's gradient reaches the encoder as if z were e, not the codebook
+    w = torch.randn(7, 8)
+    (z * w).sum().backward()
+    assert vq.codebook.grad is None or not vq.codebook.grad.any()
+    e2 = vq.encoder(x).detach().requires_grad_(True)
+    (e2 + (vq.codebook[codes].reshape(7, 8) - e2).detach()).mul(w).sum().backward()
+    torch.testing.assert_close(e2.grad, w)
+    z_rand = vq.sample_prior_latent(x[:, :6], torch.Generator().manual_seed(2))
+    rows = z_rand.reshape(7, 4, 2)
+    assert all(any(torch.equal(r, c) for c in vq.codebook.detach()) for r in rows.reshape(-1, 2))
+    for bad, match in ((dict(latent="gauss"), "latent must be"), (dict(latent="vq", vq_partitions=3), "divide"),
+                       (dict(latent="sphere", encoder_residual=True), "encoder_residual")):
+        with pytest.raises(ValueError, match=match):
+            PulseNetConfig(latent_dim=8, **bad)
+    with pytest.raises(ValueError, match="vq_commitment"):
+        DistillConfig(vq_commitment=-1.0)
+
+
+@pytest.mark.parametrize("latent", ["sphere", "vq"])
+def test_ablation_latents_distill_export_and_sample(tmp_path, teacher_path, latent):
+    net = dict(latent=latent, latent_dim=4 if latent == "sphere" else 8, vq_partitions=4, vq_codebook_size=16)
+    torch.manual_seed(11)
+    d = PulseDistiller(SelfGoalEnv(32), load_teacher(teacher_path), _cfg(tmp_path / "run", 25, net=net))
+    d.learn()
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    first, last = rows[0]["loss/action"], np.mean([r["loss/action"] for r in rows[-3:]])
+    print(latent, "action loss", first, "->", last, "vq", rows[-1]["loss/vq"])
+    assert last < 0.5 * first, (first, last)  # a bottleneck without noise still learns the teacher
+    assert all(r["loss/kl"] == 0.0 for r in rows)
+    assert (rows[-1]["loss/vq"] > 0.0) == (latent == "vq")
+    model = load_pulse(export_pulse(tmp_path / "run" / "latest.pt", tmp_path / "p.safetensors", dtype=torch.float32))
+    obs = torch.randn(16, 4, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        ref = d.act_deterministic(obs)
+    torch.testing.assert_close(model(obs), ref, atol=1e-6, rtol=1e-6)
+    assert model.meta["latent"] == latent
+    a1 = model.sample_action(obs[:, 2:4], torch.Generator().manual_seed(9))
+    a2 = model.sample_action(obs[:, 2:4], torch.Generator().manual_seed(9))
+    assert torch.equal(a1, a2) and a1.shape == (16, 2) and torch.isfinite(a1).all()
+    with pytest.raises(ValueError, match="no learned prior"):
+        model.prior(obs[:, 2:4])
