@@ -31,8 +31,8 @@ from train.config import MiningConfig, RunConfig
 from train.hard_negatives import HardNegativeMiner
 from train.normalizer import RunningNormalizer
 from train.ppo import configure_precision
-from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, export_pulse,
-                         gaussian_kl, latent_regu, read_pulse_checkpoint, vq_losses)
+from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, annealed_beta,
+                         export_pulse, gaussian_kl, latent_regu, read_pulse_checkpoint, vq_losses)
 from train.runner import (EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason,
                           note_step_layout_change, save_atomic)
 from warp_sim.envs.config import ImitationConfig
@@ -82,12 +82,7 @@ class DistillConfig:
 
     def beta(self, samples: int) -> float:
         """beta_start until beta_anneal_start samples, linear to beta_end at beta_anneal_end, then constant."""
-        if samples <= self.beta_anneal_start:
-            return self.beta_start
-        if samples >= self.beta_anneal_end:
-            return self.beta_end
-        f = (samples - self.beta_anneal_start) / (self.beta_anneal_end - self.beta_anneal_start)
-        return self.beta_start + f * (self.beta_end - self.beta_start)
+        return annealed_beta(samples, self.beta_start, self.beta_end, self.beta_anneal_start, self.beta_anneal_end)
 
 
 @dataclasses.dataclass

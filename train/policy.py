@@ -38,10 +38,12 @@ POLICY_KIND = "ppo-mlp"
 PHC_PLUS_KIND = "phc-plus"
 
 
-def load_checked_checkpoint(path: str | os.PathLike, kind: str, fields: tuple[str, ...], what: str,
+def load_checked_checkpoint(path: str | os.PathLike, kind: str | tuple[str, ...], fields: tuple[str, ...], what: str,
                             map_location="cpu") -> dict:
-    """torch.load a checkpoint dict whose 'kind' is `kind` and that holds `fields`; every problem is
-    a ValueError naming the file and the field (`what` names the file's sort in messages)."""
+    """torch.load a checkpoint dict whose 'kind' is `kind` (or one of several) and that holds
+    `fields`; every problem is a ValueError naming the file and the field (`what` names the
+    file's sort in messages)."""
+    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint file")
@@ -51,8 +53,9 @@ def load_checked_checkpoint(path: str | os.PathLike, kind: str, fields: tuple[st
         raise ValueError(f"{path}: not a readable {what} ({type(e).__name__}: {e})") from e
     if not isinstance(ckpt, dict):
         raise ValueError(f"{path}: not a {what} (holds a {type(ckpt).__name__}, not a dict)")
-    if ckpt.get("kind") != kind:
-        raise ValueError(f"{path}: field 'kind' is {ckpt.get('kind')!r}, expected {kind!r}")
+    if ckpt.get("kind") not in kinds:
+        expected = " or ".join(repr(k) for k in kinds)
+        raise ValueError(f"{path}: field 'kind' is {ckpt.get('kind')!r}, expected {expected}")
     for key in fields:
         if key not in ckpt:
             raise ValueError(f"{path}: field {key!r} missing")
@@ -218,8 +221,9 @@ def load_policy(path: str | os.PathLike, device="cpu", expect_obs_dim: int | Non
     else:
         ckpt = read_checkpoint(path)
         if ckpt.get("actor_kind", "mlp") != "mlp":
-            raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}: a PHC+ composer stage; load the "
-                             "run's exported phc_plus.safetensors with load_teacher")
+            raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}, not an MLP actor: a PHC+ "
+                             "composer stage (load the run's exported phc_plus.safetensors with load_teacher) or "
+                             "PULSE's networks trained with PPO (load_pulse)")
         meta = _meta_from_checkpoint(ckpt)
         actor_state = ckpt["ppo"]["actor"]
         obs_mean, obs_var = ckpt["ppo"]["obs_normalizer"]["mean"], ckpt["ppo"]["obs_normalizer"]["var"]

@@ -50,6 +50,8 @@ from warp_sim.io_atomic import atomic_write_bytes
 PULSE_KIND = "pulse"
 PULSE_CHECKPOINT_KIND = "warp-humanoid-pulse-checkpoint"
 LATENT_FORMS = ("vae", "sphere", "vq")
+# the actor_kind of a PPO training checkpoint whose actor is PULSE's networks (train/pulse_scratch.py)
+BOTTLENECK_ACTOR_KIND = "pulse-bottleneck"
 
 
 @dataclasses.dataclass
@@ -227,6 +229,15 @@ def vq_losses(e: torch.Tensor, codebook: torch.Tensor, partitions: int) -> tuple
     return (e.detach() - e_q).pow(2).sum(-1).mean(), (e - e_q.detach()).pow(2).sum(-1).mean()
 
 
+def annealed_beta(samples: int, start: float, end: float, anneal_start: int, anneal_end: int) -> float:
+    """start until anneal_start samples, linear to end at anneal_end, then constant."""
+    if samples <= anneal_start:
+        return start
+    if samples >= anneal_end:
+        return end
+    return start + (samples - anneal_start) / (anneal_end - anneal_start) * (end - start)
+
+
 def action_loss(student: torch.Tensor, teacher: torch.Tensor, form: str) -> torch.Tensor:
     """Batch mean of "squared_l2" ||a - a*||^2 (paper), "l2" ||a - a*|| (PULSE code) or "mse" (per-dim mean)."""
     diff = student - teacher
@@ -292,8 +303,32 @@ def _nets_from_meta(path, meta: dict) -> PulseNets:
 
 
 def read_pulse_checkpoint(path, map_location="cpu") -> dict:
-    return load_checked_checkpoint(path, PULSE_CHECKPOINT_KIND, ("nets", "net_meta", "obs_normalizer", "normalize_obs",
-                                                                 "iteration", "samples"), "PULSE checkpoint", map_location)
+    """A distillation checkpoint, or a PPO training checkpoint of PULSE's networks
+    (train/pulse_scratch.py) presented with the same fields (nets, net_meta, obs_normalizer,
+    normalize_obs, iteration, samples, env_config)."""
+    from train.runner import CHECKPOINT_KIND
+
+    ckpt = load_checked_checkpoint(path, (PULSE_CHECKPOINT_KIND, CHECKPOINT_KIND), ("iteration", "samples"),
+                                   "PULSE checkpoint", map_location)
+    if ckpt["kind"] == CHECKPOINT_KIND:
+        if ckpt.get("actor_kind") != BOTTLENECK_ACTOR_KIND:
+            raise ValueError(f"{path}: field 'actor_kind' is {ckpt.get('actor_kind', 'mlp')!r}, expected "
+                             f"{BOTTLENECK_ACTOR_KIND!r}: a training checkpoint of another policy, not PULSE's")
+        for key in ("ppo", "net_meta", "ppo_config"):
+            if key not in ckpt:
+                raise ValueError(f"{path}: field {key!r} missing")
+        ppo = ckpt["ppo"]
+        for key in ("actor", "obs_normalizer"):
+            if key not in ppo:
+                raise ValueError(f"{path}: field 'ppo.{key}' missing")
+        prefix = "nets."
+        return {**ckpt, "nets": {k[len(prefix):]: v for k, v in ppo["actor"].items() if k.startswith(prefix)},
+                "obs_normalizer": ppo["obs_normalizer"],
+                "normalize_obs": bool(ckpt["ppo_config"].get("normalize_obs", True))}
+    for key in ("nets", "net_meta", "obs_normalizer", "normalize_obs"):
+        if key not in ckpt:
+            raise ValueError(f"{path}: field {key!r} missing")
+    return ckpt
 
 
 def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
@@ -398,8 +433,9 @@ class PulseModel:
 
 
 def is_pulse_file(path: str | os.PathLike) -> bool:
-    """Whether path is a PULSE export (its safetensors metadata has a "pulse" entry) or a
-    distillation checkpoint (kind PULSE_CHECKPOINT_KIND); False for anything else or unreadable."""
+    """Whether path is a PULSE export (its safetensors metadata has a "pulse" entry), a
+    distillation checkpoint (kind PULSE_CHECKPOINT_KIND) or a PPO checkpoint of PULSE's networks
+    (actor_kind BOTTLENECK_ACTOR_KIND); False for anything else or unreadable."""
     path = pathlib.Path(path)
     if not path.is_file():
         return False
@@ -409,8 +445,13 @@ def is_pulse_file(path: str | os.PathLike) -> bool:
 
             with safe_open(str(path), framework="pt") as f:
                 return "pulse" in (f.metadata() or {})
+        from train.runner import CHECKPOINT_KIND
+
         ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)  # mmap: reads the kind only
-        return isinstance(ckpt, dict) and ckpt.get("kind") == PULSE_CHECKPOINT_KIND
+        if not isinstance(ckpt, dict):
+            return False
+        return ckpt.get("kind") == PULSE_CHECKPOINT_KIND or (
+            ckpt.get("kind") == CHECKPOINT_KIND and ckpt.get("actor_kind") == BOTTLENECK_ACTOR_KIND)
     except Exception:  # noqa: BLE001 - not ours to diagnose: the policy loader names the problem
         return False
 

@@ -427,6 +427,7 @@ class Runner:
         if ckpt.get("actor_kind", "mlp") != self.actor_kind:
             raise ValueError(f"{path}: field 'actor_kind' is {ckpt.get('actor_kind', 'mlp')!r}, "
                              f"this run's actor is {self.actor_kind!r}")
+        self.check_resume_checkpoint(path, ckpt)
         for key, part, switch in (("amp", self.amp, "amp"), ("mining", self.miner, "mining")):
             if (key in ckpt) != (part is not None):
                 raise ValueError(f"{path}: field {key!r} is {'present' if key in ckpt else 'missing'} but "
@@ -465,6 +466,9 @@ class Runner:
                 self.stats.episode_return.zero_()
             return
         self._restore_rank_state(ckpt, path)
+
+    def check_resume_checkpoint(self, path, ckpt: dict) -> None:
+        """A subclass's own checks of a checkpoint it resumes (a ValueError naming path and field)."""
 
     def _read_rank_state(self, path: pathlib.Path) -> dict | None:
         if not path.exists():
