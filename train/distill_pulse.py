@@ -398,11 +398,13 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
     from warp_sim.envs import ImitationEnv
 
     from train.imitate import load_training_motions, make_clip_evaluator
-    from train.policy import load_teacher
+    from train.policy import check_teacher_env, load_teacher
 
     if not cfg.teacher:
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
     teacher = load_teacher(cfg.teacher, cfg.run.device)
+    # its action labels mean something only in the env it was trained in
+    check_teacher_env(cfg.teacher, getattr(teacher, "env_config", None), cfg.env)
     torch.manual_seed(cfg.run.seed)
     motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
     env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed,

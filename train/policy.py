@@ -416,6 +416,36 @@ def load_teacher(path: str | os.PathLike, device="cpu", expect_obs_dim: int | No
     return teacher
 
 
+# The env settings that give a teacher's action its meaning (how it drives the PD targets, the
+# physics it was trained in) and its observation its content: a student labelled by the teacher
+# must act in an env with the same ones.
+TEACHER_CONTRACT_FIELDS = ("action_mode", "clip_actions", "residual_clamp", "physics_dt", "substeps",
+                           "self_collision", "tracked_bodies", "goal_form", "zero_out_far", "close_distance",
+                           "far_distance")
+
+
+def check_teacher_env(path, teacher_env_config: dict, env_config) -> None:
+    """A ValueError naming the teacher file and each contract field whose value differs between
+    the teacher's recorded env config and the student's env (``env_config``, an
+    ImitationConfig); fields the teacher does not record are not compared."""
+    recorded = dict(teacher_env_config or {})
+    ours = env_config.to_dict() if hasattr(env_config, "to_dict") else dict(env_config)
+    diffs = []
+    for key in TEACHER_CONTRACT_FIELDS:
+        if key not in recorded or key not in ours:
+            continue
+        theirs, mine = recorded[key], ours[key]
+        if isinstance(theirs, list):
+            theirs = tuple(theirs)
+        if isinstance(mine, list):
+            mine = tuple(mine)
+        if theirs != mine:
+            diffs.append(f"env_config.{key} is {theirs!r} in the teacher, {mine!r} here "
+                         f"(--env.{key.replace('_', '-')})")
+    if diffs:
+        raise ValueError(f"{path}: the teacher was trained in another env: " + "; ".join(diffs))
+
+
 def load_primitive_stack(checkpoint_paths: list, device="cpu") -> PrimitiveStack:
     """The frozen primitives of training checkpoints (MLP actors), each with the exact (float64)
     observation normalizer it was trained with."""

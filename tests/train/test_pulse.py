@@ -358,3 +358,25 @@ def test_ablation_latents_distill_export_and_sample(tmp_path, teacher_path, late
     assert torch.equal(a1, a2) and a1.shape == (16, 2) and torch.isfinite(a1).all()
     with pytest.raises(ValueError, match="no learned prior"):
         model.prior(obs[:, 2:4])
+
+
+def test_teacher_from_another_env_is_refused(tmp_path, teacher_path, monkeypatch):
+    """The teacher's labels mean something only in its own env: a student env with another
+    action mode (or physics, or goal form) is an error naming the file and each field."""
+    import warp_sim.envs
+    from train import distill_pulse, imitate
+    from train.policy import check_teacher_env
+    from warp_sim.envs.config import ImitationConfig
+
+    recorded = load_teacher(teacher_path).env_config
+    assert recorded["action_mode"] == "phc"
+    check_teacher_env(teacher_path, recorded, ImitationConfig())  # the same env: no error
+    check_teacher_env(teacher_path, {}, ImitationConfig(action_mode="residual"))  # nothing recorded
+    with pytest.raises(ValueError, match=r"teacher.safetensors: .*env_config.action_mode is 'phc' in the teacher, "
+                                         r"'residual' here \(--env.action-mode\); env_config.substeps is 4"):
+        check_teacher_env(teacher_path, recorded, ImitationConfig(action_mode="residual", substeps=2))
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda *a, **k: pytest.fail("the env was built"))
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
+    with pytest.raises(ValueError, match="env_config.action_mode"):
+        distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(tmp_path / "r"),
+                            "--device", "cpu", "--env.action-mode", "residual"])

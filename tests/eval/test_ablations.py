@@ -1,0 +1,92 @@
+"""eval.ablations end to end on the CPU with the real env, tiny networks and one iteration per
+row: every row trains to the same samples, is evaluated on both splits (and, for PULSE, rolls
+out random latents), the table lists them, a second run repeats nothing, and a time limit stops
+between stages and is picked up by the next run."""
+
+import json
+
+import numpy as np
+import pytest
+
+from eval import ablations
+
+TINY_PPO = ("--num-worlds 4 --precision fp32 --checkpoint-every 1 --ppo.horizon 4 --ppo.minibatch-size 16 "
+            "--ppo.mini-epochs 1")
+
+
+@pytest.fixture(scope="module")
+def motions(tmp_path_factory):
+    from warp_sim.data import library as L
+    from warp_sim.humanoid import smpl_humanoid, standing_qpos
+
+    model = smpl_humanoid()
+    q = np.repeat(standing_qpos(model)[None], 8, axis=0)
+    clips = [{"name": n, "qpos": q, "fps": 30.0, "split": s}
+             for n, s in (("a", L.SPLIT_TRAIN), ("b", L.SPLIT_TEST), ("c", L.SPLIT_TRAIN))]
+    path = tmp_path_factory.mktemp("abl") / "m.npz"
+    L.build_motion_data(model, clips).save(path)
+    return str(path)
+
+
+def _phc(motions, out, *extra):
+    return ablations.main(["phc", "--motions", motions, "--out", str(out), "--samples", "16", "--device", "cpu",
+                           "--eval-every", "1", "--eval-worlds", "4",
+                           "--extra", TINY_PPO + " --network.actor-hidden 8 --network.critic-hidden 8", *extra])
+
+
+def test_phc_table_trains_evaluates_and_resumes(tmp_path, motions):
+    records = _phc(motions, tmp_path)
+    assert [r["row"] for r in records] == ["silu-progressive", "silu-fixed", "relu-progressive"]
+    for r in records:
+        assert r["samples"] == 16
+        for split in ("train", "test"):
+            assert set(r[split]) == set(ablations.METRICS) and 0.0 <= r[split]["succ"] <= 1.0
+    config = lambda row: json.loads((tmp_path / row / "config.json").read_text())  # noqa: E731
+    assert config("relu-progressive")["network"]["activation"] == "relu"
+    assert config("silu-progressive")["mining"]["enabled"] and not config("silu-fixed")["mining"]["enabled"]
+    assert config("silu-fixed")["run"]["eval_every"] == 0
+    assert json.loads((tmp_path / "silu-fixed" / "eval_test.json").read_text())["split"] == "test"
+    table = (tmp_path / "table.md").read_text()
+    assert table.count("\n") == 2 + 3 and "| relu-progressive | 16 |" in table
+    assert json.loads((tmp_path / "table.json").read_text())["complete"]
+    # a second run finds every stage done and repeats nothing
+    stamps = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.suffix in (".pt", ".json") and
+              p.name != "table.json"}
+    assert _phc(motions, tmp_path) == records
+    assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
+
+
+def test_time_limit_stops_and_the_next_run_goes_on(tmp_path, motions, capsys):
+    # an evaluation needs more than the reserve: the first row trains, then the command stops
+    first = _phc(motions, tmp_path, "--rows", "silu-fixed", "--time-limit", "3000", "--eval-reserve", "3000")
+    assert first[0]["samples"] == 16 and first[0]["train"] is None
+    assert not json.loads((tmp_path / "table.json").read_text())["complete"]
+    assert "run the same command again" in capsys.readouterr().err
+    second = _phc(motions, tmp_path, "--rows", "silu-fixed")
+    assert second[0]["train"] is not None and second[0]["test"] is not None
+    with pytest.raises(SystemExit, match="unknown row"):
+        _phc(motions, tmp_path, "--rows", "gelu")
+
+
+def test_pulse_table_distils_trains_and_samples(tmp_path, motions):
+    _phc(motions, tmp_path / "phc", "--rows", "silu-fixed")
+    teacher = tmp_path / "phc" / "silu-fixed" / "latest.pt"
+    net = ("--net.latent-dim 8 --net.vq-partitions 2 --net.vq-codebook-size 4 --net.encoder-hidden 8 "
+           "--net.prior-hidden 8 --net.decoder-hidden 8")
+    records = ablations.main([
+        "pulse", "--teacher", str(teacher), "--motions", motions, "--out", str(tmp_path / "pulse"), "--samples", "16",
+        "--device", "cpu", "--eval-every", "1", "--eval-worlds", "4", "--gen-worlds", "2", "--gen-seconds", "0.2",
+        "--extra", "--num-worlds 4 --precision fp32 --checkpoint-every 1 " + net,
+        "--distill-extra", "--distill.horizon 4 --distill.minibatch-size 16 --distill.mini-epochs 1",
+        "--scratch-extra", "--ppo.horizon 4 --ppo.minibatch-size 16 --ppo.mini-epochs 1 --critic-hidden 8"])
+    assert [r["row"] for r in records] == ["vae", "sphere", "vq", "no-distill"]
+    for r in records:
+        assert r["samples"] == 16 and r["train"] is not None and r["test"] is not None
+        assert 0.0 <= r["generate"]["seconds_up_mean"] <= 0.2 + 1e-9
+    gen = lambda row: json.loads((tmp_path / "pulse" / row / "generate.json").read_text())  # noqa: E731
+    assert [gen(r)["latent"] for r in ("vae", "sphere", "vq", "no-distill")] == ["vae", "sphere", "vq", "vae"]
+    vq = json.loads((tmp_path / "pulse" / "vq" / "config.json").read_text())["net"]
+    assert vq["latent"] == "vq" and vq["latent_dim"] == 8 and vq["vq_partitions"] == 2  # --extra wins
+    assert "random z: s up" in (tmp_path / "pulse" / "table.md").read_text()
+    with pytest.raises(SystemExit, match="--teacher"):
+        ablations.main(["pulse", "--motions", motions, "--out", str(tmp_path / "x"), "--samples", "16"])
