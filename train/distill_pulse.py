@@ -12,7 +12,10 @@ minibatches of whole per-world sequences (L_regu needs consecutive steps). The a
 "vq" replaces it with VQ-VAE's codebook + vq_commitment x commitment losses; L_regu then
 smooths the encoder output e. Run settings have no
 prefix (--num-worlds, --time-limit, --resume, ...); --net.*, --distill.*, --env.*, --mining.*.
-One process only (no torchrun).
+
+Several GPUs, as train.imitate (docs/training.md): torchrun --standalone --nproc_per_node N -m
+train.distill_pulse ... (--num-worlds is per rank; rank r uses cuda:LOCAL_RANK and seed + r; the
+gradients are averaged and the normalizer merged over ranks; rank 0 evaluates, mines, and writes).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import Annotated
 import torch
 import tyro
 
+from train import distributed
 from train.config import MiningConfig, RunConfig
 from train.hard_negatives import HardNegativeMiner
 from train.normalizer import RunningNormalizer
@@ -34,7 +38,7 @@ from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, annealed_beta,
                          export_pulse, gaussian_kl, latent_regu, read_pulse_checkpoint, vq_losses)
 from train.runner import (EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason,
-                          note_step_layout_change, save_atomic)
+                          note_step_layout_change, rank_state_path, save_atomic)
 from warp_sim.envs.config import ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
@@ -118,16 +122,25 @@ class PulseDistiller:
         for name in ("obs_dim", "act_dim"):
             if int(getattr(teacher, name)) != int(getattr(env, name)):
                 raise ValueError(f"teacher field {name!r} is {getattr(teacher, name)}, the env has {getattr(env, name)}")
+        # Under torchrun every rank builds the networks from the same seed and takes rank 0's to be
+        # sure, then draws from seed + rank (train/distributed.py; a no-op in one process).
+        self.rank, self.world_size = distributed.rank(), distributed.world_size()
+        self.is_main = self.rank == 0
         torch.manual_seed(cfg.run.seed)
         self.nets = PulseNets(env.obs_dim, env.act_dim, layout[self.dcfg.self_obs_key], cfg.net).to(self.device)
+        if self.world_size > 1:
+            distributed.broadcast_module_(self.nets)
+            torch.manual_seed(cfg.run.seed + self.rank)
+        self.params = list(self.nets.parameters())
         self.obs_normalizer = RunningNormalizer(env.obs_dim, device=self.device)
-        self.optimizer = torch.optim.Adam(self.nets.parameters(), lr=self.dcfg.learning_rate)
+        self.optimizer = torch.optim.Adam(self.params, lr=self.dcfg.learning_rate)
         self.use_bf16 = configure_precision(cfg.run.precision, self.device)
         self.evaluator = evaluator
         self.miner = None
         if cfg.mining.enabled:
             names = getattr(getattr(env, "motions", None), "clip_names", None) or getattr(env, "clip_names", None)
-            if not cfg.run.eval_every or evaluator is None or not names:
+            # only rank 0 evaluates; every rank keeps a miner (rank 0's weights reach all)
+            if not cfg.run.eval_every or (self.is_main and evaluator is None) or not names:
                 raise ValueError("PulseConfig.mining.enabled needs run.eval_every > 0, a clip evaluator and an env "
                                  "with clip names")
             self.clip_names = list(names)
@@ -138,7 +151,7 @@ class PulseDistiller:
         self.buf_first = torch.zeros(T, W, dtype=torch.bool, device=self.device)
         self.stats = EpisodeStats(W, self.device)
         self.iteration, self.samples = 0, 0
-        self.samples_per_iteration = T * W
+        self.samples_per_iteration = T * W * self.world_size  # all ranks
         self.iteration_seconds: list[float] = []
         self._save_seconds = 0.0
         self.obs = None
@@ -211,8 +224,8 @@ class PulseDistiller:
         self.obs = obs
 
     def update(self) -> dict:
-        if self.dcfg.normalize_obs:  # statistics frozen during the update
-            self.obs_normalizer.update(self.buf_obs)
+        if self.dcfg.normalize_obs:  # statistics frozen during the update; every rank's rollout merged
+            self.obs_normalizer.update(self.buf_obs, across_ranks=True)
         beta = self.dcfg.beta(self.samples)
         T, W = self.dcfg.horizon, self.env.num_worlds
         per_mb = max(1, min(W, self.dcfg.minibatch_size // T))  # worlds per minibatch
@@ -225,7 +238,8 @@ class PulseDistiller:
                 terms = self.losses(self.buf_obs[:, idx], self.buf_teacher[:, idx], self.buf_first[:, idx], beta)
                 self.optimizer.zero_grad(set_to_none=True)
                 terms["loss"].backward()
-                torch.nn.utils.clip_grad_norm_(self.nets.parameters(), self.dcfg.max_grad_norm)
+                distributed.average_gradients_(self.params)  # before clipping: every rank clips the same gradient
+                torch.nn.utils.clip_grad_norm_(self.params, self.dcfg.max_grad_norm)
                 self.optimizer.step()
                 for k in sums:
                     sums[k] += terms[k].detach()
@@ -235,18 +249,31 @@ class PulseDistiller:
         return out
 
     # -- checkpoints
+    def _rng_state(self) -> dict:
+        return {"torch_cpu": torch.get_rng_state(),
+                **({"torch_cuda": torch.cuda.get_rng_state_all()}
+                   if torch.cuda.is_available() and torch.cuda.is_initialized() else {})}
+
+    def rank_state(self) -> dict:
+        """This rank's own part of a multi-process checkpoint (rank 0's is in the checkpoint)."""
+        state = {"iteration": self.iteration, "world_size": self.world_size, "rank": self.rank,
+                 "rng": self._rng_state(), "obs": self.obs.detach().clone() if self.obs is not None else None,
+                 "first": self.first.clone(), "episode_return": self.stats.episode_return.clone()}
+        if hasattr(self.env, "state_dict"):
+            state["env"] = self.env.state_dict()
+        return state
+
     def checkpoint(self) -> dict:
         ckpt = {
             "kind": PULSE_CHECKPOINT_KIND, "version": 1,
             "iteration": self.iteration, "samples": self.samples,
+            "world_size": self.world_size,  # the env state, obs and RNG below are rank 0's
             "obs_dim": self.env.obs_dim, "act_dim": self.env.act_dim,
             "nets": self.nets.state_dict(), "net_meta": _net_meta(self.nets),
             "optimizer": self.optimizer.state_dict(),
             "obs_normalizer": self.obs_normalizer.state_dict(), "normalize_obs": self.dcfg.normalize_obs,
             "config": self.cfg.to_dict(), "env_config": _to_plain(getattr(self.cfg, "env", {})),
-            "rng": {"torch_cpu": torch.get_rng_state(),
-                    **({"torch_cuda": torch.cuda.get_rng_state_all()}
-                       if torch.cuda.is_available() and torch.cuda.is_initialized() else {})},
+            "rng": self._rng_state(),
             "obs": self.obs.detach().clone() if self.obs is not None else None,
             "first": self.first.clone(),
             "episode_return": self.stats.episode_return.clone(),
@@ -259,6 +286,9 @@ class PulseDistiller:
 
     def save(self) -> pathlib.Path:
         path = self.out_dir / f"ckpt_{self.iteration:06d}.pt"
+        if not self.is_main:  # latest.rank<r>.pt: what an exact resume with the same N needs of this rank
+            save_atomic(rank_state_path(self.out_dir / "latest.pt", self.rank), self.rank_state())
+            return path
         ckpt = self.checkpoint()
         save_atomic(path, ckpt)
         save_atomic(self.out_dir / "latest.pt", ckpt)
@@ -282,6 +312,33 @@ class PulseDistiller:
         if self.miner is not None:
             self.miner.load_state_dict(ckpt["mining"])
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
+        if self.world_size > 1:
+            # the networks, optimizer and normalizer above are every rank's; the env state, obs and
+            # RNG are per rank: rank 0's in the checkpoint, the others' in latest.rank<r>.pt. With the
+            # same N (all files of this iteration) each rank restores its own, exactly; otherwise all
+            # ranks start fresh envs, reseeded by the iteration (correct, not bitwise), as the runner.
+            state = ckpt
+            if self.rank != 0:
+                rank_file = rank_state_path(pathlib.Path(path), self.rank)
+                state = torch.load(rank_file, map_location=self.device, weights_only=True) \
+                    if rank_file.exists() else None
+            ok = (state is not None and int(ckpt.get("world_size", 1)) == self.world_size
+                  and int(state["iteration"]) == self.iteration)
+            flag = torch.tensor([0 if ok else 1], dtype=torch.int64, device=self.device)
+            if int(distributed.all_reduce_max_(flag).item()) != 0:
+                if self.is_main:
+                    print(f"[pulse] note: {path} is from {ckpt.get('world_size', 1)} process(es) (or a rank's "
+                          f"state file is missing); {self.world_size} ranks start fresh envs")
+                torch.manual_seed(self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
+                self.obs = self.env.reset()
+                self.first.fill_(True)
+                self.stats.episode_return.zero_()
+                return
+            ckpt = state
+        self._restore_rank_state(ckpt)
+
+    def _restore_rank_state(self, ckpt: dict) -> None:
+        """Env state, observation, episode flags and returns, then the RNG (checkpoint or rank file)."""
         if "env" in ckpt and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(ckpt["env"])
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
@@ -294,13 +351,36 @@ class PulseDistiller:
 
     # -- logging and the loop
     def _open_logs(self) -> None:
+        if not self.is_main:
+            return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.out_dir / "config.json", json.dumps(self.cfg.to_dict(), indent=2) + "\n")
         atomic_write_text(self.out_dir / "git.txt", git_revision() + "\n")
 
+    _STOP_REASONS = (None, "max_iterations", "max_samples", "time_limit")
+
     def _stop_reason(self) -> str | None:
-        return local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
-                                 self.start_time, self._save_seconds)
+        reason = local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
+                                   self.start_time, self._save_seconds)
+        if self.world_size > 1:  # the ranks' clocks differ: all stop together when any one would
+            code = torch.tensor([self._STOP_REASONS.index(reason)], dtype=torch.int64, device=self.device)
+            reason = self._STOP_REASONS[int(distributed.all_reduce_max_(code).item())]
+        return reason
+
+    def _mine(self, failed: torch.Tensor | None) -> dict:
+        """One mining round after an evaluation: rank 0's failures; every rank gets its weights."""
+        if self.is_main:
+            self.miner.update(failed.to(self.device))
+            weights = self.miner.weights().to(torch.float32)
+        else:
+            weights = torch.zeros(len(self.clip_names), device=self.device)
+        if self.world_size > 1:  # the others hold zeros: the sum is rank 0's weights
+            distributed.all_reduce_sum_(weights)
+        self.env.set_clip_weights(weights)
+        if not self.is_main:
+            return {}
+        hard = self.miner.q_hard.tolist()
+        return {"mining/q_hard_size": len(hard), "mining/q_hard_clips": [self.clip_names[i] for i in hard]}
 
     def _sync(self):
         if self.device.type == "cuda":
@@ -314,7 +394,8 @@ class PulseDistiller:
                 raise ValueError(f"{latest}: no checkpoint to resume from")
             self.env.reset()
             self.load(latest)
-            print(f"[pulse] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
+            if self.is_main:
+                print(f"[pulse] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
         else:
             if self.miner is not None:
                 self.env.set_clip_weights(self.miner.weights().to(torch.float32))
@@ -336,30 +417,31 @@ class PulseDistiller:
             self.samples += self.samples_per_iteration
             self.iteration_seconds.append(t2 - t0)
             extra = {}
-            if self.evaluator is not None and run.eval_every and self.iteration % run.eval_every == 0:
+            # the same on every rank (collectives follow); rank 0 alone holds an evaluator
+            eval_now = bool(run.eval_every) and self.iteration % run.eval_every == 0
+            result = None
+            if eval_now and self.evaluator is not None:
                 result = self.evaluator(self.act_deterministic)
                 extra = {f"eval/{k}": v for k, v in result.items() if isinstance(v, (int, float))}
-                if self.miner is not None:
-                    self.miner.update(result["failed"].to(self.device))
-                    self.env.set_clip_weights(self.miner.weights().to(torch.float32))
-                    hard = self.miner.q_hard.tolist()
-                    extra["mining/q_hard_size"] = len(hard)
-                    extra["mining/q_hard_clips"] = [self.clip_names[i] for i in hard]
+            if eval_now and self.miner is not None:
+                extra.update(self._mine(result["failed"] if self.is_main else None))
             stop = self._stop_reason()
-            if self.iteration % run.log_every == 0 or stop is not None or extra:
+            if self.iteration % run.log_every == 0 or stop is not None or eval_now:
                 now = time.perf_counter()
-                values = torch.stack([losses[k].float().to(self.device) for k in LOSS_TERMS]).cpu().tolist()
+                stacked = torch.stack([losses[k].float().to(self.device) for k in LOSS_TERMS])
+                values = (distributed.all_reduce_sum_(stacked) / self.world_size).cpu().tolist()  # mean over ranks
                 record = {"iteration": self.iteration, "samples": self.samples,
                           "samples_per_s": (self.samples - last_samples) / (now - last_time),
                           "rollout_s": t1 - t0, "update_s": t2 - t1, "wall_s": time.monotonic() - self.start_time,
                           "beta": float(losses["beta"]),
                           **{f"loss/{k}": v for k, v in zip(LOSS_TERMS, values)},
                           **self.stats.read(), **extra}
-                append_jsonl(self.out_dir / "metrics.jsonl", record)
-                print(f"it {self.iteration:6d} | samples {self.samples:.3e} | {record['samples_per_s']:9.0f} samples/s"
-                      f" | action {record['loss/action']:.5f} | kl {record['loss/kl']:.4f} | regu "
-                      f"{record['loss/regu']:.5f} | beta {record['beta']:.4g} | ep len "
-                      f"{record['mean_episode_length']:.1f}", flush=True)
+                if self.is_main:
+                    append_jsonl(self.out_dir / "metrics.jsonl", record)
+                    print(f"it {self.iteration:6d} | samples {self.samples:.3e} | {record['samples_per_s']:9.0f} "
+                          f"samples/s | action {record['loss/action']:.5f} | kl {record['loss/kl']:.4f} | regu "
+                          f"{record['loss/regu']:.5f} | beta {record['beta']:.4g} | ep len "
+                          f"{record['mean_episode_length']:.1f}", flush=True)
                 self.stats.clear()
                 last_time, last_samples = time.perf_counter(), self.samples
             if run.checkpoint_every and self.iteration % run.checkpoint_every == 0:
@@ -369,7 +451,8 @@ class PulseDistiller:
                 stop = self._stop_reason()
         if not (run.checkpoint_every and self.iteration % run.checkpoint_every == 0 and self.iteration_seconds):
             self.save()
-        print(f"[pulse] stopped ({stop}) at iteration {self.iteration}, {self.samples} samples")
+        if self.is_main:
+            print(f"[pulse] stopped ({stop}) at iteration {self.iteration}, {self.samples} samples")
         return {**record, "stop_reason": stop}
 
 
@@ -402,19 +485,28 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
 
     if not cfg.teacher:
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
-    teacher = load_teacher(cfg.teacher, cfg.run.device)
-    # its action labels mean something only in the env it was trained in
-    check_teacher_env(cfg.teacher, getattr(teacher, "env_config", None), cfg.env)
-    torch.manual_seed(cfg.run.seed)
-    motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
-    env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed,
-                       step_layout=cfg.run.step_layout)
-    evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None
-    distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
-    record = distiller.learn()
-    if export:
-        path = export_pulse(distiller.out_dir / "latest.pt", export, dtype=export_dtype)
-        print(f"[pulse] wrote {path}")
+    # under torchrun with several processes: join the group, one device per rank (a no-op otherwise)
+    device = distributed.init(cfg.run.device)
+    if device != cfg.run.device:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
+    rank = distributed.rank()
+    try:
+        teacher = load_teacher(cfg.teacher, cfg.run.device)
+        # its action labels mean something only in the env it was trained in
+        check_teacher_env(cfg.teacher, getattr(teacher, "env_config", None), cfg.env)
+        env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical
+        torch.manual_seed(env_seed)
+        motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
+        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed,
+                           step_layout=cfg.run.step_layout)
+        evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
+        distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
+        record = distiller.learn()
+        if export and rank == 0:
+            path = export_pulse(distiller.out_dir / "latest.pt", export, dtype=export_dtype)
+            print(f"[pulse] wrote {path}")
+    finally:
+        distributed.shutdown()
     return record
 
 
