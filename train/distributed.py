@@ -95,6 +95,16 @@ def average_gradients_(params: list[torch.Tensor]) -> None:
         offset += n
 
 
+def broadcast_object(obj, src: int = 0):
+    """Rank src's (picklable) obj on every rank; obj itself in one process. A collective: every
+    rank must call it at the same point."""
+    if not is_distributed():
+        return obj
+    box = [obj]
+    dist.broadcast_object_list(box, src=src)
+    return box[0]
+
+
 def broadcast_module_(module: torch.nn.Module, src: int = 0) -> None:
     """Copy rank src's parameters and buffers to every rank."""
     if not is_distributed():

@@ -11,10 +11,12 @@ Overrides are the fields of PHCPlusConfig as flags (--num-primitives 3, --primit
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import time
 
+from train import distributed
 from train.phc_plus.composer_stage import EXPORT_NAME, export, train_composer
 from train.phc_plus.config import PHCPlusConfig, load_config_file, stage_names
 from train.phc_plus.primitive import train_primitive
@@ -23,38 +25,55 @@ from warp_sim.io_atomic import atomic_write_text
 
 
 def run(cfg: PHCPlusConfig, start_time: float | None = None) -> dict:
-    """Run (or resume) the stages; returns stages.json's content."""
+    """Run (or resume) the stages; returns stages.json's content. Under torchrun (several
+    processes) every rank trains each stage together (train.runner), rank 0 alone evaluates,
+    exports and writes, and every rank keeps rank 0's stages record."""
     start_time = time.monotonic() if start_time is None else start_time
     cfg.check()
+    device = distributed.init(cfg.run.device)  # a no-op in one process
+    if device != cfg.run.device:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
+    try:
+        return _run(cfg, start_time)
+    finally:
+        distributed.shutdown()
+
+
+def _run(cfg: PHCPlusConfig, start_time: float) -> dict:
     from train.imitate import load_training_motions
+
+    def say(msg: str) -> None:
+        if distributed.is_main():
+            print(msg, flush=True)
 
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     record = StagesRecord(out, cfg.num_primitives)
     record.save()
     # the config of the latest run of the command (each stage's runner keeps its own config.json)
-    atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
+    if distributed.is_main():
+        atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
     library = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
     ctx = StageContext(cfg=cfg, out=out, library=library, record=record, process_start=start_time)
 
     for index, name in enumerate(stage_names(cfg.num_primitives)):
         if record.completed(name) is not None:
-            print(f"[phc_plus] {name}: complete (stages.json)", flush=True)
+            say(f"[phc_plus] {name}: complete (stages.json)")
         else:
             left = ctx.time_left()
             if left is not None and left <= 0:
-                print(f"[phc_plus] time limit reached before {name}; re-run to continue", flush=True)
+                say(f"[phc_plus] time limit reached before {name}; re-run to continue")
                 return record.data
             done = train_composer(ctx) if name == "composer" else train_primitive(ctx, index)
             if not done:
-                print(f"[phc_plus] time limit reached inside {name}; re-run to continue from its latest.pt",
-                      flush=True)
+                say(f"[phc_plus] time limit reached inside {name}; re-run to continue from its latest.pt")
                 return record.data
         if name == cfg.stop_after:
-            print(f"[phc_plus] stopping after {name} (--stop-after)", flush=True)
+            say(f"[phc_plus] stopping after {name} (--stop-after)")
             return record.data
-    if not (out / EXPORT_NAME).exists():  # e.g. removed by hand: the stages are all there to rebuild it
-        print(f"[phc_plus] wrote {export(ctx)}", flush=True)
+    # e.g. removed by hand: the stages are all there to rebuild it
+    if distributed.is_main() and not (out / EXPORT_NAME).exists():
+        say(f"[phc_plus] wrote {export(ctx)}")
     return record.data
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 
+from train import distributed
 from train.clip_eval import ClipEvaluator
 from train.composer import ComposedActionEnv, Composer
 from train.phc_plus.stages import StageContext, copy_discriminator
@@ -35,12 +36,16 @@ def train_composer(ctx: StageContext) -> bool:
         # fail-state primitive left on its own clip subset
         base_env.set_clip_weights(torch.full((ctx.num_clips,), 1.0 / ctx.num_clips))
     env = ComposedActionEnv(base_env, stack)
-    eval_env, steps = ctx.make_eval_env(env_cfg)
-    evaluator = ClipEvaluator(ComposedActionEnv(eval_env, stack), steps)  # the runner's policy gives weights
+    main = distributed.is_main()  # under torchrun rank 0 alone evaluates and exports
+    evaluator = None
+    if main:
+        eval_env, steps = ctx.make_eval_env(env_cfg)
+        evaluator = ClipEvaluator(ComposedActionEnv(eval_env, stack), steps)  # the runner's policy gives weights
     torch.manual_seed(imitate_cfg.run.seed)  # the composer's initial weights (a resumed run loads them)
     composer = Composer(env.obs_dim, K, cfg.network.actor_hidden, cfg.network.activation)
     composer.start_as_primitive(0)
-    print(f"[phc_plus] composer over {K} primitives: {ctx.num_clips} clips", flush=True)
+    if main:
+        print(f"[phc_plus] composer over {K} primitives: {ctx.num_clips} clips", flush=True)
 
     def init_fresh(runner):
         copy_discriminator(runner, ctx.previous_checkpoint(f"primitive_{K - 1}"))
@@ -49,15 +54,21 @@ def train_composer(ctx: StageContext) -> bool:
                                        init_fresh=init_fresh)
     if not complete:
         return False
-    path = export(ctx)
-    # the exported teacher, as loaded, on the plain evaluation env
-    teacher = load_teacher(path, device=ctx.device)
-    result = ClipEvaluator(eval_env, steps)(teacher)
-    ctx.record.complete(name, {"kind": "composer", "dir": name, "iteration": runner.iteration,
-                               "samples": runner.samples, "clips": ctx.num_clips, "export": path.name,
-                               "eval": {"succ": result["succ"], "mean_episode_fraction": result["mean_episode_fraction"],
-                                        "failed_clips": ctx.clip_names_of(result["failed"].cpu())}})
-    print(f"[phc_plus] composer done: succ {result['succ']:.4f}; wrote {path}", flush=True)
+    info = None
+    if main:
+        path = export(ctx)
+        # the exported teacher, as loaded, on the plain evaluation env
+        teacher = load_teacher(path, device=ctx.device)
+        result = ClipEvaluator(eval_env, steps)(teacher)
+        info = {"kind": "composer", "dir": name, "iteration": runner.iteration, "samples": runner.samples,
+                "clips": ctx.num_clips, "export": path.name,
+                "eval": {"succ": result["succ"], "mean_episode_fraction": result["mean_episode_fraction"],
+                         "failed_clips": ctx.clip_names_of(result["failed"].cpu())}}
+    info = distributed.broadcast_object(info)  # every rank records rank 0's result
+    ctx.record.data["export"] = info["export"]
+    ctx.record.complete(name, info)
+    if main:
+        print(f"[phc_plus] composer done: succ {info['eval']['succ']:.4f}; wrote {path}", flush=True)
     return True
 
 

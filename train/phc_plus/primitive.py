@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import torch
 
+from train import distributed
 from train.config import MiningConfig
 from train.phc_plus.stages import StageContext, copy_discriminator
 from train.policy import load_policy
@@ -32,12 +33,15 @@ def train_primitive(ctx: StageContext, k: int) -> bool:
     env = ctx.make_env(env_cfg, seed=imitate_cfg.run.seed)
     if not mining.enabled:  # uniform over the stage's clips (with mining the runner sets its weights)
         env.set_clip_weights(support.float() / support.sum())
-    eval_env, steps = ctx.make_eval_env(env_cfg)
-    from train.clip_eval import ClipEvaluator
+    main = distributed.is_main()  # under torchrun rank 0 alone evaluates
+    evaluator = None
+    if main:
+        from train.clip_eval import ClipEvaluator
 
-    evaluator = ClipEvaluator(eval_env, steps)
-    print(f"[phc_plus] {name} ({'fail-state recovery' if recovery else 'imitation'}): "
-          f"{int(support.sum())} of {ctx.num_clips} clips{note}", flush=True)
+        eval_env, steps = ctx.make_eval_env(env_cfg)
+        evaluator = ClipEvaluator(eval_env, steps)
+        print(f"[phc_plus] {name} ({'fail-state recovery' if recovery else 'imitation'}): "
+              f"{int(support.sum())} of {ctx.num_clips} clips{note}", flush=True)
 
     def init_fresh(runner):
         if k == 0:
@@ -55,24 +59,29 @@ def train_primitive(ctx: StageContext, k: int) -> bool:
     if not complete:
         return False
 
-    # frozen: the saved checkpoint, deterministic, every clip once
-    policy = load_policy(ctx.out / name / "latest.pt", device=ctx.device)
-    result = evaluator(policy)
-    failed = result["failed"].cpu() & support
-    info = {"kind": "recovery" if recovery else "imitation", "dir": name, "iteration": runner.iteration,
-            "samples": runner.samples, "clips": int(support.sum()),
-            "eval": {"succ": result["succ"], "mean_episode_fraction": result["mean_episode_fraction"],
-                     "failed_clips": ctx.clip_names_of(result["failed"].cpu())}}
-    if not recovery:
-        hard = failed.clone()
-        if runner.miner is not None:  # failures of the last evaluation rounds of the training too
-            recent = runner.miner.failed_in_last(cfg.hard_set_rounds).cpu()
-            hard[recent] = True
-            hard &= support
-        info["hard_set"] = ctx.clip_names_of(hard)
+    info = None
+    if main:  # frozen: the saved checkpoint, deterministic, every clip once
+        policy = load_policy(ctx.out / name / "latest.pt", device=ctx.device)
+        result = evaluator(policy)
+        failed = result["failed"].cpu() & support
+        info = {"kind": "recovery" if recovery else "imitation", "dir": name, "iteration": runner.iteration,
+                "samples": runner.samples, "clips": int(support.sum()),
+                "eval": {"succ": result["succ"], "mean_episode_fraction": result["mean_episode_fraction"],
+                         "failed_clips": ctx.clip_names_of(result["failed"].cpu())}}
+        if not recovery:
+            hard = failed.clone()
+            if runner.miner is not None:  # failures of the last evaluation rounds of the training too
+                recent = runner.miner.failed_in_last(cfg.hard_set_rounds).cpu()
+                hard[recent] = True
+                hard &= support
+            info["hard_set"] = ctx.clip_names_of(hard)
+    # every rank records rank 0's result (the next stage's clips come from it); the broadcast also
+    # waits for rank 0, whose checkpoint the next stage starts from
+    info = distributed.broadcast_object(info)
     ctx.record.complete(name, info)
-    print(f"[phc_plus] {name} done: succ {result['succ']:.4f}"
-          + (f", hard set {len(info['hard_set'])} clips" if not recovery else ""), flush=True)
+    if main:
+        print(f"[phc_plus] {name} done: succ {info['eval']['succ']:.4f}"
+              + (f", hard set {len(info['hard_set'])} clips" if not recovery else ""), flush=True)
     return True
 
 

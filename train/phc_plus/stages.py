@@ -18,6 +18,7 @@ import time
 
 import torch
 
+from train import distributed
 from train.clip_eval import ClipEvaluator
 from train.config import ImitateConfig, MiningConfig
 from train.phc_plus.config import PHCPlusConfig, StageBudget, stage_names
@@ -52,6 +53,8 @@ class StagesRecord:
                          "export": None}
 
     def save(self) -> None:
+        if not distributed.is_main():  # every rank keeps the same record; rank 0 writes it
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.path, json.dumps(self.data, indent=1) + "\n")
 
@@ -125,10 +128,11 @@ class StageContext:
         return self.cfg.recovery if name == f"primitive_{self.cfg.num_primitives - 1}" else self.cfg.primitive
 
     def make_env(self, env_cfg: ImitationConfig, seed: int):
+        """The stage's training env; under torchrun each rank's own episodes (seed + rank)."""
         from warp_sim.envs import ImitationEnv
 
-        return ImitationEnv(self.library, self.cfg.run.num_worlds, device=self.device, config=env_cfg, seed=seed,
-                            step_layout=self.cfg.run.step_layout)
+        return ImitationEnv(self.library, self.cfg.run.num_worlds, device=self.device, config=env_cfg,
+                            seed=seed + distributed.rank(), step_layout=self.cfg.run.step_layout)
 
     def make_eval_env(self, env_cfg: ImitationConfig):
         """One world per training clip, in the evaluation protocol (train/clip_eval.py)."""
@@ -142,15 +146,17 @@ class StageContext:
 
     # -- time
     def time_left(self) -> float | None:
-        """Seconds left for this run of the command (None: no limit)."""
+        """Seconds left for this run of the command (None: no limit); under torchrun rank 0's
+        clock, so that every rank takes the same decision."""
         if not self.cfg.time_limit:
             return None
-        return self.cfg.time_limit - (time.monotonic() - self.process_start)
+        return distributed.broadcast_object(self.cfg.time_limit - (time.monotonic() - self.process_start))
 
     def stage_time_limit(self, name: str) -> tuple[float, bool]:
         """(the runner's time limit, 0 = none; whether the stage's own budget is the binding one)."""
         budget = self.budget(name)
         stage_left = budget.time_limit - self.record.train_seconds(name) if budget.time_limit else None
+        stage_left = distributed.broadcast_object(stage_left)  # rank 0's record (ranks' clocks differ)
         process_left = self.time_left()
         limits = [x for x in (stage_left, process_left) if x is not None]
         if not limits:
@@ -164,9 +170,10 @@ class StageContext:
         """Train the stage until its budget (resuming from its latest.pt); returns the runner and
         whether the stage is complete (False: this run's time limit stopped it first)."""
         t0 = time.monotonic()
-        runner = Runner(env, cfg, start_time=t0, evaluator=evaluator if cfg.run.eval_every else None, actor=actor,
-                        mining_support=support)
-        if cfg.run.resume:
+        # under torchrun rank 0 alone evaluates (the runner mines with its failures)
+        evaluator = evaluator if cfg.run.eval_every and distributed.is_main() else None
+        runner = Runner(env, cfg, start_time=t0, evaluator=evaluator, actor=actor, mining_support=support)
+        if cfg.run.resume and distributed.is_main():
             print(f"[phc_plus] {name}: resuming from {cfg.run.out}/latest.pt", flush=True)
         elif init_fresh is not None:
             init_fresh(runner)
