@@ -16,7 +16,8 @@ Evaluation and export read z = mu_e. The checkpoint is the runner's (actor_kind
 "pulse-bottleneck" plus the networks' net_meta), and load_pulse, export_pulse, eval.imitation
 and eval.generate read it as they read a distilled model. Run settings have no prefix; the
 others are --net.*, --bottleneck.*, --ppo.*, --env.*, --amp.*, --mining.*; the critic is an MLP
-of --critic-hidden. One process only (no torchrun).
+of --critic-hidden. Several GPUs: torchrun, as train.imitate (the runner's path; each rank's KL
+term is part of its loss, whose gradients are averaged).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import torch
 import tyro
 from torch import nn
 
+from train import distributed
 from train.amp import AMPConfig
 from train.config import MiningConfig, NetworkConfig, PPOConfig, RunConfig
 from train.distill_pulse import BETA_END_SAMPLES, BETA_START_SAMPLES
@@ -199,16 +201,25 @@ def train(cfg: PulseScratchConfig, export: str | None = None, export_dtype=torch
     from train.imitate import load_training_motions, make_clip_evaluator, with_amp_observations
 
     cfg = with_amp_observations(cfg)
-    torch.manual_seed(cfg.run.seed)
-    motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
-    env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=cfg.run.seed,
-                       step_layout=cfg.run.step_layout)
-    evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every else None
-    runner = BottleneckRunner(env, cfg, start_time=start_time, evaluator=evaluator)
-    record = runner.learn()
-    if export:
-        path = export_pulse(runner.out_dir / "latest.pt", export, dtype=export_dtype)
-        print(f"[pulse_scratch] wrote {path}")
+    # under torchrun with several processes: join the group, one device per rank (a no-op otherwise)
+    device = distributed.init(cfg.run.device)
+    if device != cfg.run.device:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
+    rank = distributed.rank()
+    try:
+        env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical (Runner)
+        torch.manual_seed(env_seed)
+        motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
+        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed,
+                           step_layout=cfg.run.step_layout)
+        evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
+        runner = BottleneckRunner(env, cfg, start_time=start_time, evaluator=evaluator)
+        record = runner.learn()
+        if export and rank == 0:
+            path = export_pulse(runner.out_dir / "latest.pt", export, dtype=export_dtype)
+            print(f"[pulse_scratch] wrote {path}")
+    finally:
+        distributed.shutdown()
     return record
 
 

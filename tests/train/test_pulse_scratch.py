@@ -140,3 +140,43 @@ def test_cli_trains_and_exports(tmp_path, monkeypatch):
     assert len(_rows(out)) == 2
     model = load_pulse(export)
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
+
+
+def _rank_worker(rank, port, out_dir, result_dir):
+    import os
+
+    from train import distributed
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2",
+                      LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    assert distributed.init("cpu") == "cpu"
+    try:
+        torch.manual_seed(50 + rank)
+        runner = BottleneckRunner(SelfGoalEnv(32), _cfg(out_dir, 3, worlds=32))
+        runner.learn()
+        torch.save({"actor": runner.ppo.actor.state_dict(), "critic": runner.ppo.critic.state_dict(),
+                    "rollout_obs": runner.ppo.storage.obs_norm.clone(), "samples": runner.samples},
+                   f"{result_dir}/rank{rank}.pt")
+    finally:
+        distributed.shutdown()
+
+
+def test_two_ranks_hold_identical_networks(tmp_path):
+    """torchrun's path with gloo: the KL term is part of each rank's loss, whose gradients are
+    averaged, so both ranks end with the same actor (prior included) and critic."""
+    import socket
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_rank_worker, args=(port, str(tmp_path / "run"), str(tmp_path)), nprocs=2, join=True)
+    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2))
+    for part in ("actor", "critic"):
+        for key in r0[part]:
+            assert torch.equal(r0[part][key], r1[part][key]), (part, key)
+    assert (r0["rollout_obs"] - r1["rollout_obs"]).abs().max() > 0.1
+    assert r0["samples"] == 3 * 2 * 32 * 16
+    assert [r["iteration"] for r in _rows(tmp_path / "run")] == [1, 2, 3]
