@@ -4,7 +4,8 @@
    Bandai Namco Research Inc.): BVH -> retarget -> clean -> cache;
 2. simulate 4 humanoids on the ground (physics 120 Hz, control 30 Hz, self-collision on), each
    tracking one clip from its first frame with the shipped imitation policy
-   (checkpoints/imitator/policy.safetensors) in the evaluation protocol: deterministic actions,
+   (checkpoints/imitator/policy.safetensors; --ckpt takes any policy file eval.imitation takes:
+   a PPO actor, a PHC+ export, a PULSE model) in the evaluation protocol: deterministic actions,
    success = the mean body distance to the reference never exceeds 0.5 m;
    without a checkpoint (``--ckpt none``), the PD controllers replay the reference joint angles
    open loop and the humanoids fall;
@@ -70,14 +71,23 @@ def main(argv=None) -> int:
         if not pathlib.Path(args.ckpt).is_file():
             print(f"error: no policy at {args.ckpt} (pass --ckpt none for open-loop PD)", file=sys.stderr)
             return 2
-        from train.policy import load_policy
+        from eval.imitation import load_any_policy  # any policy file: PPO actor, PHC+ export, PULSE
 
-        policy = load_policy(args.ckpt, device=args.device)
+        try:
+            policy = load_any_policy(args.ckpt, args.device)
+        except (FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         env_cfg = eval_config(ImitationConfig.from_dict(policy.env_config))
     else:
         env_cfg = eval_config(ImitationConfig(action_mode="direct", clip_actions=False))
     W = len(clip_ids)
-    mode = "the shipped imitation policy" if policy is not None else "open-loop PD (no policy)"
+    if policy is None:
+        mode = "open-loop PD (no policy)"
+    elif pathlib.Path(args.ckpt).resolve() == DEFAULT_CKPT.resolve():
+        mode = "the shipped imitation policy"
+    else:
+        mode = f"the policy {args.ckpt}"
     print(f"[2/3] {W} worlds tracking their clips with {mode} (physics 120 Hz, control 30 Hz, "
           f"self-collision {'on' if env_cfg.self_collision else 'off'})", flush=True)
     env = ImitationEnv(lib, W, device=args.device, config=env_cfg)

@@ -41,7 +41,9 @@ from eval.metrics import ImitationMetrics, concat_per_clip, per_clip_errors, sum
 
 # --- the three things this CLI takes from other packages (tests replace them) -----------------
 
-def _load_policy(path: str, device: str):
+def load_any_policy(path: str, device: str):
+    """Any policy file a trainer writes, frozen: a PPO actor (export or checkpoint), a PHC+
+    export, a PULSE model (export, distillation or pulse_scratch checkpoint); obs -> actions."""
     from train.policy import load_teacher
     from train.pulse import is_pulse_file, load_pulse
 
@@ -265,7 +267,7 @@ def main(argv=None) -> dict:
             raise SystemExit(f"{flag}: no such file {path}")
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     t0 = time.perf_counter()
-    policy = _load_policy(args.ckpt, device)
+    policy = load_any_policy(args.ckpt, device)
     library = _load_library(args.motions, device, None if args.split == "all" else args.split)
     if args.recovery:
         return main_recovery(args, policy, library, device, t0)

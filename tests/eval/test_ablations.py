@@ -1,7 +1,8 @@
 """eval.ablations end to end on the CPU with the real env, tiny networks and one iteration per
 row: every row trains to the same samples, is evaluated on both splits (and, for PULSE, rolls
 out random latents), the table lists them, a second run repeats nothing, and a time limit stops
-between stages and is picked up by the next run."""
+between stages and is picked up by the next run. Also: `make demo` (eval.demo) takes any
+policy file these runs write."""
 
 import json
 
@@ -90,3 +91,18 @@ def test_pulse_table_distils_trains_and_samples(tmp_path, motions):
     assert "random z: s up" in (tmp_path / "pulse" / "table.md").read_text()
     with pytest.raises(SystemExit, match="--teacher"):
         ablations.main(["pulse", "--motions", motions, "--out", str(tmp_path / "x"), "--samples", "16"])
+
+
+def test_demo_runs_any_policy_file(tmp_path, motions):
+    """make demo's --ckpt takes what eval.imitation takes: here a training checkpoint and a
+    PULSE model of the ablation runs above (tiny, untrained: only that it runs and reports)."""
+    from eval import demo
+
+    _phc(motions, tmp_path / "phc", "--rows", "silu-fixed")
+    ckpt = tmp_path / "phc" / "silu-fixed" / "latest.pt"
+    out = tmp_path / "demo"
+    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--out", str(out)]) == 0
+    assert (out / "demo.usdc").is_file()
+    assert demo.main(["--ckpt", str(tmp_path / "junk.pt"), "--worlds", "1", "--out", str(out)]) == 2
+    (tmp_path / "junk.pt").write_bytes(b"no checkpoint")
+    assert demo.main(["--ckpt", str(tmp_path / "junk.pt"), "--worlds", "1", "--out", str(out)]) == 2

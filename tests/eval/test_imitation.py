@@ -136,7 +136,7 @@ def test_main_writes_json(tmp_path, monkeypatch, capsys):
         seen["config"] = config
         return FakeEnv(library, n)
 
-    monkeypatch.setattr(imitation, "_load_policy", lambda path, device: FakePolicy())
+    monkeypatch.setattr(imitation, "load_any_policy", lambda path, device: FakePolicy())
     monkeypatch.setattr(imitation, "_load_library", load_library)
     monkeypatch.setattr(imitation, "_make_env", make_env)
     ckpt, motions, out = tmp_path / "p.pt", tmp_path / "m.npz", tmp_path / "sub" / "metrics.json"

@@ -142,7 +142,7 @@ def test_evaluate_recovery_and_cli(tmp_path, monkeypatch, capsys):
         built.append((n, config, seed))
         return ScriptedEnv(sim, ref)
 
-    monkeypatch.setattr(imitation, "_load_policy", lambda path, device: ZeroPolicy())
+    monkeypatch.setattr(imitation, "load_any_policy", lambda path, device: ZeroPolicy())
     monkeypatch.setattr(imitation, "_load_library", lambda path, device, split: object())
     monkeypatch.setattr(imitation, "_make_recovery_env", make_env)
     ckpt, motions, out = tmp_path / "p.pt", tmp_path / "m.npz", tmp_path / "rec.json"

@@ -252,7 +252,7 @@ def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
     assert is_pulse_file(export) and is_pulse_file(out / "latest.pt")
     assert not is_pulse_file(teacher_path) and not is_pulse_file(tmp_path / "missing.pt")
     for path in (export, out / "latest.pt"):
-        loaded = imitation._load_policy(str(path), "cpu")
+        loaded = imitation.load_any_policy(str(path), "cpu")
         assert isinstance(loaded, PulseModel)
         obs = torch.randn(3, 4, generator=torch.Generator().manual_seed(1))
         torch.testing.assert_close(loaded(obs), model(obs), atol=1e-2, rtol=1e-2)
