@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import pathlib
 import time
 from typing import Annotated
@@ -32,7 +31,7 @@ import tyro
 
 from train import distributed
 from train.config import MiningConfig, RunConfig
-from train.hard_negatives import HardNegativeMiner
+from train.hard_negatives import HardNegativeMiner, mining_round
 from train.normalizer import RunningNormalizer
 from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, annealed_beta,
@@ -368,19 +367,8 @@ class PulseDistiller:
         return reason
 
     def _mine(self, failed: torch.Tensor | None) -> dict:
-        """One mining round after an evaluation: rank 0's failures; every rank gets its weights."""
-        if self.is_main:
-            self.miner.update(failed.to(self.device))
-            weights = self.miner.weights().to(torch.float32)
-        else:
-            weights = torch.zeros(len(self.clip_names), device=self.device)
-        if self.world_size > 1:  # the others hold zeros: the sum is rank 0's weights
-            distributed.all_reduce_sum_(weights)
-        self.env.set_clip_weights(weights)
-        if not self.is_main:
-            return {}
-        hard = self.miner.q_hard.tolist()
-        return {"mining/q_hard_size": len(hard), "mining/q_hard_clips": [self.clip_names[i] for i in hard]}
+        """One mining round after an evaluation (rank 0's failures; all ranks get its weights)."""
+        return mining_round(self.miner, failed, self.env, self.clip_names, self.device)
 
     def _sync(self):
         if self.device.type == "cuda":
@@ -478,28 +466,17 @@ class DistillArgs:
 
 def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat16,
           start_time: float | None = None) -> dict:
-    from warp_sim.envs import ImitationEnv
-
-    from train.imitate import load_training_motions, make_clip_evaluator
+    from train.imitate import join_ranks, make_rank_env
     from train.policy import check_teacher_env, load_teacher
 
     if not cfg.teacher:
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
-    # under torchrun with several processes: join the group, one device per rank (a no-op otherwise)
-    device = distributed.init(cfg.run.device)
-    if device != cfg.run.device:
-        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
-    rank = distributed.rank()
+    cfg, rank = join_ranks(cfg)  # under torchrun: this rank's device
     try:
         teacher = load_teacher(cfg.teacher, cfg.run.device)
         # its action labels mean something only in the env it was trained in
         check_teacher_env(cfg.teacher, getattr(teacher, "env_config", None), cfg.env)
-        env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical
-        torch.manual_seed(env_seed)
-        motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
-        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed,
-                           step_layout=cfg.run.step_layout)
-        evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
+        env, evaluator = make_rank_env(cfg, rank)
         distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
         record = distiller.learn()
         if export and rank == 0:

@@ -124,3 +124,25 @@ class HardNegativeMiner:
         self.failed_history = [m.to(self.device, torch.bool).clone() for m in state["failed_history"]]
         self.history = [(int(i), int(n)) for i, n in state["history"].tolist()]
         self.num_updates = int(state["num_updates"])
+
+
+def mining_round(miner: HardNegativeMiner, failed: torch.Tensor | None, env, clip_names: list[str],
+                 device) -> dict:
+    """One mining round after an evaluation, on every rank together: rank 0's miner takes its
+    evaluation's failures (``failed``; None on the other ranks), and every rank's env gets rank
+    0's weights. Returns rank 0's log entries (mining/q_hard_size, mining/q_hard_clips), {} elsewhere."""
+    from train import distributed
+
+    main = distributed.is_main()
+    if main:
+        miner.update(failed.to(device))
+        weights = miner.weights().to(torch.float32)
+    else:
+        weights = torch.zeros(len(clip_names), device=device)
+    if distributed.is_distributed():  # the others hold zeros: the sum is rank 0's weights
+        distributed.all_reduce_sum_(weights)
+    env.set_clip_weights(weights)
+    if not main:
+        return {}
+    hard = miner.q_hard.tolist()
+    return {"mining/q_hard_size": len(hard), "mining/q_hard_clips": [clip_names[i] for i in hard]}

@@ -57,26 +57,14 @@ def with_amp_observations(cfg: ImitateConfig) -> ImitateConfig:
 
 
 def train(cfg: ImitateConfig, export: str | None = None, start_time: float | None = None) -> dict:
-    from warp_sim.envs import ImitationEnv  # lazy: the trainer itself never needs the simulator
-
     from train import distributed
     from train.policy import export_policy
     from train.runner import Runner
 
     cfg = with_amp_observations(cfg)
-    # under torchrun with several processes: join the group, one device per rank (a no-op otherwise)
-    device = distributed.init(cfg.run.device)
-    if device != cfg.run.device:
-        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
-    rank = distributed.rank()
+    cfg, rank = join_ranks(cfg)
     try:
-        env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical (Runner)
-        torch.manual_seed(env_seed)
-        motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
-        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed,
-                           step_layout=cfg.run.step_layout)
-        # rank 0 alone evaluates and logs the result
-        evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
+        env, evaluator = make_rank_env(cfg, rank)
         runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
         record = runner.learn()
         if export and rank == 0:
@@ -85,6 +73,33 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     finally:
         distributed.shutdown()
     return record
+
+
+def join_ranks(cfg):
+    """Under torchrun with several processes: join the process group and take this rank's device
+    (a no-op in one process). Returns (cfg with that device, rank); call distributed.shutdown()
+    when done."""
+    from train import distributed
+
+    device = distributed.init(cfg.run.device)
+    if device != cfg.run.device:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
+    return cfg, distributed.rank()
+
+
+def make_rank_env(cfg, rank: int):
+    """This rank's training env on the cache's clips of cfg.split, seeded seed + rank (each rank
+    its own episodes; the trainers start the networks identical), and on rank 0 the clip
+    evaluator when cfg.run.eval_every > 0 (rank 0 alone evaluates). Returns (env, evaluator)."""
+    from warp_sim.envs import ImitationEnv
+
+    env_seed = cfg.run.seed + rank
+    torch.manual_seed(env_seed)
+    motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
+    env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed,
+                       step_layout=cfg.run.step_layout)
+    evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
+    return env, evaluator
 
 
 def load_training_motions(path: str, split: str, device: str):

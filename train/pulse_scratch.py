@@ -196,23 +196,12 @@ class PulseScratchArgs:
 
 def train(cfg: PulseScratchConfig, export: str | None = None, export_dtype=torch.bfloat16,
           start_time: float | None = None) -> dict:
-    from warp_sim.envs import ImitationEnv
-
-    from train.imitate import load_training_motions, make_clip_evaluator, with_amp_observations
+    from train.imitate import join_ranks, make_rank_env, with_amp_observations
 
     cfg = with_amp_observations(cfg)
-    # under torchrun with several processes: join the group, one device per rank (a no-op otherwise)
-    device = distributed.init(cfg.run.device)
-    if device != cfg.run.device:
-        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
-    rank = distributed.rank()
+    cfg, rank = join_ranks(cfg)  # under torchrun: this rank's device
     try:
-        env_seed = cfg.run.seed + rank  # each rank its own episodes; the networks start identical (Runner)
-        torch.manual_seed(env_seed)
-        motions = load_training_motions(cfg.motions, cfg.split, cfg.run.device)
-        env = ImitationEnv(motions, cfg.run.num_worlds, device=cfg.run.device, config=cfg.env, seed=env_seed,
-                           step_layout=cfg.run.step_layout)
-        evaluator = make_clip_evaluator(env.motions, cfg) if cfg.run.eval_every and rank == 0 else None
+        env, evaluator = make_rank_env(cfg, rank)
         runner = BottleneckRunner(env, cfg, start_time=start_time, evaluator=evaluator)
         record = runner.learn()
         if export and rank == 0:

@@ -26,7 +26,7 @@ import torch
 
 from train import distributed
 from train.amp import AMP
-from train.hard_negatives import HardNegativeMiner
+from train.hard_negatives import HardNegativeMiner, mining_round
 from train.ppo import PPO
 from warp_sim.io_atomic import atomic_open, atomic_write_text
 
@@ -273,18 +273,7 @@ class Runner:
 
     def _mine(self, failed: torch.Tensor | None) -> dict:
         """One mining round after an evaluation (rank 0's failures; all ranks get its weights)."""
-        if self.is_main:
-            self.miner.update(failed.to(self.device))
-            weights = self.miner.weights().to(torch.float32)
-        else:
-            weights = torch.zeros(len(self.clip_names), device=self.device)
-        if self.world_size > 1:  # the others hold zeros: the sum is rank 0's weights
-            distributed.all_reduce_sum_(weights)
-        self.env.set_clip_weights(weights)
-        if not self.is_main:
-            return {}
-        hard = self.miner.q_hard.tolist()
-        return {"mining/q_hard_size": len(hard), "mining/q_hard_clips": [self.clip_names[i] for i in hard]}
+        return mining_round(self.miner, failed, self.env, self.clip_names, self.device)
 
     # -- config record
     def config_dict(self) -> dict:

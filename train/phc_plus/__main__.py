@@ -11,7 +11,6 @@ Overrides are the fields of PHCPlusConfig as flags (--num-primitives 3, --primit
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import time
@@ -30,9 +29,9 @@ def run(cfg: PHCPlusConfig, start_time: float | None = None) -> dict:
     exports and writes, and every rank keeps rank 0's stages record."""
     start_time = time.monotonic() if start_time is None else start_time
     cfg.check()
-    device = distributed.init(cfg.run.device)  # a no-op in one process
-    if device != cfg.run.device:
-        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
+    from train.imitate import join_ranks
+
+    cfg, _rank = join_ranks(cfg)  # a no-op in one process
     try:
         return _run(cfg, start_time)
     finally:

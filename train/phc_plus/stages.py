@@ -19,7 +19,6 @@ import time
 import torch
 
 from train import distributed
-from train.clip_eval import ClipEvaluator
 from train.config import ImitateConfig, MiningConfig
 from train.phc_plus.config import PHCPlusConfig, StageBudget, stage_names
 from train.policy import read_checkpoint
