@@ -12,6 +12,8 @@
 #                                             # compact, pairs, fused spilling to shared (at most 8 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
+#   bash eval/gpu_session.sh ablations T [S]  # the seed's ablation table T (phc | pulse) for S s
+#                                             # (default 540; SAMPLES per row, default 1e8; TEACHER)
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
 #                                             # results.tar.gz and the best b run's warm start in
 #                                             # parts (cat them into .gpu/warm/NAME.safetensors: a
@@ -196,5 +198,17 @@ PY
         rm -f "$res"/*.warm.part*
         tar -czf "$out/results.tar.gz" -C "$res" .
         ;;
-    *) echo "usage: $0 bench | profile | train SECONDS | eval RUN | finish SECONDS" >&2; exit 2 ;;
+    ablations)
+        # a seed ablation table (eval.ablations phc | pulse): every row to SAMPLES samples, then
+        # evaluated; resumable, so the same command in the next call goes on where this one stopped
+        table=${2:?phc or pulse}
+        res=out/runs/abl_$table
+        python3 -m eval.ablations "$table" --motions "$MOTIONS" --out "$res" --samples "${SAMPLES:-1e8}" \
+            --device "$DEVICE" --time-limit "${3:-540}" --teacher "${TEACHER:-checkpoints/imitator/policy.safetensors}" \
+            --extra "--num-worlds $WORLDS --env.action-mode residual $EXTRA" \
+            ${ABL_ARGS:-} 2>&1 | grep -E '^\[ablations\]|^\||Error|error' | tail -c 8000
+        for f in table.md table.json; do [ -f "$res/$f" ] && cp "$res/$f" "$out/abl_$table.$f"; done
+        ;;
+    *) echo "usage: $0 bench | bench-short [S] | profile | train SECONDS | eval RUN | finish SECONDS |" \
+            "ablations phc|pulse [SECONDS]" >&2; exit 2 ;;
 esac
