@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -34,8 +35,14 @@ def main(argv=None) -> int:
     p.add_argument("--ckpt", default=None,
                    help=f"policy file (default {DEFAULT_CKPT.relative_to(ROOT)} when present), or 'none' for open-loop PD")
     p.add_argument("--worlds", type=int, default=4)
+    p.add_argument("--fallen", type=int, default=0,
+                   help="extra worlds that start fallen (the env's fall pool) and must get up: recovered when "
+                        "the mean body distance to the held reference pose is <= 0.5 m within 5 s")
     p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
+    if args.worlds < 1 or args.fallen < 0:
+        print("error: need --worlds >= 1 and --fallen >= 0", file=sys.stderr)
+        return 2
 
     import numpy as np
     import torch
@@ -99,6 +106,12 @@ def main(argv=None) -> int:
     steps_per_world = (lib.data.clip_len[clip_ids] - 1).astype(np.int64)
     steps = int(steps_per_world.max())
     metrics = ImitationMetrics(W, torch.as_tensor(steps_per_world), env.device)
+    fallen = None
+    if args.fallen and policy is None:
+        print("note: --fallen needs a policy; open-loop PD has nothing to get up with")
+    elif args.fallen:
+        fallen = FallenWorlds(policy, lib, args.fallen, env_cfg, args.device, steps)
+        print(f"      + {args.fallen} world(s) starting fallen, {fallen.limit_s:.2f} s to get up", flush=True)
     sim_pos, sim_quat, ref_pos, ref_quat = [], [], [], []
     t0 = time.perf_counter()
     with torch.inference_mode():
@@ -111,10 +124,11 @@ def main(argv=None) -> int:
                 actions = wp_to_torch_dof_pos(env)
             obs, _, _, info = env.step(actions)
             metrics.update(info["body_pos"], info["ref_body_pos"], info.get("diverged"))
-            sim_pos.append(info["body_pos"].cpu().clone())
-            sim_quat.append(env.sim.body_quat.cpu().clone())
-            ref_pos.append(info["ref_body_pos"].cpu().clone())
-            ref_quat.append(env.current_ref_body_quat.cpu().clone())
+            pose = [info["body_pos"], env.sim.body_quat, info["ref_body_pos"], env.current_ref_body_quat]
+            if fallen is not None:  # its worlds follow the tracking ones in the stage
+                pose = [torch.cat([a, b]) for a, b in zip(pose, fallen.step())]
+            for frames, x in zip((sim_pos, sim_quat, ref_pos, ref_quat), pose):
+                frames.append(x.cpu().clone())
     wall = time.perf_counter() - t0
     per_clip = {k: v.cpu() for k, v in metrics.per_clip().items()}
     errs = per_clip_errors(per_clip)
@@ -130,18 +144,54 @@ def main(argv=None) -> int:
             for w, c in enumerate(clip_ids)],
     }
     summary["success_rate"] = sum(r["success"] for r in summary["per_world"]) / W
+    if fallen is not None:
+        summary["fallen_starts"] = fallen.result()
     print(json.dumps(summary, indent=1))
 
     print("[3/3] export", flush=True)
     rollout = Rollout(body_pos=torch.stack(sim_pos).numpy(), body_quat=torch.stack(sim_quat).numpy(),
                       fps=1.0 / env_cfg.control_dt, ref_body_pos=torch.stack(ref_pos).numpy(),
                       ref_body_quat=torch.stack(ref_quat).numpy(), model_name=env.model.name)
-    usd_path = write_usd(out / "demo.usdc", env.model, rollout, worlds=list(range(W)))
+    usd_path = write_usd(out / "demo.usdc", env.model, rollout, worlds=list(range(W + (args.fallen if fallen else 0))))
     n = write_video(out / "demo.mp4", env.model, rollout, world=0)
     print(f"USD stage: {usd_path}")
     print(f"video ({n} frames, world 0: {names[clip_ids[0]]}): {out / 'demo.mp4'}")
     print(CREDIT)
     return 0
+
+
+RECOVERY_SECONDS = 5.0  # the recovery metric's limit (eval.recovery, the PHC paper's "within 5 s")
+
+
+class FallenWorlds:
+    """Worlds that start in a pooled fallen pose with the reference held at a random clip time
+    (eval.recovery's fallen mode), driven by the same policy; recovery tracked for 5 s, then
+    they go on for the video. The window is 5 s or the demo's length if shorter (limit_s)."""
+
+    def __init__(self, policy, library, n: int, env_cfg, device, demo_steps: int):
+        from eval.recovery import RecoveryTracker, recovery_config
+        from warp_sim.envs import ImitationEnv
+
+        self.policy, self.dt = policy, env_cfg.control_dt
+        max_steps = max(1, min(int(round(RECOVERY_SECONDS / self.dt)), int(demo_steps)))
+        self.limit_s = max_steps * self.dt
+        cfg = recovery_config(env_cfg, "fallen", max_steps, (1.0, 5.0))
+        self.env = ImitationEnv(library, n, device=device, config=dataclasses.replace(cfg, fall_pool_size=max(8, n)),
+                                seed=0)
+        self.tracker = RecoveryTracker(n, max_steps, env_cfg.eval_distance, self.dt, self.env.device)
+        self.obs = self.env.reset()
+        self.tracker.begin(self.env.current_body_pos, self.env.current_ref_body_pos)
+
+    def step(self):
+        """One control step; (body_pos, body_quat, ref_body_pos, ref_body_quat) of its worlds."""
+        self.obs, _, _, info = self.env.step(self.policy(self.obs))
+        self.tracker.update(info["body_pos"], info["ref_body_pos"], info.get("diverged"))  # counts 5 s only
+        return info["body_pos"], self.env.sim.body_quat, info["ref_body_pos"], self.env.current_ref_body_quat
+
+    def result(self) -> list[dict]:
+        steps = self.tracker.recover_step.cpu().tolist()
+        return [{"recovered": k >= 0, "time_s": round(k * self.dt, 2) if k >= 0 else None,
+                 "limit_s": round(self.limit_s, 2)} for k in steps]
 
 
 def wp_to_torch_dof_pos(env):

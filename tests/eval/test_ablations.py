@@ -93,7 +93,7 @@ def test_pulse_table_distils_trains_and_samples(tmp_path, motions):
         ablations.main(["pulse", "--motions", motions, "--out", str(tmp_path / "x"), "--samples", "16"])
 
 
-def test_demo_runs_any_policy_file(tmp_path, motions):
+def test_demo_runs_any_policy_file(tmp_path, motions, capsys):
     """make demo's --ckpt takes what eval.imitation takes: here a training checkpoint and a
     PULSE model of the ablation runs above (tiny, untrained: only that it runs and reports)."""
     from eval import demo
@@ -101,8 +101,19 @@ def test_demo_runs_any_policy_file(tmp_path, motions):
     _phc(motions, tmp_path / "phc", "--rows", "silu-fixed")
     ckpt = tmp_path / "phc" / "silu-fixed" / "latest.pt"
     out = tmp_path / "demo"
-    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--out", str(out)]) == 0
+    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--fallen", "1", "--out", str(out)]) == 0
     assert (out / "demo.usdc").is_file()
+    printed = capsys.readouterr().out
+    summary = json.loads(printed[printed.index("{\n"):printed.index("\n}\n") + 2])
+    assert len(summary["per_world"]) == 1 and len(summary["fallen_starts"]) == 1
+    start = summary["fallen_starts"][0]
+    # an untrained policy: whether it got up is its own business; the record says which
+    assert 0.0 < start["limit_s"] <= 5.0 and (start["time_s"] is None) == (not start["recovered"])
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(out / "demo.usdc"))
+    worlds = [p.GetName() for p in stage.GetPseudoRoot().GetChildren()[0].GetChildren() if p.GetName().startswith("world")]
+    assert len(worlds) == 2, worlds  # the tracking world and the fallen one
     assert demo.main(["--ckpt", str(tmp_path / "junk.pt"), "--worlds", "1", "--out", str(out)]) == 2
     (tmp_path / "junk.pt").write_bytes(b"no checkpoint")
     assert demo.main(["--ckpt", str(tmp_path / "junk.pt"), "--worlds", "1", "--out", str(out)]) == 2
