@@ -124,10 +124,13 @@ class PointHead(nn.Module):
 def quantize(e: torch.Tensor, codebook: torch.Tensor, partitions: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Product quantisation: e (..., L) cut into ``partitions`` parts of L / partitions, each
     replaced by its nearest (L2) row of codebook (K, L / partitions); ties go to the lower index.
-    Returns (e_q with e's shape, codes (..., partitions) int64). No gradient flows to e."""
-    parts = e.reshape(*e.shape[:-1], partitions, -1)
-    # ||p||^2 - 2 p.c + ||c||^2: (..., P, K) without a (..., P, K, D) difference tensor
-    d2 = parts.pow(2).sum(-1, keepdim=True) - 2.0 * parts @ codebook.T + codebook.pow(2).sum(-1)
+    Returns (e_q with e's shape, codes (..., partitions) int64). No gradient flows to e.
+    The distances are float32 whatever the autocast, so that a bf16 run picks the same codes."""
+    parts = e.float().reshape(*e.shape[:-1], partitions, -1)
+    with torch.autocast(device_type=e.device.type, enabled=False):
+        # ||p||^2 - 2 p.c + ||c||^2: (..., P, K) without a (..., P, K, D) difference tensor
+        book = codebook.float()
+        d2 = parts.pow(2).sum(-1, keepdim=True) - 2.0 * parts @ book.T + book.pow(2).sum(-1)
     codes = d2.argmin(-1)
     return codebook[codes].reshape(e.shape), codes
 

@@ -380,3 +380,13 @@ def test_teacher_from_another_env_is_refused(tmp_path, teacher_path, monkeypatch
     with pytest.raises(ValueError, match="env_config.action_mode"):
         distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(tmp_path / "r"),
                             "--device", "cpu", "--env.action-mode", "residual"])
+
+
+def test_quantize_picks_the_same_codes_under_bf16_autocast():
+    rng = np.random.default_rng(7)
+    e = torch.tensor(rng.normal(size=(256, 16)), dtype=torch.float32)
+    book = torch.tensor(rng.normal(size=(64, 2)), dtype=torch.float32)
+    ref = quantize(e, book, 8)[1]
+    with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
+        got = quantize(e, book, 8)[1]
+    assert torch.equal(got, ref)
