@@ -15,8 +15,9 @@ Tables:
   codes) distilled from --teacher with train.distill_pulse, and ``no-distill`` (the same
   networks trained with PPO alone, train.pulse_scratch). Each row also rolls out random
   latents (eval.generate's sampler, standing start, --gen-worlds worlds, --gen-seconds s) and
-  reports how long the humanoid stays up and the diversity of the root paths. The seed
-  judges coherent motion by eye; this is the number that stands in for it.
+  reports how long the humanoid stays up, the jitter (mean |joint acceleration|, which the seed
+  says a quantised latent raises) and the diversity of the root paths. The seed judges
+  coherent motion by eye; these are the numbers that stand in for it.
 
 Every stage is resumable. A row trains until its latest.pt holds --samples: the command
 resumes the row's run, or starts it. Then it writes eval_train.json, eval_test.json and, for
@@ -133,9 +134,10 @@ def row_record(run_dir: pathlib.Path, name: str) -> dict:
     path = run_dir / "generate.json"
     if path.is_file():
         gen = json.loads(path.read_text())
-        up = [w["seconds_up"] for w in gen["per_world"]]
-        rec["generate"] = {"seconds": gen["seconds"], "seconds_up_mean": sum(up) / len(up),
-                           "diversity_root_m": gen.get("diversity_root_m")}
+        worlds = gen["per_world"]
+        mean = lambda key: sum(w[key] for w in worlds) / len(worlds)  # noqa: E731
+        rec["generate"] = {"seconds": gen["seconds"], "seconds_up_mean": mean("seconds_up"),
+                           "joint_acc_mean": mean("joint_acc_mean"), "diversity_root_m": gen.get("diversity_root_m")}
     return rec
 
 
@@ -147,7 +149,7 @@ def format_table(table: str, records: list[dict]) -> str:
     head = "| row | samples | " + " | ".join(f"{s} {m}" for s in ("train", "test") for m in
                                             ("Succ %", "E_g-mpjpe", "E_mpjpe", "E_acc", "E_vel")) + " |"
     if table == "pulse":
-        head += " random z: s up | diversity m |"
+        head += " random z: s up | jitter rad/s^2 | diversity m |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in records:
         cells = [r["row"], f"{r['samples']:.3g}"]
@@ -156,7 +158,8 @@ def format_table(table: str, records: list[dict]) -> str:
             cells += [_cell(m.get("succ"), 100.0)] + [_cell(m.get(k)) for k in METRICS[1:]]
         if table == "pulse":
             g = r.get("generate") or {}
-            cells += [_cell(g.get("seconds_up_mean")), _cell(g.get("diversity_root_m"), spec=".2f")]
+            cells += [_cell(g.get("seconds_up_mean")), _cell(g.get("joint_acc_mean")),
+                      _cell(g.get("diversity_root_m"), spec=".2f")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -21,7 +21,9 @@ unless --no-video or the encoder is missing: a message says so) and ``stats.json
 - per world: ``seconds_up`` (control frames 1..T whose head height is >= HEAD_UP_HEIGHT m,
   times the control step), ``path_length_m`` (sum of the horizontal root step lengths),
   ``displacement_m`` (horizontal root distance start to end), ``joint_vel_mean`` / ``joint_vel_max``
-  (mean / max |joint velocity| over hinges and steps, rad/s), ``diverged_step`` (null, or the
+  (mean / max |joint velocity| over hinges and steps, rad/s), ``joint_acc_mean`` (mean
+  |change of joint velocity| / control step over hinges and steps 2..T, rad/s^2: the jitter the
+  seed reports for a quantised latent), ``diverged_step`` (null, or the
   step at which the simulator flagged the world: its statistics stop before it,
   ``seconds_simulated``);
 - across worlds: ``diversity_root_m``, the mean over world pairs of the mean over frames of the
@@ -56,7 +58,10 @@ def generation_stats(body_pos: np.ndarray, joint_vel: np.ndarray, dt: float, div
     only frames 0..diverged_step - 1 (and steps 1..diverged_step - 1), and it is left out of
     the diversity. Returns {"per_world": [...], "diversity_root_m": float | None}."""
     body_pos = np.asarray(body_pos, dtype=np.float64)
-    joint_vel = np.abs(np.asarray(joint_vel, dtype=np.float64))
+    signed_vel = np.asarray(joint_vel, dtype=np.float64)
+    joint_vel = np.abs(signed_vel)
+    # |qdot_k - qdot_{k-1}| / dt of steps 2..T: the jitter of switching latents (seed C.3 on VQ)
+    joint_acc = np.abs(np.diff(signed_vel, axis=0)) / dt  # (T - 1, W, ndof); row k - 2 is step k
     T, W = body_pos.shape[0] - 1, body_pos.shape[1]
     diverged_step = np.zeros(W, np.int64) if diverged_step is None else np.asarray(diverged_step, np.int64)
     last = np.where(diverged_step > 0, diverged_step - 1, T)  # last good frame of each world
@@ -73,6 +78,7 @@ def generation_stats(body_pos: np.ndarray, joint_vel: np.ndarray, dt: float, div
             "displacement_m": float(np.linalg.norm(root_xy[n, w] - root_xy[0, w])),
             "joint_vel_mean": float(joint_vel[:n, w].mean()) if n else 0.0,
             "joint_vel_max": float(joint_vel[:n, w].max()) if n else 0.0,
+            "joint_acc_mean": float(joint_acc[:n - 1, w].mean()) if n > 1 else 0.0,
             "diverged_step": int(diverged_step[w]) or None,
         })
     diversity = None

@@ -84,6 +84,7 @@ def test_pulse_table_distils_trains_and_samples(tmp_path, motions):
     for r in records:
         assert r["samples"] == 16 and r["train"] is not None and r["test"] is not None
         assert 0.0 <= r["generate"]["seconds_up_mean"] <= 0.2 + 1e-9
+        assert np.isfinite(r["generate"]["joint_acc_mean"]) and r["generate"]["joint_acc_mean"] >= 0.0
     gen = lambda row: json.loads((tmp_path / "pulse" / row / "generate.json").read_text())  # noqa: E731
     assert [gen(r)["latent"] for r in ("vae", "sphere", "vq", "no-distill")] == ["vae", "sphere", "vq", "vae"]
     vq = json.loads((tmp_path / "pulse" / "vq" / "config.json").read_text())["net"]

@@ -32,6 +32,8 @@ def test_stats_match_numpy_oracle():
     for w in range(W):
         assert rows[w]["joint_vel_mean"] == pytest.approx(np.abs(jv[:, w]).mean())
         assert rows[w]["joint_vel_max"] == pytest.approx(np.abs(jv[:, w]).max())
+        acc = [abs(jv[t, w, d] - jv[t - 1, w, d]) / dt for t in range(1, T) for d in range(69)]
+        assert rows[w]["joint_acc_mean"] == pytest.approx(np.mean(acc))
     # pairwise horizontal root distances per frame: (0,1) 0.2k, (0,2) 0.1k, (1,2) sqrt(0.05) k
     d01, d02, d12 = (0.2 * k).mean(), (0.1 * k).mean(), (np.sqrt(0.05) * k).mean()
     assert got["diversity_root_m"] == pytest.approx((d01 + d02 + d12) / 3)
@@ -43,6 +45,7 @@ def test_stats_match_numpy_oracle():
     assert r2["seconds_up"] == pytest.approx(0.3) and r2["path_length_m"] == pytest.approx(0.5)
     assert r2["displacement_m"] == pytest.approx(0.5)
     assert r2["joint_vel_max"] == pytest.approx(np.abs(jv[:5, 2]).max())
+    assert r2["joint_acc_mean"] == pytest.approx(np.abs(np.diff(jv[:5, 2], axis=0)).mean() / dt)
     assert cut["per_world"][0]["diverged_step"] is None
     assert cut["diversity_root_m"] == pytest.approx(d01)
 
