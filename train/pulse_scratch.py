@@ -135,28 +135,22 @@ class BottleneckRunner(Runner):
         finally:
             self.ppo.actor.sample_latent = True
 
-    def update(self) -> dict[str, torch.Tensor]:
-        beta = self.cfg.bottleneck.beta(self.samples)
+    def extra_minibatch_loss(self):
+        """beta KL(q || prior) of the minibatch's stored observations (beta of this iteration)."""
+        self._beta = self.cfg.bottleneck.beta(self.samples)
         s = self.ppo.storage
         obs_norm = s.obs_norm.reshape(s.horizon * s.num_worlds, self.env.obs_dim)
 
-        def aux_loss(idx):
+        def kl_loss(idx):
             with self.ppo._autocast():
                 kl = self.ppo.actor.kl(obs_norm[idx]).mean()
-            loss, stats = beta * kl, {"bottleneck/kl": kl.detach()}
-            if self.amp is not None:
-                amp_loss, amp_stats = self.amp.minibatch_loss(idx)
-                loss, stats = loss + amp_loss, {**stats, **amp_stats}
-            return loss, stats
+            return self._beta * kl, {"bottleneck/kl": kl.detach()}
 
-        train_actor = self.iteration >= self.actor_frozen_until
-        if self.amp is not None:
-            self.amp.prepare_update()
-        losses = self.ppo.update(aux_loss=aux_loss, train_actor=train_actor)
-        if self.amp is not None:
-            self.amp.finish_update()
-            losses.update(self.amp.rollout_stats())
-        losses["bottleneck/beta"] = torch.tensor(beta, device=self.device)
+        return kl_loss
+
+    def update(self) -> dict[str, torch.Tensor]:
+        losses = super().update()
+        losses["bottleneck/beta"] = torch.tensor(self._beta, device=self.device)
         return losses
 
     def checkpoint(self) -> dict:

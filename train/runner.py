@@ -574,15 +574,30 @@ class Runner:
             self.ppo.compute_returns(obs)
         self.obs = obs
 
+    def extra_minibatch_loss(self):
+        """A subclass's own loss added to every minibatch: None, or aux_loss(idx) -> (loss,
+        stats) as PPO.update takes it (it comes before the discriminator's)."""
+        return None
+
     def update(self) -> dict[str, torch.Tensor]:
-        """The PPO update (with the discriminator's loss when AMP is on); 0-d device tensors."""
+        """The PPO update (with the discriminator's loss when AMP is on, and a subclass's
+        extra_minibatch_loss); 0-d device tensors."""
         train_actor = self.iteration >= self.actor_frozen_until
-        if self.amp is None:
-            return self.ppo.update(train_actor=train_actor)
-        self.amp.prepare_update()
-        losses = self.ppo.update(aux_loss=self.amp.minibatch_loss, train_actor=train_actor)
-        self.amp.finish_update()
-        losses.update(self.amp.rollout_stats())
+        parts = [f for f in (self.extra_minibatch_loss(), self.amp.minibatch_loss if self.amp else None) if f]
+        aux_loss = parts[0] if len(parts) == 1 else None
+        if len(parts) > 1:
+            def aux_loss(idx):
+                loss, stats = parts[0](idx)
+                for part in parts[1:]:
+                    more, more_stats = part(idx)
+                    loss, stats = loss + more, {**stats, **more_stats}
+                return loss, stats
+        if self.amp is not None:
+            self.amp.prepare_update()
+        losses = self.ppo.update(aux_loss=aux_loss, train_actor=train_actor)
+        if self.amp is not None:
+            self.amp.finish_update()
+            losses.update(self.amp.rollout_stats())
         return losses
 
     def learn(self) -> dict:
