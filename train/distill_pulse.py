@@ -35,7 +35,8 @@ from train.hard_negatives import HardNegativeMiner, mining_round
 from train.normalizer import RunningNormalizer
 from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, annealed_beta,
-                         export_pulse, gaussian_kl, latent_regu, read_pulse_checkpoint, vq_losses)
+                         export_pulse, gaussian_kl, latent_regu, quantize, read_pulse_checkpoint,
+                         vq_losses)
 from train.runner import (EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason,
                           note_step_layout_change, rank_state_path, save_atomic)
 from warp_sim.envs.config import ImitationConfig
@@ -63,6 +64,9 @@ class DistillConfig:
     beta_anneal_end: int = BETA_END_SAMPLES
     alpha: float = 0.005  # weight of L_regu
     vq_commitment: float = 0.25  # latent "vq": weight of the commitment loss (VQ-VAE's beta)
+    # latent "vq": a code that no minibatch of this many updates in a row picked restarts at a random
+    # encoder output part (0: never), so that codes the encoder does not reach do not stay dead
+    vq_restart_after: int = 2
     # "paper": ||mu_t - mu_{t-1}||^2; "code": ||mu_t - 0.99 mu_{t-1}|| (not in an episode's first 2 steps)
     regu_form: str = "paper"
     normalize_obs: bool = True
@@ -79,6 +83,8 @@ class DistillConfig:
             raise ValueError(f"DistillConfig.learning_rate must be > 0, got {self.learning_rate}")
         if self.vq_commitment < 0.0:
             raise ValueError(f"DistillConfig.vq_commitment must be >= 0, got {self.vq_commitment}")
+        if self.vq_restart_after < 0:
+            raise ValueError(f"DistillConfig.vq_restart_after must be >= 0, got {self.vq_restart_after}")
         if self.beta_anneal_end < self.beta_anneal_start:
             raise ValueError(f"DistillConfig: beta_anneal_end ({self.beta_anneal_end}) < beta_anneal_start "
                              f"({self.beta_anneal_start})")
@@ -155,6 +161,9 @@ class PulseDistiller:
         self._save_seconds = 0.0
         self.obs = None
         self.first = torch.ones(W, dtype=torch.bool, device=self.device)  # the next obs starts an episode
+        # latent "vq": updates in a row in which no rank's minibatch picked each code (equal on all ranks)
+        self.code_idle = (torch.zeros(cfg.net.vq_codebook_size, dtype=torch.int64, device=self.device)
+                          if self.nets.latent_form == "vq" else None)
 
     # -- model
     def _autocast(self):
@@ -200,13 +209,14 @@ class PulseDistiller:
         l_act = action_loss(a, teacher, self.dcfg.action_loss)
         zero = l_act.new_zeros(())
         l_kl = gaussian_kl(mu_e, lv_e.float(), mu_p.float(), lv_p.float()).mean() if form == "vae" else zero
-        l_vq = zero
+        l_vq, extra = zero, {}
         if form == "vq":
             codebook, commitment = vq_losses(mu_e, self.nets.codebook, self.nets.cfg.vq_partitions)
             l_vq = codebook + self.dcfg.vq_commitment * commitment
+            extra["codes"] = quantize(mu_e.detach(), self.nets.codebook.detach(), self.nets.cfg.vq_partitions)[1]
         l_regu = latent_regu(mu_e, first, self.dcfg.regu_form)
         total = l_act + beta * l_kl + l_vq + self.dcfg.alpha * l_regu
-        return {"loss": total, "action": l_act, "kl": l_kl, "regu": l_regu, "vq": l_vq}
+        return {"loss": total, "action": l_act, "kl": l_kl, "regu": l_regu, "vq": l_vq, **extra}
 
     # -- loop pieces
     def collect_rollout(self) -> None:
@@ -229,6 +239,7 @@ class PulseDistiller:
         T, W = self.dcfg.horizon, self.env.num_worlds
         per_mb = max(1, min(W, self.dcfg.minibatch_size // T))  # worlds per minibatch
         sums = {k: torch.zeros((), device=self.device) for k in LOSS_TERMS}
+        usage = torch.zeros_like(self.code_idle) if self.code_idle is not None else None
         steps = 0
         for _ in range(self.dcfg.mini_epochs):
             perm = torch.randperm(W, device=self.device)
@@ -242,10 +253,44 @@ class PulseDistiller:
                 self.optimizer.step()
                 for k in sums:
                     sums[k] += terms[k].detach()
+                if usage is not None:
+                    usage += torch.bincount(terms["codes"].reshape(-1), minlength=usage.numel())
                 steps += 1
         out = {k: v / steps for k, v in sums.items()}
         out["beta"] = torch.tensor(beta)
+        if usage is not None:
+            out.update(self._restart_dead_codes(usage))
         return out
+
+    @torch.no_grad()
+    def _restart_dead_codes(self, usage: torch.Tensor) -> dict:
+        """Codebook upkeep of the "vq" latent (the random restarts of SoundStream and Jukebox): a
+        code that no rank's minibatch picked in vq_restart_after updates in a row takes the value
+        of one part of an encoder output of a random state in rank 0's rollout, and its Adam
+        moments restart at zero. usage (K,) counts this update's picks on this rank."""
+        distributed.all_reduce_sum_(usage)
+        used = (usage > 0).float().mean()
+        self.code_idle = (self.code_idle + 1) * (usage == 0)
+        if not self.dcfg.vq_restart_after:
+            return {"vq_used": used, "vq_restarted": torch.zeros(())}
+        dead = (self.code_idle >= self.dcfg.vq_restart_after).nonzero().reshape(-1)  # the same on every rank
+        n, book = int(dead.numel()), self.nets.codebook
+        if n:
+            P = self.nets.cfg.vq_partitions
+            fresh = torch.zeros(n, book.shape[1], device=self.device)
+            if self.is_main:
+                states = self.buf_obs.reshape(-1, self.env.obs_dim)
+                pick = torch.randint(0, states.shape[0], (n,), device=self.device)
+                part = torch.randint(0, P, (n,), device=self.device)
+                with self._autocast():
+                    e = self.nets.encoder(self.normalize(states[pick])).float()
+                fresh = e.reshape(n, P, -1)[torch.arange(n, device=self.device), part]
+            book[dead] = distributed.broadcast_(fresh.contiguous()).to(book.dtype)
+            for moment in self.optimizer.state.get(book, {}).values():
+                if torch.is_tensor(moment) and moment.shape == book.shape:
+                    moment[dead] = 0.0
+            self.code_idle[dead] = 0
+        return {"vq_used": used, "vq_restarted": torch.tensor(float(n))}
 
     # -- checkpoints
     def _rng_state(self) -> dict:
@@ -281,6 +326,8 @@ class PulseDistiller:
             ckpt["env"] = self.env.state_dict()
         if self.miner is not None:
             ckpt["mining"] = self.miner.state_dict()
+        if self.code_idle is not None:
+            ckpt["vq_code_idle"] = self.code_idle.clone()
         return ckpt
 
     def save(self) -> pathlib.Path:
@@ -310,6 +357,8 @@ class PulseDistiller:
         self.obs_normalizer.load_state_dict(ckpt["obs_normalizer"])
         if self.miner is not None:
             self.miner.load_state_dict(ckpt["mining"])
+        if self.code_idle is not None and "vq_code_idle" in ckpt:
+            self.code_idle = ckpt["vq_code_idle"].to(self.device)
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
         if self.world_size > 1:
             # the networks, optimizer and normalizer above are every rank's; the env state, obs and
@@ -422,6 +471,7 @@ class PulseDistiller:
                           "samples_per_s": (self.samples - last_samples) / (now - last_time),
                           "rollout_s": t1 - t0, "update_s": t2 - t1, "wall_s": time.monotonic() - self.start_time,
                           "beta": float(losses["beta"]),
+                          **{k: float(losses[k]) for k in ("vq_used", "vq_restarted") if k in losses},
                           **{f"loss/{k}": v for k, v in zip(LOSS_TERMS, values)},
                           **self.stats.read(), **extra}
                 if self.is_main:

@@ -105,6 +105,13 @@ def broadcast_object(obj, src: int = 0):
     return box[0]
 
 
+def broadcast_(tensor: torch.Tensor, src: int = 0) -> torch.Tensor:
+    """In place: rank src's tensor on every rank (no-op in one process)."""
+    if is_distributed():
+        dist.broadcast(tensor, src=src)
+    return tensor
+
+
 def broadcast_module_(module: torch.nn.Module, src: int = 0) -> None:
     """Copy rank src's parameters and buffers to every rank."""
     if not is_distributed():

@@ -390,3 +390,55 @@ def test_quantize_picks_the_same_codes_under_bf16_autocast():
     with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
         got = quantize(e, book, 8)[1]
     assert torch.equal(got, ref)
+
+
+def _vq_distiller(out, teacher_path, iterations, **distill):
+    net = dict(latent="vq", latent_dim=8, vq_partitions=4, vq_codebook_size=16)
+    torch.manual_seed(11)
+    return PulseDistiller(SelfGoalEnv(32), load_teacher(teacher_path), _cfg(out, iterations, net=net, **distill))
+
+
+@pytest.mark.parametrize("restart_after", [0, 1])
+def test_vq_dead_codes_restart_at_encoder_outputs(tmp_path, teacher_path, restart_after):
+    d = _vq_distiller(tmp_path, teacher_path, 1, vq_restart_after=restart_after)
+    with torch.no_grad():
+        d.nets.codebook[1:] = 100.0  # out of the encoder's reach: only code 0 is ever picked
+    d.learn()
+    book = d.nets.codebook.detach()
+    row = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[-1])
+    assert row["vq_used"] == pytest.approx(1 / 16)
+    if not restart_after:
+        assert row["vq_restarted"] == 0.0 and bool((book[1:] == 100.0).all())
+        assert d.code_idle.tolist() == [0] + [1] * 15
+        return
+    assert row["vq_restarted"] == 15.0 and d.code_idle.tolist() == [0] * 16
+    # every restarted code is one part of the (updated) encoder's output for a state of the rollout
+    with torch.no_grad():
+        parts = d.nets.encoder(d.normalize(d.buf_obs.reshape(-1, d.env.obs_dim))).reshape(-1, 2)
+    dist = (book[1:, None, :] - parts[None]).abs().amax(-1).min(dim=1).values
+    assert dist.max().item() < 1e-6, dist
+    state = d.optimizer.state[d.nets.codebook]
+    assert not state["exp_avg"][1:].any() and not state["exp_avg_sq"][1:].any()
+    assert state["exp_avg"][0].any()  # the code in use keeps its moments
+
+
+def test_vq_resume_continues_to_the_same_numbers(tmp_path, teacher_path):
+    def run(out, iterations, resume=False):
+        d = _vq_distiller(out, teacher_path, iterations, checkpoint_every=2, resume=resume)
+        if not resume:
+            with torch.no_grad():
+                d.nets.codebook[4:] = 100.0
+        d.learn()
+        return d
+
+    straight = run(tmp_path / "straight", 4)
+    run(tmp_path / "split", 2)
+    resumed = run(tmp_path / "split", 4, resume=True)
+    for (name, a), b in zip(straight.nets.state_dict().items(), resumed.nets.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert torch.equal(straight.code_idle, resumed.code_idle)
+    rows = lambda p: [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    a, b = rows(tmp_path / "straight"), rows(tmp_path / "split")
+    assert sum(r["vq_restarted"] for r in a) > 0
+    for key in ("loss/action", "loss/vq", "vq_used", "vq_restarted"):
+        assert [r[key] for r in a] == [r[key] for r in b], key

@@ -1,7 +1,7 @@
 """The PULSE distillation under torchrun's path: two CPU processes with gloo. The ranks see
 different episodes but hold identical networks, optimizer and normalizer after every update;
 mining weights come from rank 0 to both; rank 0 alone writes; 3 + 2 iterations resume bitwise
-to 5; one process continues a two-rank checkpoint."""
+to 5; one process continues a two-rank checkpoint; the VQ codebook's restarts keep the ranks identical."""
 
 import json
 import os
@@ -34,9 +34,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _cfg(out_dir, iterations, resume):
+def _cfg(out_dir, iterations, resume, latent="vae"):
+    vq = dict(latent="vq", latent_dim=8, vq_partitions=4, vq_codebook_size=16) if latent == "vq" else {}
     cfg = PulseConfig(
-        net=PulseNetConfig(latent_dim=4, encoder_hidden=(16,), prior_hidden=(16,), decoder_hidden=(16,)),
+        net=PulseNetConfig(**{**dict(latent_dim=4, encoder_hidden=(16,), prior_hidden=(16,), decoder_hidden=(16,)),
+                              **vq}),
         distill=DistillConfig(horizon=HORIZON, minibatch_size=32, mini_epochs=2, learning_rate=3e-3),
         run=RunConfig(num_worlds=NUM_WORLDS, device="cpu", precision="fp32", checkpoint_every=0, eval_every=1,
                       max_iterations=iterations, resume=resume, out=str(out_dir), seed=7))
@@ -49,7 +51,7 @@ def _failing_clips(policy):
     return {"succ": 0.5, "failed": torch.tensor([False, True, True, False])}
 
 
-def _worker(rank, port, teacher, out_dir, result_dir, iterations, resume):
+def _worker(rank, port, teacher, out_dir, result_dir, iterations, resume, latent="vae"):
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank),
                       WORLD_SIZE=str(WORLD_SIZE), LOCAL_RANK=str(rank))
     torch.set_num_threads(1)
@@ -57,8 +59,11 @@ def _worker(rank, port, teacher, out_dir, result_dir, iterations, resume):
     try:
         torch.manual_seed(123 + rank)  # per-rank env seed, as train() does
         env = SelfGoalEnv(NUM_WORLDS)
-        d = PulseDistiller(env, load_teacher(teacher), _cfg(out_dir, iterations, resume),
+        d = PulseDistiller(env, load_teacher(teacher), _cfg(out_dir, iterations, resume, latent),
                            evaluator=_failing_clips if rank == 0 else None)
+        if latent == "vq":
+            with torch.no_grad():
+                d.nets.codebook[2:] = 100.0  # dead codes: the restarts must reach both ranks alike
         d.learn()
         torch.save({"iteration": d.iteration, "samples": d.samples, "nets": d.nets.state_dict(),
                     "obs_normalizer": d.obs_normalizer.state_dict(),
@@ -70,8 +75,8 @@ def _worker(rank, port, teacher, out_dir, result_dir, iterations, resume):
         distributed.shutdown()
 
 
-def _spawn(teacher, out_dir, result_dir, iterations, resume=False):
-    mp.spawn(_worker, args=(_free_port(), str(teacher), str(out_dir), str(result_dir), iterations, resume),
+def _spawn(teacher, out_dir, result_dir, iterations, resume=False, latent="vae"):
+    mp.spawn(_worker, args=(_free_port(), str(teacher), str(out_dir), str(result_dir), iterations, resume, latent),
              nprocs=WORLD_SIZE, join=True)
     return [torch.load(result_dir / f"rank{r}.pt", weights_only=True) for r in range(WORLD_SIZE)]
 
@@ -136,3 +141,13 @@ def test_resume_two_ranks_exact_and_one_rank_continues(run):
                             evaluator=_failing_clips)
     single.learn()
     assert single.iteration == 6 and single.samples == s0["samples"] + NUM_WORLDS * HORIZON
+
+
+def test_vq_codebook_restarts_stay_identical_across_ranks(run):
+    teacher, _, _, tmp_path_factory = run
+    out_dir = tmp_path_factory.mktemp("vq")
+    r0, r1 = _spawn(teacher, out_dir, tmp_path_factory.mktemp("vq_results"), iterations=2, latent="vq")
+    _assert_same(r0, r1)  # codebook included: rank 0's restart values were broadcast
+    rows = [json.loads(x) for x in (out_dir / "metrics.jsonl").read_text().splitlines()]
+    assert sum(r["vq_restarted"] for r in rows) >= 1
+    assert float(r0["nets"]["codebook"].abs().max()) < 100.0
