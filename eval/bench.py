@@ -359,7 +359,6 @@ def main(argv=None) -> int:
 
     import warp as wp
 
-    import warp_sim
     from warp_sim.humanoid import ASSET
 
     wp.config.quiet = True
