@@ -68,6 +68,21 @@ def checkpoint_samples(path: pathlib.Path) -> int:
     return int(ckpt.get("samples", 0)) if isinstance(ckpt, dict) else 0
 
 
+def stage_samples(path: pathlib.Path) -> int | None:
+    """The checkpoint samples an evaluation file was made from (None: no file, or unstamped)."""
+    if not path.is_file():
+        return None
+    value = json.loads(path.read_text()).get("ckpt_samples")
+    return None if value is None else int(value)
+
+
+def stamp_samples(path: pathlib.Path, samples: int) -> None:
+    """Record in an evaluation file the checkpoint samples it was made from."""
+    from eval.imitation import write_json_atomic
+
+    write_json_atomic(str(path), {**json.loads(path.read_text()), "ckpt_samples": int(samples)})
+
+
 def trainer_argv(args, trainer: str, own: list[str], progressive: bool, run_dir: pathlib.Path,
                  seconds_left: float | None) -> list[str]:
     """The trainer's command line of a row (seconds_left None: no time limit)."""
@@ -229,14 +244,16 @@ def main(argv=None) -> list[dict]:
         stages = [(f"eval_{s}.json", lambda p, s=s: evaluate_row(args, run_dir / "latest.pt", s, p)) for s in splits]
         if args.table == "pulse":
             stages.append(("generate.json", lambda p: generate_row(args, run_dir / "latest.pt", p)))
+        samples = checkpoint_samples(run_dir / "latest.pt")
         for filename, run_stage in stages:
-            if (run_dir / filename).is_file():
-                continue
+            if stage_samples(run_dir / filename) == samples:
+                continue  # made from this checkpoint; one from fewer samples is made again
             if left() <= args.eval_reserve:
                 stopped = f"time limit before {name}/{filename}"
                 break
             print(f"[ablations] {name}: {filename}", flush=True)
             run_stage(run_dir / filename)
+            stamp_samples(run_dir / filename, samples)
         if stopped:
             break
 

@@ -12,6 +12,10 @@ bottleneck's sampling and RL's as what keeps it from converging. Everything else
 train.imitate's PPO: reward, PPOConfig, env, AMP, mining. Beside it each minibatch adds
 beta KL(q || prior), with beta on the distillation's schedule in samples. PPO's minibatches are
 shuffled single samples, not sequences, so L_regu has nothing to act on and is not used.
+The learning rate is constant (PHC's 2e-5) by default: PPO's approximate KL compares actions of
+two different z draws, so its adaptive schedule reads the bottleneck's noise as a policy change
+and would hold the rate at its floor (lr_min) from the first iteration, an artifact of the
+schedule instead of the seed's point; --ppo.lr-schedule adaptive is still there.
 Evaluation and export read z = mu_e. The checkpoint is the runner's (actor_kind
 "pulse-bottleneck" plus the networks' net_meta), and load_pulse, export_pulse, eval.imitation
 and eval.generate read it as they read a distilled model. Run settings have no prefix; the
@@ -40,6 +44,10 @@ from train.runner import Runner, _to_plain
 from warp_sim.envs.config import ImitationConfig
 
 
+# the approximate KL of a policy that resamples z every forward is mostly that noise (docstring)
+SCRATCH_LR_SCHEDULE = "constant"
+
+
 @dataclasses.dataclass
 class BottleneckConfig:
     beta_start: float = 0.01
@@ -66,7 +74,7 @@ class PulseScratchConfig:
     split: str = "train"  # clips trained on: "train" (the cache's training split) or "all"
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
     bottleneck: BottleneckConfig = dataclasses.field(default_factory=BottleneckConfig)
-    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(lr_schedule=SCRATCH_LR_SCHEDULE))
     critic_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)  # the imitator's critic
     run: RunConfig = dataclasses.field(default_factory=lambda: RunConfig(out="runs/pulse_rl"))
     env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
@@ -174,7 +182,7 @@ class PulseScratchArgs:
         default_factory=lambda: RunConfig(out="runs/pulse_rl"))
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
     bottleneck: BottleneckConfig = dataclasses.field(default_factory=BottleneckConfig)
-    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(lr_schedule=SCRATCH_LR_SCHEDULE))
     critic_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)
     env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
     amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)

@@ -69,6 +69,15 @@ def test_time_limit_stops_and_the_next_run_goes_on(tmp_path, motions, capsys):
         _phc(motions, tmp_path, "--rows", "gelu")
 
 
+def test_more_samples_train_further_and_evaluate_again(tmp_path, motions):
+    _phc(motions, tmp_path, "--rows", "silu-fixed")
+    evals = [tmp_path / "silu-fixed" / f"eval_{s}.json" for s in ("train", "test")]
+    assert [ablations.stage_samples(p) for p in evals] == [16, 16]
+    more = _phc(motions, tmp_path, "--rows", "silu-fixed", "--samples", "32")  # argparse: the last one counts
+    assert more[0]["samples"] == 32
+    assert [ablations.stage_samples(p) for p in evals] == [32, 32]  # not the 16-sample evaluations
+
+
 def test_pulse_table_distils_trains_and_samples(tmp_path, motions):
     _phc(motions, tmp_path / "phc", "--rows", "silu-fixed")
     teacher = tmp_path / "phc" / "silu-fixed" / "latest.pt"

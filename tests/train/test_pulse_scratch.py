@@ -137,7 +137,10 @@ def test_cli_trains_and_exports(tmp_path, monkeypatch):
     config = json.loads((out / "config.json").read_text())
     assert config["net"]["latent_dim"] == 3 and config["bottleneck"]["beta_start"] == 0.05
     assert config["critic_hidden"] == [8]
-    assert len(_rows(out)) == 2
+    # constant by default: the approximate KL of two z draws is not a policy change
+    assert config["ppo"]["lr_schedule"] == "constant"
+    rows = _rows(out)
+    assert len(rows) == 2 and all(r["loss/learning_rate"] == pytest.approx(2e-5) for r in rows)
     model = load_pulse(export)
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
 
