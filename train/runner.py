@@ -451,6 +451,8 @@ class Runner:
                     print(f"[runner] note: {path} is from {ckpt.get('world_size', 1)} process(es) (or a rank's "
                           f"state file is missing); {self.world_size} ranks start fresh envs")
                 torch.manual_seed(self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
+                if self.miner is not None:  # a fresh env samples clips uniformly: give it the miner's weights
+                    self.env.set_clip_weights(self.miner.weights().to(torch.float32))
                 self.obs = self.env.reset()
                 self.stats.episode_return.zero_()
             return

@@ -151,3 +151,19 @@ def test_vq_codebook_restarts_stay_identical_across_ranks(run):
     rows = [json.loads(x) for x in (out_dir / "metrics.jsonl").read_text().splitlines()]
     assert sum(r["vq_restarted"] for r in rows) >= 1
     assert float(r0["nets"]["codebook"].abs().max()) < 100.0
+
+
+def test_two_ranks_resume_a_one_process_run_with_the_miners_weights(run):
+    # no per-rank state in a one-process checkpoint: both ranks start fresh envs, which must sample
+    # the clips by the restored miner's weights, not uniformly (no iteration runs after the load)
+    teacher, _, _, tmp_path_factory = run
+    out_dir = tmp_path_factory.mktemp("single")
+    torch.manual_seed(123)
+    single = PulseDistiller(SelfGoalEnv(NUM_WORLDS), load_teacher(teacher), _cfg(out_dir, 2, False),
+                            evaluator=_failing_clips)
+    single.learn()
+    expected = single.env.clip_weights.clone()
+    assert torch.equal(expected > 0, torch.tensor([False, True, True, False]))
+    r0, r1 = _spawn(teacher, out_dir, tmp_path_factory.mktemp("single_results"), iterations=2, resume=True)
+    assert r0["iteration"] == 2
+    assert torch.equal(r0["clip_weights"], expected) and torch.equal(r1["clip_weights"], expected)
