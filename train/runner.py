@@ -424,11 +424,20 @@ class Runner:
                                  "switches the run was started with")
         if self.is_main:
             note_step_layout_change(path, ckpt, self.run_cfg, "runner")
-        self.ppo.load_state_dict(ckpt["ppo"])
-        if self.amp is not None:
-            self.amp.load_state_dict(ckpt["amp"], where=str(path))
-        if self.miner is not None:
-            self.miner.load_state_dict(ckpt["mining"])
+        saved_net, run_net = (ckpt.get("config") or {}).get("network") or {}, _to_plain(self.cfg.network)
+        for key in sorted(set(saved_net) & set(run_net)):
+            if saved_net[key] != run_net[key]:
+                raise ValueError(f"{path}: field 'config.network.{key}' is {saved_net[key]!r}, this run's "
+                                 f"NetworkConfig.{key} is {run_net[key]!r}: resume with the run's network")
+        try:  # a changed network size, replay capacity or clip count: say which file and what
+            self.ppo.load_state_dict(ckpt["ppo"])
+            if self.amp is not None:
+                self.amp.load_state_dict(ckpt["amp"], where=str(path))
+            if self.miner is not None:
+                self.miner.load_state_dict(ckpt["mining"])
+        except (RuntimeError, ValueError, KeyError) as e:
+            raise ValueError(f"{path}: does not fit this run's configuration (resume with the settings the run "
+                             f"was started with): {type(e).__name__}: {e}") from e
         self.iteration, self.samples = int(ckpt["iteration"]), int(ckpt["samples"])
         self.actor_frozen_until = int(ckpt.get("actor_frozen_until", 0))  # absent before critic warm-ups
         if "trained_clips" in ckpt:
@@ -469,7 +478,11 @@ class Runner:
     def _restore_rank_state(self, ckpt: dict, path) -> None:
         """Env state, observation, running returns, then the RNG states (of a checkpoint or a rank file)."""
         if "env" in ckpt and hasattr(self.env, "load_state_dict"):
-            self.env.load_state_dict(ckpt["env"])
+            try:
+                self.env.load_state_dict(ckpt["env"])
+            except (RuntimeError, ValueError, KeyError) as e:
+                raise ValueError(f"{path}: field 'env' does not fit this run's env (another --num-worlds or "
+                                 f"motion set?): {e}") from e
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
         self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
         if self.amp is not None and "amp_replay" in ckpt:  # a rank file (rank 0's replay is in ckpt["amp"])

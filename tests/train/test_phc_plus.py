@@ -143,6 +143,32 @@ def test_stop_after_stage_0_then_rerun_starts_stage_1(config_file, tmp_path):
     torch.testing.assert_close(teacher(obs), want, atol=1e-5, rtol=1e-4)
 
 
+def test_init_from_starts_primitive_0_alone(config_file, tmp_path, capsys):
+    first = tmp_path / "first"
+    main(["--config", str(config_file), "--out", str(first), "--stop-after", "primitive_0"])
+    source = first / "primitive_0" / "latest.pt"
+    from train.warm_start import export_warm_start
+
+    warm = export_warm_start(source, tmp_path / "p0.warm.safetensors")
+    capsys.readouterr()
+    out = tmp_path / "run"
+    main(["--config", str(config_file), "--out", str(out), "--run.init-from", str(warm)])
+    printed = capsys.readouterr().out
+    assert printed.count("starts from") == 1 and "primitive_0 starts from" in printed
+    assert _completed(out) == ["primitive_0", "primitive_1", "primitive_2", "composer"]
+    for stage in ("primitive_0", "primitive_1", "composer"):  # every stage trained its own budget
+        rows = [json.loads(x) for x in (out / stage / "metrics.jsonl").read_text().splitlines()]
+        assert [r["iteration"] for r in rows] == [1, 2], stage
+    # P(0) went on from the file: its observation statistics hold the file's samples and its own
+    # (the same seed without --init-from would repeat the first run's P(0) exactly)
+    src, p0 = read_checkpoint(source), read_checkpoint(out / "primitive_0" / "latest.pt")
+    count = lambda c: float(c["ppo"]["obs_normalizer"]["count"])  # noqa: E731
+    assert p0["samples"] == src["samples"] and abs(count(p0) - 2 * count(src)) < 1e-3
+    assert not torch.equal(p0["ppo"]["actor"]["net.0.weight"], src["ppo"]["actor"]["net.0.weight"])
+    with pytest.raises(ValueError, match=r"recovery_clips must be a list.*\['walk'\]"):
+        PHCPlusConfig(motions="m.npz", recovery_clips="walk")
+
+
 def test_killed_inside_a_stage_resumes_to_the_same_numbers(config_file, tmp_path, monkeypatch):
     straight = tmp_path / "straight"
     main(["--config", str(config_file), "--out", str(straight), "--stop-after", "primitive_0"])

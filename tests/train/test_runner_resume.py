@@ -84,3 +84,17 @@ def test_profile_iteration_writes_the_operator_table(tmp_path):
     runner.learn()
     text = (tmp_path / "profile.txt").read_text()
     assert text.startswith("iteration 2: rollout ") and "aten::addmm" in text
+
+
+def test_resume_with_another_network_names_the_file(tmp_path):
+    import pytest
+
+    from train.config import NetworkConfig
+
+    _train(tmp_path, 1)
+    torch.manual_seed(123)
+    cfg = tiny_config(tmp_path, num_worlds=64, max_iterations=2, resume=True)
+    cfg.network = NetworkConfig(actor_hidden=(32,), critic_hidden=(64, 64))
+    with pytest.raises(ValueError, match=r"latest\.pt: field 'config.network.actor_hidden' is \[64, 64\], this "
+                                         r"run's NetworkConfig.actor_hidden is \[32\]"):
+        Runner(FakeTrackingEnv(64), cfg).learn()

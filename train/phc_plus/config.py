@@ -87,6 +87,9 @@ class PHCPlusConfig:
     mining: MiningConfig = dataclasses.field(default_factory=lambda: MiningConfig(enabled=True))
 
     def __post_init__(self):
+        if isinstance(self.recovery_clips, str):  # tuple("walk") would be its letters
+            raise ValueError(f"PHCPlusConfig.recovery_clips must be a list of clip-name parts, got the string "
+                             f"{self.recovery_clips!r} (write [{self.recovery_clips!r}])")
         self.recovery_clips = tuple(str(c) for c in self.recovery_clips)
 
     def check(self) -> None:

@@ -1,6 +1,7 @@
 """A PHC+ primitive stage: P(k) trained with PPO (+ AMP), then frozen and evaluated.
 
-- P(0): every clip, progressive hard-negative mining over all of them.
+- P(0): every clip, progressive hard-negative mining over all of them; with --run.init-from it
+  starts from that file's networks (e.g. the first imitator), its counts at 0.
 - P(k), 0 < k < K - 1: starts as a copy of P(k - 1) (actor, critic, normalizers, discriminator)
   and trains on P(k - 1)'s hard set: the clips it failed in its final evaluation or in the
   last `hard_set_rounds` evaluations of its training; sampling starts uniform over that set
@@ -45,6 +46,8 @@ def train_primitive(ctx: StageContext, k: int) -> bool:
 
     def init_fresh(runner):
         if k == 0:
+            if cfg.run.init_from:
+                start_from_policy(runner, cfg.run.init_from)
             return
         prev = ctx.previous_checkpoint(f"primitive_{k - 1}")
         ppo = runner.ppo  # P(k) starts as a copy of P(k - 1), as the public PNN training does
@@ -83,6 +86,20 @@ def train_primitive(ctx: StageContext, k: int) -> bool:
         print(f"[phc_plus] {name} done: succ {info['eval']['succ']:.4f}"
               + (f", hard set {len(info['hard_set'])} clips" if not recovery else ""), flush=True)
     return True
+
+
+def start_from_policy(runner, path) -> None:
+    """P(0) from a warm start or policy file (--run.init-from, e.g. the first imitator): its
+    networks and normalizers (a policy file: a fresh critic that learns alone for
+    run.critic_warmup iterations), with the stage's own counts starting at 0, as P(k) starts from
+    its copy of P(k - 1), so that the stage budget is this stage's training."""
+    runner.warm_start(path)
+    warmup_left = runner.actor_frozen_until - runner.iteration
+    runner.iteration, runner.samples = 0, 0
+    runner.actor_frozen_until = max(0, warmup_left)
+    if distributed.is_main():
+        print(f"[phc_plus] primitive_0 starts from {path}"
+              + (f"; critic alone for {warmup_left} iterations" if warmup_left > 0 else ""), flush=True)
 
 
 def _clips(ctx: StageContext, k: int, recovery: bool) -> tuple[torch.Tensor, str]:

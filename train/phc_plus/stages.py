@@ -117,7 +117,8 @@ class StageContext:
         budget: StageBudget = self.budget(name)
         run = dataclasses.replace(cfg.run, out=str(self.out / name), resume=(self.out / name / "latest.pt").exists(),
                                   max_iterations=budget.max_iterations, max_samples=budget.max_samples,
-                                  time_limit=time_limit, seed=cfg.run.seed + index)
+                                  time_limit=time_limit, seed=cfg.run.seed + index,
+                                  init_from="")  # run.init_from starts P(0) alone (primitive.py)
         return ImitateConfig(motions=cfg.motions, ppo=cfg.ppo, network=cfg.network, run=run, env=env_cfg,
                              amp=cfg.amp, mining=mining)
 
@@ -172,8 +173,9 @@ class StageContext:
         # under torchrun rank 0 alone evaluates (the runner mines with its failures)
         evaluator = evaluator if cfg.run.eval_every and distributed.is_main() else None
         runner = Runner(env, cfg, start_time=t0, evaluator=evaluator, actor=actor, mining_support=support)
-        if cfg.run.resume and distributed.is_main():
-            print(f"[phc_plus] {name}: resuming from {cfg.run.out}/latest.pt", flush=True)
+        if cfg.run.resume:
+            if distributed.is_main():
+                print(f"[phc_plus] {name}: resuming from {cfg.run.out}/latest.pt", flush=True)
         elif init_fresh is not None:
             init_fresh(runner)
         record = runner.learn()
