@@ -120,6 +120,12 @@ class PulseDistiller:
         self.dcfg, self.run_cfg = cfg.distill, cfg.run
         self.out_dir = pathlib.Path(out_dir if out_dir is not None else cfg.run.out)
         self.device = torch.device(cfg.run.device)
+        # RunConfig is shared with train.imitate; these of its fields only the PPO runner reads
+        for field, unused in (("init_from", bool(cfg.run.init_from)), ("compile", cfg.run.compile),
+                              ("profile_iteration", bool(cfg.run.profile_iteration))):
+            if unused:
+                raise ValueError(f"RunConfig.{field} is {getattr(cfg.run, field)!r}: the PULSE distillation does not "
+                                 "use it (--resume continues a distillation run)")
         layout = getattr(env, "obs_layout", None) or {}
         if self.dcfg.self_obs_key not in layout:
             raise ValueError(f"DistillConfig.self_obs_key {self.dcfg.self_obs_key!r} is not in env.obs_layout "
@@ -141,6 +147,11 @@ class PulseDistiller:
         self.optimizer = torch.optim.Adam(self.params, lr=self.dcfg.learning_rate)
         self.use_bf16 = configure_precision(cfg.run.precision, self.device)
         self.evaluator = evaluator
+        # the clips distilled on (the env's), in checkpoints and exports: eval.imitation tells a
+        # held-out clip from a trained one by it
+        motions = getattr(env, "motions", None)
+        names = getattr(motions, "clip_names", None) or getattr(env, "clip_names", None)
+        self.trained_clips = sorted(names) if names else None
         self.miner = None
         if cfg.mining.enabled:
             names = getattr(getattr(env, "motions", None), "clip_names", None) or getattr(env, "clip_names", None)
@@ -328,6 +339,8 @@ class PulseDistiller:
             ckpt["mining"] = self.miner.state_dict()
         if self.code_idle is not None:
             ckpt["vq_code_idle"] = self.code_idle.clone()
+        if self.trained_clips is not None:
+            ckpt["trained_clips"] = list(self.trained_clips)
         return ckpt
 
     def save(self) -> pathlib.Path:

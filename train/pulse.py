@@ -30,7 +30,8 @@ A safetensors export holds "encoder.<name>", "prior.<name>", "decoder.<name>", t
 normalizer "obs_mean" / "obs_var" (float32, over the whole obs) and one metadata entry "pulse":
 a JSON object with kind "pulse", obs_dim, act_dim, self_start, self_stop, latent_dim,
 encoder_hidden, prior_hidden, decoder_hidden, activation, encoder_residual, log_var_min,
-log_var_max, normalize_obs, obs_eps, obs_clip, env_config, samples, iteration.
+log_var_max, normalize_obs, obs_eps, obs_clip, env_config, samples, iteration and, where the
+run recorded them, trained_clips / trained_clips_partial.
 """
 
 from __future__ import annotations
@@ -325,13 +326,28 @@ def read_pulse_checkpoint(path, map_location="cpu") -> dict:
             if key not in ppo:
                 raise ValueError(f"{path}: field 'ppo.{key}' missing")
         prefix = "nets."
-        return {**ckpt, "nets": {k[len(prefix):]: v for k, v in ppo["actor"].items() if k.startswith(prefix)},
+        ckpt = {**ckpt, "nets": {k[len(prefix):]: v for k, v in ppo["actor"].items() if k.startswith(prefix)},
                 "obs_normalizer": ppo["obs_normalizer"],
                 "normalize_obs": bool(ckpt["ppo_config"].get("normalize_obs", True))}
     for key in ("nets", "net_meta", "obs_normalizer", "normalize_obs"):
         if key not in ckpt:
             raise ValueError(f"{path}: field {key!r} missing")
+    norm = ckpt["obs_normalizer"]
+    for key in ("mean", "var"):
+        if not isinstance(norm, dict) or not torch.is_tensor(norm.get(key)):
+            raise ValueError(f"{path}: field 'obs_normalizer.{key}' missing or not a tensor")
     return ckpt
+
+
+def _checkpoint_meta(ckpt: dict) -> dict:
+    """An export's metadata from a read_pulse_checkpoint dict (the training record included)."""
+    meta = {"kind": PULSE_KIND, **ckpt["net_meta"], "normalize_obs": bool(ckpt["normalize_obs"]),
+            "obs_eps": 1e-5, "obs_clip": 5.0, "env_config": ckpt.get("env_config") or {},
+            "samples": int(ckpt["samples"]), "iteration": int(ckpt["iteration"])}
+    if "trained_clips" in ckpt:  # eval.imitation tells trained from held-out clips by it
+        meta["trained_clips"] = list(ckpt["trained_clips"])
+        meta["trained_clips_partial"] = bool(ckpt.get("trained_clips_partial", False))
+    return meta
 
 
 def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
@@ -346,9 +362,7 @@ def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16)
     norm = ckpt["obs_normalizer"]
     tensors["obs_mean"] = norm["mean"].to(torch.float32).contiguous()
     tensors["obs_var"] = norm["var"].to(torch.float32).contiguous()
-    meta = {"kind": PULSE_KIND, **ckpt["net_meta"], "normalize_obs": bool(ckpt["normalize_obs"]),
-            "obs_eps": 1e-5, "obs_clip": 5.0, "env_config": ckpt.get("env_config") or {},
-            "samples": int(ckpt["samples"]), "iteration": int(ckpt["iteration"])}
+    meta = _checkpoint_meta(ckpt)
     out_path = pathlib.Path(out_path)
     atomic_write_bytes(out_path, save(tensors, metadata={"pulse": json.dumps(meta)}))
     return out_path
@@ -475,9 +489,7 @@ def load_pulse(path: str | os.PathLike, device="cpu") -> PulseModel:
         state = tensors
     else:
         ckpt = read_pulse_checkpoint(path)
-        meta = {"kind": PULSE_KIND, **ckpt["net_meta"], "normalize_obs": bool(ckpt["normalize_obs"]),
-                "env_config": ckpt.get("env_config") or {}, "samples": int(ckpt["samples"]),
-                "iteration": int(ckpt["iteration"])}
+        meta = _checkpoint_meta(ckpt)
         state = ckpt["nets"]
         obs_mean, obs_var = ckpt["obs_normalizer"]["mean"], ckpt["obs_normalizer"]["var"]
     nets = _nets_from_meta(path, meta)

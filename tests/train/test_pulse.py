@@ -162,6 +162,14 @@ def test_export_load_round_trip_and_prior_sampling(tmp_path, teacher_path):
                           exact.decode(self_obs, mu_p))
     with pytest.raises(ValueError, match="self_obs has 4 features"):
         exact.prior(obs)
+    clips = sorted(d.env.clip_names)  # the training record travels to the checkpoint and the exports
+    assert fp32.meta["trained_clips"] == bf16.meta["trained_clips"] == clips and not bf16.meta["trained_clips_partial"]
+    broken = torch.load(ckpt, weights_only=True)
+    del broken["obs_normalizer"]["var"]
+    torch.save(broken, tmp_path / "broken.pt")
+    for read in (load_pulse, lambda p: export_pulse(p, tmp_path / "b.safetensors")):
+        with pytest.raises(ValueError, match=r"broken\.pt: field 'obs_normalizer.var' missing"):
+            read(tmp_path / "broken.pt")
     with pytest.raises(ValueError, match="metadata field 'pulse' missing"):
         load_pulse(teacher_path)
 
@@ -198,6 +206,11 @@ def test_bad_inputs_name_the_field(tmp_path, teacher_path):
     with pytest.raises(ValueError, match="resume"):
         _distill(tmp_path / "none", teacher_path, 1, resume=True)
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    for field, value in (("init_from", "warm.safetensors"), ("compile", True), ("profile_iteration", 3)):
+        cfg = _cfg(tmp_path / "unused", 1)
+        setattr(cfg.run, field, value)
+        with pytest.raises(ValueError, match=f"RunConfig.{field} is .*does not use it"):
+            PulseDistiller(SelfGoalEnv(8), load_teacher(teacher_path), cfg)
     with pytest.raises(ValueError, match="junk.pt"):
         load_pulse(tmp_path / "junk.pt")
 
