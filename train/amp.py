@@ -15,8 +15,11 @@ as in the released code where `requires_grad_` is set after `_preproc_amp_obs`.
 The total is returned unweighted; the trainer multiplies it by `AMPConfig.disc_coef` (5) when it
 adds it to the PPO loss, as the released code does.
 
-Inputs are the env's AMP observations: `env.amp_obs` / `info["amp_obs"]` (policy, fake) and
-`info["amp_obs_ref"]` (reference motion, real), each (W, amp_steps * amp_obs_dim).
+Inputs are the env's AMP observations: `env.amp_obs` / `info["amp_obs"]` (policy, fake), each
+(W, amp_steps * amp_obs_dim), and for the real side (AMPConfig.demo_source) either histories of
+the motion library at random clip times, `env.sample_amp_demo(n)` ("library", as the released
+code's demo buffer), or the reference's history of the same samples, `info["amp_obs_ref"]`
+("reference").
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ from torch import nn
 
 from train.networks import ACTIVATIONS
 from train.normalizer import RunningNormalizer
+
+
+DEMO_SOURCES = ("library", "reference")
 
 
 @dataclass
@@ -46,9 +52,12 @@ class AMPConfig:
     disc_reward_w: float = 0.5
     replay_capacity: int = 200_000
     replay_keep_prob: float = 0.01
-    demo_capacity: int = 200_000
-    amp_batch: int = 512
     amp_minibatch: int = 4096  # agent (and as many replay and demo) rows per PPO minibatch
+    # the discriminator's real rows: "library" (histories of the motion library at random clip times,
+    # drawn afresh every iteration by env.sample_amp_demo, as the released code's demo buffer) or
+    # "reference" (the reference's history of the same samples; during a fail-state hold that is one
+    # frozen pose repeated, which no motion looks like)
+    demo_source: str = "library"
 
     def __post_init__(self):
         self.disc_hidden = tuple(int(h) for h in self.disc_hidden)
@@ -60,6 +69,8 @@ class AMPConfig:
         for name in ("replay_capacity", "amp_minibatch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"AMPConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.demo_source not in DEMO_SOURCES:
+            raise ValueError(f"AMPConfig.demo_source must be one of {DEMO_SOURCES}, got {self.demo_source!r}")
 
 
 class Discriminator(nn.Module):
@@ -227,15 +238,22 @@ class AMP:
     As the released code: the style reward of a step is scored on the transition's agent
     history with the discriminator of the rollout (it changes only in the update); each PPO
     minibatch trains the discriminator on its first `amp_minibatch` agent rows plus as many
-    replay rows (the agent rows again while the replay is empty) against the demo rows, here
-    the reference motion's features of the same samples (`info["amp_obs_ref"]`). The input
+    replay rows (the agent rows again while the replay is empty) against as many demo rows:
+    with demo_source "library" a fresh draw of horizon x worlds motion-library histories per
+    rollout (`demo_source(n)`, the env's sample_amp_demo), with "reference" the reference
+    motion's features of the same samples (`info["amp_obs_ref"]`). The input
     normalizer merges the rollout's agent and demo rows once per rollout (frozen in the update,
     like the observation normalizer). Replay draws use torch's global RNG, which the runner's
     checkpoints restore.
     """
 
-    def __init__(self, amp_obs_dim: int, horizon: int, num_worlds: int, cfg: AMPConfig, device=None):
+    def __init__(self, amp_obs_dim: int, horizon: int, num_worlds: int, cfg: AMPConfig, device=None,
+                 demo_source=None):
+        if cfg.demo_source == "library" and demo_source is None:
+            raise ValueError("AMPConfig.demo_source is 'library' but the env has no sample_amp_demo(n); "
+                             "use demo_source = 'reference'")
         self.cfg, self.amp_obs_dim = cfg, amp_obs_dim
+        self.demo_source = demo_source if cfg.demo_source == "library" else None
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.disc = Discriminator(amp_obs_dim, cfg.disc_hidden, cfg.disc_activation, device=self.device)
         self.replay = ReplayBuffer(amp_obs_dim, cfg.replay_capacity, cfg.replay_keep_prob, device=self.device)
@@ -251,7 +269,8 @@ class AMP:
         if "amp_obs" not in info or "amp_obs_ref" not in info:
             raise KeyError("AMP: the env's step info has no 'amp_obs' / 'amp_obs_ref' (ImitationConfig.compute_amp_obs)")
         self.agent_obs[t].copy_(info["amp_obs"])
-        self.demo_obs[t].copy_(info["amp_obs_ref"])
+        if self.demo_source is None:
+            self.demo_obs[t].copy_(info["amp_obs_ref"])
         style = style_reward(self.disc, self.agent_obs[t], self.cfg.disc_reward_scale)
         self.style[t].copy_(style)
         return mix_rewards(task_reward, style, self.cfg)
@@ -259,6 +278,8 @@ class AMP:
     @torch.no_grad()
     def prepare_update(self) -> None:
         d = self.amp_obs_dim
+        if self.demo_source is not None:  # this rollout's demo rows, fresh from the motion library
+            self.demo_obs.view(-1, d).copy_(self.demo_source(self.demo_obs[..., 0].numel()))
         # every rank ends with the same statistics (a plain merge in one process)
         self.disc.normalizer.update(torch.cat([self.agent_obs.view(-1, d), self.demo_obs.view(-1, d)]),
                                     across_ranks=True)

@@ -253,7 +253,8 @@ class Runner:
             raise ValueError(f"ImitateConfig.env.task_reward_weight is {task_weight} and "
                              f"ImitateConfig.amp.task_reward_w is {amp_cfg.task_reward_w}: the task reward "
                              "would be weighted twice; set one of them to 1")
-        amp = AMP(amp_obs_dim, cfg.ppo.horizon, env.num_worlds, amp_cfg, device=self.device)
+        amp = AMP(amp_obs_dim, cfg.ppo.horizon, env.num_worlds, amp_cfg, device=self.device,
+                  demo_source=getattr(env, "sample_amp_demo", None))
         self.ppo.add_auxiliary(amp.disc)
         return amp
 

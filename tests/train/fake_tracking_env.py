@@ -69,6 +69,15 @@ class FakeTrackingEnv:
         target_pos, target_vel = self._target()
         return (torch.cat([self.pos, self.vel], -1) + self.amp_shift, torch.cat([target_pos, target_vel], -1))
 
+    def sample_amp_demo(self, n: int) -> torch.Tensor:
+        """(n, AMP_FRAMES * AMP_FRAME_DIM): the target's own motion at random phases, newest frame
+        first, frames dt apart (the fake env's motion library; torch's global RNG)."""
+        angle = 2.0 * math.pi * torch.rand(n, 1, device=self.device) \
+            - self.angular_speed * self.dt * torch.arange(self.AMP_FRAMES, device=self.device)
+        pos = self.radius * torch.stack([torch.cos(angle), torch.sin(angle)], -1)
+        vel = self.radius * self.angular_speed * torch.stack([-torch.sin(angle), torch.cos(angle)], -1)
+        return torch.cat([pos, vel], -1).reshape(n, -1)
+
     def set_clip_weights(self, weights):
         w = torch.as_tensor(weights, dtype=torch.float32, device=self.device)
         if w.shape != (len(self.clip_names),):

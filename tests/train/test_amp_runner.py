@@ -146,3 +146,43 @@ def test_numbered_checkpoints_leave_the_replay_to_latest(tmp_path):
     assert numbered["amp"]["replay"] is None and latest["amp"]["replay"]["rows"].shape == (701, 8)
     for k in latest["amp"]["disc"]:
         assert torch.equal(numbered["amp"]["disc"][k], latest["amp"]["disc"][k])
+
+
+@pytest.mark.parametrize("source", ["library", "reference"])
+def test_demo_rows_come_from_the_chosen_source(tmp_path, source):
+    torch.manual_seed(2)
+    env = FakeTrackingEnv(16, amp=True)
+    cfg = amp_config(tmp_path, num_worlds=16)
+    cfg.amp.demo_source = source
+    drawn = []
+    real_sample = env.sample_amp_demo
+    env.sample_amp_demo = lambda n: drawn.append(real_sample(n)) or drawn[-1]
+    runner = Runner(env, cfg)
+    refs = []
+    real_step = env.step
+
+    def step(actions):
+        out = real_step(actions)
+        refs.append(out[3]["amp_obs_ref"].clone())
+        return out
+
+    env.step = step
+    runner.obs = env.reset()
+    runner.collect_rollout()
+    runner.amp.prepare_update()
+    demo = runner.amp.demo_obs
+    if source == "library":  # one fresh draw of horizon x worlds rows, none of them the reference's
+        assert len(drawn) == 1 and torch.equal(demo.reshape(-1, demo.shape[-1]), drawn[0])
+        assert not torch.equal(demo, torch.stack(refs))
+    else:
+        assert not drawn and torch.equal(demo, torch.stack(refs))
+    with pytest.raises(ValueError, match="demo_source"):
+        AMPConfig(demo_source="buffer")
+
+
+def test_library_demo_needs_an_env_that_samples_it(tmp_path):
+    class NoLibrary(FakeTrackingEnv):
+        sample_amp_demo = None
+
+    with pytest.raises(ValueError, match="demo_source is 'library'.*sample_amp_demo"):
+        Runner(NoLibrary(8, amp=True), amp_config(tmp_path, num_worlds=8))

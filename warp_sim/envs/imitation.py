@@ -25,6 +25,9 @@ from kernels.rewards import (ENERGY_ABS_POWER, ENERGY_SQUARED, NUM_TERMS, REWARD
                              RewardParams, imitation_reward_kernel)
 from warp_sim.envs.config import EVAL_EXCLUDE, TERMINATION_EXCLUDE, ImitationConfig
 
+DEMO_CHUNK = 32768  # demo rows per library query in sample_amp_demo (bounds its scratch)
+DEMO_SEED_OFFSET = 0x5EED  # the demo stream's seed is the env's seed plus this
+
 REWARD_TERM_NAMES = ("pos", "rot", "vel", "ang_vel", "imitation", "energy")
 # AMP features: joints without hands and toes, and four key bodies (public PHC code)
 AMP_EXCLUDE = ("Pelvis", "L_Hand", "R_Hand", "L_Toe", "R_Toe")
@@ -212,6 +215,11 @@ class ImitationEnv:
             self._amp_slot = z(W, dtype=int)
             self._body_parent = i32(m.body_parent)
             self._amp_head = 0
+            # the discriminator's real side drawn from the library (sample_amp_demo): its own
+            # stream, so that asking for demo rows does not change the episodes
+            self._demo_gen = torch.Generator(device=self.device)
+            self._demo_gen.manual_seed(int(seed) + DEMO_SEED_OFFSET)
+            self._demo_out: dict[int, tuple] = {}  # rows per chunk -> (features, slot)
         self._fall_pool = None
         if cfg.fall_init_prob > 0.0:
             self.build_fall_pool(cfg.fall_pool_size or min(1024, 4 * W), seed=seed)
@@ -373,6 +381,39 @@ class ImitationEnv:
     def amp_obs_ref(self) -> torch.Tensor:
         """The same features of the reference motion over the same times (the discriminator's real side)."""
         return self._amp_ordered(self._amp_ref_ring)
+
+    @torch.no_grad()
+    def sample_amp_demo(self, n: int) -> torch.Tensor:
+        """(n, amp_steps * amp_obs_dim): AMP histories of the reference motion itself, newest frame
+        first, at random times: clips by the sampling weights (``set_clip_weights``), the newest
+        frame uniform in [(amp_steps - 1) * control_dt, duration] so the whole history lies in the
+        clip, frames control_dt apart. The discriminator's real side as PHC / ASE draw it from
+        their motion library; unlike ``amp_obs_ref`` it never holds a frozen recovery reference.
+        Raw clip frames: the features are heading-invariant and take the root height as stored."""
+        if not self.config.compute_amp_obs:
+            raise ValueError("sample_amp_demo needs ImitationConfig.compute_amp_obs = True")
+        steps, d, dt = self.config.amp_steps, self.amp_obs_dim, float(self.config.control_dt)
+        lib, span = self.motions, (steps - 1) * dt
+        out = torch.empty(n, steps * d, device=self.device)
+        for lo in range(0, n, DEMO_CHUNK):
+            m = min(DEMO_CHUNK, n - lo)
+            if m not in self._demo_out:
+                self._demo_out[m] = (wp.zeros((m, steps * d), dtype=float, device=self.wp_device),
+                                     wp.zeros(m, dtype=int, device=self.wp_device))
+            feats, slot = self._demo_out[m]
+            clips = lib.sample_clips(m, generator=self._demo_gen)
+            newest = lib.sample_times(clips, generator=self._demo_gen, truncate=span, quantum=None) + span
+            for k in range(steps):
+                st = lib.get_state(clips, newest - k * dt)
+                wp.to_torch(slot).fill_(k)
+                body = [wp.from_torch(st.body_pos, dtype=wp.vec3), wp.from_torch(st.body_quat, dtype=wp.quat),
+                        wp.from_torch(st.body_lin_vel, dtype=wp.vec3), wp.from_torch(st.body_ang_vel, dtype=wp.vec3)]
+                wp.launch(amp_features_kernel, dim=m,
+                          inputs=[*body, wp.from_torch(st.dof_vel), 0, self._body_parent, self._amp_joints,
+                                  self._amp_keys, slot, d],
+                          outputs=[feats], device=self.wp_device)
+            out[lo:lo + m].copy_(wp.to_torch(feats))
+        return out
 
     def _amp_ordered(self, ring):
         n, d = self.config.amp_steps, self.amp_obs_dim
@@ -563,7 +604,7 @@ class ImitationEnv:
                  clip_weights=self.motions.weights.clone(), started=self._started)
         if self.config.compute_amp_obs:
             d.update(amp_ring=wp.to_torch(self._amp_ring).clone(), amp_ref_ring=wp.to_torch(self._amp_ref_ring).clone(),
-                     amp_head=self._amp_head)
+                     amp_head=self._amp_head, demo_generator=self._demo_gen.get_state())
         return d
 
     def load_state_dict(self, d: dict) -> None:
@@ -590,3 +631,5 @@ class ImitationEnv:
             wp.to_torch(self._amp_ring).copy_(d["amp_ring"])
             wp.to_torch(self._amp_ref_ring).copy_(d["amp_ref_ring"])
             self._amp_head = int(d["amp_head"])
+            if "demo_generator" in d:  # absent before sample_amp_demo: the stream starts from its seed
+                self._demo_gen.set_state(d["demo_generator"].cpu())

@@ -169,3 +169,35 @@ def test_fall_pool_is_made_with_the_envs_physics_options(motions_path, monkeypat
                        config=ImitationConfig(fall_init_prob=1.0, fall_pool_size=3))
     assert made[1]["terrain"] is not flat and float(np.abs(made[1]["terrain"].heights).max()) == 0.0
     assert float(env._fall_pool[:, 2].min()) > 0.05, "a fallen root lies on the ground, not below it"
+
+
+def test_library_demo_rows_are_the_reference_history_at_the_drawn_times(motions_path, monkeypatch):  # noqa: F811
+    from warp_sim.envs.config import eval_config
+
+    env = make_env(motions_path, num_worlds=3, compute_amp_obs=True, random_heading=False, use_eval_rule=True)
+    assert env.config == eval_config(env.config)
+    env.start_clips([0, 2, 5])
+    for _ in range(12):  # the reference plays on whatever the humanoid does (no resets in evaluation)
+        env.step(torch.zeros(3, env.act_dim))
+    lib, dt = env.motions, env.config.control_dt
+    # the demo draws its clips and newest times from the library; pin them to the worlds' references
+    monkeypatch.setattr(lib, "sample_clips", lambda n, generator=None: torch.tensor([0, 2, 5]))
+    monkeypatch.setattr(lib, "sample_times", lambda c, generator=None, truncate=0.0, quantum=None:
+                        torch.full((3,), 12 * dt - truncate))
+    demo = env.sample_amp_demo(3)
+    assert demo.shape == env.amp_obs_ref.shape
+    # the same ten frames as the worlds' reference histories (placed, where the demo is raw: the
+    # features are heading-invariant; float32 rounding of the placement)
+    torch.testing.assert_close(demo, env.amp_obs_ref, atol=2e-4, rtol=0)
+    monkeypatch.undo()
+    # the real draws: finite, different rows, the episodes' random stream untouched, and a
+    # stream that resumes with the env's state
+    state = env.state_dict()
+    episodes = env._gen.get_state()
+    a = env.sample_amp_demo(40)
+    assert torch.equal(env._gen.get_state(), episodes)
+    assert torch.isfinite(a).all() and (a[1:] - a[:1]).abs().amax(1).min() > 0
+    env.load_state_dict(state)
+    assert torch.equal(env.sample_amp_demo(40), a)
+    with pytest.raises(ValueError, match="compute_amp_obs"):
+        make_env(motions_path, num_worlds=1).sample_amp_demo(1)
