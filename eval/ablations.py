@@ -10,7 +10,8 @@ Tables:
 
 - ``phc`` (seed Table 2, one primitive P(0)): ``silu-progressive`` (hard-negative mining
   updated during training), ``silu-fixed`` (no mining: every clip at its own weight),
-  ``relu-progressive``. The trainer is train.imitate.
+  ``relu-progressive``. The trainer is train.imitate with AMP on, as PHC+'s primitives train
+  (train.phc_plus), so the rows differ in the ablated switch alone.
 - ``pulse`` (seed C.2 / C.3): ``vae`` (PULSE), ``sphere`` and ``vq`` (64-d, 8 parts, 64
   codes) distilled from --teacher with train.distill_pulse, and ``no-distill`` (the same
   networks trained with PPO alone, train.pulse_scratch). Each row also rolls out random
@@ -21,7 +22,8 @@ Tables:
 
 Every stage is resumable. A row trains until its latest.pt holds --samples: the command
 resumes the row's run, or starts it. Then it writes eval_train.json, eval_test.json and, for
-``pulse``, generate.json. A stage whose file exists is skipped. --time-limit bounds the whole
+``pulse``, generate.json. A stage whose file was made from the row's current checkpoint is
+skipped (each file records the checkpoint's samples; a row trained further is evaluated again). --time-limit bounds the whole
 command: the running trainer gets what is left (it stops with a checkpoint), and an evaluation
 starts only while more than --eval-reserve seconds remain. Running the same command again
 continues where it stopped, so the table can grow over several device calls. At the end it
@@ -42,10 +44,11 @@ import sys
 import time
 
 # (row name, trainer, the row's own overrides); progressive rows add the mining switches
+PHC_AMP = ["--amp.enabled"]  # PHC+'s primitives train with AMP (train/phc_plus/config.py)
 PHC_ROWS = (
-    ("silu-progressive", "imitate", ["--network.activation", "silu"], True),
-    ("silu-fixed", "imitate", ["--network.activation", "silu"], False),
-    ("relu-progressive", "imitate", ["--network.activation", "relu"], True),
+    ("silu-progressive", "imitate", PHC_AMP + ["--network.activation", "silu"], True),
+    ("silu-fixed", "imitate", PHC_AMP + ["--network.activation", "silu"], False),
+    ("relu-progressive", "imitate", PHC_AMP + ["--network.activation", "relu"], True),
 )
 PULSE_ROWS = (
     ("vae", "distill", ["--net.latent", "vae"], True),

@@ -32,7 +32,8 @@ def motions(tmp_path_factory):
 def _phc(motions, out, *extra):
     return ablations.main(["phc", "--motions", motions, "--out", str(out), "--samples", "16", "--device", "cpu",
                            "--eval-every", "1", "--eval-worlds", "4",
-                           "--extra", TINY_PPO + " --network.actor-hidden 8 --network.critic-hidden 8", *extra])
+                           "--extra", TINY_PPO + " --network.actor-hidden 8 --network.critic-hidden 8"
+                           " --amp.disc-hidden 8 --amp.replay-capacity 64 --amp.amp-minibatch 16", *extra])
 
 
 def test_phc_table_trains_evaluates_and_resumes(tmp_path, motions):
@@ -46,6 +47,7 @@ def test_phc_table_trains_evaluates_and_resumes(tmp_path, motions):
     assert config("relu-progressive")["network"]["activation"] == "relu"
     assert config("silu-progressive")["mining"]["enabled"] and not config("silu-fixed")["mining"]["enabled"]
     assert config("silu-fixed")["run"]["eval_every"] == 0
+    assert all(config(r)["amp"]["enabled"] for r in ("silu-progressive", "silu-fixed", "relu-progressive"))
     assert json.loads((tmp_path / "silu-fixed" / "eval_test.json").read_text())["split"] == "test"
     table = (tmp_path / "table.md").read_text()
     assert table.count("\n") == 2 + 3 and "| relu-progressive | 16 |" in table
