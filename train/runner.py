@@ -179,6 +179,21 @@ class EpisodeStats:
 
 
 # ---------------------------------------------------------------------------- runner
+def _sum_of_losses(parts: list):
+    """One minibatch loss (idx -> (loss, stats)) summing parts; None for none, the part for one."""
+    if len(parts) <= 1:
+        return parts[0] if parts else None
+
+    def summed(idx):
+        loss, stats = parts[0](idx)
+        for part in parts[1:]:
+            more, more_stats = part(idx)
+            loss, stats = loss + more, {**stats, **more_stats}
+        return loss, stats
+
+    return summed
+
+
 class Runner:
     """Owns the loop. cfg has .ppo (PPOConfig), .network (NetworkConfig), .run (RunConfig) and
     optionally .env (a config with to_dict(), stored for export) and .to_dict()."""
@@ -600,14 +615,7 @@ class Runner:
         extra_minibatch_loss); 0-d device tensors."""
         train_actor = self.iteration >= self.actor_frozen_until
         parts = [f for f in (self.extra_minibatch_loss(), self.amp.minibatch_loss if self.amp else None) if f]
-        aux_loss = parts[0] if len(parts) == 1 else None
-        if len(parts) > 1:
-            def aux_loss(idx):
-                loss, stats = parts[0](idx)
-                for part in parts[1:]:
-                    more, more_stats = part(idx)
-                    loss, stats = loss + more, {**stats, **more_stats}
-                return loss, stats
+        aux_loss = _sum_of_losses(parts)
         if self.amp is not None:
             self.amp.prepare_update()
         losses = self.ppo.update(aux_loss=aux_loss, train_actor=train_actor)
