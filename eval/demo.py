@@ -85,7 +85,8 @@ def main(argv=None) -> int:
         except (FileNotFoundError, ValueError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        env_cfg = eval_config(ImitationConfig.from_dict(policy.env_config))
+        policy_cfg = ImitationConfig.from_dict(policy.env_config)  # as trained: recovery_config keeps its zero_out_far
+        env_cfg = eval_config(policy_cfg)
     else:
         env_cfg = eval_config(ImitationConfig(action_mode="direct", clip_actions=False))
     W = len(clip_ids)
@@ -110,7 +111,7 @@ def main(argv=None) -> int:
     if args.fallen and policy is None:
         print("note: --fallen needs a policy; open-loop PD has nothing to get up with")
     elif args.fallen:
-        fallen = FallenWorlds(policy, lib, args.fallen, env_cfg, args.device, steps)
+        fallen = FallenWorlds(policy, lib, args.fallen, policy_cfg, args.device, steps)
         print(f"      + {args.fallen} world(s) starting fallen, {fallen.limit_s:.2f} s to get up", flush=True)
     sim_pos, sim_quat, ref_pos, ref_quat = [], [], [], []
     t0 = time.perf_counter()

@@ -4,6 +4,7 @@ out random latents), the table lists them, a second run repeats nothing, and a t
 between stages and is picked up by the next run. Also: `make demo` (eval.demo) takes any
 policy file these runs write."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -129,3 +130,22 @@ def test_demo_runs_any_policy_file(tmp_path, motions, capsys):
     assert demo.main(["--ckpt", str(tmp_path / "junk.pt"), "--worlds", "1", "--out", str(out)]) == 2
     (tmp_path / "junk.pt").write_bytes(b"no checkpoint")
     assert demo.main(["--ckpt", str(tmp_path / "junk.pt"), "--worlds", "1", "--out", str(out)]) == 2
+
+
+def test_demo_fallen_worlds_get_the_policys_training_config(tmp_path, motions, monkeypatch):
+    """recovery_config makes the evaluation protocol itself and keeps the policy's goal masking
+    (zero_out_far): the demo must hand it the config the policy trained with, not an evaluation one."""
+    from eval import demo
+    from warp_sim.envs import ImitationConfig
+
+    _phc(motions, tmp_path / "phc", "--rows", "silu-fixed")
+    seen = []
+    real = demo.FallenWorlds
+    monkeypatch.setattr(demo, "FallenWorlds", lambda policy, lib, n, cfg, *a: seen.append(cfg) or real(
+        policy, lib, n, cfg, *a))
+    ckpt = tmp_path / "phc" / "silu-fixed" / "latest.pt"
+    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--fallen", "1", "--out", str(tmp_path / "d")]) == 0
+    trained = ImitationConfig.from_dict(json.loads((tmp_path / "phc" / "silu-fixed" / "config.json").read_text())["env"])
+    assert seen == [trained] and trained.random_heading  # not eval_config's (which turns it off)
+    fallen = real(None, motions, 1, dataclasses.replace(trained, zero_out_far=True), "cpu", 30)
+    assert fallen.env.config.zero_out_far and fallen.env.config.fall_init_prob == 1.0
