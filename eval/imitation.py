@@ -89,13 +89,11 @@ def _eval_config(env_config: dict):
 # --- evaluation --------------------------------------------------------------------------------
 
 def clip_steps(clip_len: np.ndarray, clip_fps: np.ndarray | None, control_dt: float) -> np.ndarray:
-    """Control steps that cover each clip: N - 1 at 30 fps and 30 Hz; (N - 1) / fps / dt otherwise."""
-    clip_len = np.asarray(clip_len, dtype=np.int64)
-    if clip_fps is None:
-        return np.maximum(clip_len - 1, 0)
-    duration = (clip_len - 1).clip(min=0) / np.asarray(clip_fps, dtype=np.float64)
-    # small tolerance: 1/30 s steps over a 30 fps clip must give exactly N - 1
-    return np.floor(duration / control_dt + 1e-6).astype(np.int64)
+    """Control steps that cover each clip: N - 1 at 30 fps and 30 Hz; (N - 1) / fps / dt otherwise
+    (warp_sim.data.library.clip_control_steps, which the trainers' clip evaluators use too)."""
+    from warp_sim.data.library import clip_control_steps
+
+    return clip_control_steps(clip_len, clip_fps, control_dt)
 
 
 def evaluate(policy, library, make_env, num_worlds: int, device, fail_distance: float = 0.5,

@@ -127,8 +127,7 @@ def make_clip_evaluator(motions, cfg: ImitateConfig):
     eval_cfg = eval_config(cfg.env)
     env = ImitationEnv(motions, motions.num_clips, device=cfg.run.device, config=eval_cfg, seed=cfg.run.seed,
                        step_layout=cfg.run.step_layout)
-    steps = torch.floor(motions.clip_durations / eval_cfg.control_dt + 1e-4).long()
-    return ClipEvaluator(env, steps)
+    return ClipEvaluator(env, motions.clip_steps(eval_cfg.control_dt))  # float64: exact for long clips
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -122,6 +122,10 @@ def test_more_worlds_than_clips():
 def test_clip_steps():
     assert imitation.clip_steps(np.array([1, 2, 31]), np.array([30.0] * 3), 1 / 30).tolist() == [0, 1, 30]
     assert imitation.clip_steps(np.array([61]), np.array([60.0]), 1 / 30).tolist() == [30]
+    # every length up to 20,001 frames (11 min) gives N - 1 at 30 fps and 30 Hz: the float32
+    # duration the trainers' clip evaluators once used fell one short from 1,927 frames on
+    lengths = np.arange(2, 20_002)
+    np.testing.assert_array_equal(imitation.clip_steps(lengths, np.full(lengths.shape, 30.0), 1 / 30), lengths - 1)
 
 
 def test_main_writes_json(tmp_path, monkeypatch, capsys):

@@ -141,8 +141,7 @@ class StageContext:
         ev = eval_config(env_cfg)
         env = ImitationEnv(self.library, self.num_clips, device=self.device, config=ev, seed=self.cfg.run.seed,
                             step_layout=self.cfg.run.step_layout)
-        steps = torch.floor(self.library.clip_durations / ev.control_dt + 1e-4).long()
-        return env, steps
+        return env, self.library.clip_steps(ev.control_dt)  # float64: exact for long clips
 
     # -- time
     def time_left(self) -> float | None:

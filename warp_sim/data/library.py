@@ -57,6 +57,17 @@ def split_clips(names: list[str], test_fraction: float = 0.1,
                     dtype=np.int8)
 
 
+def clip_control_steps(clip_len, clip_fps, control_dt: float) -> np.ndarray:
+    """Control steps that cover each clip: (len - 1) / fps / control_dt, floored in float64, so a
+    30 fps clip at 30 Hz gives exactly len - 1 at any length (float32 durations lose that past
+    about 2,000 frames); clip_fps None means one control step per frame."""
+    clip_len = np.asarray(clip_len, dtype=np.int64)
+    if clip_fps is None:
+        return np.maximum(clip_len - 1, 0)
+    duration = (clip_len - 1).clip(min=0) / np.asarray(clip_fps, dtype=np.float64)
+    return np.floor(duration / control_dt + 1e-6).astype(np.int64)
+
+
 def clip_velocities(qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray, fps: float,
                     sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Reference velocities of one clip, following PHC's poselib (ZhengyiLuo/PHC
@@ -327,6 +338,13 @@ class MotionLibrary:
         return self.data.num_clips
 
     @property
+    def clip_steps(self, control_dt: float):
+        """Control steps that cover each clip (clip_control_steps), an int64 tensor on the device."""
+        import torch
+
+        steps = clip_control_steps(self.data.clip_len, self.data.clip_fps, control_dt)
+        return torch.as_tensor(steps, device=self._torch_device)
+
     def total_duration(self) -> float:
         return float((self.data.clip_len / self.data.clip_fps).sum())
 
