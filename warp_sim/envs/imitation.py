@@ -246,6 +246,7 @@ class ImitationEnv:
         self._t["reset"].fill_(True)
         self._t["new_clip"].copy_(ids.to(torch.int32))
         self._t["new_turn"].zero_()
+        self._t["recovery_left"].zero_()  # a training env's recovery hold must not outlive it
         self._launch_begin(random_start=0)
         self._reset_state()
         if self.config.compute_amp_obs:
@@ -633,3 +634,8 @@ class ImitationEnv:
             self._amp_head = int(d["amp_head"])
             if "demo_generator" in d:  # absent before sample_amp_demo: the stream starts from its seed
                 self._demo_gen.set_state(d["demo_generator"].cpu())
+        # the references derived from the restored clocks: the next step's is the residual action
+        # mode's PD base (a resume would act on the discarded reset's episodes otherwise), the
+        # current one is what current_ref_body_pos reads
+        self._query(self._ref_now, 0)
+        self._query(self._ref_next, 1)

@@ -468,9 +468,22 @@ def test_random_actions_1000_steps_finite(motions_path):
     assert ends > 0  # episodes ended and restarted along the way
 
 
+def test_evaluation_starts_end_a_recovery_hold(motions_path):
+    """start_clips on an env whose worlds were in a fail-state hold: the evaluation protocol's
+    reference plays on and its termination is on from the first steps."""
+    env = make_env(motions_path, 3, seed=2, recovery_episode_prob=1.0, recovery_steps=90)
+    env.reset()
+    env._t["recovery_left"].fill_(90)  # as a failed episode in the hold leaves them
+    env.start_clips([0, 1, 2])
+    assert not env._t["recovery_left"].any()
+    env.step(torch.zeros(3, env.act_dim))
+    assert (env._t["progress"] == 1).all()  # not frozen
+
+
 # --- 9. checkpoint round trip ----------------------------------------------------------------
-def test_state_dict_round_trip(motions_path):
-    env = make_env(motions_path, 4, seed=13)
+@pytest.mark.parametrize("action_mode", ["phc", "residual"])
+def test_state_dict_round_trip(motions_path, action_mode):
+    env = make_env(motions_path, 4, seed=13, action_mode=action_mode)
     env.reset()
     gen = torch.Generator().manual_seed(6)
     run(env, 4, gen)
@@ -488,7 +501,8 @@ def test_state_dict_round_trip(motions_path):
     assert any(r[2].any() for r in first)  # the replay crosses resets (the generator's draws)
     env.load_state_dict(saved)
     again = rollout(env)
-    fresh = make_env(motions_path, 4, seed=999)  # a resumed run in a new process
+    fresh = make_env(motions_path, 4, seed=999, action_mode=action_mode)  # a resumed run in a new process
+    fresh.reset()  # as the runner resumes: the env initialises itself, then takes the saved state
     fresh.load_state_dict(saved)
     resumed = rollout(fresh)
     for i, (a, b, c) in enumerate(zip(first, again, resumed)):
