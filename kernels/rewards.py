@@ -7,7 +7,11 @@ Imitation reward against the reference at the current time, over all bodies, wor
 "norm" (the paper's writing): e_p = mean_j |p_ref - p|, e_r = mean_j |theta_j|, ...
 Energy: "abs_power" -c sum_d |tau_d qdot_d| (code) or "squared" -c sum_d (tau_d qdot_d)^2
 (paper), over the actuated dofs, zero in the first `energy_skip_steps` steps of an episode.
-reward = task_weight * (r_im + r_energy).
+reward = task_weight * (r_task + r_energy), r_task = r_im; with the point-goal reward on (the
+env's zero_out_far, fail-state recovery, as the public code) r_task = r_pg beyond close_distance
+of the root from the reference root and r_pg + near_imitation_weight * r_im within it, where
+r_pg = point_goal_scale * min(d_prev - d, point_goal_cap) rewards closing the root distance d
+(d_prev: the previous step's, kept per world in goal_distance, which the kernel updates).
 
 Episode ends: `terminated` when any termination body is farther than termination_distance
 from its reference (after the first step), or with the evaluation rule when the mean distance
@@ -32,7 +36,8 @@ TERM_VEL = wp.constant(2)
 TERM_ANG_VEL = wp.constant(3)
 TERM_IMITATION = wp.constant(4)
 TERM_ENERGY = wp.constant(5)
-NUM_TERMS = 6
+TERM_POINT_GOAL = wp.constant(6)
+NUM_TERMS = 7
 
 
 @wp.struct
@@ -51,6 +56,11 @@ class RewardParams:
     energy_skip_steps: int
     task_weight: float
     dof_start: int  # first actuated dof in qvel (6: after the free root)
+    point_goal: int  # 1: the zero_out_far task reward (module docstring)
+    close_distance: float  # m, root to reference root
+    point_goal_scale: float
+    point_goal_cap: float  # m of progress per step
+    near_imitation_weight: float
 
 
 @wp.struct
@@ -102,6 +112,8 @@ def imitation_reward_kernel(
     eval_body: wp.array(dtype=int),  # (nbody,) 1 = enters the evaluation mean
     rp: RewardParams,
     ep: EndParams,
+    # in and out: root-to-reference-root distance of the previous step, this step's on return
+    goal_distance: wp.array(dtype=float),
     # outputs
     reward: wp.array(dtype=float),
     terms: wp.array2d(dtype=float),  # (world, NUM_TERMS)
@@ -159,7 +171,16 @@ def imitation_reward_kernel(
                 term = 1
         elif far != 0 and progress[w] > 1:
             term = 1
-    r = rp.task_weight * (r_im + r_e)
+    r_task = r_im
+    r_pg = float(0.0)
+    if rp.point_goal != 0:
+        root_dist = wp.length(ref_pos[w, 0] - body_pos[w, 0])
+        r_pg = rp.point_goal_scale * wp.min(goal_distance[w] - root_dist, rp.point_goal_cap)
+        goal_distance[w] = root_dist
+        r_task = r_pg
+        if root_dist <= rp.close_distance:
+            r_task = r_pg + rp.near_imitation_weight * r_im
+    r = rp.task_weight * (r_task + r_e)
     if diverged[w] != 0 or not wp.isfinite(r):
         term = 1
         r = 0.0
@@ -169,6 +190,7 @@ def imitation_reward_kernel(
         r_w = 0.0
         r_im = 0.0
         r_e = 0.0
+        r_pg = 0.0
     trunc = int(0)
     if motion_time[w] + ep.control_dt > clip_duration[clip_id[w]] + 1.0e-4:
         trunc = 1
@@ -183,6 +205,7 @@ def imitation_reward_kernel(
     terms[w, TERM_ANG_VEL] = r_w
     terms[w, TERM_IMITATION] = r_im
     terms[w, TERM_ENERGY] = r_e
+    terms[w, TERM_POINT_GOAL] = r_pg
     terminated[w] = term != 0
     truncated[w] = trunc != 0
     done[w] = (term != 0) or (trunc != 0)

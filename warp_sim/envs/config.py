@@ -76,9 +76,16 @@ class ImitationConfig:
     far_init_prob: float = 0.0
     far_init_min_distance: float = 0.0
     far_init_max_distance: float = 5.0
+    # far reference (public code's zero_out_far): beyond close_distance of the root from the
+    # reference root the goal keeps only the root target (clipped at far_distance) and the task
+    # reward is the point-goal reward point_goal_scale * min(d_prev - d, point_goal_cap) for
+    # closing that distance; within it, point-goal + near_imitation_weight * r_im
     zero_out_far: bool = False
     close_distance: float = 0.25
     far_distance: float = 3.0
+    point_goal_scale: float = 9.0
+    point_goal_cap: float = 1.0 / 3.0
+    near_imitation_weight: float = 0.5
 
     def __post_init__(self):
         if not self.residual_clamp >= 0.0:

@@ -28,7 +28,7 @@ from warp_sim.envs.config import EVAL_EXCLUDE, TERMINATION_EXCLUDE, ImitationCon
 DEMO_CHUNK = 32768  # demo rows per library query in sample_amp_demo (bounds its scratch)
 DEMO_SEED_OFFSET = 0x5EED  # the demo stream's seed is the env's seed plus this
 
-REWARD_TERM_NAMES = ("pos", "rot", "vel", "ang_vel", "imitation", "energy")
+REWARD_TERM_NAMES = ("pos", "rot", "vel", "ang_vel", "imitation", "energy", "point_goal")
 # AMP features: joints without hands and toes, and four key bodies (public PHC code)
 AMP_EXCLUDE = ("Pelvis", "L_Hand", "R_Hand", "L_Toe", "R_Toe")
 AMP_KEY_BODIES = ("R_Ankle", "L_Ankle", "R_Wrist", "L_Wrist")
@@ -149,6 +149,7 @@ class ImitationEnv:
         self._ref_turn = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (W, 1)).astype(np.float32), dtype=wp.quat, device=dev)
         self._ref_shift = z(W, dtype=wp.vec3)
         self._recovery_left = z(W, dtype=int)
+        self._goal_distance = z(W)  # root to reference root of the last step (point-goal reward)
         self._query_clip = z(W, dtype=wp.int32)
         self._query_time = z(W, dtype=wp.float32)
         self._ref_now = _Reference(W, nb, nd, dev)  # reference of the current time (reward)
@@ -170,7 +171,8 @@ class ImitationEnv:
         self.obs = t(self._obs)
         self._t = dict(clip_id=t(self._clip_id), start_time=t(self._start_time), progress=t(self._progress),
                        turn_angle=t(self._turn_angle), ref_turn=t(self._ref_turn), ref_shift=t(self._ref_shift),
-                       recovery_left=t(self._recovery_left), query_clip=t(self._query_clip),
+                       recovery_left=t(self._recovery_left), goal_distance=t(self._goal_distance),
+                       query_clip=t(self._query_clip),
                        query_time=t(self._query_time), reward=t(self._reward), terms=t(self._terms),
                        terminated=t(self._terminated), truncated=t(self._truncated), done=t(self._done),
                        reset=t(self._reset_mask), new_clip=t(self._new_clip), u_time=t(self._u_time),
@@ -191,6 +193,11 @@ class ImitationEnv:
         rp.energy_skip_steps = int(cfg.energy_skip_steps)
         rp.task_weight = float(cfg.task_reward_weight)
         rp.dof_start = 6
+        rp.point_goal = int(cfg.zero_out_far)
+        rp.close_distance = float(cfg.close_distance)
+        rp.point_goal_scale = float(cfg.point_goal_scale)
+        rp.point_goal_cap = float(cfg.point_goal_cap)
+        rp.near_imitation_weight = float(cfg.near_imitation_weight)
         self._reward_params = rp
         ep = EndParams()
         ep.termination_distance = float(cfg.termination_distance)
@@ -249,6 +256,7 @@ class ImitationEnv:
         self._t["recovery_left"].zero_()  # a training env's recovery hold must not outlive it
         self._launch_begin(random_start=0)
         self._reset_state()
+        self._start_goal_distance()
         if self.config.compute_amp_obs:
             self._fill_amp_history()
         self._observe()
@@ -310,7 +318,7 @@ class ImitationEnv:
                   inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, s.qvel, s.qfrc_actuator,
                           s.diverged, rn.pos, rn.quat, rn.lin_vel, rn.ang_vel, self._progress, self._query_time,
                           self._clip_id, self._clip_duration, self._recovery_left, self._term_mask,
-                          self._eval_mask, self._reward_params, self._end_params],
+                          self._eval_mask, self._reward_params, self._end_params, self._goal_distance],
                   outputs=[self._reward, self._terms, self._terminated, self._truncated, self._done],
                   device=self.wp_device)
         # what evaluation and the trainer read of this step, before resets overwrite it
@@ -484,8 +492,16 @@ class ImitationEnv:
             self._start_fallen()
         if self.config.far_init_prob > 0.0:
             self._start_far()
+        self._start_goal_distance()
         if self.config.compute_amp_obs:
             self._fill_amp_history()
+
+    def _start_goal_distance(self) -> None:
+        """The point-goal reward's previous distance in new episodes: their start's root to
+        reference root (a far start's first reward pays for the first step's progress only)."""
+        t = self._t
+        d = (wp.to_torch(self._ref_start.pos)[:, 0] - self.sim.body_pos[:, 0]).norm(dim=1)
+        t["goal_distance"].copy_(torch.where(t["reset"], d, t["goal_distance"]))
 
     # --- fail-state starts -------------------------------------------------------------------
     def build_fall_pool(self, size: int, seed: int = 0, hold_steps: int = 150) -> torch.Tensor:
@@ -593,7 +609,9 @@ class ImitationEnv:
                   outputs=[self._obs], device=dev)
 
     # --- checkpointing -----------------------------------------------------------------------
-    _STATE_KEYS = ("clip_id", "start_time", "progress", "turn_angle", "ref_turn", "ref_shift", "recovery_left")
+    _STATE_KEYS = ("clip_id", "start_time", "progress", "turn_angle", "ref_turn", "ref_shift", "recovery_left",
+                   "goal_distance")
+    _STATE_KEYS_SINCE = ("goal_distance",)  # absent from older checkpoints: derived in load_state_dict
 
     def state_dict(self) -> dict:
         """Every per-world state a resumed run needs to continue to the same numbers."""
@@ -610,6 +628,8 @@ class ImitationEnv:
 
     def load_state_dict(self, d: dict) -> None:
         for k in self._STATE_KEYS:
+            if k not in d and k in self._STATE_KEYS_SINCE:
+                continue
             if tuple(d[k].shape) != tuple(self._t[k].shape):
                 raise ValueError(f"env state {k!r}: shape {tuple(d[k].shape)} != {tuple(self._t[k].shape)} "
                                  "(a different num_worlds?)")
@@ -639,3 +659,6 @@ class ImitationEnv:
         # current one is what current_ref_body_pos reads
         self._query(self._ref_now, 0)
         self._query(self._ref_next, 1)
+        if "goal_distance" not in d:  # the current root distance, as the step would have left it
+            ref_root = wp.to_torch(self._ref_now.pos)[:, 0]
+            self._t["goal_distance"].copy_((ref_root - sim.body_pos[:, 0]).norm(dim=1))

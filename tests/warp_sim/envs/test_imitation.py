@@ -16,7 +16,7 @@ from warp_sim.envs.config import EVAL_EXCLUDE, TERMINATION_EXCLUDE
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
 SHIPPED = REPO / "data" / "bandai-namco"
-TERM_NAMES = ("pos", "rot", "vel", "ang_vel", "imitation", "energy")
+TERM_NAMES = ("pos", "rot", "vel", "ang_vel", "imitation", "energy", "point_goal")
 VR_BODIES = ("Head", "L_Hand", "R_Hand")
 
 
@@ -128,8 +128,9 @@ def np_goal_obs(st, ref, bodies, form):
     return np.concatenate([d_pos, d_rot, d_vel, d_ang, ref_local, ref_rot], axis=1)
 
 
-def np_reward(st, ref, qvel, qfrc, progress, cfg):
-    """(reward (W,), terms (W, 6)) of kernels/rewards.py's docstring."""
+def np_reward(st, ref, qvel, qfrc, progress, cfg, goal_distance_prev=None):
+    """(reward (W,), terms (W, 7)) of kernels/rewards.py's docstring; with zero_out_far the
+    point-goal task reward from the previous step's root distance goal_distance_prev."""
     dp = ref["pos"] - st["body_pos"]
     dv = ref["lin_vel"] - st["body_lin_vel"]
     dw = ref["ang_vel"] - st["body_ang_vel"]
@@ -147,8 +148,13 @@ def np_reward(st, ref, qvel, qfrc, progress, cfg):
     power = qfrc[:, 6:] * qvel[:, 6:]
     power = np.abs(power).sum(axis=1) if cfg.energy_form == "abs_power" else (power ** 2).sum(axis=1)
     r_e = np.where(progress <= cfg.energy_skip_steps, 0.0, -cfg.energy_coef * power)
-    reward = cfg.task_reward_weight * (r_im + r_e)
-    return reward, np.stack([r_p, r_r, r_v, r_w, r_im, r_e], axis=1)
+    r_task, r_pg = r_im, np.zeros_like(r_im)
+    if cfg.zero_out_far:
+        d = np.linalg.norm(ref["pos"][:, 0] - st["body_pos"][:, 0], axis=-1)
+        r_pg = cfg.point_goal_scale * np.minimum(goal_distance_prev - d, cfg.point_goal_cap)
+        r_task = np.where(d > cfg.close_distance, r_pg, r_pg + cfg.near_imitation_weight * r_im)
+    reward = cfg.task_reward_weight * (r_task + r_e)
+    return reward, np.stack([r_p, r_r, r_v, r_w, r_im, r_e, r_pg], axis=1)
 
 
 def np_terminated(st, ref, progress, names, cfg):
@@ -176,7 +182,7 @@ def launch_reward(env, ref_pos, ref_quat, ref_lin, ref_ang, progress, recovery_l
               inputs=[s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, s.qvel, s.qfrc_actuator, s.diverged,
                       f(ref_pos, wp.vec3), f(ref_quat, wp.quat), f(ref_lin, wp.vec3), f(ref_ang, wp.vec3), prog,
                       mtime, env._clip_id, env._clip_duration, rec, env._term_mask, env._eval_mask,
-                      env._reward_params, env._end_params],
+                      env._reward_params, env._end_params, wp.zeros(W, dtype=float, device="cpu")],
               outputs=[reward] + [terms] + flags, device="cpu")
     t = wp.to_torch
     return t(reward).clone(), t(terms).clone(), t(flags[0]).clone()
@@ -297,21 +303,30 @@ def test_observations_match_numpy(motions_path, cfg):
     assert torch.allclose(env._t["query_time"], t_next)
 
 
-@pytest.mark.parametrize("reward_form, energy_form, task_weight", [("mse", "abs_power", 1.0), ("norm", "squared", 0.5),
-                                                                   ("mse", "squared", 1.0), ("norm", "abs_power", 1.0)])
-def test_reward_matches_numpy(motions_path, reward_form, energy_form, task_weight):
+FAR_STARTS = dict(zero_out_far=True, far_init_prob=0.5, far_init_min_distance=0.5, far_init_max_distance=2.0)
+
+
+@pytest.mark.parametrize("reward_form, energy_form, task_weight, extra",
+                         [("mse", "abs_power", 1.0, {}), ("norm", "squared", 0.5, {}), ("mse", "squared", 1.0, {}),
+                          ("norm", "abs_power", 1.0, {}), ("mse", "abs_power", 0.5, FAR_STARTS)])
+def test_reward_matches_numpy(motions_path, reward_form, energy_form, task_weight, extra):
     # no auto reset: after the step the simulator still holds the state the reward saw
     env = make_env(motions_path, 4, seed=7, auto_reset=False, reward_form=reward_form, energy_form=energy_form,
-                   task_reward_weight=task_weight, random_heading=True)
+                   task_reward_weight=task_weight, random_heading=True, **extra)
     env.reset()
+    if extra:  # the point-goal reward: two worlds start 0.5-2 m from their reference, two on it
+        start = (wp.to_torch(env._ref_start.pos)[:, 0] - env.sim.body_pos[:, 0]).norm(dim=1)
+        assert torch.allclose(env._t["goal_distance"], start)
+        assert int((start > env.config.close_distance).sum()) in (1, 2, 3)
     gen = torch.Generator().manual_seed(4)
     names = list(env.model.body_name)
     for step in range(5):
+        d_prev = env._t["goal_distance"].double().numpy().copy()
         _, reward, _, info = env.step(random_actions(env, gen) * 0.3)
         st, ref = np_state(env), np_ref(env._ref_now)
         progress = env._t["progress"].numpy()
         exp_r, exp_terms = np_reward(st, ref, env.sim.qvel.double().numpy(), env.sim.qfrc_actuator.double().numpy(),
-                                     progress, env.config)
+                                     progress, env.config, d_prev)
         got_terms = np.stack([info["reward_terms"][n].numpy() for n in TERM_NAMES], axis=1)
         np.testing.assert_allclose(got_terms, exp_terms, rtol=2e-4, atol=1e-5, err_msg=f"step {step}")
         np.testing.assert_allclose(reward.numpy(), exp_r, rtol=2e-4, atol=1e-5, err_msg=f"step {step}")
@@ -320,8 +335,11 @@ def test_reward_matches_numpy(motions_path, reward_form, energy_form, task_weigh
         if np.all(np.abs(dist - 0.25) > 1e-4):
             np.testing.assert_array_equal(info["terminated"].numpy(),
                                           np_terminated(st, ref, progress, names, env.config))
-    # the penalty was active and the terms were informative (neither 0 nor 1)
-    assert (exp_terms[:, 5] < 0).all()
+    # the penalty was active (past the energy skip: far starts hold their progress) and the terms
+    # were informative (neither 0 nor 1)
+    active = progress > env.config.energy_skip_steps
+    assert active.any() and (exp_terms[active, 5] < 0).all()
+    assert (exp_terms[:, 6] != 0).all() == bool(extra)
     assert ((exp_terms[:, :4] > 1e-3) & (exp_terms[:, :4] < 0.999)).any()
 
 
