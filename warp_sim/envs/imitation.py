@@ -221,7 +221,9 @@ class ImitationEnv:
             self._amp_ref_frame = z(W, self.amp_obs_dim)
             self._amp_slot = z(W, dtype=int)
             self._body_parent = i32(m.body_parent)
-            self._amp_head = 0
+            # the ring's newest slot, a device scalar: a captured step() replays with the moving head
+            self._amp_head = torch.zeros((), dtype=torch.long, device=self.device)
+            self._amp_back = torch.arange(cfg.amp_steps, device=self.device)  # frames back from the newest
             # the discriminator's real side drawn from the library (sample_amp_demo): its own
             # stream, so that asking for demo rows does not change the episodes
             self._demo_gen = torch.Generator(device=self.device)
@@ -427,7 +429,7 @@ class ImitationEnv:
     def _amp_ordered(self, ring):
         n, d = self.config.amp_steps, self.amp_obs_dim
         r = wp.to_torch(ring).view(self.num_worlds, n, d)
-        idx = (self._amp_head - torch.arange(n, device=self.device)) % n
+        idx = (self._amp_head - self._amp_back) % n
         return r[:, idx].reshape(self.num_worlds, n * d)
 
     def _amp_launch(self, body, dof_vel, dof_offset, out):
@@ -438,8 +440,8 @@ class ImitationEnv:
     def _record_amp(self):
         """This step's frame of the humanoid and of its reference into the AMP histories."""
         s, rn = self.sim._s, self._ref_now
-        self._amp_head = (self._amp_head + 1) % self.config.amp_steps
-        wp.to_torch(self._amp_slot).fill_(self._amp_head)
+        self._amp_head.add_(1).remainder_(self.config.amp_steps)
+        wp.to_torch(self._amp_slot).copy_(self._amp_head.expand(self.num_worlds))
         self._amp_launch((s.body_pos, s.body_quat, s.body_lin_vel, s.body_ang_vel), s.qvel, 6, self._amp_ring)
         self._amp_launch((rn.pos, rn.quat, rn.lin_vel, rn.ang_vel), rn.clip["dof_vel"], 0, self._amp_ref_ring)
 
@@ -623,7 +625,7 @@ class ImitationEnv:
                  clip_weights=self.motions.weights.clone(), started=self._started)
         if self.config.compute_amp_obs:
             d.update(amp_ring=wp.to_torch(self._amp_ring).clone(), amp_ref_ring=wp.to_torch(self._amp_ref_ring).clone(),
-                     amp_head=self._amp_head, demo_generator=self._demo_gen.get_state())
+                     amp_head=self._amp_head.clone(), demo_generator=self._demo_gen.get_state())
         return d
 
     def load_state_dict(self, d: dict) -> None:
@@ -651,7 +653,7 @@ class ImitationEnv:
         if self.config.compute_amp_obs and "amp_ring" in d:
             wp.to_torch(self._amp_ring).copy_(d["amp_ring"])
             wp.to_torch(self._amp_ref_ring).copy_(d["amp_ref_ring"])
-            self._amp_head = int(d["amp_head"])
+            self._amp_head.fill_(int(d["amp_head"]))  # an int in checkpoints before the device head
             if "demo_generator" in d:  # absent before sample_amp_demo: the stream starts from its seed
                 self._demo_gen.set_state(d["demo_generator"].cpu())
         # the references derived from the restored clocks: the next step's is the residual action
