@@ -337,7 +337,6 @@ class MotionLibrary:
     def num_clips(self) -> int:
         return self.data.num_clips
 
-    @property
     def clip_steps(self, control_dt: float):
         """Control steps that cover each clip (clip_control_steps), an int64 tensor on the device."""
         import torch
@@ -345,6 +344,7 @@ class MotionLibrary:
         steps = clip_control_steps(self.data.clip_len, self.data.clip_fps, control_dt)
         return torch.as_tensor(steps, device=self._torch_device)
 
+    @property
     def total_duration(self) -> float:
         return float((self.data.clip_len / self.data.clip_fps).sum())
 
