@@ -69,8 +69,16 @@ def build(args: argparse.Namespace) -> int:
         raise SystemExit("error: no .bvh or .npz motion files under " + ", ".join(args.src))
     test_list = None
     if args.test_list:
-        with open(args.test_list, "r", encoding="utf-8") as fh:
-            test_list = [ln.strip() for ln in fh if ln.strip() and not ln.startswith("#")]
+        with open(args.test_list, "r", encoding="utf-8-sig") as fh:
+            entries = [(i, ln.strip()) for i, ln in enumerate(fh, start=1) if ln.strip() and not ln.startswith("#")]
+        # a name that matches no clip (a typo, another --src root) would silently leave that clip in training
+        known = {n for n, _ in sources}
+        unknown = [(i, n) for i, n in entries if n not in known]
+        if unknown:
+            shown = "; ".join(f"line {i}: {n!r}" for i, n in unknown[:5]) + (" ..." if len(unknown) > 5 else "")
+            raise SystemExit(f"error: {args.test_list}: {len(unknown)} name(s) match no clip under "
+                             f"{', '.join(args.src)} ({shown}); clip names look like {sorted(known)[0]!r}")
+        test_list = [n for _, n in entries]
     splits = library.split_clips([n for n, _ in sources], args.test_fraction, test_list)
 
     accepted, rejected = [], []

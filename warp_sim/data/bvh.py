@@ -108,11 +108,16 @@ class BVHMotion:
         return out
 
     def resample(self, fps: float) -> "BVHMotion":
-        """Resample to ``fps`` over the same duration: slerp rotations, lerp translations."""
-        if abs(fps - self.fps) < 1e-6 * fps:
-            return dataclasses.replace(self)
+        """Resample to ``fps`` over the same duration: slerp rotations, lerp translations.
+
+        A Frame Time is written to 6 or 7 digits ("0.0333333" is 30.00003 fps): a rate within 1e-4
+        of ``fps`` is ``fps``, its frames kept as they are, and the last output frame may fall up
+        to 1/1000 of a frame period past the source's end, so that rounding in the header does
+        not drop the clip's last frame."""
+        if abs(fps - self.fps) < 1e-4 * fps:
+            return dataclasses.replace(self, frame_time=1.0 / fps)
         t_src = np.arange(self.num_frames) * self.frame_time
-        n_out = int(np.floor(t_src[-1] * fps + 1e-6)) + 1
+        n_out = int(np.floor(t_src[-1] * fps + 1e-3)) + 1
         t_out = np.arange(n_out) / fps
         f = np.clip(t_out / self.frame_time, 0, self.num_frames - 1)
         i0 = np.minimum(np.floor(f).astype(int), self.num_frames - 1)
@@ -193,7 +198,7 @@ def read_bvh(path: str | os.PathLike, scale: float = 1.0, up: str = "y") -> BVHM
     if up not in ("y", "z"):
         raise ValueError(f"{path}: up must be 'y' or 'z', got {up!r}")
     try:
-        with open(path, "r", encoding="utf-8", errors="replace") as fh:
+        with open(path, "r", encoding="utf-8-sig", errors="replace") as fh:  # -sig: a byte-order mark is not text
             text = fh.read()
     except OSError as e:
         raise BVHError(path, None, f"cannot read file: {e}") from None
@@ -312,12 +317,8 @@ def parse_bvh(text: str, path: str = "<string>", scale: float = 1.0, up: str = "
     while data_lines and not data_lines[-1].strip():
         data_lines.pop()
     n_chan = sum(len(c) for c in channels)
-    if len(data_lines) < n_frames:
-        raise BVHError(path, first + len(data_lines) + 1,
-                       f"truncated MOTION block: header says {n_frames} frames, found {len(data_lines)}")
-    if len(data_lines) > n_frames:
-        raise BVHError(path, first + n_frames + 1,
-                       f"MOTION block has {len(data_lines)} lines, header says {n_frames} frames")
+    # values per line first: a blank line or a frame wrapped over two lines is named where it is,
+    # not as a line count that is off at the end of the file
     split = [ln.split() for ln in data_lines]
     counts = np.fromiter((len(s) for s in split), dtype=np.int64, count=len(split))
     bad = np.flatnonzero(counts != n_chan)
@@ -325,6 +326,12 @@ def parse_bvh(text: str, path: str = "<string>", scale: float = 1.0, up: str = "
         k = int(bad[0])
         raise BVHError(path, first + k + 1,
                        f"frame {k} has {counts[k]} values, expected {n_chan} (sum of CHANNELS)")
+    if len(data_lines) < n_frames:
+        raise BVHError(path, first + len(data_lines) + 1,
+                       f"truncated MOTION block: header says {n_frames} frames, found {len(data_lines)}")
+    if len(data_lines) > n_frames:
+        raise BVHError(path, first + n_frames + 1,
+                       f"MOTION block has {len(data_lines)} lines, header says {n_frames} frames")
     flat = [t for s in split for t in s]
     try:
         values = np.array(flat, dtype=np.float64).reshape(n_frames, n_chan)

@@ -76,9 +76,12 @@ def test_crlf_and_tabs_read_identically(tmp_path, rng):
     text = path.read_text()
     crlf = tmp_path / "b.bvh"
     crlf.write_bytes(text.replace("  ", "\t").replace("\n", "\r\n").encode())
-    a, b = bvh.read_bvh(path), bvh.read_bvh(crlf)
-    np.testing.assert_array_equal(a.local_quat, b.local_quat)
-    np.testing.assert_array_equal(a.local_pos, b.local_pos)
+    bom = tmp_path / "c.bvh"  # a UTF-8 byte-order mark, as some exporters write
+    bom.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    a, b, c = bvh.read_bvh(path), bvh.read_bvh(crlf), bvh.read_bvh(bom)
+    for other in (b, c):
+        np.testing.assert_array_equal(a.local_quat, other.local_quat)
+        np.testing.assert_array_equal(a.local_pos, other.local_pos)
 
 
 SIMPLE = """HIERARCHY
@@ -139,6 +142,19 @@ def test_world_fk_and_z_up():
     assert z.up == "z"
 
 
+@pytest.mark.parametrize("frame_time, src_frames, want", [("0.0333333", 20, 20), ("0.00833333", 13, 4),
+                                                          ("0.0166667", 21, 11)])
+def test_rounded_frame_times_keep_the_last_frame(rng, frame_time, src_frames, want):
+    """Headers round 1/30, 1/120, 1/60 s to 6 or 7 digits: the resampled clip keeps the source's
+    last frame (a 30 fps file is its own frames)."""
+    m = _synthetic(rng, T=src_frames)
+    m.frame_time = float(frame_time)
+    r = m.resample(30)
+    assert r.num_frames == want and r.fps == pytest.approx(30, abs=1e-9)
+    if src_frames == want:
+        np.testing.assert_array_equal(r.local_quat, m.local_quat)
+
+
 def test_resample_120_to_30(rng):
     m = _synthetic(rng, T=13)
     m.frame_time = 1 / 120
@@ -167,10 +183,16 @@ def _line_of(text, needle):
 @pytest.mark.parametrize("case", [
     "truncated", "extra_value", "missing_value", "bad_number", "nan", "unknown_channel",
     "zero_frames", "no_hierarchy", "no_motion", "bad_frame_time", "zero_frame_time",
-    "unclosed_joint", "bad_offset"])
+    "unclosed_joint", "bad_offset", "blank_frame_line", "wrapped_frame"])
 def test_malformed_files_name_file_and_line(tmp_path, case):
     text = GOOD
-    if case == "truncated":
+    if case == "blank_frame_line":  # between the two frames: named there, not at the end
+        text = text.replace("0 0 0 0 0 0 1 2 3\n", "0 0 0 0 0 0 1 2 3\n\n")
+        line, msg = _line_of(text, "0 0 0 0 0 0 1 2 3") + 1, "frame 1 has 0 values, expected 9"
+    elif case == "wrapped_frame":
+        text = text.replace("0 0 0 0 0 0 1 2 3\n", "0 0 0 0 0 0\n1 2 3\n")
+        line, msg = _line_of(text, "0 0 0 0 0 0"), "frame 0 has 6 values, expected 9"
+    elif case == "truncated":
         text = text.replace("0 0 0 0 0 0 4 5 6\n", "")
         line = _line_of(text, "0 0 0 0 0 0 1 2 3") + 1
         msg = "truncated"

@@ -187,6 +187,23 @@ def test_cli_build_with_report(tmp_path, shipped_clips, capsys):
     assert "rejected: 2" in text and "cache:" in text
 
 
+def test_cli_test_list_names_its_unknown_entries(tmp_path, shipped_clips):
+    src = tmp_path / "src"
+    src.mkdir()
+    for f in shipped_clips[:2]:
+        shutil.copy(f, src / f.name)
+    names = tmp_path / "test.txt"
+    good = f"src/{shipped_clips[0].stem}"
+    names.write_text(f"# held out\n{good}\n{shipped_clips[1].stem}\n")  # the second lacks its src/ root
+    with pytest.raises(SystemExit, match=r"test\.txt: 1 name\(s\) match no clip .*line 3: '" + shipped_clips[1].stem):
+        cli_main(["build", "--src", str(src), "--out", str(tmp_path / "m.npz"), "--test-list", str(names)])
+    names.write_text(f"# held out\n{good}\n")
+    assert cli_main(["build", "--src", str(src), "--out", str(tmp_path / "m.npz"), "--test-list", str(names)]) == 0
+    lib = library.MotionLibrary.load(tmp_path / "m.npz")
+    split = dict(zip(lib.clip_names, lib.data.clip_split))
+    assert split[good] == library.SPLIT_TEST and list(split.values()).count(library.SPLIT_TEST) == 1
+
+
 @pytest.mark.skipif(not (SHARED_DATA / "cmu").is_dir(), reason="../shared/data/cmu not present")
 def test_cli_builds_real_cmu_clips(tmp_path):
     out = tmp_path / "cmu.npz"
