@@ -37,8 +37,9 @@ from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, annealed_beta,
                          export_pulse, gaussian_kl, latent_regu, quantize, read_pulse_checkpoint,
                          vq_losses)
-from train.runner import (EpisodeStats, _to_plain, append_jsonl, git_revision, local_stop_reason,
-                          note_step_layout_change, rank_state_path, save_atomic)
+from train.runner import (EpisodeStats, _to_plain, append_jsonl, fresh_rank_envs, git_revision, local_stop_reason,
+                          note_step_layout_change, rank_state_path, ranks_restore_together, read_rank_state,
+                          save_atomic)
 from warp_sim.envs.config import ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
@@ -378,22 +379,12 @@ class PulseDistiller:
             # RNG are per rank: rank 0's in the checkpoint, the others' in latest.rank<r>.pt. With the
             # same N (all files of this iteration) each rank restores its own, exactly; otherwise all
             # ranks start fresh envs, reseeded by the iteration (correct, not bitwise), as the runner.
-            state = ckpt
-            if self.rank != 0:
-                rank_file = rank_state_path(pathlib.Path(path), self.rank)
-                state = torch.load(rank_file, map_location=self.device, weights_only=True) \
-                    if rank_file.exists() else None
-            ok = (state is not None and int(ckpt.get("world_size", 1)) == self.world_size
-                  and int(state["iteration"]) == self.iteration)
-            flag = torch.tensor([0 if ok else 1], dtype=torch.int64, device=self.device)
-            if int(distributed.all_reduce_max_(flag).item()) != 0:
+            state = read_rank_state(path, self.rank, ckpt, self.device)
+            if not ranks_restore_together(ckpt, state, self.world_size, self.iteration, self.device):
                 if self.is_main:
                     print(f"[pulse] note: {path} is from {ckpt.get('world_size', 1)} process(es) (or a rank's "
                           f"state file is missing); {self.world_size} ranks start fresh envs")
-                torch.manual_seed(self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
-                if self.miner is not None:  # a fresh env samples clips uniformly: give it the miner's weights
-                    self.env.set_clip_weights(self.miner.weights().to(torch.float32))
-                self.obs = self.env.reset()
+                self.obs = fresh_rank_envs(self.env, self.miner, self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
                 self.first.fill_(True)
                 self.stats.episode_return.zero_()
                 return

@@ -73,6 +73,35 @@ def rank_state_path(checkpoint_path: pathlib.Path, rank: int) -> pathlib.Path:
     return checkpoint_path.with_name(f"{checkpoint_path.stem}.rank{rank}.pt")
 
 
+def read_rank_state(checkpoint_path, rank: int, checkpoint: dict, device) -> dict | None:
+    """This rank's part of a multi-process checkpoint: rank 0's is the checkpoint itself, the
+    others' latest.rank<r>.pt beside it (None where that file is missing)."""
+    if rank == 0:
+        return checkpoint
+    path = rank_state_path(checkpoint_path, rank)
+    return torch.load(path, map_location=device, weights_only=True) if path.exists() else None
+
+
+def ranks_restore_together(checkpoint: dict, state: dict | None, world_size: int, iteration: int, device) -> bool:
+    """Whether every rank can restore its own env state and RNG exactly: the checkpoint is from
+    world_size processes and each rank's state is of its iteration. A collective: all ranks
+    decide alike (all restore, or all start fresh envs)."""
+    ok = (state is not None and int(checkpoint.get("world_size", 1)) == world_size
+          and int(state["iteration"]) == iteration)
+    flag = torch.tensor([0 if ok else 1], dtype=torch.int64, device=device)
+    return int(distributed.all_reduce_max_(flag).item()) == 0
+
+
+def fresh_rank_envs(env, miner, seed: int) -> torch.Tensor:
+    """A resume whose ranks cannot restore their envs: torch reseeded (seed moves on with the
+    rank and iteration, so no random stream repeats), the miner's clip weights (a fresh env
+    samples clips uniformly), new episodes. Returns the first observation."""
+    torch.manual_seed(seed)
+    if miner is not None:
+        env.set_clip_weights(miner.weights().to(torch.float32))
+    return env.reset()
+
+
 def append_jsonl(path: pathlib.Path, record: dict) -> dict:
     """Append one record as a line of JSON; returns it as written (NaN, e.g. no episode ended
     yet, becomes null: strict JSON readers reject NaN)."""
@@ -465,31 +494,20 @@ class Runner:
             # in latest.rank<r>.pt. With the same N (and all files of this iteration) each rank
             # restores its own, exactly; otherwise every rank starts fresh envs from its own seed,
             # moved on by the iteration so no random stream repeats (correct, not bitwise).
-            state = ckpt if self.rank == 0 else self._read_rank_state(rank_state_path(path, self.rank))
-            ok = (state is not None and int(ckpt.get("world_size", 1)) == self.world_size
-                  and int(state["iteration"]) == self.iteration)
-            flag = torch.tensor([0 if ok else 1], dtype=torch.int64, device=self.device)
-            if int(distributed.all_reduce_max_(flag).item()) == 0:  # all ranks or none restore
+            state = read_rank_state(path, self.rank, ckpt, self.device)
+            if ranks_restore_together(ckpt, state, self.world_size, self.iteration, self.device):
                 self._restore_rank_state(state, path)
             else:
                 if self.is_main:
                     print(f"[runner] note: {path} is from {ckpt.get('world_size', 1)} process(es) (or a rank's "
                           f"state file is missing); {self.world_size} ranks start fresh envs")
-                torch.manual_seed(self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
-                if self.miner is not None:  # a fresh env samples clips uniformly: give it the miner's weights
-                    self.env.set_clip_weights(self.miner.weights().to(torch.float32))
-                self.obs = self.env.reset()
+                self.obs = fresh_rank_envs(self.env, self.miner, self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
                 self.stats.episode_return.zero_()
             return
         self._restore_rank_state(ckpt, path)
 
     def check_resume_checkpoint(self, path, ckpt: dict) -> None:
         """A subclass's own checks of a checkpoint it resumes (a ValueError naming path and field)."""
-
-    def _read_rank_state(self, path: pathlib.Path) -> dict | None:
-        if not path.exists():
-            return None
-        return torch.load(path, map_location=self.device, weights_only=True)
 
     def _restore_rank_state(self, ckpt: dict, path) -> None:
         """Env state, observation, running returns, then the RNG states (of a checkpoint or a rank file)."""
