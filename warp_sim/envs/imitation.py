@@ -658,9 +658,11 @@ class ImitationEnv:
                 self._demo_gen.set_state(d["demo_generator"].cpu())
         # the references derived from the restored clocks: the next step's is the residual action
         # mode's PD base (a resume would act on the discarded reset's episodes otherwise), the
-        # current one is what current_ref_body_pos reads
+        # current one what current_ref_body_pos reads (after a step: the reference at the clocks
+        # after its resets, which is what a query at the restored clocks gives)
         self._query(self._ref_now, 0)
         self._query(self._ref_next, 1)
+        self._last_ref = self._ref_now  # the reference at the restored clocks, as a step leaves it
         if "goal_distance" not in d:  # the current root distance, as the step would have left it
             ref_root = wp.to_torch(self._ref_now.pos)[:, 0]
             self._t["goal_distance"].copy_((ref_root - sim.body_pos[:, 0]).norm(dim=1))

@@ -506,6 +506,7 @@ def test_state_dict_round_trip(motions_path, action_mode):
     gen = torch.Generator().manual_seed(6)
     run(env, 4, gen)
     saved = env.state_dict()
+    views_at_save = {v: getattr(env, v).clone() for v in ("current_ref_body_pos", "current_body_pos")}
     actions = [random_actions(env, gen) for _ in range(8)]
 
     def rollout(e):
@@ -522,6 +523,8 @@ def test_state_dict_round_trip(motions_path, action_mode):
     fresh = make_env(motions_path, 4, seed=999, action_mode=action_mode)  # a resumed run in a new process
     fresh.reset()  # as the runner resumes: the env initialises itself, then takes the saved state
     fresh.load_state_dict(saved)
+    for view, want in views_at_save.items():  # what evaluation reads between steps, as at the save
+        torch.testing.assert_close(getattr(fresh, view), want, atol=1e-6, rtol=0, msg=view)
     resumed = rollout(fresh)
     for i, (a, b, c) in enumerate(zip(first, again, resumed)):
         for x, y, z in zip(a, b, c):
