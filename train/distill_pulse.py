@@ -314,7 +314,8 @@ class PulseDistiller:
         """This rank's own part of a multi-process checkpoint (rank 0's is in the checkpoint)."""
         state = {"iteration": self.iteration, "world_size": self.world_size, "rank": self.rank,
                  "rng": self._rng_state(), "obs": self.obs.detach().clone() if self.obs is not None else None,
-                 "first": self.first.clone(), "episode_return": self.stats.episode_return.clone()}
+                 "first": self.first.clone(), "episode_return": self.stats.episode_return.clone(),
+                 "stats_pending": self.stats.pending_state()}
         if hasattr(self.env, "state_dict"):
             state["env"] = self.env.state_dict()
         return state
@@ -333,6 +334,7 @@ class PulseDistiller:
             "obs": self.obs.detach().clone() if self.obs is not None else None,
             "first": self.first.clone(),
             "episode_return": self.stats.episode_return.clone(),
+            "stats_pending": self.stats.pending_state(),  # rank 0's sums since the last log line
         }
         if hasattr(self.env, "state_dict"):
             ckpt["env"] = self.env.state_dict()
@@ -398,6 +400,8 @@ class PulseDistiller:
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
         self.first = ckpt["first"].to(self.device)
         self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
+        if "stats_pending" in ckpt:  # absent in checkpoints written before it was kept
+            self.stats.load_pending_state(ckpt["stats_pending"])
         torch.set_rng_state(ckpt["rng"]["torch_cpu"].cpu())  # last: the env restore may draw
         if "torch_cuda" in ckpt["rng"] and torch.cuda.is_available() \
                 and len(ckpt["rng"]["torch_cuda"]) == torch.cuda.device_count():

@@ -182,6 +182,21 @@ class EpisodeStats:
                 self.term_sums[name] = torch.zeros((), dtype=torch.float64, device=self.device)
             self.term_sums[name] += term.sum(dtype=torch.float64)
 
+    _SUMS = ("reward_sum", "finished", "truncated", "length_sum", "return_sum", "diverged", "overflowed")
+
+    def pending_state(self) -> dict:
+        """The sums since the last log line, so a resume between two log lines logs what an
+        uninterrupted run logs (checkpoint_every need not be a multiple of log_every)."""
+        return {"steps": self.steps, **{k: getattr(self, k).clone() for k in self._SUMS},
+                "term_sums": {k: v.clone() for k, v in self.term_sums.items()}}
+
+    def load_pending_state(self, state: dict) -> None:
+        self.clear()
+        self.steps = int(state["steps"])
+        for k in self._SUMS:
+            getattr(self, k).copy_(state[k].to(self.device))
+        self.term_sums = {k: v.to(self.device, torch.float64).clone() for k, v in state["term_sums"].items()}
+
     def read(self) -> dict:
         """One host read for everything of this iteration."""
         names = sorted(self.term_sums)
@@ -341,7 +356,7 @@ class Runner:
         """This rank's own part of a multi-process checkpoint (rank 0's is in the checkpoint itself)."""
         state = {"iteration": self.iteration, "world_size": self.world_size, "rank": self.rank,
                  "rng": self._rng_state(), "obs": self.obs.detach().clone() if self.obs is not None else None,
-                 "episode_return": self.stats.episode_return.clone()}
+                 "episode_return": self.stats.episode_return.clone(), "stats_pending": self.stats.pending_state()}
         if hasattr(self.env, "state_dict"):
             state["env"] = self.env.state_dict()
         if self.amp is not None:  # each rank keeps its own replay of its own rollouts
@@ -366,6 +381,7 @@ class Runner:
             "rng": rng,
             "obs": self.obs.detach().clone() if self.obs is not None else None,
             "episode_return": self.stats.episode_return.clone(),
+            "stats_pending": self.stats.pending_state(),  # rank 0's sums since the last log line
         }
         if self.actor_frozen_until:  # a run started from a policy file (RunConfig.critic_warmup)
             ckpt["actor_frozen_until"] = self.actor_frozen_until
@@ -519,6 +535,8 @@ class Runner:
                                  f"motion set?): {e}") from e
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
         self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
+        if "stats_pending" in ckpt:  # absent in checkpoints written before it was kept
+            self.stats.load_pending_state(ckpt["stats_pending"])
         if self.amp is not None and "amp_replay" in ckpt:  # a rank file (rank 0's replay is in ckpt["amp"])
             self.amp.replay.load_state_dict(ckpt["amp_replay"])
         # RNG last: everything above may have drawn random numbers.

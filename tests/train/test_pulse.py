@@ -35,7 +35,7 @@ def _teacher(tmp_path):
     return export_policy(tmp_path / "teacher_run" / "latest.pt", tmp_path / "teacher.safetensors")
 
 
-def _cfg(out, iterations, resume=False, checkpoint_every=0, step_layout="fused", net=None, **distill):
+def _cfg(out, iterations, resume=False, checkpoint_every=0, step_layout="fused", net=None, log_every=1, **distill):
     d = dict(horizon=8, minibatch_size=128, mini_epochs=2, learning_rate=3e-3)
     d.update(distill)
     net = {**dict(latent_dim=4, encoder_hidden=(32, 32), prior_hidden=(32,), decoder_hidden=(32, 32)), **(net or {})}
@@ -43,7 +43,8 @@ def _cfg(out, iterations, resume=False, checkpoint_every=0, step_layout="fused",
         net=PulseNetConfig(**net),
         distill=DistillConfig(**d),
         run=RunConfig(num_worlds=32, device="cpu", precision="fp32", checkpoint_every=checkpoint_every,
-                      max_iterations=iterations, resume=resume, out=str(out), step_layout=step_layout))
+                      max_iterations=iterations, resume=resume, out=str(out), step_layout=step_layout,
+                      log_every=log_every))
 
 
 def _distill(out, teacher_path, iterations, **kw):
@@ -196,6 +197,32 @@ def test_resume_continues_to_the_same_numbers(tmp_path, teacher_path):
     a, b = rows(tmp_path / "straight"), rows(tmp_path / "split")
     assert [r["iteration"] for r in b] == [1, 2, 3, 4]
     for key in ("loss/action", "loss/kl", "loss/regu", "mean_reward"):
+        assert [r[key] for r in a] == [r[key] for r in b], key
+
+
+def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, teacher_path, monkeypatch):
+    straight = _distill(tmp_path / "straight", teacher_path, 6, checkpoint_every=2, log_every=3)
+
+    class Killed(Exception):
+        pass
+
+    real_save = PulseDistiller.save
+
+    def save_then_die_at_4(self):
+        path = real_save(self)
+        if self.iteration == 4:
+            raise Killed  # taken back right after the checkpoint between two log lines
+        return path
+
+    monkeypatch.setattr(PulseDistiller, "save", save_then_die_at_4)
+    with pytest.raises(Killed):
+        _distill(tmp_path / "split", teacher_path, 6, checkpoint_every=2, log_every=3)
+    monkeypatch.setattr(PulseDistiller, "save", real_save)
+    _distill(tmp_path / "split", teacher_path, 6, checkpoint_every=2, log_every=3, resume=True)
+    rows = lambda p: [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    a, b = rows(tmp_path / "straight"), rows(tmp_path / "split")
+    assert straight.iteration == 6 and [r["iteration"] for r in a] == [r["iteration"] for r in b] == [3, 6]
+    for key in ("mean_reward", "episodes", "mean_episode_length", "mean_episode_return"):
         assert [r[key] for r in a] == [r[key] for r in b], key
 
 

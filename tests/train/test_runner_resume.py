@@ -52,6 +52,37 @@ def test_resume_continues_to_the_same_numbers(tmp_path):
     assert [r["loss/loss"] for r in m_split] == [r["loss/loss"] for r in m_straight]
 
 
+def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, monkeypatch):
+    """A run killed after a checkpoint that fell between two log lines: the resumed run's next line
+    still sums the episodes of every iteration since the last line (the sums travel in the checkpoint)."""
+    import pytest
+
+    straight = _train(tmp_path / "straight", 6, checkpoint_every=2, log_every=3)
+
+    class Killed(Exception):
+        pass
+
+    real_save = Runner.save
+
+    def save_then_die_at_4(self):
+        path = real_save(self)
+        if self.iteration == 4:
+            raise Killed  # the machine taken back right after the checkpoint of iteration 4
+        return path
+
+    monkeypatch.setattr(Runner, "save", save_then_die_at_4)
+    with pytest.raises(Killed):
+        _train(tmp_path / "split", 6, checkpoint_every=2, log_every=3)
+    monkeypatch.setattr(Runner, "save", real_save)
+    resumed = _train(tmp_path / "split", 6, resume=True, checkpoint_every=2, log_every=3)
+    assert resumed.iteration == straight.iteration == 6
+    lines = lambda d: [json.loads(x) for x in (tmp_path / d / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    m_straight, m_split = lines("straight"), lines("split")
+    assert [r["iteration"] for r in m_split] == [r["iteration"] for r in m_straight] == [3, 6]
+    for key in ("mean_reward", "episodes", "mean_episode_length", "mean_episode_return", "success"):
+        assert [r[key] for r in m_split] == [r[key] for r in m_straight], key
+
+
 def test_resume_with_another_step_layout_says_so(tmp_path, capsys):
     _train(tmp_path, 2)  # the default, fused
     capsys.readouterr()
