@@ -136,10 +136,9 @@ def generate_row(args, ckpt: pathlib.Path, out: pathlib.Path) -> None:
 
 
 def _has_split(motions: str, split: str) -> bool:
-    from warp_sim.data.library import SPLIT_TEST, SPLIT_TRAIN, MotionData
+    from warp_sim.data.library import MotionData, split_code
 
-    code = {"train": SPLIT_TRAIN, "test": SPLIT_TEST}[split]
-    return bool((MotionData.load(motions).clip_split == code).any())
+    return bool((MotionData.load(motions).clip_split == split_code(split)).any())
 
 
 def row_record(run_dir: pathlib.Path, name: str) -> dict:

@@ -1,6 +1,6 @@
 """Imitation evaluation of a trained policy (the PHC / PULSE protocol of ZhengyiLuo/PHC phc/learning/im_amp.py and SMPLSim smpl_eval.py).
 
-    python -m eval.imitation --ckpt CKPT --motions motions.npz [--split train|test|all]
+    python -m eval.imitation --ckpt CKPT --motions motions.npz [--split train|test|valid|all]
                              [--device cpu|cuda:0] [--out metrics.json] [--worlds N]
     python -m eval.imitation --ckpt CKPT --motions motions.npz --recovery fallen|far|both
                              [--episodes 256] [--recovery-time 5] [--recovery-distance 0.5]
@@ -53,11 +53,10 @@ def load_any_policy(path: str, device: str):
 
 
 def _load_library(path: str, device: str, split: str | None):
-    from warp_sim.data.library import MotionData, MotionLibrary, SPLIT_TEST, SPLIT_TRAIN
+    from warp_sim.data.library import MotionData, MotionLibrary, split_code
 
     if split is not None:
-        code = {"train": SPLIT_TRAIN, "test": SPLIT_TEST}[split]
-        if not (MotionData.load(path).clip_split == code).any():
+        if not (MotionData.load(path).clip_split == split_code(split)).any():
             raise SystemExit(f"{path}: no clips in the {split!r} split (use --split all or another split)")
     return MotionLibrary.load(path, device, split=split)
 
@@ -190,7 +189,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m eval.imitation", description=__doc__.split("\n\n")[0])
     p.add_argument("--ckpt", required=True, help="policy checkpoint written by a trainer")
     p.add_argument("--motions", required=True, help="motion library cache (.npz)")
-    p.add_argument("--split", default="test", choices=("train", "test", "all"))
+    p.add_argument("--split", default="test", choices=("train", "test", "valid", "all"))
     p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 if available)")
     p.add_argument("--out", default=None, help="JSON file to write")
     p.add_argument("--worlds", type=int, default=512, help="worlds per batch (one clip per world)")

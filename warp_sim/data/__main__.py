@@ -6,7 +6,10 @@
 Every ``*.bvh`` (retargeted with the built-in joint map matching its joint names, or ``--rig``)
 and every AMASS-style ``*.npz`` (``*shape.npz`` skipped) under each source folder becomes a
 30 Hz humanoid clip, is checked by the cleaning rules, split train/test by a stable hash of its
-name, and written into one cache file. Progress goes to stderr, the summary to stdout.
+name (or, with ``--split-by amass``, by AMASS sub-dataset as PHC and PULSE split it: test
+Transitions_mocap and SSM_synced, valid HumanEva, MPI_HDM05, SFU and MPI_mosh, the 13 others
+train; a clip of a sub-dataset in none of them is left out and named in the report), and written
+into one cache file. Progress goes to stderr, the summary to stdout.
 
     python -m warp_sim.data subset --in motions.npz --out one.npz --clip NAME_SUFFIX [...]
 
@@ -79,9 +82,26 @@ def build(args: argparse.Namespace) -> int:
             raise SystemExit(f"error: {args.test_list}: {len(unknown)} name(s) match no clip under "
                              f"{', '.join(args.src)} ({shown}); clip names look like {sorted(known)[0]!r}")
         test_list = [n for _, n in entries]
-    splits = library.split_clips([n for n, _ in sources], args.test_fraction, test_list)
-
     accepted, rejected = [], []
+    if args.split_by == "amass":
+        splits, kept = [], []
+        for name, path in sources:
+            subset, code = library.amass_subset_split(name)
+            if code is None:
+                rejected.append({"name": name, "source": path, "reasons": [
+                    {"kind": "split", "detail": "in no AMASS sub-dataset of the split (the folders of its path: "
+                     + ", ".join(name.split("/")[:-1]) + ")", "frames": []}]})
+                continue
+            kept.append((name, path))
+            splits.append(code)
+        if not kept:
+            raise SystemExit(f"error: --split-by amass: no clip under {', '.join(args.src)} lies in a folder named "
+                             f"after an AMASS sub-dataset (e.g. {library.AMASS_SPLITS['train'][0]}/ or "
+                             f"{library.AMASS_SPLITS['test'][0]}/)")
+        sources = kept
+    else:
+        splits = library.split_clips([n for n, _ in sources], args.test_fraction, test_list)
+
     for i, ((name, path), split) in enumerate(zip(sources, splits), start=1):
         try:
             if path.lower().endswith(".bvh"):
@@ -132,7 +152,8 @@ def build(args: argparse.Namespace) -> int:
     errs_max = np.array([c["error_max"] for c in accepted])
     mpjpes = np.array([c["mpjpe"] for c in accepted])
     fin = np.isfinite(errs)
-    n_test = int(sum(c["split"] == library.SPLIT_TEST for c in accepted))
+    counts = {k: int(sum(c["split"] == code for c in accepted)) for k, code in library.SPLIT_CODES.items()}
+    split_names = {code: k for k, code in library.SPLIT_CODES.items()}
     reason_counts: dict[str, int] = {}
     for r in rejected:
         for k in {x["kind"] for x in r["reasons"]}:
@@ -141,9 +162,9 @@ def build(args: argparse.Namespace) -> int:
         "clips_found": len(sources), "clips_accepted": len(accepted), "clips_rejected": len(rejected),
         "rejected_by_kind": reason_counts,
         "hours": float(seconds.sum() / 3600.0), "frames": int(frames.sum()), "fps": args.fps,
-        "split": {"train": len(accepted) - n_test, "test": n_test,
-                  "train_hours": float(seconds[[c["split"] == 0 for c in accepted]].sum() / 3600.0),
-                  "test_hours": float(seconds[[c["split"] == 1 for c in accepted]].sum() / 3600.0)},
+        "split": {"by": args.split_by, **counts,
+                  **{f"{k}_hours": float(seconds[[c["split"] == code for c in accepted]].sum() / 3600.0)
+                     for k, code in library.SPLIT_CODES.items()}},
         "retarget_error_m": {
             "mean": float(np.average(errs[fin], weights=frames[fin])) if fin.any() else None,
             "max": float(errs_max[fin].max()) if fin.any() else None,
@@ -159,7 +180,7 @@ def build(args: argparse.Namespace) -> int:
         report = {"summary": summary,
                   "rejected": rejected,
                   "accepted": [{"name": c["name"], "source": c["source"], "frames": int(c["qpos"].shape[0]),
-                                "split": "test" if c["split"] else "train", "rig": c["kind"],
+                                "split": split_names[c["split"]], "rig": c["kind"],
                                 "retarget_error_mean_m": c["error"] if np.isfinite(c["error"]) else None,
                                 "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None,
                                 "scaled_mpjpe_m": c["mpjpe"] if np.isfinite(c["mpjpe"]) else None}
@@ -173,7 +194,8 @@ def build(args: argparse.Namespace) -> int:
     print(f"rejected: {len(rejected)}" + (f" {reason_counts}" if rejected else ""))
     for r in rejected:
         print(f"  {r['name']}: " + "; ".join(x["detail"] for x in r["reasons"]))
-    print(f"split: train {summary['split']['train']}, test {summary['split']['test']}")
+    print(f"split ({args.split_by}): train {summary['split']['train']}, test {summary['split']['test']}"
+          + (f", valid {summary['split']['valid']}" if summary['split']['valid'] else ""))
     e = summary["retarget_error_m"]
     if e["mean"] is not None:
         print(f"retarget error: mean {e['mean'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm "
@@ -193,6 +215,9 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--report", help="JSON report of accepted and rejected clips (.json)")
     b.add_argument("--test-fraction", type=float, default=0.1)
     b.add_argument("--test-list", help="file of clip names (one per line) that form the test split")
+    b.add_argument("--split-by", choices=("hash", "amass"), default="hash",
+                   help="hash: --test-fraction of the clips by a stable hash of the name (or --test-list); "
+                        "amass: by AMASS sub-dataset folder, as PHC / PULSE (facts.md 10.3)")
     b.add_argument("--rig", help="JSON/YAML joint map for BVH files of another skeleton")
     b.add_argument("--fps", type=float, default=30.0)
     b.add_argument("--device", default="cpu", help="Warp device for FK (cpu, cuda:0)")
@@ -214,6 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "build":
         if not 0.0 <= args.test_fraction <= 1.0:
             p.error("--test-fraction must be in [0, 1]")
+        if args.split_by == "amass" and args.test_list:
+            p.error("--test-list and --split-by amass both choose the test split: give one")
         return build(args)
     if args.cmd == "subset":
         return subset(args)

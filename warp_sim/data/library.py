@@ -39,6 +39,41 @@ from . import rotations as rot
 CACHE_VERSION = 1
 SPLIT_TRAIN = 0
 SPLIT_TEST = 1
+SPLIT_VALID = 2  # the AMASS protocol's validation sub-datasets: neither trained on nor in the test set
+SPLIT_CODES = {"train": SPLIT_TRAIN, "test": SPLIT_TEST, "valid": SPLIT_VALID}
+
+# The AMASS split by sub-dataset of PHC / PULSE (facts.md 10.3). A sub-dataset in none of the three
+# is left out, as the public conversion leaves it out.
+AMASS_SPLITS = {
+    "test": ("Transitions_mocap", "SSM_synced"),
+    "valid": ("HumanEva", "MPI_HDM05", "SFU", "MPI_mosh"),
+    "train": ("CMU", "MPI_Limits", "TotalCapture", "KIT", "EKUT", "TCD_handMocap", "BMLhandball", "DanceDB",
+              "ACCAD", "BMLmovi", "BioMotionLab_NTroje", "Eyes_Japan_Dataset", "DFaust_67"),
+}
+# Folder names of AMASS's later (SMPL+H G) download for the same sub-datasets.
+AMASS_ALIASES = {"Transitions": "Transitions_mocap", "SSM": "SSM_synced", "HDM05": "MPI_HDM05",
+                 "MoSh": "MPI_mosh", "PosePrior": "MPI_Limits", "TCDHands": "TCD_handMocap",
+                 "BMLrub": "BioMotionLab_NTroje", "EyesJapanDataset": "Eyes_Japan_Dataset", "DFaust": "DFaust_67"}
+_AMASS_SUBSET_SPLIT = {name.lower(): SPLIT_CODES[split] for split, names in AMASS_SPLITS.items() for name in names}
+_AMASS_SUBSET_SPLIT.update({alias.lower(): _AMASS_SUBSET_SPLIT[name.lower()] for alias, name in AMASS_ALIASES.items()})
+
+
+def amass_subset_split(name: str) -> tuple[str | None, int | None]:
+    """(sub-dataset, split code) of a clip name '<src folder>/<relative path>': the first path part
+    (the source folder included) that names an AMASS sub-dataset, case-insensitively; (None, None)
+    when no part does."""
+    for part in name.split("/")[:-1]:
+        code = _AMASS_SUBSET_SPLIT.get(part.lower())
+        if code is not None:
+            return part, code
+    return None, None
+
+
+def split_code(split: str) -> int:
+    code = SPLIT_CODES.get(split)
+    if code is None:
+        raise ValueError(f"split must be one of {', '.join(map(repr, SPLIT_CODES))} or None, got {split!r}")
+    return code
 
 
 def is_test_clip(name: str, test_fraction: float) -> bool:
@@ -324,13 +359,10 @@ class MotionLibrary:
     # --- construction ------------------------------------------------------------------------
     @classmethod
     def load(cls, path: str | os.PathLike, device: str = "cpu", split: str | None = None) -> "MotionLibrary":
-        """Load a cache; ``split`` = "train" / "test" keeps only that split."""
+        """Load a cache; ``split`` = "train" / "test" / "valid" keeps only that split."""
         data = MotionData.load(path)
         if split is not None:
-            code = {"train": SPLIT_TRAIN, "test": SPLIT_TEST}.get(split)
-            if code is None:
-                raise ValueError(f"split must be 'train', 'test' or None, got {split!r}")
-            data = data.subset(data.clip_split == code)
+            data = data.subset(data.clip_split == split_code(split))
         return cls(data, device=device)
 
     @property

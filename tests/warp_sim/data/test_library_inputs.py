@@ -151,3 +151,48 @@ def test_cli_names_a_missing_output_folder_before_any_work(tmp_path, capsys, cmd
     with pytest.raises(SystemExit):  # and a report of the wrong kind is named as well
         cli_main(["build", "--src", str(tmp_path), "--out", str(src), "--report", str(tmp_path / "r.txt")])
     assert "r.txt" in capsys.readouterr().err
+
+
+def test_split_by_amass_subdataset(tmp_path):
+    """--split-by amass: the sub-dataset folder decides (facts.md 10.3), the later release's folder
+    names included; a sub-dataset in no split is left out and named in the report."""
+    root = tmp_path / "AMASS"
+    T = 40
+    trans = np.zeros((T, 3))
+    trans[:, 0] = np.linspace(0.0, 0.4, T)  # a slow walk forward, upright (zero pose)
+    trans[:, 2] = 0.95
+    clip = dict(poses=np.zeros((T, 156)), trans=trans, betas=np.zeros(16), gender="neutral",
+                mocap_framerate=np.array(30.0))
+    for rel in ("ACCAD/Male1/walk_poses.npz", "Transitions/mazen/t1_poses.npz", "HumanEva/S1/box_poses.npz",
+                "GRAB/s1/apple_poses.npz", "CMU/01/01_01_poses.npz", "CMU/01/shape.npz"):
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        np.savez(root / rel, **clip)
+    out, rep = tmp_path / "m.npz", tmp_path / "r.json"
+    assert cli_main(["build", "--src", str(root), "--out", str(out), "--report", str(rep), "--split-by", "amass"]) == 0
+    report = json.loads(rep.read_text())
+    split = {c["name"]: c["split"] for c in report["accepted"]}
+    assert split == {"AMASS/ACCAD/Male1/walk_poses": "train", "AMASS/CMU/01/01_01_poses": "train",
+                     "AMASS/Transitions/mazen/t1_poses": "test", "AMASS/HumanEva/S1/box_poses": "valid"}
+    assert [r["name"] for r in report["rejected"]] == ["AMASS/GRAB/s1/apple_poses"]
+    assert report["rejected"][0]["reasons"][0]["kind"] == "split"
+    s = report["summary"]["split"]
+    assert (s["by"], s["train"], s["test"], s["valid"]) == ("amass", 2, 1, 1)
+    assert library.MotionLibrary.load(out, split="valid").num_clips == 1
+    assert library.MotionLibrary.load(out, split="train").num_clips == 2
+    # a sub-dataset folder given as the source itself
+    assert cli_main(["build", "--src", str(root / "HumanEva"), "--out", str(tmp_path / "h.npz"),
+                     "--split-by", "amass"]) == 0
+    assert library.MotionLibrary.load(tmp_path / "h.npz", split="valid").num_clips == 1
+    with pytest.raises(SystemExit, match="no clip under .* AMASS sub-dataset"):
+        cli_main(["build", "--src", str(root / "GRAB"), "--out", str(tmp_path / "g.npz"), "--split-by", "amass"])
+    with pytest.raises(SystemExit):
+        cli_main(["build", "--src", str(root), "--out", str(tmp_path / "x.npz"), "--split-by", "amass",
+                  "--test-list", str(rep)])
+
+
+def test_split_names():
+    assert library.amass_subset_split("AMASS/BMLrub/rub001/a_poses") == ("BMLrub", library.SPLIT_TRAIN)
+    assert library.amass_subset_split("data/ssm_synced/x/y") == ("ssm_synced", library.SPLIT_TEST)
+    assert library.amass_subset_split("CMU") == (None, None)  # the file name is not a folder
+    with pytest.raises(ValueError, match="split must be one of 'train', 'test', 'valid'"):
+        library.split_code("val")
