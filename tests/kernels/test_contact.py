@@ -311,6 +311,72 @@ def test_dropped_capsule_rest_height_matches_mujoco():
     assert abs(ours - ref) < 0.005, f"rest height ours {ours:.4f} vs MuJoCo {ref:.4f}"
 
 
+def _box_on_heightfield_xml(pos, quat_wxyz, half, field=None):
+    """A free box over a heightfield: ours takes the field as the Simulator's terrain, MuJoCo as an
+    hfield geom over the same nodes (elevation normalised to [0, 1], scaled by the field's range)."""
+    asset = geom = ""
+    if field is not None:
+        ny, nx = field.heights.shape
+        x0, x1, y0, y1 = field.extent
+        lo, hi = float(field.heights.min()), float(field.heights.max())
+        asset = (f'<asset><hfield name="ground" nrow="{ny}" ncol="{nx}" '
+                 f'size="{(x1 - x0) / 2} {(y1 - y0) / 2} {max(hi - lo, 1e-4)} 0.1"/></asset>')
+        geom = f'<geom type="hfield" hfield="ground" pos="{(x0 + x1) / 2} {(y0 + y1) / 2} {lo}"/>'
+    return (f'<mujoco model="box_hfield"><option timestep="{DT}" gravity="0 0 -9.81"/>{asset}<worldbody>{geom}'
+            f'<body name="box" pos="{pos[0]} {pos[1]} {pos[2]}" quat="{" ".join(map(str, quat_wxyz))}">'
+            f'<freejoint name="box"/><geom name="box" type="box" size="{half[0]} {half[1]} {half[2]}" mass="1.0"/>'
+            '</body></worldbody></mujoco>')
+
+
+@pytest.mark.parametrize("case", ["slope", "rough_a", "rough_b", "rough_c"])
+def test_box_on_a_heightfield_comes_to_rest_where_mujoco_puts_it(tmp_path, case):
+    """Box-heightfield contacts against MuJoCo's hfield collision: a box set down on a 12 degree
+    incline (planar, so both triangulations give the same surface) stays put, and a box dropped
+    tilted from 7 cm onto smooth rough ground settles at MuJoCo's height and tilt. Tolerances:
+    rest height 1 mm, up axis 0.5 degree (measured 0.16 mm, 0.001 degree on the incline; 0.5 mm,
+    0.25 degree on rough ground); where it lands after the tumble 3 cm (measured 10-15 mm)."""
+    from warp_sim.terrain import Heightfield, rough
+
+    half = (0.1, 0.08, 0.05)
+    if case == "slope":
+        angle = np.radians(12.0)
+        nodes = -1.0 + 0.05 * np.arange(41)
+        field = Heightfield(np.tan(angle) * np.meshgrid(nodes, nodes)[0], (-1.0, -1.0), 0.05)
+        pos = (0.0, 0.0, half[2] / np.cos(angle) + 0.01)
+        axis, tilt, seconds = (0.0, 1.0, 0.0), -angle, 2.0  # the box's faces parallel to the incline
+    else:
+        field = rough(amplitude=0.05, frequency=1.0, seed=3, size=3.0, spacing=0.05, flat_radius=0.0)
+        x, y = {"rough_a": (0.7, -0.4), "rough_b": (-0.6, 0.5), "rough_c": (0.3, 0.8)}[case]
+        pos = (x, y, float(field.height_at(x, y)) + 0.12)
+        axis, tilt, seconds = np.array([1.0, 0.5, 0.0]) / np.sqrt(1.25), np.radians(15.0), 3.0
+    quat_wxyz = (np.cos(tilt / 2), *(np.sin(tilt / 2) * np.asarray(axis)))
+    path = tmp_path / "box.xml"
+    path.write_text(_box_on_heightfield_xml(pos, quat_wxyz, half))
+    sim = Simulator(load_ours(path), 1, device="cpu", dt=DT, substeps=4, terrain=field)
+    for _ in range(int(seconds * 30)):
+        sim.step()
+    assert sim.diverged.sum() == 0
+    ours_pos = sim.qpos[0, :3].double().numpy()
+    x, y, z, w = sim.qpos[0, 3:7].double().tolist()  # ours x y z w
+
+    mj = mujoco.MjModel.from_xml_string(_box_on_heightfield_xml(pos, quat_wxyz, half, field))
+    heights = field.heights.astype(np.float64)
+    mj.hfield_data[:] = ((heights - heights.min()) / max(np.ptp(heights), 1e-4)).ravel()
+    d = mujoco.MjData(mj)
+    mujoco.mj_step(mj, d, nstep=int(round(seconds / DT)))
+    mw, mx, my, mz = d.qpos[3:7]
+
+    def up(qx, qy, qz, qw):
+        return np.array([2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy)])
+
+    angle_deg = np.degrees(np.arccos(np.clip(up(x, y, z, w) @ up(mx, my, mz, mw), -1.0, 1.0)))
+    assert abs(ours_pos[2] - d.qpos[2]) < 1e-3, f"rest height ours {ours_pos[2]:.4f} vs MuJoCo {d.qpos[2]:.4f}"
+    assert angle_deg < 0.5, f"up axes {angle_deg:.2f} degrees apart"
+    assert np.linalg.norm(ours_pos[:2] - d.qpos[:2]) < (0.005 if case == "slope" else 0.03)
+    if case == "slope":  # friction 1 holds it on a 12 degree incline (tan = 0.21): no creep to speak of
+        assert np.linalg.norm(ours_pos[:2] - np.asarray(pos[:2])) < 0.002
+
+
 def test_collision_pair_filtering():
     """Self-collision pairs: off by default; on, they skip same-body and parent-child pairs,
     <exclude> pairs and geoms whose contype/conaffinity do not match."""
