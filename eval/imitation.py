@@ -293,7 +293,7 @@ def main(argv=None) -> dict:
     elif out["trained_on"]["clips"]:
         seen = out["trained_on"]
         print(f"note: {'at least ' if seen['partial'] else ''}{seen['clips']} of the {seen['of']} evaluated clips "
-              "were trained on by this policy" + (" (not held out)" if args.split == "test" else ""))
+              "were trained on by this policy" + (" (not held out)" if args.split in ("test", "valid") else ""))
     if result["failed_clips"]:
         shown = result["failed_clips"][:20]
         more = len(result["failed_clips"]) - len(shown)

@@ -311,7 +311,7 @@ def test_dropped_capsule_rest_height_matches_mujoco():
     assert abs(ours - ref) < 0.005, f"rest height ours {ours:.4f} vs MuJoCo {ref:.4f}"
 
 
-def _box_on_heightfield_xml(pos, quat_wxyz, half, field=None):
+def _box_on_heightfield_xml(pos, quat_wxyz, half, field=None, friction=1.0):
     """A free box over a heightfield: ours takes the field as the Simulator's terrain, MuJoCo as an
     hfield geom over the same nodes (elevation normalised to [0, 1], scaled by the field's range)."""
     asset = geom = ""
@@ -324,7 +324,8 @@ def _box_on_heightfield_xml(pos, quat_wxyz, half, field=None):
         geom = f'<geom type="hfield" hfield="ground" pos="{(x0 + x1) / 2} {(y0 + y1) / 2} {lo}"/>'
     return (f'<mujoco model="box_hfield"><option timestep="{DT}" gravity="0 0 -9.81"/>{asset}<worldbody>{geom}'
             f'<body name="box" pos="{pos[0]} {pos[1]} {pos[2]}" quat="{" ".join(map(str, quat_wxyz))}">'
-            f'<freejoint name="box"/><geom name="box" type="box" size="{half[0]} {half[1]} {half[2]}" mass="1.0"/>'
+            f'<freejoint name="box"/><geom name="box" type="box" size="{half[0]} {half[1]} {half[2]}" mass="1.0" '
+            f'friction="{friction} 0.005 0.0001"/>'
             '</body></worldbody></mujoco>')
 
 
@@ -375,6 +376,37 @@ def test_box_on_a_heightfield_comes_to_rest_where_mujoco_puts_it(tmp_path, case)
     assert np.linalg.norm(ours_pos[:2] - d.qpos[:2]) < (0.005 if case == "slope" else 0.03)
     if case == "slope":  # friction 1 holds it on a 12 degree incline (tan = 0.21): no creep to speak of
         assert np.linalg.norm(ours_pos[:2] - np.asarray(pos[:2])) < 0.002
+
+
+def test_box_slides_down_a_heightfield_incline_as_coulomb_friction_says(tmp_path):
+    """The contact normals of the box-heightfield pair: a box with mu 0.1 on a 12 degree incline
+    (tan 12 = 0.21) slides down it at g (sin - mu cos); along the incline after 0.33 s and 1 s the
+    distance is within 5 % of that (measured +3.9 %, +1.5 %: the first contact's transient) and the
+    box stays on the surface. A vertical normal would hold it nearly in place. (MuJoCo's soft
+    friction slides the same box 33 % less in 1 s, so the analytic law is the oracle here.)"""
+    from warp_sim.terrain import Heightfield
+
+    half, mu, angle = (0.1, 0.08, 0.05), 0.1, np.radians(12.0)
+    nodes = -1.5 + 0.05 * np.arange(61)
+    field = Heightfield(np.tan(angle) * np.meshgrid(nodes, nodes)[0], (-1.5, -1.5), 0.05, friction=mu)
+    x0 = 0.9
+    pos = (x0, 0.0, np.tan(angle) * x0 + half[2] / np.cos(angle) + 0.002)
+    path = tmp_path / "box.xml"
+    path.write_text(_box_on_heightfield_xml(pos, (np.cos(-angle / 2), 0.0, np.sin(-angle / 2), 0.0), half,
+                                            friction=mu))
+    sim = Simulator(load_ours(path), 1, device="cpu", dt=DT, substeps=4, terrain=field)
+    accel = G * (np.sin(angle) - mu * np.cos(angle))
+    for step in range(1, 31):
+        sim.step()
+        if step in (10, 30):
+            t = step / 30.0
+            x, _, z = sim.qpos[0, :3].double().tolist()
+            along = (x0 - x) / np.cos(angle)
+            expect = 0.5 * accel * t * t
+            assert abs(along - expect) < 0.05 * expect, f"t {t:.2f} s: slid {along:.4f} m, Coulomb {expect:.4f} m"
+            height = z - float(field.height_at(x, 0.0))
+            assert abs(height - half[2] / np.cos(angle)) < 0.002, f"t {t:.2f} s: {height:.4f} m above the incline"
+    assert sim.diverged.sum() == 0
 
 
 def test_collision_pair_filtering():

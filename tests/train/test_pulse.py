@@ -222,7 +222,7 @@ def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, teacher_path
     rows = lambda p: [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
     a, b = rows(tmp_path / "straight"), rows(tmp_path / "split")
     assert straight.iteration == 6 and [r["iteration"] for r in a] == [r["iteration"] for r in b] == [3, 6]
-    for key in ("mean_reward", "episodes", "mean_episode_length", "mean_episode_return"):
+    for key in ("mean_reward", "episodes", "mean_episode_length", "mean_episode_return", "success"):
         assert [r[key] for r in a] == [r[key] for r in b], key
 
 

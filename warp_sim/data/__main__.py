@@ -83,14 +83,17 @@ def build(args: argparse.Namespace) -> int:
                              f"{', '.join(args.src)} ({shown}); clip names look like {sorted(known)[0]!r}")
         test_list = [n for _, n in entries]
     accepted, rejected = [], []
+    clips_found = len(sources)
     if args.split_by == "amass":
         splits, kept = [], []
         for name, path in sources:
             subset, code = library.amass_subset_split(name)
             if code is None:
-                rejected.append({"name": name, "source": path, "reasons": [
-                    {"kind": "split", "detail": "in no AMASS sub-dataset of the split (the folders of its path: "
-                     + ", ".join(name.split("/")[:-1]) + ")", "frames": []}]})
+                detail = (f"sub-dataset {subset} is in no split of the AMASS protocol" if subset else
+                          "in no AMASS sub-dataset folder (the folders of its path: "
+                          + ", ".join(name.split("/")[:-1]) + ")")
+                rejected.append({"name": name, "source": path, "reasons": [{"kind": "split", "detail": detail,
+                                                                             "frames": []}]})
                 continue
             kept.append((name, path))
             splits.append(code)
@@ -159,7 +162,7 @@ def build(args: argparse.Namespace) -> int:
         for k in {x["kind"] for x in r["reasons"]}:
             reason_counts[k] = reason_counts.get(k, 0) + 1
     summary = {
-        "clips_found": len(sources), "clips_accepted": len(accepted), "clips_rejected": len(rejected),
+        "clips_found": clips_found, "clips_accepted": len(accepted), "clips_rejected": len(rejected),
         "rejected_by_kind": reason_counts,
         "hours": float(seconds.sum() / 3600.0), "frames": int(frames.sum()), "fps": args.fps,
         "split": {"by": args.split_by, **counts,
@@ -189,7 +192,7 @@ def build(args: argparse.Namespace) -> int:
 
         atomic_write_text(args.report, json.dumps(report, indent=1) + "\n")
 
-    print(f"clips: {len(accepted)} accepted of {len(sources)} ({summary['frames']} frames, "
+    print(f"clips: {len(accepted)} accepted of {clips_found} ({summary['frames']} frames, "
           f"{summary['hours']:.3f} h at {args.fps:g} Hz)")
     print(f"rejected: {len(rejected)}" + (f" {reason_counts}" if rejected else ""))
     for r in rejected:
@@ -213,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--src", action="append", required=True, help="folder of .bvh / AMASS .npz files (repeatable)")
     b.add_argument("--out", required=True, help="cache file to write (.npz)")
     b.add_argument("--report", help="JSON report of accepted and rejected clips (.json)")
-    b.add_argument("--test-fraction", type=float, default=0.1)
+    b.add_argument("--test-fraction", type=float, default=None, help="default 0.1 (with --split-by hash)")
     b.add_argument("--test-list", help="file of clip names (one per line) that form the test split")
     b.add_argument("--split-by", choices=("hash", "amass"), default="hash",
                    help="hash: --test-fraction of the clips by a stable hash of the name (or --test-list); "
@@ -237,10 +240,12 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         p.error(str(e))
     if args.cmd == "build":
+        if args.split_by == "amass" and (args.test_list or args.test_fraction is not None):
+            p.error("--split-by amass chooses the test split by sub-dataset: drop --test-list / --test-fraction")
+        if args.test_fraction is None:
+            args.test_fraction = 0.1
         if not 0.0 <= args.test_fraction <= 1.0:
             p.error("--test-fraction must be in [0, 1]")
-        if args.split_by == "amass" and args.test_list:
-            p.error("--test-list and --split-by amass both choose the test split: give one")
         return build(args)
     if args.cmd == "subset":
         return subset(args)

@@ -54,18 +54,21 @@ AMASS_SPLITS = {
 AMASS_ALIASES = {"Transitions": "Transitions_mocap", "SSM": "SSM_synced", "HDM05": "MPI_HDM05",
                  "MoSh": "MPI_mosh", "PosePrior": "MPI_Limits", "TCDHands": "TCD_handMocap",
                  "BMLrub": "BioMotionLab_NTroje", "EyesJapanDataset": "Eyes_Japan_Dataset", "DFaust": "DFaust_67"}
-_AMASS_SUBSET_SPLIT = {name.lower(): SPLIT_CODES[split] for split, names in AMASS_SPLITS.items() for name in names}
+# AMASS sub-datasets released after the protocol was fixed, in none of its splits
+AMASS_LEFT_OUT = ("GRAB", "SOMA", "CNRS", "WEIZMANN", "HUMAN4D")
+_AMASS_SUBSET_SPLIT: dict[str, int | None] = {
+    name.lower(): SPLIT_CODES[split] for split, names in AMASS_SPLITS.items() for name in names}
 _AMASS_SUBSET_SPLIT.update({alias.lower(): _AMASS_SUBSET_SPLIT[name.lower()] for alias, name in AMASS_ALIASES.items()})
+_AMASS_SUBSET_SPLIT.update({name.lower(): None for name in AMASS_LEFT_OUT})
 
 
 def amass_subset_split(name: str) -> tuple[str | None, int | None]:
-    """(sub-dataset, split code) of a clip name '<src folder>/<relative path>': the first path part
-    (the source folder included) that names an AMASS sub-dataset, case-insensitively; (None, None)
-    when no part does."""
+    """(sub-dataset, split code) of a clip name '<src folder>/<relative path>' from the first path
+    part (the source folder included) that names an AMASS sub-dataset, case-insensitively: code
+    None for a sub-dataset in no split (GRAB/KIT/... stays out); (None, None) when no part names one."""
     for part in name.split("/")[:-1]:
-        code = _AMASS_SUBSET_SPLIT.get(part.lower())
-        if code is not None:
-            return part, code
+        if part.lower() in _AMASS_SUBSET_SPLIT:
+            return part, _AMASS_SUBSET_SPLIT[part.lower()]
     return None, None
 
 

@@ -175,6 +175,8 @@ def test_split_by_amass_subdataset(tmp_path):
                      "AMASS/Transitions/mazen/t1_poses": "test", "AMASS/HumanEva/S1/box_poses": "valid"}
     assert [r["name"] for r in report["rejected"]] == ["AMASS/GRAB/s1/apple_poses"]
     assert report["rejected"][0]["reasons"][0]["kind"] == "split"
+    assert "sub-dataset GRAB is in no split" in report["rejected"][0]["reasons"][0]["detail"]
+    assert (report["summary"]["clips_found"], report["summary"]["clips_rejected"]) == (5, 1)
     s = report["summary"]["split"]
     assert (s["by"], s["train"], s["test"], s["valid"]) == ("amass", 2, 1, 1)
     assert library.MotionLibrary.load(out, split="valid").num_clips == 1
@@ -185,14 +187,17 @@ def test_split_by_amass_subdataset(tmp_path):
     assert library.MotionLibrary.load(tmp_path / "h.npz", split="valid").num_clips == 1
     with pytest.raises(SystemExit, match="no clip under .* AMASS sub-dataset"):
         cli_main(["build", "--src", str(root / "GRAB"), "--out", str(tmp_path / "g.npz"), "--split-by", "amass"])
-    with pytest.raises(SystemExit):
-        cli_main(["build", "--src", str(root), "--out", str(tmp_path / "x.npz"), "--split-by", "amass",
-                  "--test-list", str(rep)])
+    for extra in (["--test-list", str(rep)], ["--test-fraction", "0.2"]):
+        with pytest.raises(SystemExit):
+            cli_main(["build", "--src", str(root), "--out", str(tmp_path / "x.npz"), "--split-by", "amass", *extra])
 
 
 def test_split_names():
     assert library.amass_subset_split("AMASS/BMLrub/rub001/a_poses") == ("BMLrub", library.SPLIT_TRAIN)
     assert library.amass_subset_split("data/ssm_synced/x/y") == ("ssm_synced", library.SPLIT_TEST)
     assert library.amass_subset_split("CMU") == (None, None)  # the file name is not a folder
+    # the first folder that names a sub-dataset decides, a left-out one included
+    assert library.amass_subset_split("AMASS/GRAB/KIT/x_poses") == ("GRAB", None)
+    assert library.amass_subset_split("data/mine/x_poses") == (None, None)
     with pytest.raises(ValueError, match="split must be one of 'train', 'test', 'valid'"):
         library.split_code("val")
