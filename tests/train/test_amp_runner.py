@@ -15,7 +15,7 @@ from train.runner import Runner
 
 # the plain imitator's checkpoint, as before AMP existed
 PLAIN_CHECKPOINT_KEYS = {"kind", "version", "iteration", "samples", "world_size", "obs_dim", "act_dim", "ppo",
-                         "network", "ppo_config", "config", "env_config", "rng", "obs", "episode_return", "env",
+                         "network", "ppo_config", "config", "env_config", "rng", "obs", "episode_return", "stats_pending", "env",
                          "trained_clips", "trained_clips_partial"}
 
 
