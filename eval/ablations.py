@@ -29,8 +29,10 @@ starts only while more than --eval-reserve seconds remain. Running the same comm
 continues where it stopped, so the table can grow over several device calls. At the end it
 writes table.md and table.json with the rows that are complete so far.
 
---extra is a string of overrides for every row's trainer (shlex-split, after the row's own, so
-it wins): e.g. "--num-worlds 8192 --ppo.horizon 32". --distill-extra and --scratch-extra reach
+The distilled rows train in the teacher's env (train.distill_pulse takes the teacher's action
+mode, goal form and the other settings its actions depend on), and the no-distill row is given
+the same settings as overrides. --extra is a string of overrides for every row's trainer
+(shlex-split, after the row's own, so it wins): e.g. "--num-worlds 8192 --ppo.horizon 32". --distill-extra and --scratch-extra reach
 one trainer only (the pulse table uses two). --rows picks a subset of the rows.
 """
 
@@ -95,6 +97,8 @@ def trainer_argv(args, trainer: str, own: list[str], progressive: bool, run_dir:
         argv += ["--time-limit", str(max(1.0, seconds_left))]
     if trainer == "distill":
         argv += ["--teacher", args.teacher]
+    if trainer == "scratch":  # the same env as the distilled rows, which take the teacher's
+        argv += getattr(args, "teacher_env_flags", [])
     if progressive:
         argv += ["--mining.enabled", "--eval-every", str(args.eval_every)]
     if (run_dir / "latest.pt").is_file():
@@ -218,8 +222,14 @@ def main(argv=None) -> list[dict]:
         rows = tuple(r for r in rows if r[0] in wanted)
     if not pathlib.Path(args.motions).is_file():
         raise SystemExit(f"--motions: no such file {args.motions}")
-    if args.table == "pulse" and not pathlib.Path(args.teacher).is_file():
-        raise SystemExit(f"--teacher: no such file {args.teacher!r} (the pulse table distils it)")
+    if args.table == "pulse":
+        if not pathlib.Path(args.teacher).is_file():
+            raise SystemExit(f"--teacher: no such file {args.teacher!r} (the pulse table distils it)")
+        from train.policy import load_teacher, teacher_env_flags
+
+        # the distilled rows take the teacher's env settings (action mode, goal form, ...); the
+        # from-scratch row gets them as overrides, so all rows train in one env
+        args.teacher_env_flags = teacher_env_flags(load_teacher(args.teacher).env_config)
     if args.samples < 1:
         raise SystemExit(f"--samples must be >= 1, got {args.samples}")
     out = pathlib.Path(args.out)

@@ -527,14 +527,21 @@ class DistillArgs:
 def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat16,
           start_time: float | None = None) -> dict:
     from train.imitate import join_ranks, make_rank_env
-    from train.policy import check_teacher_env, load_teacher
+    from train.policy import adopt_teacher_env, check_teacher_env, load_teacher
 
     if not cfg.teacher:
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
     cfg, rank = join_ranks(cfg)  # under torchrun: this rank's device
     try:
         teacher = load_teacher(cfg.teacher, cfg.run.device)
-        # its action labels mean something only in the env it was trained in
+        # its action labels mean something only in the env it was trained in: the student's env
+        # takes the teacher's settings it left at their defaults, and must agree on the rest
+        env_cfg, adopted = adopt_teacher_env(getattr(teacher, "env_config", None), cfg.env)
+        if adopted:
+            cfg = dataclasses.replace(cfg, env=env_cfg)
+            if rank == 0:
+                print("[pulse] the student's env takes the teacher's " + ", ".join(
+                    f"{k} = {getattr(env_cfg, k)!r}" for k in adopted) + f" ({cfg.teacher})")
         check_teacher_env(cfg.teacher, getattr(teacher, "env_config", None), cfg.env)
         env, evaluator = make_rank_env(cfg, rank)
         distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)

@@ -424,6 +424,50 @@ TEACHER_CONTRACT_FIELDS = ("action_mode", "clip_actions", "residual_clamp", "phy
                            "far_distance")
 
 
+def _same(a, b) -> bool:
+    return (tuple(a) if isinstance(a, list) else a) == (tuple(b) if isinstance(b, list) else b)
+
+
+def adopt_teacher_env(teacher_env_config: dict, env_config):
+    """The student's env with the teacher's contract settings where the student left them at the
+    ImitationConfig default: (new config, names of the fields taken). A field set away from the
+    default on purpose is kept, so that check_teacher_env then names the conflict."""
+    import dataclasses
+
+    from warp_sim.envs.config import ImitationConfig
+
+    recorded = dict(teacher_env_config or {})
+    default = ImitationConfig()
+    changes = {}
+    for key in TEACHER_CONTRACT_FIELDS:
+        if key not in recorded or not hasattr(env_config, key):
+            continue
+        mine, theirs = getattr(env_config, key), recorded[key]
+        if _same(mine, getattr(default, key)) and not _same(mine, theirs):
+            changes[key] = tuple(theirs) if isinstance(theirs, list) else theirs
+    return (dataclasses.replace(env_config, **changes) if changes else env_config), sorted(changes)
+
+
+def teacher_env_flags(teacher_env_config: dict) -> list[str]:
+    """CLI overrides (--env.NAME VALUE) that set a trainer's env to the teacher's contract settings
+    that differ from the ImitationConfig default (e.g. a from-scratch row beside distilled ones)."""
+    from warp_sim.envs.config import ImitationConfig
+
+    default = ImitationConfig()
+    flags: list[str] = []
+    for key, value in sorted(dict(teacher_env_config or {}).items()):
+        if key not in TEACHER_CONTRACT_FIELDS or not hasattr(default, key) or _same(value, getattr(default, key)):
+            continue
+        name = key.replace("_", "-")
+        if isinstance(value, bool):
+            flags.append(f"--env.{name}" if value else f"--env.no-{name}")
+        elif isinstance(value, (list, tuple)):
+            flags += [f"--env.{name}", *map(str, value)]
+        else:
+            flags += [f"--env.{name}", str(value)]
+    return flags
+
+
 def check_teacher_env(path, teacher_env_config: dict, env_config) -> None:
     """A ValueError naming the teacher file and each contract field whose value differs between
     the teacher's recorded env config and the student's env (``env_config``, an

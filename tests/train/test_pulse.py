@@ -422,6 +422,48 @@ def test_teacher_from_another_env_is_refused(tmp_path, teacher_path, monkeypatch
                             "--device", "cpu", "--env.action-mode", "residual"])
 
 
+def test_student_env_takes_the_teachers_settings_left_at_their_defaults(tmp_path, teacher_path, monkeypatch, capsys):
+    """A teacher trained with residual actions and zero_out_far (a PHC+ export): the student's env
+    takes both where the command left them at the defaults, and says so; the from-scratch ablation
+    row gets the same settings as CLI overrides."""
+    import tyro
+
+    import train.policy as policy
+    import warp_sim.envs
+    from train import distill_pulse, imitate
+    from train.policy import adopt_teacher_env, teacher_env_flags
+    from warp_sim.envs.config import ImitationConfig
+
+    real_load = policy.load_teacher
+    teacher_env = {**real_load(teacher_path).env_config, "action_mode": "residual", "zero_out_far": True}
+
+    def load_residual_teacher(path, device="cpu", **kw):
+        teacher = real_load(path, device, **kw)
+        teacher.env_config = dict(teacher_env)
+        return teacher
+
+    cfg, adopted = adopt_teacher_env(teacher_env, ImitationConfig())
+    assert adopted == ["action_mode", "zero_out_far"] and cfg.action_mode == "residual" and cfg.zero_out_far
+    kept, adopted = adopt_teacher_env(teacher_env, ImitationConfig(substeps=2))  # set on purpose: kept
+    assert kept.substeps == 2 and "substeps" not in adopted
+    flags = teacher_env_flags(teacher_env)
+    assert flags == ["--env.action-mode", "residual", "--env.zero-out-far"]
+    parsed = tyro.cli(distill_pulse.DistillArgs, args=["--teacher", "t", "--motions", "m", *flags])
+    assert parsed.env.action_mode == "residual" and parsed.env.zero_out_far
+
+    monkeypatch.setattr(policy, "load_teacher", load_residual_teacher)
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda motions, n, device, config, seed, step_layout: SelfGoalEnv(n))
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
+    out = tmp_path / "run"
+    distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(out), "--num-worlds", "16",
+                        "--device", "cpu", "--precision", "fp32", "--max-iterations", "1", "--distill.horizon", "4",
+                        "--distill.minibatch-size", "32", "--net.latent-dim", "3", "--net.encoder-hidden", "8",
+                        "--net.prior-hidden", "8", "--net.decoder-hidden", "8"])
+    assert "the student's env takes the teacher's action_mode = 'residual', zero_out_far = True" in capsys.readouterr().out
+    env = json.loads((out / "config.json").read_text())["env"]
+    assert env["action_mode"] == "residual" and env["zero_out_far"] is True
+
+
 def test_quantize_picks_the_same_codes_under_bf16_autocast():
     rng = np.random.default_rng(7)
     e = torch.tensor(rng.normal(size=(256, 16)), dtype=torch.float32)
