@@ -53,6 +53,10 @@ def main(argv=None) -> int:
     from warp_sim.envs import ImitationConfig, ImitationEnv, eval_config
     from warp_sim.export import Rollout, write_usd, write_video
 
+    if args.ckpt is not None and args.ckpt.lower() != "none" and not pathlib.Path(args.ckpt).is_file():
+        # before minutes of motion-library building, not after
+        print(f"error: no policy at {args.ckpt} (pass --ckpt none for open-loop PD)", file=sys.stderr)
+        return 2
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     motions = out / "demo_motions.npz"

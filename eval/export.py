@@ -12,6 +12,7 @@ library kinematically. The model is the built-in SMPL humanoid unless ``--mjcf``
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 
@@ -139,9 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plot", help="training curves (JSONL) or per-clip errors (JSON)")
     pl.add_argument("--log", help="trainer JSONL log")
-    pl.add_argument("--clips", help="per-clip results JSON: [{clip, success, <metric>}, ...]")
+    pl.add_argument("--clips", help="per-clip results JSON: eval.imitation's --out file, or "
+                                    "[{clip, success, <metric>}, ...]")
     pl.add_argument("--keys", nargs="+", default=None, help="metrics to plot (default: all)")
-    pl.add_argument("--metric", default="mpjpe_g_mm", help="per-clip metric")
+    pl.add_argument("--metric", default=None,
+                    help="per-clip metric (default: e_g_mpjpe where the file has it, else mpjpe_g_mm)")
     pl.add_argument("--out", required=True, help="output .png")
     pl.set_defaults(func=_cmd_plot)
     return p
@@ -150,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if getattr(args, "out", None):  # as eval.demo and eval.generate: the output folder is made
+            os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         print(args.func(args))
     except (CLIError, ValueError, FileNotFoundError, KeyError) as err:
         print(f"error: {err}", file=sys.stderr)

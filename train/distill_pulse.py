@@ -562,4 +562,8 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from train.cli import run_main
+
+    sys.exit(run_main(main))

@@ -81,6 +81,9 @@ def join_ranks(cfg):
     when done."""
     from train import distributed
 
+    if torch.device(cfg.run.device).type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"RunConfig.device is {cfg.run.device!r} but torch finds no CUDA device here: "
+                         "give --device cpu")
     device = distributed.init(cfg.run.device)
     if device != cfg.run.device:
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))
@@ -137,4 +140,8 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from train.cli import run_main
+
+    sys.exit(run_main(main))

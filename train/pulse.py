@@ -479,6 +479,14 @@ def load_pulse(path: str | os.PathLike, device="cpu") -> PulseModel:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such PULSE file")
     if path.suffix == ".safetensors":
+        if not is_pulse_file(path):  # e.g. an imitator's policy file: say what it is
+            try:
+                other = read_safetensors_with_meta(path, "policy")[0].get("kind")
+            except ValueError:
+                other = None
+            if other is not None:
+                raise ValueError(f"{path}: not a PULSE model but a {other!r} policy (metadata field 'pulse' "
+                                 "missing); eval.imitation evaluates it, eval.generate needs a PULSE model")
         meta, tensors = read_safetensors_with_meta(path, "pulse")
         if meta.get("kind") != PULSE_KIND:
             raise ValueError(f"{path}: metadata field 'kind' is not {PULSE_KIND!r}")

@@ -678,6 +678,13 @@ class Runner:
                     print(f"[runner] warm start from {run.init_from} at iteration {self.iteration}, "
                           f"{self.samples} samples" + (f"; critic alone until iteration {self.actor_frozen_until}"
                                                        if self.actor_frozen_until > self.iteration else ""))
+                # the counts go on from the warm start: a limit already reached would train nothing
+                for limit, name, what, count in ((run.max_iterations, "max_iterations", "iteration", self.iteration),
+                                                 (run.max_samples, "max_samples", "samples", self.samples)):
+                    if limit and count >= limit:
+                        raise ValueError(f"{run.init_from}: the warm start is at {what} {count}, "
+                                         f"RunConfig.{name} is {limit}: nothing would train (the counts go on "
+                                         f"from the warm start); give --{name.replace('_', '-')} above {count}")
             if self.miner is not None:  # the first episodes already sample the miner's clips
                 self.env.set_clip_weights(self.miner.weights().to(torch.float32))
             self.obs = self.env.reset()

@@ -77,8 +77,18 @@ def test_config_file_and_flags(config_file, tmp_path):
         PHCPlusConfig(motions="m.npz", num_primitives=1).check()
     with pytest.raises(ValueError, match="stop_after"):
         PHCPlusConfig(motions="m.npz", stop_after="primitive_7").check()
-    with pytest.raises(ValueError, match=r"PHCPlusConfig.recovery.max_samples must be a number >= 0, got '1e9'"):
-        PHCPlusConfig.from_dict({"motions": "m.npz", "recovery": {"max_samples": "1e9"}}).check()
+    # a value of the wrong type is named with its field
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.recovery.max_samples is '1e9' \(str\); expected an integer"):
+        PHCPlusConfig.from_dict({"motions": "m.npz", "recovery": {"max_samples": "1e9"}})
+    bad.write_text(json.dumps({"run": {"num_worlds": "eight"}}))
+    with pytest.raises(ValueError, match=r"bad\.json: PHCPlusConfig.run.num_worlds is 'eight' \(str\); expected an integer"):
+        load_config_file(bad)
+    bad.write_text(json.dumps({"env": {"zero_out_far": 1}, "num_primitives": 3.0}))
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.env.zero_out_far is 1 \(int\); expected true/false"):
+        load_config_file(bad)
+    assert PHCPlusConfig.from_dict({"num_primitives": 3.0, "recovery": {"max_samples": 1e9}}).recovery.max_samples == 10**9
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.recovery.max_samples must be a number >= 0, got -1"):
+        PHCPlusConfig.from_dict({"motions": "m.npz", "recovery": {"max_samples": -1}}).check()
     with pytest.raises(ValueError, match="PHCPlusConfig.composer: set max_iterations"):
         PHCPlusConfig.from_dict({"motions": "m.npz", "composer": {"max_samples": 0}}).check()
 

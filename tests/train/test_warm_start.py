@@ -62,8 +62,10 @@ def test_a_new_run_starts_from_it(trained, tmp_path):
     first, latest = trained
     warm = export_warm_start(latest, tmp_path / "warm.safetensors", dtype=torch.float32)
     second = _runner(tmp_path / "second", 3, init_from=str(warm))
-    # iteration 3 reached: learn() loads the warm start and stops at once, with the loaded state
-    second.learn()
+    # iteration 3 reached: learn() loads the warm start, then says that nothing would train
+    with pytest.raises(ValueError, match=r"warm\.safetensors: the warm start is at iteration 3, "
+                                         r"RunConfig\.max_iterations is 3: nothing would train"):
+        second.learn()
     assert second.iteration == 3 and second.samples == first.samples
     for name in ("actor", "critic"):
         for (k, a), b in zip(getattr(first.ppo, name).state_dict().items(),
@@ -116,10 +118,10 @@ def _policy_file(latest, tmp_path):
 def test_a_run_starts_from_a_policy_file_with_a_fresh_critic(trained, tmp_path):
     first, latest = trained
     policy = _policy_file(latest, tmp_path)
-    # iteration 3 reached: learn() loads the policy and stops at once, with the loaded state
+    # the loaded state, before any training
     second = _runner(tmp_path / "second", 3, init_from=str(policy), critic_warmup=2)
     fresh = _runner(tmp_path / "fresh", 0)  # same seed: the critic a new run starts with
-    second.learn()
+    second.warm_start(policy)
     assert second.iteration == 3 and second.samples == first.samples and second.actor_frozen_until == 5
     for (k, a), b in zip(first.ppo.actor.state_dict().items(), second.ppo.actor.state_dict().values()):
         assert torch.equal(a, b), k
@@ -195,7 +197,7 @@ def test_the_trained_clips_travel_through_checkpoints_exports_and_warm_starts(tr
     torch.manual_seed(7)
     env = FakeTrackingEnv(64)
     env.clip_names = ["other"] + env.clip_names[1:]
-    second = Runner(env, tiny_config(tmp_path / "second", num_worlds=64, max_iterations=3,
+    second = Runner(env, tiny_config(tmp_path / "second", num_worlds=64, max_iterations=4,
                                      init_from=str(policy_path)))
     second.learn()
     assert second.trained_clips == sorted(set(names) | {"other"}) and not second.trained_clips_partial
@@ -204,7 +206,7 @@ def test_the_trained_clips_travel_through_checkpoints_exports_and_warm_starts(tr
     meta.pop("trained_clips")
     bare = tmp_path / "bare.safetensors"
     save_file({k: v.contiguous() for k, v in tensors.items()}, str(bare), metadata={"policy": json.dumps(meta)})
-    third = _runner(tmp_path / "third", 3, init_from=str(bare))
+    third = _runner(tmp_path / "third", 4, init_from=str(bare))
     third.learn()
     assert third.trained_clips == names and third.trained_clips_partial
     assert trained_overlap(load_policy(bare), names) is None

@@ -618,6 +618,12 @@ def test_plot_per_clip_errors(tmp_path):
         plot_per_clip_errors(results, tmp_path / "x.png", metric="e_mpjpe")
     with pytest.raises(ValueError, match="non-empty"):
         plot_per_clip_errors([], tmp_path / "x.png")
+    # eval.imitation's own output: {"summary", "per_clip": [{"name", "success", "e_g_mpjpe", ...}]}
+    per_clip = [{"name": f"clip_{i}", "success": i != 1, "e_g_mpjpe": None if i == 3 else 20.0 + i,
+                 "e_mpjpe": 10.0} for i in range(4)]
+    (tmp_path / "metrics.json").write_text(json.dumps({"summary": {"succ": 0.75}, "per_clip": per_clip}))
+    assert plot_per_clip_errors(str(tmp_path / "metrics.json"), tmp_path / "eval.png") == 4
+    assert plot_per_clip_errors(str(tmp_path / "metrics.json"), tmp_path / "eval2.png", metric="e_mpjpe") == 4
 
 
 # ------------------------------------------------------------------------------------------------
@@ -640,6 +646,9 @@ def test_cli(tmp_path, tiny_model, monkeypatch, capsys):
                                                         "reward": i}) for i in range(3)])
     assert cli.main(["plot", "--log", str(log), "--out", str(tmp_path / "c.png")]) == 0
     assert (tmp_path / "c.png").exists()
+    # the CLI makes the output folder, as eval.demo does
+    assert cli.main(["plot", "--log", str(log), "--out", str(tmp_path / "new" / "dir" / "c.png")]) == 0
+    assert (tmp_path / "new" / "dir" / "c.png").exists()
     capsys.readouterr()
     assert cli.main(["usd", "--rollout", str(tmp_path / "missing.npz"), "--out",
                      str(tmp_path / "m.usdc")]) == 2

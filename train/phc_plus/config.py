@@ -138,7 +138,10 @@ class PHCPlusConfig:
         values = {}
         for key, value in d.items():
             if key == "env":
-                values[key] = ImitationConfig.from_dict(_table(value, f"{where}.env"))
+                table = _table(value, f"{where}.env")
+                env_default = ImitationConfig()
+                values[key] = ImitationConfig.from_dict(
+                    {k: _checked(f"{where}.env.{k}", v, getattr(env_default, k, None)) for k, v in table.items()})
             elif key in nested:
                 kind = nested[key]
                 table = _table(value, f"{where}.{key}")
@@ -146,11 +149,42 @@ class PHCPlusConfig:
                 bad = sorted(set(table) - fields)
                 if bad:
                     raise ValueError(f"{where}.{key}: unknown fields {bad}")
+                base = getattr(defaults, key)
+                table = {k: _checked(f"{where}.{key}.{k}", v, getattr(base, k)) for k, v in table.items()}
                 # a table overrides the defaults of PHC+ (e.g. AMP on), field by field
-                values[key] = dataclasses.replace(getattr(defaults, key), **table)
+                values[key] = dataclasses.replace(base, **table)
             else:
-                values[key] = value
+                values[key] = _checked(f"{where}.{key}", value, getattr(defaults, key))
         return cls(**values)
+
+
+def _checked(where: str, value, default):
+    """``value`` of a config file for a field whose default is ``default``, of the default's type
+    (an int field takes a whole float such as 3e9, a float field an int, a tuple field a list);
+    a ValueError naming the field otherwise. A field whose default is None takes any value."""
+    if default is None or value is None:
+        return value
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    elif isinstance(default, (tuple, list)):
+        ok = isinstance(value, (tuple, list))
+        value = type(default)(value) if ok else value
+    else:
+        return value
+    if not ok:
+        kind = {"bool": "true/false", "int": "an integer", "float": "a number", "str": "a string"}.get(
+            type(default).__name__, "a list")
+        raise ValueError(f"{where} is {value!r} ({type(value).__name__}); expected {kind} (the default is {default!r})")
+    return value
 
 
 def _table(value, where: str) -> dict:

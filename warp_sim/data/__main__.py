@@ -11,7 +11,7 @@ Transitions_mocap and SSM_synced, valid HumanEva, MPI_HDM05, SFU and MPI_mosh, t
 train; a clip of a sub-dataset in none of them is left out and named in the report), and written
 into one cache file. Progress goes to stderr, the summary to stdout.
 
-    python -m warp_sim.data subset --in motions.npz --out one.npz --clip NAME_SUFFIX [...]
+    python -m warp_sim.data subset --in motions.npz --out one.npz --clip NAME_SUFFIX [--clip NAME_SUFFIX ...]
 
 writes the clips whose names end with the given suffixes into a new cache (e.g. the single
 walking clip of a quick training run).

@@ -107,7 +107,7 @@ def plot_training_curves(jsonl_path: str | os.PathLike, out_png: str | os.PathLi
     return keys
 
 
-def _load_results(results, metric: str) -> tuple[list[dict], str]:
+def _load_results(results, metric: str | None) -> tuple[list[dict], str, str]:
     source = "results"
     if isinstance(results, (str, os.PathLike)):
         source = os.fspath(results)
@@ -118,34 +118,44 @@ def _load_results(results, metric: str) -> tuple[list[dict], str]:
                 results = json.load(f)
             except json.JSONDecodeError as err:
                 raise ValueError(f"{source}:{err.lineno}: not valid JSON ({err.msg})") from None
-        if isinstance(results, dict) and isinstance(results.get("clips"), list):
-            results = results["clips"]  # allow {"clips": [...], ...} summaries too
+        if isinstance(results, dict):
+            # eval.imitation's output ({"summary", "per_clip": [{"name", "success", "e_g_mpjpe", ...}]})
+            # or {"clips": [...], ...} summaries
+            for key in ("per_clip", "clips"):
+                if isinstance(results.get(key), list):
+                    results = results[key]
+                    break
     if not isinstance(results, list) or not results:
         raise ValueError(f"{source}: expected a non-empty list of per-clip result objects")
+    if metric is None:  # eval.imitation's global MPJPE, else the older name
+        metric = "e_g_mpjpe" if isinstance(results[0], dict) and "e_g_mpjpe" in results[0] else "mpjpe_g_mm"
     rows = []
     for i, r in enumerate(results):
         if not isinstance(r, dict):
             raise ValueError(f"{source}: entry {i} is not an object")
-        for field in ("clip", "success", metric):
+        name_field = "clip" if "clip" in r else "name"
+        for field in (name_field, "success", metric):
             if field not in r:
-                raise ValueError(f"{source}: entry {i} has no field {field!r}")
+                raise ValueError(f"{source}: entry {i} has no field {field!r}"
+                                 + (" (nor 'name')" if field == "name" else ""))
         if not isinstance(r["success"], bool):
             raise ValueError(f"{source}: entry {i} field 'success' must be true/false")
-        value = r[metric]
+        value = float("nan") if r[metric] is None else r[metric]  # None: a clip with no scored step
         if not (_is_number(value) or (isinstance(value, float) and math.isnan(value))):
             raise ValueError(f"{source}: entry {i} field {metric!r} must be a number, "
                              f"got {value!r}")
-        rows.append({"clip": str(r["clip"]), "success": r["success"], "value": float(value)})
-    return rows, source
+        rows.append({"clip": str(r[name_field]), "success": r["success"], "value": float(value)})
+    return rows, source, metric
 
 
 def plot_per_clip_errors(results, out_png: str | os.PathLike,
-                         metric: str = "mpjpe_g_mm", max_clips: int = 80) -> int:
+                         metric: str | None = None, max_clips: int = 80) -> int:
     """Horizontal bars of ``metric`` per clip, sorted by error (worst on top); failed clips are
-    red and hatched. ``results``: list of ``{"clip", "success", metric}`` dicts or a JSON file of
-    that. With more than ``max_clips`` clips only the failed ones and then the worst successes
+    red and hatched. ``results``: list of ``{"clip" (or "name"), "success", metric}`` dicts or a
+    JSON file of that, eval.imitation's output included; ``metric`` None: ``e_g_mpjpe`` where the
+    entries have it, else ``mpjpe_g_mm``. With more than ``max_clips`` clips only the failed ones and then the worst successes
     are drawn (a chart of 10k bars is unreadable). Returns the number of clips plotted."""
-    rows, _ = _load_results(results, metric)
+    rows, _, metric = _load_results(results, metric)
     total, n_fail = len(rows), sum(not r["success"] for r in rows)
 
     def error_key(r):
