@@ -15,11 +15,13 @@ frame ``k``. Per clip:
   both, and the error after a similarity Procrustes fit of the simulated bodies to the reference.
   PA-MPJPE is off by default (``pa_mpjpe=True`` turns it on): it needs a batched 3x3 SVD per step,
   and torch's SVD synchronises a CUDA device with the host.
-- E_vel: velocities ``v_j = p_{j+1} - p_j`` for j = 0 .. S-1, i.e. frame 0 enters as ``p_0``
-  (S samples, the same count as the position errors); sample = mean over bodies of
-  ``||v_j - v_ref_j||``.
-- E_acc: accelerations ``a_j = p_{j-1} - 2 p_j + p_{j+1}`` for j = 1 .. S-1 (S - 1 samples; again
-  frame 0 is ``p_0``); sample = mean over bodies of ``||a_j - a_ref_j||``.
+- E_vel: velocities ``v_j = p_{j+1} - p_j`` for j = 1 .. S-1 (S - 1 samples); sample = mean
+  over bodies of ``||v_j - v_ref_j||``.
+- E_acc: accelerations ``a_j = p_{j-1} - 2 p_j + p_{j+1}`` for j = 2 .. S-1 (S - 2 samples);
+  sample = mean over bodies of ``||a_j - a_ref_j||``.
+- Both over the scored steps only, as the public code differentiates the positions it collects
+  after each step (PHC im_amp.py ``_post_step_eval`` -> SMPLSim ``compute_metrics_lite``): frame 0,
+  the start state, enters neither.
 
 Per-clip sums (metres) and sample counts are kept, so summaries are frame-weighted over clips:
 ``summarize`` gives mm (E_vel mm/frame, E_acc mm/frame^2) over successful clips (the reported
@@ -172,13 +174,14 @@ class ImitationMetrics:
             self.sums["pa_mpjpe_sum"] += act_f * procrustes_error(p, q).mean(dim=1).double()
         self.counts["pos_count"] += active.long()
 
-        # v_{k-1} = p_k - p_{k-1}
-        vel_err = torch.linalg.norm((p - self._prev_sim) - (q - self._prev_ref), dim=-1)
-        self.sums["vel_sum"] += act_f * vel_err.mean(dim=1).double()
-        self.counts["vel_count"] += active.long()
+        # v_{k-1} = p_k - p_{k-1}, from step 2 on (p_{k-1} a scored step, not frame 0)
+        if k >= 2:
+            vel_err = torch.linalg.norm((p - self._prev_sim) - (q - self._prev_ref), dim=-1)
+            self.sums["vel_sum"] += act_f * vel_err.mean(dim=1).double()
+            self.counts["vel_count"] += active.long()
 
-        # a_{k-1} = p_{k-2} - 2 p_{k-1} + p_k, needs k >= 2
-        if self._prev2_sim is not None:
+        # a_{k-1} = p_{k-2} - 2 p_{k-1} + p_k, from step 3 on
+        if k >= 3:
             acc_sim = self._prev2_sim - 2.0 * self._prev_sim + p
             acc_ref = self._prev2_ref - 2.0 * self._prev_ref + q
             acc_err = torch.linalg.norm(acc_sim - acc_ref, dim=-1)

@@ -53,10 +53,10 @@ def test_constant_offset_after_start(rng):
     assert mean_mm(pc, "e_g_mpjpe") == pytest.approx(100.0, abs=1e-3)
     assert mean_mm(pc, "e_mpjpe") == pytest.approx(0.0, abs=1e-3)
     assert mean_mm(pc, "e_pa_mpjpe") == pytest.approx(0.0, abs=1e-2)
-    # frame 0 enters vel/acc: v_0 is 10 cm off, v_1, v_2 exact -> 100/3; a_1 off by 10 cm, a_2 exact
-    assert mean_mm(pc, "e_vel") == pytest.approx(100.0 / 3.0, abs=1e-3)
-    assert mean_mm(pc, "e_acc") == pytest.approx(50.0, abs=1e-3)
-    assert [int(pc[k][0]) for k in ("pos_count", "vel_count", "acc_count")] == [3, 3, 2]
+    # frame 0 enters neither vel nor acc (the public code's rule): v_1, v_2 and a_2 are exact
+    assert mean_mm(pc, "e_vel") == pytest.approx(0.0, abs=1e-3)
+    assert mean_mm(pc, "e_acc") == pytest.approx(0.0, abs=1e-3)
+    assert [int(pc[k][0]) for k in ("pos_count", "vel_count", "acc_count")] == [3, 2, 1]
     assert not bool(pc["failed"][0]) and int(pc["fail_step"][0]) == -1
 
 
@@ -87,9 +87,10 @@ def test_one_frame_spike(rng):
     sim[2, ..., 1] += 0.03
     pc = run(sim, ref, [4])
     assert mean_mm(pc, "e_g_mpjpe") == pytest.approx(30.0 / 4, abs=1e-3)
-    assert mean_mm(pc, "e_vel") == pytest.approx((0 + 30 + 30 + 0) / 4, abs=1e-3)
-    # a_1 = +d, a_2 = -2d, a_3 = +d over 3 samples
-    assert mean_mm(pc, "e_acc") == pytest.approx((30 + 60 + 30) / 3, abs=1e-3)
+    # v_1 = +d, v_2 = -d, v_3 = 0 (from the scored steps 1 .. 4 only)
+    assert mean_mm(pc, "e_vel") == pytest.approx((30 + 30 + 0) / 3, abs=1e-3)
+    # a_2 = -2d, a_3 = +d over 2 samples
+    assert mean_mm(pc, "e_acc") == pytest.approx((60 + 30) / 2, abs=1e-3)
 
 
 def test_failure_at_the_step_and_not_before():
@@ -137,8 +138,8 @@ def test_worlds_of_different_lengths(rng):
     sim[1:, 2] += 5.0  # world 2 has no step at all (a one-frame clip)
     pc = run(sim, ref, [3, 1, 0])
     assert pc["pos_count"].tolist() == [3, 1, 0]
-    assert pc["vel_count"].tolist() == [3, 1, 0]
-    assert pc["acc_count"].tolist() == [2, 0, 0]
+    assert pc["vel_count"].tolist() == [2, 0, 0]
+    assert pc["acc_count"].tolist() == [1, 0, 0]
     assert pc["failed"].tolist() == [False, False, False]
     assert 1000 * float(pc["g_mpjpe_sum"][1]) == pytest.approx(20.0, abs=1e-3)
     assert float(pc["g_mpjpe_sum"][2]) == 0.0
@@ -226,13 +227,15 @@ def np_clip(sim, ref, n_frames, eval_mask):
     d = np.linalg.norm(p - q, axis=-1)  # (N, B)
     bad = np.flatnonzero(d[1:, eval_mask].mean(1) > 0.5)
     fail_step = int(bad[0]) + 1 if bad.size else -1
-    out = {"fail_step": fail_step, "n_pos": S, "n_vel": S, "n_acc": max(S - 1, 0)}
+    out = {"fail_step": fail_step, "n_pos": S, "n_vel": max(S - 1, 0), "n_acc": max(S - 2, 0)}
     out["g"] = d[1:].mean(1).sum()
     out["l"] = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1)[1:].mean(1).sum()
     out["pa"] = sum(np_procrustes(p[t], q[t]).mean() for t in range(1, n_frames))
-    out["v"] = np.linalg.norm(np.diff(p, axis=0) - np.diff(q, axis=0), axis=-1).mean(1).sum()
+    # velocities and accelerations of the scored steps 1 .. S (the positions PHC collects)
+    ps, qs = p[1:], q[1:]
+    out["v"] = np.linalg.norm(np.diff(ps, axis=0) - np.diff(qs, axis=0), axis=-1).mean(1).sum() if S >= 2 else 0.0
     acc = lambda x: x[:-2] - 2 * x[1:-1] + x[2:]  # noqa: E731
-    out["a"] = np.linalg.norm(acc(p) - acc(q), axis=-1).mean(1).sum() if n_frames >= 3 else 0.0
+    out["a"] = np.linalg.norm(acc(ps) - acc(qs), axis=-1).mean(1).sum() if S >= 3 else 0.0
     return out
 
 
