@@ -19,6 +19,6 @@ def run_main(main) -> int:
     except (FileNotFoundError, ValueError) as err:
         if os.environ.get("WARP_SIM_TRACEBACK"):
             raise
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {err}\n(WARP_SIM_TRACEBACK=1 shows where it was raised)", file=sys.stderr)
         return 2
     return 0

@@ -428,15 +428,25 @@ def _same(a, b) -> bool:
     return (tuple(a) if isinstance(a, list) else a) == (tuple(b) if isinstance(b, list) else b)
 
 
+def _recorded_contract(teacher_env_config: dict) -> dict:
+    """A teacher's recorded env config read as ImitationConfig.from_dict reads it: a file from
+    before the residual clamp has none (residual_clamp 0), as it was trained."""
+    recorded = dict(teacher_env_config or {})
+    if recorded:
+        recorded.setdefault("residual_clamp", 0.0)
+    return recorded
+
+
 def adopt_teacher_env(teacher_env_config: dict, env_config):
-    """The student's env with the teacher's contract settings where the student left them at the
-    ImitationConfig default: (new config, names of the fields taken). A field set away from the
-    default on purpose is kept, so that check_teacher_env then names the conflict."""
+    """The student's env with the teacher's contract settings where the student's value is the
+    ImitationConfig default: (new config, names of the fields taken; the caller prints them). A
+    value equal to the default counts as not given, even when passed as a flag; a field set to
+    another value is kept, so that check_teacher_env then names the conflict."""
     import dataclasses
 
     from warp_sim.envs.config import ImitationConfig
 
-    recorded = dict(teacher_env_config or {})
+    recorded = _recorded_contract(teacher_env_config)
     default = ImitationConfig()
     changes = {}
     for key in TEACHER_CONTRACT_FIELDS:
@@ -455,7 +465,7 @@ def teacher_env_flags(teacher_env_config: dict) -> list[str]:
 
     default = ImitationConfig()
     flags: list[str] = []
-    for key, value in sorted(dict(teacher_env_config or {}).items()):
+    for key, value in sorted(_recorded_contract(teacher_env_config).items()):
         if key not in TEACHER_CONTRACT_FIELDS or not hasattr(default, key) or _same(value, getattr(default, key)):
             continue
         name = key.replace("_", "-")
@@ -471,8 +481,9 @@ def teacher_env_flags(teacher_env_config: dict) -> list[str]:
 def check_teacher_env(path, teacher_env_config: dict, env_config) -> None:
     """A ValueError naming the teacher file and each contract field whose value differs between
     the teacher's recorded env config and the student's env (``env_config``, an
-    ImitationConfig); fields the teacher does not record are not compared."""
-    recorded = dict(teacher_env_config or {})
+    ImitationConfig); fields the teacher does not record are not compared (but a missing
+    residual_clamp is 0, as ImitationConfig.from_dict reads it)."""
+    recorded = _recorded_contract(teacher_env_config)
     ours = env_config.to_dict() if hasattr(env_config, "to_dict") else dict(env_config)
     diffs = []
     for key in TEACHER_CONTRACT_FIELDS:

@@ -87,6 +87,11 @@ def test_config_file_and_flags(config_file, tmp_path):
     with pytest.raises(ValueError, match=r"PHCPlusConfig.env.zero_out_far is 1 \(int\); expected true/false"):
         load_config_file(bad)
     assert PHCPlusConfig.from_dict({"num_primitives": 3.0, "recovery": {"max_samples": 1e9}}).recovery.max_samples == 10**9
+    # an [env] table overrides PHC+'s env field by field: what it leaves out keeps its default
+    env = PHCPlusConfig.from_dict({"env": {"action_mode": "residual"}}).env
+    assert env.action_mode == "residual" and env.residual_clamp == PHCPlusConfig().env.residual_clamp > 0
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.env: unknown fields \['actoin_mode'\]"):
+        PHCPlusConfig.from_dict({"env": {"actoin_mode": "residual"}})
     with pytest.raises(ValueError, match=r"PHCPlusConfig.recovery.max_samples must be a number >= 0, got -1"):
         PHCPlusConfig.from_dict({"motions": "m.npz", "recovery": {"max_samples": -1}}).check()
     with pytest.raises(ValueError, match="PHCPlusConfig.composer: set max_iterations"):

@@ -446,6 +446,11 @@ def test_student_env_takes_the_teachers_settings_left_at_their_defaults(tmp_path
     assert adopted == ["action_mode", "zero_out_far"] and cfg.action_mode == "residual" and cfg.zero_out_far
     kept, adopted = adopt_teacher_env(teacher_env, ImitationConfig(substeps=2))  # set on purpose: kept
     assert kept.substeps == 2 and "substeps" not in adopted
+    # a teacher from before the residual clamp (the shipped imitator) trained without one
+    old = {k: v for k, v in teacher_env.items() if k != "residual_clamp"}
+    cfg_old, adopted = adopt_teacher_env(old, ImitationConfig())
+    assert "residual_clamp" in adopted and cfg_old.residual_clamp == 0.0
+    assert "--env.residual-clamp" in teacher_env_flags(old)
     flags = teacher_env_flags(teacher_env)
     assert flags == ["--env.action-mode", "residual", "--env.zero-out-far"]
     parsed = tyro.cli(distill_pulse.DistillArgs, args=["--teacher", "t", "--motions", "m", *flags])

@@ -138,10 +138,17 @@ class PHCPlusConfig:
         values = {}
         for key, value in d.items():
             if key == "env":
+                # a table of overrides on PHC+'s env, field by field, as the other tables (not
+                # ImitationConfig.from_dict, whose missing-field rules are those of recorded configs)
                 table = _table(value, f"{where}.env")
-                env_default = ImitationConfig()
-                values[key] = ImitationConfig.from_dict(
-                    {k: _checked(f"{where}.env.{k}", v, getattr(env_default, k, None)) for k, v in table.items()})
+                bad = sorted(set(table) - {f.name for f in dataclasses.fields(ImitationConfig)})
+                if bad:
+                    raise ValueError(f"{where}.env: unknown fields {bad}")
+                base = defaults.env
+                table = {k: _checked(f"{where}.env.{k}", v, getattr(base, k)) for k, v in table.items()}
+                if table.get("tracked_bodies") is not None:
+                    table["tracked_bodies"] = tuple(table["tracked_bodies"])
+                values[key] = dataclasses.replace(base, **table)
             elif key in nested:
                 kind = nested[key]
                 table = _table(value, f"{where}.{key}")

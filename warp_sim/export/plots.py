@@ -137,7 +137,7 @@ def _load_results(results, metric: str | None) -> tuple[list[dict], str, str]:
         for field in (name_field, "success", metric):
             if field not in r:
                 raise ValueError(f"{source}: entry {i} has no field {field!r}"
-                                 + (" (nor 'name')" if field == "name" else ""))
+                                 + (" (nor 'clip')" if field == "name" else ""))
         if not isinstance(r["success"], bool):
             raise ValueError(f"{source}: entry {i} field 'success' must be true/false")
         value = float("nan") if r[metric] is None else r[metric]  # None: a clip with no scored step
