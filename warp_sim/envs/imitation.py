@@ -490,10 +490,11 @@ class ImitationEnv:
         self._launch_begin(random_start=1 if random else 0)
         self._reset_state()
         t["recovery_left"].masked_fill_(t["reset"], 0)
+        fallen = None
         if self.config.fall_init_prob > 0.0 and self._fall_pool is not None:
-            self._start_fallen()
+            fallen = self._start_fallen()
         if self.config.far_init_prob > 0.0:
-            self._start_far()
+            self._start_far(fallen)
         self._start_goal_distance()
         if self.config.compute_amp_obs:
             self._fill_amp_history()
@@ -536,8 +537,9 @@ class ImitationEnv:
         self._fall_pool = pool
         return pool
 
-    def _start_fallen(self) -> None:
-        """Some new episodes start from a pooled fallen pose under the reference's root."""
+    def _start_fallen(self) -> torch.Tensor:
+        """Some new episodes start from a pooled fallen pose under the reference's root; returns
+        which (W,) bool."""
         t, W, cfg = self._t, self.num_worlds, self.config
         u = torch.rand(W, device=self.device, generator=self._gen)
         pick = torch.randint(0, self._fall_pool.shape[0], (W,), device=self.device, generator=self._gen)
@@ -551,15 +553,21 @@ class ImitationEnv:
         sim.qacc.masked_fill_(fallen[:, None], 0.0)  # as a reset: no warm start from the old episode
         t["recovery_left"].masked_fill_(fallen, cfg.recovery_steps)
         sim.kinematics()
+        return fallen
 
-    def _start_far(self) -> None:
+    def _start_far(self, fallen: torch.Tensor | None = None) -> None:
         """Some new episodes start with the humanoid moved horizontally away from its reference
-        (uniform over the annulus between far_init_min_distance and far_init_max_distance)."""
+        (uniform over the annulus between far_init_min_distance and far_init_max_distance). Only
+        episodes with a reference-state start (not ``fallen`` ones): the public code moves the
+        reference of its reference-state resets, and a fallen start is not one of them
+        (humanoid_im_getup.py ``_reset_actors``)."""
         t, W, cfg = self._t, self.num_worlds, self.config
         u = torch.rand(W, device=self.device, generator=self._gen)
         u_radius = torch.rand(W, device=self.device, generator=self._gen)
         angle = torch.rand(W, device=self.device, generator=self._gen) * (2.0 * math.pi)
         far = t["reset"] & (u < cfg.far_init_prob)
+        if fallen is not None:
+            far = far & ~fallen
         lo, hi = cfg.far_init_min_distance, cfg.far_init_max_distance
         radius = torch.sqrt(lo * lo + u_radius * (hi * hi - lo * lo))  # uniform over the annulus area
         offset = radius[:, None] * torch.stack([torch.cos(angle), torch.sin(angle)], dim=1)

@@ -125,6 +125,19 @@ def test_far_starts_move_the_humanoid_within_the_annulus(motions_path):  # noqa:
         assert not info["terminated"].any()
 
 
+def test_a_fallen_start_is_not_also_moved_away(motions_path):  # noqa: F811
+    """Fallen and far starts are exclusive, as the public code chains them: a far start moves a
+    reference-state start only (humanoid_im_getup.py _reset_actors), so with both at 1 every
+    world starts fallen under its reference root."""
+    env = make_env(motions_path, num_worlds=6, fall_init_prob=1.0, fall_pool_size=6, far_init_prob=1.0,
+                   far_init_min_distance=2.0, far_init_max_distance=3.0, recovery_steps=30)
+    env.reset()
+    assert (env.sim.qpos[:, 2] < 0.6).all()
+    # a pooled pose lies where it fell while the pool was made, within a metre of its start
+    offset = (env.sim.qpos[:, :2] - env.current_ref_body_pos[:, 0, :2]).norm(dim=1)
+    assert (offset < 2.0).all(), offset  # none moved 2-3 m further away
+
+
 def test_fail_state_probabilities_are_checked():
     from warp_sim.envs import ImitationConfig
 
