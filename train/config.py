@@ -90,7 +90,7 @@ class NetworkConfig:
 
 @dataclasses.dataclass
 class RunConfig:
-    num_worlds: int = 4096
+    num_worlds: int = 3072  # PHC+ (facts.md 5): 98,304 samples an iteration at horizon 32; per rank under torchrun
     device: str = "cuda:0"
     seed: int = 0
     max_iterations: int = 0  # 0: no limit

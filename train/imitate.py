@@ -19,6 +19,7 @@ Several GPUs (docs/training.md): torchrun --standalone --nproc_per_node N -m tra
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 import time
 from typing import Annotated
 
@@ -33,14 +34,14 @@ from warp_sim.envs.config import ImitationConfig  # the config dataclass; the en
 @dataclasses.dataclass
 class ImitateArgs:
     motions: str  # motion-cache .npz path
-    # clips trained on: "train" (the cache's training split; its test clips stay unseen) or "all"
-    split: str = "train"
-    run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = dataclasses.field(default_factory=RunConfig)
-    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
-    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
-    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
-    amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)
-    mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
+    split: str = "train"  # clips trained on: "train" (the cache's training split; its test clips stay unseen) or "all"
+    run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = dataclasses.field(
+        default_factory=RunConfig)  # worlds, device, limits, checkpoints, resume, warm start
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)  # PPO (facts.md 5)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)  # actor and critic MLPs
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)  # the imitation env
+    amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)  # adversarial motion prior (off)
+    mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)  # hard-negative mining (off)
     export: str | None = None  # after training, write the act-only policy (.safetensors) here
 
     def config(self) -> ImitateConfig:
@@ -64,6 +65,7 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     cfg = with_amp_observations(cfg)
     cfg, rank = join_ranks(cfg)
     try:
+        cfg = inherit_env_contract(cfg, rank)
         env, evaluator = make_rank_env(cfg, rank)
         runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
         record = runner.learn()
@@ -73,6 +75,36 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     finally:
         distributed.shutdown()
     return record
+
+
+def inherit_env_contract(cfg: ImitateConfig, rank: int = 0) -> ImitateConfig:
+    """A run that goes on from a policy (--init-from a warm start or policy file) or from its own
+    checkpoint (--resume) takes that file's env settings its actions depend on (action mode,
+    residual clamp, physics, goal form: train.policy.TEACHER_CONTRACT_FIELDS) where the command
+    left them at the ImitationConfig default, so that it acts as the policy was trained and every
+    call of a resumed run builds the same env; a value given otherwise is kept (and a different
+    action mode refused by the runner's warm start)."""
+    from train.policy import adopt_teacher_env
+
+    run = cfg.run
+    recorded, source = None, None
+    latest = pathlib.Path(run.out) / "latest.pt"
+    if run.resume and latest.is_file():
+        ckpt = torch.load(latest, map_location="cpu", weights_only=True, mmap=True)
+        recorded, source = (ckpt.get("env_config") if isinstance(ckpt, dict) else None), latest
+    elif run.init_from and not run.resume:
+        from train.warm_start import read_init_source
+
+        recorded, source = read_init_source(run.init_from)[0].get("env_config"), run.init_from
+    if not recorded:
+        return cfg
+    env, adopted = adopt_teacher_env(recorded, cfg.env)
+    if not adopted:
+        return cfg
+    if rank == 0:
+        print("[imitate] the env takes " + ", ".join(f"{k} = {getattr(env, k)!r}" for k in adopted)
+              + f" from {source}")
+    return dataclasses.replace(cfg, env=env)
 
 
 def join_ranks(cfg):

@@ -104,3 +104,35 @@ def test_step_layout_choices_are_the_simulators():
         RunConfig(step_layout="tiled")
     with pytest.raises(SystemExit):  # the CLI refuses it before anything loads
         imitate.tyro.cli(imitate.ImitateArgs, args=["--motions", "m.npz", "--step-layout", "tiled"])
+
+
+def test_runs_from_a_policy_or_a_checkpoint_take_its_env_settings(tmp_path, monkeypatch, capsys):
+    """--init-from and --resume take the file's action mode and residual clamp (the settings its
+    actions mean something in) where the command gives the defaults; a value given is kept."""
+    built = []
+
+    def fake_env(motions, num_worlds, device, config, seed, step_layout):
+        built.append((config.action_mode, config.residual_clamp))
+        return FakeTrackingEnv(num_worlds, device=device)
+
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", fake_env)
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
+    small = ["--motions", "m.npz", "--num-worlds", "16", "--device", "cpu", "--precision", "fp32", "--ppo.horizon", "4",
+             "--ppo.minibatch-size", "32", "--ppo.mini-epochs", "1", "--network.actor-hidden", "16",
+             "--network.critic-hidden", "16"]
+    first, policy = tmp_path / "first", tmp_path / "policy.safetensors"
+    imitate.main(small + ["--out", str(first), "--max-iterations", "2", "--env.action-mode", "residual",
+                          "--env.residual-clamp", "0.5", "--export", str(policy)])
+    assert built[-1] == ("residual", 0.5)
+    capsys.readouterr()
+    # a new run from the exported policy, no env flags
+    imitate.main(small + ["--out", str(tmp_path / "second"), "--max-iterations", "3", "--init-from", str(policy)])
+    assert built[-1] == ("residual", 0.5)
+    assert "[imitate] the env takes action_mode = 'residual', residual_clamp = 0.5 from" in capsys.readouterr().out
+    # the first run resumed without its flags builds the same env again
+    imitate.main(small + ["--out", str(first), "--max-iterations", "3", "--resume"])
+    assert built[-1] == ("residual", 0.5)
+    # a value given on purpose stays (and a different action mode is refused by the warm start)
+    imitate.main(small + ["--out", str(tmp_path / "third"), "--max-iterations", "3", "--init-from", str(policy),
+                          "--env.residual-clamp", "0.25"])
+    assert built[-1] == ("residual", 0.25)
