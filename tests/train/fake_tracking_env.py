@@ -149,3 +149,22 @@ def tiny_config(out_dir, num_worlds: int = 256, lr: float = 1e-3, log_std: float
         network=NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)),
         run=RunConfig(**run),
     )
+
+
+class Killed(Exception):
+    """A run killed mid-way (the GPU machine taken back), raised by kill_after_save."""
+
+
+def kill_after_save(monkeypatch, trainer_cls, iteration: int):
+    """Make trainer_cls.save raise Killed right after writing the checkpoint of ``iteration``;
+    returns a function that restores the real save."""
+    real_save = trainer_cls.save
+
+    def save_then_die(self):
+        path = real_save(self)
+        if self.iteration == iteration:
+            raise Killed
+        return path
+
+    monkeypatch.setattr(trainer_cls, "save", save_then_die)
+    return lambda: monkeypatch.setattr(trainer_cls, "save", real_save)

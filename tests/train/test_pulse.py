@@ -201,23 +201,13 @@ def test_resume_continues_to_the_same_numbers(tmp_path, teacher_path):
 
 
 def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, teacher_path, monkeypatch):
+    from fake_tracking_env import Killed, kill_after_save
+
     straight = _distill(tmp_path / "straight", teacher_path, 6, checkpoint_every=2, log_every=3)
-
-    class Killed(Exception):
-        pass
-
-    real_save = PulseDistiller.save
-
-    def save_then_die_at_4(self):
-        path = real_save(self)
-        if self.iteration == 4:
-            raise Killed  # taken back right after the checkpoint between two log lines
-        return path
-
-    monkeypatch.setattr(PulseDistiller, "save", save_then_die_at_4)
+    restore = kill_after_save(monkeypatch, PulseDistiller, 4)  # right after a checkpoint between log lines
     with pytest.raises(Killed):
         _distill(tmp_path / "split", teacher_path, 6, checkpoint_every=2, log_every=3)
-    monkeypatch.setattr(PulseDistiller, "save", real_save)
+    restore()
     _distill(tmp_path / "split", teacher_path, 6, checkpoint_every=2, log_every=3, resume=True)
     rows = lambda p: [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
     a, b = rows(tmp_path / "straight"), rows(tmp_path / "split")

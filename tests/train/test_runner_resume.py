@@ -57,23 +57,13 @@ def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, monkeypatch)
     still sums the episodes of every iteration since the last line (the sums travel in the checkpoint)."""
     import pytest
 
+    from fake_tracking_env import Killed, kill_after_save
+
     straight = _train(tmp_path / "straight", 6, checkpoint_every=2, log_every=3)
-
-    class Killed(Exception):
-        pass
-
-    real_save = Runner.save
-
-    def save_then_die_at_4(self):
-        path = real_save(self)
-        if self.iteration == 4:
-            raise Killed  # the machine taken back right after the checkpoint of iteration 4
-        return path
-
-    monkeypatch.setattr(Runner, "save", save_then_die_at_4)
+    restore = kill_after_save(monkeypatch, Runner, 4)  # the machine taken back right after checkpoint 4
     with pytest.raises(Killed):
         _train(tmp_path / "split", 6, checkpoint_every=2, log_every=3)
-    monkeypatch.setattr(Runner, "save", real_save)
+    restore()
     resumed = _train(tmp_path / "split", 6, resume=True, checkpoint_every=2, log_every=3)
     assert resumed.iteration == straight.iteration == 6
     lines = lambda d: [json.loads(x) for x in (tmp_path / d / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
