@@ -525,9 +525,12 @@ class DistillArgs:
 
 
 def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat16,
-          start_time: float | None = None) -> dict:
+          start_time: float | None = None, given: set[str] | None = None) -> dict:
+    """Distil (or resume); ``given``: the command line's flags (train.cli.given_flags): the env
+    fields it does not set are the teacher's."""
     from train.imitate import join_ranks, make_rank_env
-    from train.policy import adopt_teacher_env, check_teacher_env, load_teacher
+    from train.cli import given_env_fields
+    from train.policy import TEACHER_CONTRACT_FIELDS, adopt_teacher_env, check_teacher_env, load_teacher
 
     if not cfg.teacher:
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
@@ -536,7 +539,8 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
         teacher = load_teacher(cfg.teacher, cfg.run.device)
         # its action labels mean something only in the env it was trained in: the student's env
         # takes the teacher's settings it left at their defaults, and must agree on the rest
-        env_cfg, adopted = adopt_teacher_env(getattr(teacher, "env_config", None), cfg.env)
+        env_cfg, adopted = adopt_teacher_env(getattr(teacher, "env_config", None), cfg.env,
+                                             given_env_fields(given, TEACHER_CONTRACT_FIELDS))
         if adopted:
             cfg = dataclasses.replace(cfg, env=env_cfg)
             if rank == 0:
@@ -557,8 +561,10 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
 def main(argv: list[str] | None = None) -> None:
     start_time = time.monotonic()
     args = tyro.cli(DistillArgs, args=argv, description=__doc__)
+    from train.cli import given_flags
+
     train(args.config(), export=args.export, export_dtype=torch.float32 if args.export_fp32 else torch.bfloat16,
-          start_time=start_time)
+          start_time=start_time, given=given_flags(argv))
 
 
 if __name__ == "__main__":

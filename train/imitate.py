@@ -57,7 +57,10 @@ def with_amp_observations(cfg: ImitateConfig) -> ImitateConfig:
     return cfg
 
 
-def train(cfg: ImitateConfig, export: str | None = None, start_time: float | None = None) -> dict:
+def train(cfg: ImitateConfig, export: str | None = None, start_time: float | None = None,
+          given: set[str] | None = None) -> dict:
+    """Train (or resume) one run; ``given``: the command line's flags (train.cli.given_flags), so
+    that a run from a file takes that file's settings for what the command did not set."""
     from train import distributed
     from train.policy import export_policy
     from train.runner import Runner
@@ -65,7 +68,7 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     cfg = with_amp_observations(cfg)
     cfg, rank = join_ranks(cfg)
     try:
-        cfg = inherit_env_contract(cfg, rank)
+        cfg = inherit_env_contract(cfg, rank, given)
         env, evaluator = make_rank_env(cfg, rank)
         runner = Runner(env, cfg, start_time=start_time, evaluator=evaluator)
         record = runner.learn()
@@ -77,34 +80,41 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     return record
 
 
-def inherit_env_contract(cfg: ImitateConfig, rank: int = 0) -> ImitateConfig:
+def inherit_env_contract(cfg: ImitateConfig, rank: int = 0, given: set[str] | None = None) -> ImitateConfig:
     """A run that goes on from a policy (--init-from a warm start or policy file) or from its own
     checkpoint (--resume) takes that file's env settings its actions depend on (action mode,
     residual clamp, physics, goal form: train.policy.TEACHER_CONTRACT_FIELDS) where the command
-    left them at the ImitationConfig default, so that it acts as the policy was trained and every
-    call of a resumed run builds the same env; a value given otherwise is kept (and a different
-    action mode refused by the runner's warm start)."""
-    from train.policy import adopt_teacher_env
+    did not set them (``given``, the command line's flags; None: where they are at the
+    ImitationConfig default), so that it acts as the policy was trained and every call of a resumed
+    run builds the same env; a value given is kept (a different action mode is then refused by the
+    runner's warm start). A resumed run also keeps its checkpoint's --num-worlds unless given."""
+    from train.cli import given_env_fields
+    from train.policy import TEACHER_CONTRACT_FIELDS, adopt_teacher_env
 
     run = cfg.run
-    recorded, source = None, None
+    recorded, source, worlds = None, None, None
     latest = pathlib.Path(run.out) / "latest.pt"
     if run.resume and latest.is_file():
         ckpt = torch.load(latest, map_location="cpu", weights_only=True, mmap=True)
-        recorded, source = (ckpt.get("env_config") if isinstance(ckpt, dict) else None), latest
+        if isinstance(ckpt, dict):
+            recorded, source = ckpt.get("env_config"), latest
+            worlds = ((ckpt.get("config") or {}).get("run") or {}).get("num_worlds")
     elif run.init_from and not run.resume:
         from train.warm_start import read_init_source
 
         recorded, source = read_init_source(run.init_from)[0].get("env_config"), run.init_from
-    if not recorded:
-        return cfg
-    env, adopted = adopt_teacher_env(recorded, cfg.env)
-    if not adopted:
-        return cfg
-    if rank == 0:
-        print("[imitate] the env takes " + ", ".join(f"{k} = {getattr(env, k)!r}" for k in adopted)
-              + f" from {source}")
-    return dataclasses.replace(cfg, env=env)
+    notes = []
+    if worlds is not None and given is not None and "num-worlds" not in given and int(worlds) != run.num_worlds:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(run, num_worlds=int(worlds)))
+        notes.append(f"num_worlds = {int(worlds)}")
+    if recorded:
+        env, adopted = adopt_teacher_env(recorded, cfg.env, given_env_fields(given, TEACHER_CONTRACT_FIELDS))
+        if adopted:
+            cfg = dataclasses.replace(cfg, env=env)
+            notes += [f"{k} = {getattr(env, k)!r}" for k in adopted]
+    if notes and rank == 0:
+        print("[imitate] the run takes " + ", ".join(notes) + f" from {source}")
+    return cfg
 
 
 def join_ranks(cfg):
@@ -168,7 +178,9 @@ def make_clip_evaluator(motions, cfg: ImitateConfig):
 def main(argv: list[str] | None = None) -> None:
     start_time = time.monotonic()  # --time-limit counts from here (env construction included)
     args = tyro.cli(ImitateArgs, args=argv, description=__doc__)
-    train(args.config(), export=args.export, start_time=start_time)
+    from train.cli import given_flags
+
+    train(args.config(), export=args.export, start_time=start_time, given=given_flags(argv))
 
 
 if __name__ == "__main__":

@@ -437,11 +437,12 @@ def _recorded_contract(teacher_env_config: dict) -> dict:
     return recorded
 
 
-def adopt_teacher_env(teacher_env_config: dict, env_config):
-    """The student's env with the teacher's contract settings where the student's value is the
-    ImitationConfig default: (new config, names of the fields taken; the caller prints them). A
-    value equal to the default counts as not given, even when passed as a flag; a field set to
-    another value is kept, so that check_teacher_env then names the conflict."""
+def adopt_teacher_env(teacher_env_config: dict, env_config, given: set[str] | None = None):
+    """The student's env with the teacher's contract settings for the fields not ``given`` on the
+    command line: (new config, names of the fields taken; the caller prints them). A given field
+    is kept, so that check_teacher_env (or the runner's warm start) then names a conflict. Without
+    ``given`` (a caller from code), a field is taken where the student's value is the
+    ImitationConfig default."""
     import dataclasses
 
     from warp_sim.envs.config import ImitationConfig
@@ -453,7 +454,8 @@ def adopt_teacher_env(teacher_env_config: dict, env_config):
         if key not in recorded or not hasattr(env_config, key):
             continue
         mine, theirs = getattr(env_config, key), recorded[key]
-        if _same(mine, getattr(default, key)) and not _same(mine, theirs):
+        unset = key not in given if given is not None else _same(mine, getattr(default, key))
+        if unset and not _same(mine, theirs):
             changes[key] = tuple(theirs) if isinstance(theirs, list) else theirs
     return (dataclasses.replace(env_config, **changes) if changes else env_config), sorted(changes)
 

@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 import torch
 
 import warp_sim.envs
@@ -128,11 +129,17 @@ def test_runs_from_a_policy_or_a_checkpoint_take_its_env_settings(tmp_path, monk
     # a new run from the exported policy, no env flags
     imitate.main(small + ["--out", str(tmp_path / "second"), "--max-iterations", "3", "--init-from", str(policy)])
     assert built[-1] == ("residual", 0.5)
-    assert "[imitate] the env takes action_mode = 'residual', residual_clamp = 0.5 from" in capsys.readouterr().out
-    # the first run resumed without its flags builds the same env again
-    imitate.main(small + ["--out", str(first), "--max-iterations", "3", "--resume"])
+    assert "[imitate] the run takes action_mode = 'residual', residual_clamp = 0.5 from" in capsys.readouterr().out
+    # the first run resumed without its flags builds the same env again, with its world count
+    no_worlds = [a for i, a in enumerate(small) if a != "--num-worlds" and small[i - 1] != "--num-worlds"]
+    imitate.main(no_worlds + ["--out", str(first), "--max-iterations", "3", "--resume"])
     assert built[-1] == ("residual", 0.5)
-    # a value given on purpose stays (and a different action mode is refused by the warm start)
+    assert "num_worlds = 16" in capsys.readouterr().out
+    # a value given on purpose stays, a default value too (and a different action mode is refused)
     imitate.main(small + ["--out", str(tmp_path / "third"), "--max-iterations", "3", "--init-from", str(policy),
                           "--env.residual-clamp", "0.25"])
     assert built[-1] == ("residual", 0.25)
+    with pytest.raises(ValueError, match=r"field 'policy.env_config.action_mode' is 'residual', this run's "
+                                         r"ImitationConfig.action_mode is 'phc'"):
+        imitate.main(small + ["--out", str(tmp_path / "fourth"), "--max-iterations", "3", "--init-from", str(policy),
+                              "--env.action-mode", "phc"])

@@ -457,6 +457,13 @@ def test_student_env_takes_the_teachers_settings_left_at_their_defaults(tmp_path
     assert "the student's env takes the teacher's action_mode = 'residual', zero_out_far = True" in capsys.readouterr().out
     env = json.loads((out / "config.json").read_text())["env"]
     assert env["action_mode"] == "residual" and env["zero_out_far"] is True
+    # a flag given is kept, also at the default value: the conflict is named
+    with pytest.raises(ValueError, match=r"env_config.action_mode is 'residual' in the teacher, 'phc' here"):
+        distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(tmp_path / "r2"),
+                            "--device", "cpu", "--env.action-mode", "phc"])
+    # called from code (no command line): a value equal to the default counts as not given
+    assert adopt_teacher_env(teacher_env, ImitationConfig(), given=None)[1] == ["action_mode", "zero_out_far"]
+    assert adopt_teacher_env(teacher_env, ImitationConfig(), given={"action_mode"})[1] == ["zero_out_far"]
 
 
 def test_quantize_picks_the_same_codes_under_bf16_autocast():
