@@ -80,14 +80,15 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
     return record
 
 
-def inherit_env_contract(cfg: ImitateConfig, rank: int = 0, given: set[str] | None = None) -> ImitateConfig:
+def inherit_env_contract(cfg, rank: int = 0, given: set[str] | None = None, who: str = "imitate"):
     """A run that goes on from a policy (--init-from a warm start or policy file) or from its own
     checkpoint (--resume) takes that file's env settings its actions depend on (action mode,
     residual clamp, physics, goal form: train.policy.TEACHER_CONTRACT_FIELDS) where the command
     did not set them (``given``, the command line's flags; None: where they are at the
     ImitationConfig default), so that it acts as the policy was trained and every call of a resumed
     run builds the same env; a value given is kept (a different action mode is then refused by the
-    runner's warm start). A resumed run also keeps its checkpoint's --num-worlds unless given."""
+    runner's warm start). A resumed run also keeps its checkpoint's --num-worlds unless given.
+    ``cfg``: any trainer config with ``run`` and ``env`` (train.pulse_scratch's too)."""
     from train.cli import given_env_fields
     from train.policy import TEACHER_CONTRACT_FIELDS, adopt_teacher_env
 
@@ -113,7 +114,7 @@ def inherit_env_contract(cfg: ImitateConfig, rank: int = 0, given: set[str] | No
             cfg = dataclasses.replace(cfg, env=env)
             notes += [f"{k} = {getattr(env, k)!r}" for k in adopted]
     if notes and rank == 0:
-        print("[imitate] the run takes " + ", ".join(notes) + f" from {source}")
+        print(f"[{who}] the run takes " + ", ".join(notes) + f" from {source}")
     return cfg
 
 

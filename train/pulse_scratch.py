@@ -197,12 +197,15 @@ class PulseScratchArgs:
 
 
 def train(cfg: PulseScratchConfig, export: str | None = None, export_dtype=torch.bfloat16,
-          start_time: float | None = None) -> dict:
-    from train.imitate import join_ranks, make_rank_env, with_amp_observations
+          start_time: float | None = None, given: set[str] | None = None) -> dict:
+    """Train (or resume); ``given``: the command line's flags, so that a resumed run keeps its
+    checkpoint's env settings and world count for what the command does not set (train.imitate)."""
+    from train.imitate import inherit_env_contract, join_ranks, make_rank_env, with_amp_observations
 
     cfg = with_amp_observations(cfg)
     cfg, rank = join_ranks(cfg)  # under torchrun: this rank's device
     try:
+        cfg = inherit_env_contract(cfg, rank, given, who="pulse_scratch")
         env, evaluator = make_rank_env(cfg, rank)
         runner = BottleneckRunner(env, cfg, start_time=start_time, evaluator=evaluator)
         record = runner.learn()
@@ -217,8 +220,10 @@ def train(cfg: PulseScratchConfig, export: str | None = None, export_dtype=torch
 def main(argv: list[str] | None = None) -> None:
     start_time = time.monotonic()
     args = tyro.cli(PulseScratchArgs, args=argv, description=__doc__)
+    from train.cli import given_flags
+
     train(args.config(), export=args.export, export_dtype=torch.float32 if args.export_fp32 else torch.bfloat16,
-          start_time=start_time)
+          start_time=start_time, given=given_flags(argv))
 
 
 if __name__ == "__main__":

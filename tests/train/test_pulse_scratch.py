@@ -145,6 +145,31 @@ def test_cli_trains_and_exports(tmp_path, monkeypatch):
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
 
 
+def test_cli_resume_keeps_the_runs_env_settings(tmp_path, monkeypatch, capsys):
+    """Resumed without its --env flags and --num-worlds, the run builds the env it started with."""
+    import warp_sim.envs
+    from train import imitate, pulse_scratch
+
+    built = []
+
+    def fake_env(motions, n, device, config, seed, step_layout):
+        built.append((n, config.action_mode, config.residual_clamp))
+        return SelfGoalEnv(n)
+
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", fake_env)
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
+    out = tmp_path / "run"
+    small = ["--motions", "m.npz", "--out", str(out), "--device", "cpu", "--precision", "fp32", "--ppo.horizon", "4",
+             "--ppo.minibatch-size", "32", "--ppo.mini-epochs", "1", "--net.latent-dim", "3", "--net.encoder-hidden",
+             "8", "--net.prior-hidden", "8", "--net.decoder-hidden", "8", "--critic-hidden", "8"]
+    pulse_scratch.main(small + ["--num-worlds", "16", "--max-iterations", "1", "--env.action-mode", "residual",
+                                "--env.residual-clamp", "0.5"])
+    pulse_scratch.main(small + ["--max-iterations", "2", "--resume"])
+    assert built == [(16, "residual", 0.5)] * 2
+    assert "[pulse_scratch] the run takes num_worlds = 16, action_mode = 'residual', residual_clamp = 0.5" \
+        in capsys.readouterr().out
+
+
 def _rank_worker(rank, port, out_dir, result_dir):
     import os
 
