@@ -429,12 +429,12 @@ def _same(a, b) -> bool:
 
 
 def _recorded_contract(teacher_env_config: dict) -> dict:
-    """A teacher's recorded env config read as ImitationConfig.from_dict reads it: a file from
-    before the residual clamp has none (residual_clamp 0), as it was trained."""
+    """A teacher's recorded env config read as ImitationConfig.from_dict reads it: a field it
+    predates has the value it was trained with (no residual clamp before the clamp existed)."""
+    from warp_sim.envs.config import RECORDED_BEFORE_FIELD_EXISTED
+
     recorded = dict(teacher_env_config or {})
-    if recorded:
-        recorded.setdefault("residual_clamp", 0.0)
-    return recorded
+    return {**RECORDED_BEFORE_FIELD_EXISTED, **recorded} if recorded else recorded
 
 
 def adopt_teacher_env(teacher_env_config: dict, env_config, given: set[str] | None = None):
@@ -492,11 +492,7 @@ def check_teacher_env(path, teacher_env_config: dict, env_config) -> None:
         if key not in recorded or key not in ours:
             continue
         theirs, mine = recorded[key], ours[key]
-        if isinstance(theirs, list):
-            theirs = tuple(theirs)
-        if isinstance(mine, list):
-            mine = tuple(mine)
-        if theirs != mine:
+        if not _same(theirs, mine):
             diffs.append(f"env_config.{key} is {theirs!r} in the teacher, {mine!r} here "
                          f"(--env.{key.replace('_', '-')})")
     if diffs:

@@ -121,11 +121,15 @@ class ImitationConfig:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"ImitationConfig: unknown fields {unknown}")
-        d = dict(d)
-        d.setdefault("residual_clamp", 0.0)  # configs from before the clamp: none, as trained
+        d = {**RECORDED_BEFORE_FIELD_EXISTED, **d}
         if d.get("tracked_bodies") is not None:
             d["tracked_bodies"] = tuple(d["tracked_bodies"])
         return cls(**d)
+
+
+# How a recorded env config (a checkpoint's or a policy file's) reads a field it predates: the
+# value the run was trained with, not today's default (before the clamp: none).
+RECORDED_BEFORE_FIELD_EXISTED = {"residual_clamp": 0.0}
 
 
 def eval_config(base: ImitationConfig | None = None) -> ImitationConfig:
