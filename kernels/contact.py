@@ -337,16 +337,74 @@ def _row_bias(m: ModelArrays, f: wp.spatial_vector, lam0: float, k_implicit: flo
 
 
 @wp.func
-def _apply_row_to_b(m: ModelArrays, cm: ContactModel, s: StateArrays, w: int, a: int, b: int,
-                    f: wp.spatial_vector, lam0: float, k_implicit: float):
-    """The opposite side of a body-body row: force -(lam0 + K f.A_b) f on b (a held still).
-    Writes s.body_IA, s.body_pA of body b.
-    """
-    if b >= 0:
-        scale = _row_scale(cm, a, k_implicit)
-        a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
-        s.body_IA[b, w] = s.body_IA[b, w] + _row_inertia(f, k_implicit, scale)
-        s.body_pA[b, w] = s.body_pA[b, w] + f * (lam0 * scale - wp.dot(f * (k_implicit * scale), a_base))
+def _row_to_b(m: ModelArrays, cm: ContactModel, a: int, f: wp.spatial_vector, lam0: float, k_implicit: float):
+    """The opposite side of a body-body row: what the force -(lam0 + K f.A_b) f on b (a held
+    still) adds to b's inertia and bias force (pure)."""
+    scale = _row_scale(cm, a, k_implicit)
+    a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+    return _row_inertia(f, k_implicit, scale), f * (lam0 * scale - wp.dot(f * (k_implicit * scale), a_base))
+
+
+@wp.func
+def _contact_row_terms(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
+                       dt: float, origin: wp.vec3):
+    """The three rows of contact c (normal, then the two tangents): their force directions and
+    free forces, the implicit gains of the normal and tangent rows, and the series scales of the
+    rows on body a (origin: the root body's position, the reference point) (reads only)."""
+    kn = (cm.stiffness * dt + cm.damping) * dt
+    b = cs.body_b[c, w]
+    n = cs.points.normal[_point(cs, w, c)]
+    p = cs.points.pos[_point(cs, w, c)] - origin
+    v = relative_velocity(s, w, cs.body_a[c, w], b)
+    fn = row_force(p, n)
+    vn = wp.dot(fn, v)
+    lam0 = normal_force_at_rest_acc(cm, cs.points.depth[_point(cs, w, c)], vn, dt, b)
+    # friction: viscous rows along both tangents (coefficient of this contact) plus
+    # the explicit force of a contact that left sticking in this step
+    t1, t2 = tangent_basis(n)
+    f1 = row_force(p, t1)
+    f2 = row_force(p, t2)
+    coef = cs.friction_coef[c, w]
+    kt = coef * dt
+    sf = cs.slide_force[c, w]
+    lam1 = -coef * wp.dot(f1, v) + wp.dot(sf, t1)
+    lam2 = -coef * wp.dot(f2, v) + wp.dot(sf, t2)
+    return fn, lam0, f1, lam1, f2, lam2, kn, kt
+
+
+@wp.func
+def contact_rows_on_a(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
+                      dt: float, origin: wp.vec3, ia: wp.spatial_matrix, pa: wp.spatial_vector):
+    """Active contact c's rows added to body a's inertia and bias force (ia, pa): the normal
+    row, then both tangent rows; returns the sums."""
+    fn, lam0, f1, lam1, f2, lam2, kn, kt = _contact_row_terms(m, cm, s, cs, w, c, dt, origin)
+    b = cs.body_b[c, w]
+    scale_n = _row_scale(cm, b, kn)
+    ia = ia + _row_inertia(fn, kn, scale_n)
+    pa = pa + _row_bias(m, fn, lam0, kn, scale_n)
+    scale_t = _row_scale(cm, b, kt)
+    ia = ia + _row_inertia(f1, kt, scale_t) + _row_inertia(f2, kt, scale_t)
+    pa = pa + _row_bias(m, f1, lam1, kt, scale_t) + _row_bias(m, f2, lam2, kt, scale_t)
+    return ia, pa
+
+
+@wp.func
+def contact_rows_on_b(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
+                      dt: float, origin: wp.vec3, ia: wp.spatial_matrix, pa: wp.spatial_vector):
+    """Body-body contact c's rows on its body b (ia, pa: b's inertia and bias force), row by
+    row in the order normal, tangent 1, tangent 2; returns the sums."""
+    fn, lam0, f1, lam1, f2, lam2, kn, kt = _contact_row_terms(m, cm, s, cs, w, c, dt, origin)
+    a = cs.body_a[c, w]
+    i0, p0 = _row_to_b(m, cm, a, fn, lam0, kn)
+    ia = ia + i0
+    pa = pa + p0
+    i1, p1 = _row_to_b(m, cm, a, f1, lam1, kt)
+    ia = ia + i1
+    pa = pa + p1
+    i2, p2 = _row_to_b(m, cm, a, f2, lam2, kt)
+    ia = ia + i2
+    pa = pa + p2
+    return ia, pa
 
 
 @wp.func
@@ -360,7 +418,6 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
     Reads cs (points, bodies, modes, friction_coef, slide_force), s.body_pos, s.body_vel; adds into s.body_IA, s.body_pA (scratch).
     """
     origin = s.body_pos[w, 0]
-    kn = (cm.stiffness * dt + cm.damping) * dt
     run_body = int(-1)
     run_ia = wp.spatial_matrix()
     run_pa = wp.spatial_vector()
@@ -376,31 +433,11 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
                 run_body = a
                 run_ia = wp.spatial_matrix()
                 run_pa = wp.spatial_vector()
-            n = cs.points.normal[_point(cs, w, c)]
-            p = cs.points.pos[_point(cs, w, c)] - origin
-            v = relative_velocity(s, w, a, b)
-            fn = row_force(p, n)
-            vn = wp.dot(fn, v)
-            lam0 = normal_force_at_rest_acc(cm, cs.points.depth[_point(cs, w, c)], vn, dt, b)
-            scale_n = _row_scale(cm, b, kn)
-            run_ia = run_ia + _row_inertia(fn, kn, scale_n)
-            run_pa = run_pa + _row_bias(m, fn, lam0, kn, scale_n)
-            _apply_row_to_b(m, cm, s, w, a, b, fn, lam0, kn)
-            # friction: viscous rows along both tangents (coefficient of this contact) plus
-            # the explicit force of a contact that left sticking in this step
-            t1, t2 = tangent_basis(n)
-            f1 = row_force(p, t1)
-            f2 = row_force(p, t2)
-            coef = cs.friction_coef[c, w]
-            kt = coef * dt
-            sf = cs.slide_force[c, w]
-            scale_t = _row_scale(cm, b, kt)
-            lam1 = -coef * wp.dot(f1, v) + wp.dot(sf, t1)
-            lam2 = -coef * wp.dot(f2, v) + wp.dot(sf, t2)
-            run_ia = run_ia + _row_inertia(f1, kt, scale_t) + _row_inertia(f2, kt, scale_t)
-            run_pa = run_pa + _row_bias(m, f1, lam1, kt, scale_t) + _row_bias(m, f2, lam2, kt, scale_t)
-            _apply_row_to_b(m, cm, s, w, a, b, f1, lam1, kt)
-            _apply_row_to_b(m, cm, s, w, a, b, f2, lam2, kt)
+            run_ia, run_pa = contact_rows_on_a(m, cm, s, cs, w, c, dt, origin, run_ia, run_pa)
+            if b >= 0:
+                ia_b, pa_b = contact_rows_on_b(m, cm, s, cs, w, c, dt, origin, s.body_IA[b, w], s.body_pA[b, w])
+                s.body_IA[b, w] = ia_b
+                s.body_pA[b, w] = pa_b
     if run_body >= 0:
         s.body_IA[run_body, w] = s.body_IA[run_body, w] + run_ia
         s.body_pA[run_body, w] = s.body_pA[run_body, w] + run_pa
@@ -536,6 +573,70 @@ def init_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
 
 
 @wp.func
+def update_contact_mode(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
+                        dt: float, last: int, tolerance: float, origin: wp.vec3) -> int:
+    """update_contact_modes of contact c (origin: the root body's position): 1 if it changed."""
+    changes = int(0)
+    n = cs.points.normal[_point(cs, w, c)]
+    lam, friction, slip, slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
+    friction = friction + cs.slide_force[c, w]
+    mode = cs.mode[c, w]
+    flags = cs.flags[c, w]
+    limit = cs.mu[c, w] * lam
+    if mode == CONTACT_OFF:
+        p = cs.points.pos[_point(cs, w, c)] - origin
+        v = relative_velocity(s, w, cs.body_a[c, w], cs.body_b[c, w])
+        acc = relative_acceleration(m, s, w, cs.body_a[c, w], cs.body_b[c, w])
+        fn = row_force(p, n)
+        if lam > 0.0 and cs.points.depth[_point(cs, w, c)] - dt * (wp.dot(fn, v) + dt * wp.dot(fn, acc)) > 0.0:
+            _set_coef(cm, cs, w, c, coulomb_coef(cm, 0.0, slip, slip_row, inv_mass_b, dt))
+            changes += 1
+        cs.force[c, w] = wp.vec3(0.0)
+    elif lam <= 0.0:
+        cs.mode[c, w] = CONTACT_OFF
+        cs.force[c, w] = wp.vec3(0.0)
+        changes += 1
+    else:
+        mag = wp.length(friction)
+        slack = tolerance * limit + 1.0e-3  # N
+        if mode == CONTACT_STICK:
+            if mag > limit + slack and (flags & REVERSED) == 0:
+                coef = sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt)
+                moving = wp.length(slip) > 2.0 * wp.length(slip_row)
+                if (moving or last != 0) and coef < cm.friction_damping:
+                    # the solve stopped a moving contact: the slip it removed tells the
+                    # contact's mass (sliding_coef), and the viscous coefficient follows:
+                    # implicit, so safe with several contacts on one body and in the last
+                    # solve of the step
+                    _set_coef(cm, cs, w, c, coef)
+                    changes += 1
+                elif last == 0:
+                    # a resting contact: its sticking force projected onto the cone is its
+                    # Coulomb force (along the sticking force and smaller, it cannot reverse
+                    # the slip of that contact alone)
+                    cs.mode[c, w] = CONTACT_SLIDE
+                    cs.friction_coef[c, w] = 0.0
+                    cs.slide_force[c, w] = friction * (limit / mag)
+                    cs.flags[c, w] = flags | EXPLICIT
+                    changes += 1
+        elif (flags & EXPLICIT) == 0:
+            if wp.abs(mag - limit) > slack:
+                _set_coef(cm, cs, w, c, sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt))
+                changes += 1
+        else:
+            sf = cs.slide_force[c, w]
+            if wp.dot(sf, slip_end) > 0.0:
+                cs.flags[c, w] = flags | REVERSED
+                _set_coef(cm, cs, w, c, cm.friction_damping)
+                changes += 1
+            elif wp.abs(mag - limit) > slack:
+                cs.slide_force[c, w] = sf * (limit / wp.max(mag, 1.0e-9))
+                changes += 1
+        cs.force[c, w] = n * lam + friction
+    return changes
+
+
+@wp.func
 def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int,
                          dt: float, last: int, tolerance: float) -> int:
     """After a solve: the force of every contact as the solve applied it, and the changes for
@@ -558,62 +659,7 @@ def update_contact_modes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: C
     origin = s.body_pos[w, 0]
     changes = int(0)
     for c in range(cs.count[w]):
-        n = cs.points.normal[_point(cs, w, c)]
-        lam, friction, slip, slip_end, slip_row, inv_mass_b = evaluate_contact(m, cm, s, cs, w, c, dt)
-        friction = friction + cs.slide_force[c, w]
-        mode = cs.mode[c, w]
-        flags = cs.flags[c, w]
-        limit = cs.mu[c, w] * lam
-        if mode == CONTACT_OFF:
-            p = cs.points.pos[_point(cs, w, c)] - origin
-            v = relative_velocity(s, w, cs.body_a[c, w], cs.body_b[c, w])
-            acc = relative_acceleration(m, s, w, cs.body_a[c, w], cs.body_b[c, w])
-            fn = row_force(p, n)
-            if lam > 0.0 and cs.points.depth[_point(cs, w, c)] - dt * (wp.dot(fn, v) + dt * wp.dot(fn, acc)) > 0.0:
-                _set_coef(cm, cs, w, c, coulomb_coef(cm, 0.0, slip, slip_row, inv_mass_b, dt))
-                changes += 1
-            cs.force[c, w] = wp.vec3(0.0)
-        elif lam <= 0.0:
-            cs.mode[c, w] = CONTACT_OFF
-            cs.force[c, w] = wp.vec3(0.0)
-            changes += 1
-        else:
-            mag = wp.length(friction)
-            slack = tolerance * limit + 1.0e-3  # N
-            if mode == CONTACT_STICK:
-                if mag > limit + slack and (flags & REVERSED) == 0:
-                    coef = sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt)
-                    moving = wp.length(slip) > 2.0 * wp.length(slip_row)
-                    if (moving or last != 0) and coef < cm.friction_damping:
-                        # the solve stopped a moving contact: the slip it removed tells the
-                        # contact's mass (sliding_coef), and the viscous coefficient follows:
-                        # implicit, so safe with several contacts on one body and in the last
-                        # solve of the step
-                        _set_coef(cm, cs, w, c, coef)
-                        changes += 1
-                    elif last == 0:
-                        # a resting contact: its sticking force projected onto the cone is its
-                        # Coulomb force (along the sticking force and smaller, it cannot reverse
-                        # the slip of that contact alone)
-                        cs.mode[c, w] = CONTACT_SLIDE
-                        cs.friction_coef[c, w] = 0.0
-                        cs.slide_force[c, w] = friction * (limit / mag)
-                        cs.flags[c, w] = flags | EXPLICIT
-                        changes += 1
-            elif (flags & EXPLICIT) == 0:
-                if wp.abs(mag - limit) > slack:
-                    _set_coef(cm, cs, w, c, sliding_coef(cm, limit, mag, slip, slip_row, inv_mass_b, dt))
-                    changes += 1
-            else:
-                sf = cs.slide_force[c, w]
-                if wp.dot(sf, slip_end) > 0.0:
-                    cs.flags[c, w] = flags | REVERSED
-                    _set_coef(cm, cs, w, c, cm.friction_damping)
-                    changes += 1
-                elif wp.abs(mag - limit) > slack:
-                    cs.slide_force[c, w] = sf * (limit / wp.max(mag, 1.0e-9))
-                    changes += 1
-            cs.force[c, w] = n * lam + friction
+        changes += update_contact_mode(m, cm, s, cs, w, c, dt, last, tolerance, origin)
     return changes
 
 
