@@ -203,18 +203,23 @@ def _kernel_properties(sim):
     compile, the module a second time)."""
     import warp as wp
 
-    from kernels import step, step_staged
+    from kernels import step, step_staged, step_tiled
 
     kernels = [step.step_kernel]
     if sim.step_layout != "fused":
         kernels = [step_staged.substep_begin_kernel, step_staged.solve_round_kernel, step_staged.substep_end_kernel]
-    if sim.step_layout == "pairs":
+    if sim.step_layout in ("pairs", "tiled"):
         kernels[0:1] = [step_staged.substep_kinematics_kernel, step_staged.pair_contacts_kernel,
                         step_staged.substep_contacts_kernel]
     if sim.step_layout in ("compact", "pairs"):
         kernels += [step_staged.list_solving_kernel, step_staged.solve_round_listed_kernel]
+    blocks = [sim.block_dim] * len(kernels)
+    if sim.step_layout == "tiled":  # its rounds: one kernel of a block of lanes per world
+        kernels.remove(step_staged.solve_round_kernel)
+        kernels.append(step_tiled.solve_tiled_kernel)
+        blocks[-1] = step_tiled.TILE_LANES
     try:
-        props = [wp.get_cuda_kernel_properties(k, device=sim.device, block_dim=sim.block_dim) for k in kernels]
+        props = [wp.get_cuda_kernel_properties(k, device=sim.device, block_dim=b) for k, b in zip(kernels, blocks)]
         return {"registers": max(p["register_count"] for p in props),
                 "local_bytes": max(p["local_memory_size"] for p in props)}
     except Exception as e:  # informational only
@@ -332,7 +337,7 @@ def main(argv=None) -> int:
     p.add_argument("--block-dims", type=int, nargs="+", default=[64],
                    help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=list(STEP_LAYOUTS),
-                   help="our step's kernel layouts to time (kernels/step.py, kernels/step_staged.py)")
+                   help="our step's kernel layouts to time (kernels/step.py, step_staged.py, step_tiled.py)")
     p.add_argument("--friction-tolerance-growths", type=float, nargs="+", default=[1.0],
                    help="ContactParams.friction_tolerance_growth values to time (physics scenarios, ours)")
     p.add_argument("--mujoco-steps", type=int, default=2000)

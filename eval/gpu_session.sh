@@ -6,10 +6,11 @@
 #
 #   bash eval/gpu_session.sh bench            # step layouts vs MuJoCo Warp and their A/Bs, env
 #                                             # table, network-only PPO cost (at most 570 s)
-#   bash eval/gpu_session.sh bench-short [S]  # fused, compact and pairs vs MuJoCo Warp (S s,
+#   bash eval/gpu_session.sh bench-short [S]  # fused, tiled, compact and pairs vs MuJoCo Warp (S s,
 #                                             # default 200), then the base A/B (55 s)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
-#                                             # compact, pairs, fused spilling to shared (at most 8 min)
+#                                             # tiled, compact, pairs, fused spilling to shared (at
+#                                             # most 9 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
 #   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
 #   bash eval/gpu_session.sh ablations T [S]  # the seed's ablation table T (phc | pulse) for S s
@@ -69,7 +70,7 @@ keep() {  # the bench's record lines (a killed call keeps those it finished), ap
 }
 
 layouts_vs_mjw() {  # seconds layouts...
-    # the step's kernel layouts (kernels/step.py, step_staged.py), self-collision on, same run,
+    # the step's kernel layouts (kernels/step.py, step_staged.py, step_tiled.py), self-collision on, same run,
     # the training workload (track) included, MuJoCo Warp beside each (it collides the
     # humanoid's own bodies as ours does with --self-collision; its kernels compile here, the
     # first scenario pays for that)
@@ -94,38 +95,38 @@ base_ab() {  # seconds
 
 case "${1:-}" in
     bench-short)
-        # for a call with little device time: fused, compact and pairs beside MuJoCo Warp, then the base A/B
+        # for a call with little device time: fused, tiled, compact and pairs beside MuJoCo Warp, then the base A/B
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
-        layouts_vs_mjw "${2:-200}" fused compact pairs
+        layouts_vs_mjw "${2:-200}" fused tiled compact pairs
         base_ab 55
         ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
         # first, so that a call cut short still brings it back
-        layouts_vs_mjw 250 fused compact pairs
-        base_ab 50
-        timeout 90 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
+        layouts_vs_mjw 300 fused tiled compact pairs
+        base_ab 45
+        timeout 80 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
             2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
         # the step kernels with Warp's loop-unroll limit at 2 instead of 16 (kernels/types.py: a
         # local-memory frame of 552 instead of 944 bytes in the sm_90 cubin), against the
         # default records above; each record carries its max_unroll
-        WARP_SIM_MAX_UNROLL=2 timeout 50 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+        WARP_SIM_MAX_UNROLL=2 timeout 45 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
             --scenario pd-stand ragdoll --self-collision --step-layouts fused compact --cuda-output cubin \
             2>&1 | keep "$out/layouts.jsonl"
         # the step kernels with launch bounds of 64 and register spills in shared memory
         # (kernels/types.py: 168 registers instead of 255, six blocks per SM instead of four);
         # each record carries its spill_to_shared
-        WARP_SIM_SPILL_TO_SHARED=64 timeout 60 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 \
+        WARP_SIM_SPILL_TO_SHARED=64 timeout 50 python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 \
             --steps 10 --scenario pd-stand ragdoll --self-collision --step-layouts fused compact pairs \
             --cuda-output cubin 2>&1 | keep "$out/layouts.jsonl"
         timeout 40 python3 -m eval.ppo_bench --device "$DEVICE" --worlds "$WORLDS" --precision bf16 \
             --out "$out/ppo_bench.json" 2>&1 | tail -c 4000
         # the friction tolerance doubling with each solve of a step (ContactParams, off by
         # default): fewer solves on average, which the compact layout should turn into time
-        timeout 30 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
+        timeout 20 python3 -m eval.bench --device "$DEVICE" --worlds 65536 --steps 10 --scenario ragdoll \
             --self-collision --step-layouts fused compact --friction-tolerance-growths 2 --cuda-output cubin \
             2>&1 | keep "$out/layouts.jsonl"
         ;;
@@ -138,13 +139,14 @@ case "${1:-}" in
         # after the 30 warm-up control steps (landed), counting matching launches only: fused 1
         # per control step (2 of them profiled), compact 24 (begin, 4 rounds, end per physics
         # step, 4 physics steps; one physics step profiled; its listed rounds match
-        # solve_round; pairs: its pair_contacts launch and the rounds). Run after `bench`, which
+        # solve_round; pairs: its pair_contacts launch and the rounds; tiled 3 per physics step:
+        # pair_contacts, solve_tiled, substep_end). Run after `bench`, which
         # rewrites gpu.txt.
-        for spec in "fused 30 2" "compact 720 6" "pairs 720 6" "fused 30 2 64"; do
+        for spec in "fused 30 2" "tiled 360 3" "compact 720 6" "pairs 720 6" "fused 30 2 64"; do
             read -r layout skip count spill <<< "$spec"
             echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout${spill:+, spill to shared $spill}" \
                 >> "$out/gpu.txt"
-            WARP_SIM_SPILL_TO_SHARED=${spill:-} timeout -k 10 110 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|substep_end|pair_contacts" \
+            WARP_SIM_SPILL_TO_SHARED=${spill:-} timeout -k 10 100 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|solve_tiled|substep_end|pair_contacts" \
                 --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
                 --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
                 python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \

@@ -16,6 +16,8 @@ import time
 MODULES = ("kernels.kinematics", "kernels.motion", "kernels.episodes", "kernels.observations", "kernels.rewards")
 # the Simulator launches every kernel of these at its own block_dim (default 64)
 STEP_MODULES = ("kernels.step", "kernels.step_staged")
+# launched at the block size they declare (TILE_LANES): the tiled layout's lanes per world
+FIXED_BLOCK_MODULES = ("kernels.step_tiled",)
 
 # attributes of the cubin's .nv.info section (values per kernel symbol)
 _EIATTR_FRAME_SIZE = 0x11  # bytes of local memory per thread (register spills, local arrays)
@@ -78,9 +80,15 @@ def main(argv=None) -> int:
 
     wp.config.quiet = True
     wp.init()
-    for name in MODULES + STEP_MODULES:
-        module = wp.get_module(importlib.import_module(name).__name__)
-        for block_dim in args.step_block_dims if name in STEP_MODULES else args.block_dims:
+    for name in MODULES + STEP_MODULES + FIXED_BLOCK_MODULES:
+        py_module = importlib.import_module(name)
+        module = wp.get_module(py_module.__name__)
+        block_dims = args.block_dims
+        if name in STEP_MODULES:
+            block_dims = args.step_block_dims
+        elif name in FIXED_BLOCK_MODULES:
+            block_dims = [py_module.TILE_LANES]
+        for block_dim in block_dims:
             module.options["block_dim"] = block_dim
             for arch in args.arch:
                 t0 = time.perf_counter()

@@ -134,6 +134,7 @@ DERIVED_DEVICE_FIELDS = (
     ("dof_limit_stiffness", float, "0 where the joint is unlimited or limits are off"),
     ("dof_limit_damping", float, "limit spring damping"),
     ("dof_actuator", int, "the position actuator driving this dof, or -1"),
+    ("body_depth", int, "ancestors of the body (0: a child of the world): its tree level"),
 )
 
 # Scalar ModelArrays members: the sizes the kernels loop over.

@@ -10,7 +10,7 @@ from train.amp import AMPConfig
 
 # the simulator's step layouts (warp_sim.simulator.STEP_LAYOUTS, which a test keeps equal to this),
 # named here so that a bad --step-layout fails before anything loads, without importing warp
-StepLayout = Literal["fused", "staged", "compact", "pairs"]
+StepLayout = Literal["fused", "staged", "compact", "pairs", "tiled"]
 
 if TYPE_CHECKING:  # imported lazily: PPO, the runner and the benches must not need warp_sim (nor warp)
     from warp_sim.envs.config import ImitationConfig

@@ -24,6 +24,7 @@ from kernels.step import MAX_SOLVES, forward_kernel, reset_kernel, step_kernel
 from kernels.step_staged import (list_solving_kernel, pair_contacts_kernel, solve_round_kernel,
                                  solve_round_listed_kernel, substep_begin_kernel, substep_contacts_kernel,
                                  substep_end_kernel, substep_kinematics_kernel)
+from kernels.step_tiled import TILE_LANES, solve_tiled_kernel
 from kernels.layout import DEVICE_SIZES, GEOM_TYPE_NAMES, MODEL_FIELDS
 from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, STEP_MAX_BLOCK_DIM, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
@@ -32,8 +33,8 @@ from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GE
 _wp_initialized = False
 
 
-# Simulator(step_layout=...): kernels/step.py, kernels/step_staged.py
-STEP_LAYOUTS = ("fused", "staged", "compact", "pairs")
+# Simulator(step_layout=...): kernels/step.py, kernels/step_staged.py, kernels/step_tiled.py
+STEP_LAYOUTS = ("fused", "staged", "compact", "pairs", "tiled")
 
 
 def _init_warp() -> None:
@@ -99,7 +100,25 @@ def model_arrays(model: Model, device, joint_limits: bool = False,
                                  f"{model.jnt_name[j]!r}; the implicit PD supports one per joint")
             dof_act[d] = a
     m.dof_actuator = _i32(dof_act, device)
+
+    depth = np.zeros(model.nbody, np.int32)
+    for b in range(model.nbody):  # parents come first (depth-first order)
+        parent = int(model.body_parent[b])
+        depth[b] = 0 if parent < 0 else depth[parent] + 1
+    m.body_depth = _i32(depth, device)
     return m
+
+
+def _check_one_actuator_per_dof(model: Model) -> None:
+    """The tiled layout's lanes add actuator forces one actuator each: two on one dof would race."""
+    seen = {}
+    for a in range(model.nu):
+        d = int(model.actuator_dof[a])
+        if d in seen:
+            raise ValueError(f"{model.source}: actuators {model.actuator_name[seen[d]]!r} and "
+                             f"{model.actuator_name[a]!r} drive the same joint; step_layout='tiled' "
+                             "needs at most one actuator per joint (use another step_layout)")
+        seen[d] = a
 
 
 def state_arrays(model: Model, num_worlds: int, device) -> StateArrays:
@@ -355,8 +374,10 @@ class Simulator:
 
     ``step_layout``: "fused" (a control step is one kernel launch), "staged" (a launch per
     stage, substep and active-set round, fewer register spills), "compact" (staged, with the
-    rounds after the first over a list of the worlds still solving) or "pairs" (compact, with
-    the body-body narrow phase a thread per pair and world); all give the same states.
+    rounds after the first over a list of the worlds still solving), "pairs" (compact, with
+    the body-body narrow phase a thread per pair and world) or "tiled" (pairs' detection, then
+    every active-set round of a world by a block of 32 lanes: kernels/step_tiled.py); all give
+    the same states.
     """
 
     # writable inputs: assignment copies into the kernels' arrays (zero-copy views stay valid)
@@ -433,7 +454,10 @@ class Simulator:
         staged = step_layout != "fused"
         self._solving = wp.zeros(self.num_worlds, dtype=int, device=self.device) if staged else None
         compact = step_layout in ("compact", "pairs")
-        self._pairs = pair_scratch(model, self._cm, self.num_worlds, self.device) if step_layout == "pairs" else None
+        self._pairs = (pair_scratch(model, self._cm, self.num_worlds, self.device)
+                       if step_layout in ("pairs", "tiled") else None)
+        if step_layout == "tiled":
+            _check_one_actuator_per_dof(model)
         self._solving_worlds = wp.zeros(self.num_worlds, dtype=int, device=self.device) if compact else None
         self._solving_count = wp.zeros(1, dtype=int, device=self.device) if compact else None
         has_geometry = (self._cm.plane_geoms.shape[0] > 0 or self._cm.has_terrain != 0
@@ -512,7 +536,10 @@ class Simulator:
                               device=self.device, block_dim=self.block_dim)
                 wp.launch(substep_contacts_kernel, inputs=[m, cm, s, cs, pairs, self.dt, contacts,
                                                            self._solving], **launch)
-            for solve_round in range(MAX_SOLVES):
+            if self._step_layout == "tiled":
+                wp.launch_tiled(solve_tiled_kernel, dim=[W], inputs=[m, cm, s, cs, self.dt, contacts, self._solving],
+                                block_dim=TILE_LANES, device=self.device)
+            for solve_round in range(MAX_SOLVES if self._step_layout != "tiled" else 0):
                 if compact and solve_round > 0:  # every live world solves the first round
                     self._solving_count.zero_()
                     wp.launch(list_solving_kernel, inputs=[self._solving, self._solving_count,

@@ -500,7 +500,8 @@ def test_staged_step_layouts_equal_the_fused_kernel():
     """Simulator(step_layout="staged") launches the fused kernel's stages separately (kernels/
     step.py), "compact" also lists the worlds still solving before each later round, "pairs"
     runs the body-body narrow phase a thread per (pair, world) and copies the contacts into the
-    world's slots afterwards: the humanoid dropped limp with self-collision on (contacts,
+    world's slots afterwards, "tiled" solves a world's rounds by a block of lanes (one lane on
+    Warp's default CPU; 32 in the test below): the humanoid dropped limp with self-collision on (contacts,
     stick/slide rounds up to the cap, body-body pairs) and two worlds made to diverge (one at
     the start, one in a later control step while the others go on) give
     bitwise equal states, contacts and solve counts after every control step (a world listed
@@ -544,7 +545,7 @@ def test_staged_step_layouts_equal_the_fused_kernel():
     assert int(fused.contact_count[:4].min()) > 0  # landed: the comparison covered contacts
     assert int(fused.solve_count[:4].min()) > 45 * 4  # and active-set rounds past the first
     with pytest.raises(ValueError, match="step_layout"):
-        Simulator(model, 1, device="cpu", step_layout="tiled")
+        Simulator(model, 1, device="cpu", step_layout="tiles")
     with pytest.raises(AttributeError):  # fixed at construction: the staged flags are allocated then
         fused.step_layout = "staged"
 
@@ -576,6 +577,56 @@ def test_friction_tolerance_growth_accepts_later_solves_sooner():
     params.friction_tolerance_growth = 0.5  # set after construction: the simulator checks again
     with pytest.raises(ValueError, match="friction_tolerance_growth"):
         Simulator(model, 1, device="cpu", contact_params=params)
+
+
+@pytest.fixture
+def cpu_lanes():
+    """Warp's CPU blocks on (cooperative fibers): a tiled launch runs its 32 lanes per block as
+    a GPU would, so a missing barrier between the lanes' phases changes the results."""
+    import warp as wp
+
+    before = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    yield
+    wp.config.enable_cpu_blocks = before
+
+
+def test_tiled_layout_with_32_lanes_equals_the_fused_kernel(cpu_lanes):
+    """step_layout="tiled" (kernels/step_tiled.py) solves each world with a block of 32 lanes
+    that split dofs, bodies, tree levels and contacts between barriers. With the lanes really
+    running side by side (CPU fibers), the limp humanoid with self-collision (body-body rows on
+    both bodies, stick/slide rounds to the cap) and a world that diverges in a later control
+    step give bitwise the fused kernel's states, contacts and solve counts. (Without the
+    barrier between two tree levels the states differ from the first control step on.)"""
+    from eval.bench import _prepare_model, initial_state
+
+    model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
+    q, _, _ = initial_state(model, 4, "ragdoll")
+    sims = [Simulator(model, 4, device="cpu", dt=DT, substeps=4, self_collision=True, step_layout=layout)
+            for layout in ("fused", "tiled")]
+    for sim in sims:
+        sim.reset(list(range(4)), torch.as_tensor(q, dtype=torch.float32))
+    for step in range(40):  # falls, lands at ~0.45 s, settles
+        for sim in sims:
+            if step == 30:
+                sim.qfrc_applied[3, 6:] = 1.0e9  # world 3 diverges: its block returns at once
+            sim.step()
+        fused, tiled = sims
+        for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "diverged", "contact_count", "contact_mode",
+                     "contact_force", "body_contact_force", "solve_count"):
+            assert torch.equal(getattr(fused, name), getattr(tiled, name)), f"{name} at control step {step}"
+    assert int(tiled.diverged.sum()) == 1 and int(tiled.contact_count[:3].min()) > 10
+    assert float(tiled.solve_count[:3].sum()) > 1.5 * 3 * 40 * 4  # stick/slide rounds were taken
+
+
+def test_tiled_layout_refuses_two_actuators_on_one_joint():
+    # its lanes add actuator forces an actuator each: two on one dof would race
+    model = load_ours(ASSETS / "hinge_chain.xml")
+    Simulator(model, 1, device="cpu", step_layout="tiled")
+    model.actuator_dof[2] = model.actuator_dof[0]  # m5 onto hinge1, beside m1
+    with pytest.raises(ValueError, match="'m1' and 'm5' drive the same joint.*tiled"):
+        Simulator(model, 1, device="cpu", step_layout="tiled")
+    Simulator(model, 1, device="cpu", step_layout="fused")  # the other layouts add them in turn
 
 
 def test_each_world_gets_the_contacts_a_one_world_simulator_gives_it():

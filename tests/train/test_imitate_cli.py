@@ -102,9 +102,9 @@ def test_step_layout_choices_are_the_simulators():
 
     assert typing.get_args(StepLayout) == STEP_LAYOUTS
     with pytest.raises(ValueError, match="RunConfig.step_layout"):
-        RunConfig(step_layout="tiled")
+        RunConfig(step_layout="tiles")
     with pytest.raises(SystemExit):  # the CLI refuses it before anything loads
-        imitate.tyro.cli(imitate.ImitateArgs, args=["--motions", "m.npz", "--step-layout", "tiled"])
+        imitate.tyro.cli(imitate.ImitateArgs, args=["--motions", "m.npz", "--step-layout", "tiles"])
 
 
 def test_runs_from_a_policy_or_a_checkpoint_take_its_env_settings(tmp_path, monkeypatch, capsys):

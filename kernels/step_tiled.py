@@ -1,0 +1,192 @@
+"""The tiled layout's active-set solve (``Simulator(step_layout="tiled")``): a block of
+``TILE_LANES`` threads per world instead of one thread.
+
+One launch per physics step runs every active-set round of ``kernels.step.solve_substep`` for a
+world, its lanes splitting the work: dofs and actuators, bodies (inertias, bias forces and the
+contact rows gathered per body), the articulated-body passes one tree level at a time (the
+bodies of a level are independent: SMPL's 24 bodies are 9 levels, at most 5 bodies wide), and
+the contacts' mode updates; the round's change count is a block reduction, so every lane leaves
+the loop together. Contact detection before it and integration after it stay a thread per
+world (kernels/step_staged.py). The point is the small batch: 4,096 worlds are 4,096 warps
+instead of 128, and no lane holds a whole world's solve live at once.
+
+The lanes call the same per-item functions as the fused kernel, in the same order per item (the
+contact rows of a body and the children of a body are summed in the fused loop's order), so on
+the CPU the states are bitwise the fused kernel's, with one lane (Warp's CPU default) and with
+``TILE_LANES`` lanes (``warp.config.enable_cpu_blocks``: cooperative fibers; tests/kernels). The
+per-world scratch stays in the global [item, world] arrays of the other layouts: between the
+phases the lanes meet at a block barrier (``block_sync``), which orders those reads and writes.
+A module of its own: a tile module is built for one block size.
+"""
+
+import warp as wp
+
+from kernels.contact import (CONTACT_OFF, ContactModel, ContactState, contact_rows_on_a, contact_rows_on_b,
+                             update_contact_mode)
+from kernels.dynamics import (aba_body_backward, aba_body_forward, add_actuator_force, body_inertia_and_bias,
+                              mark_saturated_actuator, passive_dof_force)
+from kernels.step import MAX_SOLVES
+from kernels.types import ModelArrays, StateArrays, step_module_options
+
+wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
+
+TILE_LANES = 32  # threads per world (the launch's block_dim): one warp
+
+
+@wp.func_native("WP_TILE_SYNC();")
+def block_sync():
+    """Barrier of the block's lanes (__syncthreads on CUDA; the fibers' sync on the CPU): the
+    scratch writes of every lane before it are seen by every lane after it."""
+    ...
+
+
+@wp.func
+def block_sum(x: int) -> int:
+    """Sum of x over the block's lanes, in every lane (a barrier too)."""
+    return wp.tile_sum(wp.tile(x))[0]
+
+
+@wp.func
+def block_max(x: int) -> int:
+    """Maximum of x over the block's lanes, in every lane (a barrier too)."""
+    return wp.tile_max(wp.tile(x))[0]
+
+
+@wp.func
+def gather_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, x: int,
+                        dt: float, origin: wp.vec3):
+    """add_contact_rows for body x alone: the rows of the contacts on x (as body a or b) added to
+    its inertia and bias force in the order the world loop adds them (a run of contacts on one
+    body a is summed before it is added; the b side row by row), so the sums are bitwise the
+    same. Reads and writes only body x's s.body_IA, s.body_pA."""
+    mine_ia = s.body_IA[x, w]
+    mine_pa = s.body_pA[x, w]
+    run_body = int(-1)
+    run_ia = wp.spatial_matrix()
+    run_pa = wp.spatial_vector()
+    for c in range(cs.count[w]):
+        if cs.mode[c, w] != CONTACT_OFF:
+            a = cs.body_a[c, w]
+            b = cs.body_b[c, w]
+            if a != run_body:
+                if run_body == x:
+                    mine_ia = mine_ia + run_ia
+                    mine_pa = mine_pa + run_pa
+                run_body = a
+                run_ia = wp.spatial_matrix()
+                run_pa = wp.spatial_vector()
+            if a == x:
+                run_ia, run_pa = contact_rows_on_a(m, cm, s, cs, w, c, dt, origin, run_ia, run_pa)
+            elif b == x:
+                mine_ia, mine_pa = contact_rows_on_b(m, cm, s, cs, w, c, dt, origin, mine_ia, mine_pa)
+    if run_body == x:
+        mine_ia = mine_ia + run_ia
+        mine_pa = mine_pa + run_pa
+    s.body_IA[x, w] = mine_ia
+    s.body_pA[x, w] = mine_pa
+
+
+@wp.func
+def aba_backward_gather(m: ModelArrays, s: StateArrays, w: int, b: int):
+    """aba_solve's backward pass at body b once its children are done: their shares added in the
+    world loop's order (the children other than b + 1, highest first, then b + 1, which the loop
+    carries in registers), then b's dofs; b's own share replaces its s.body_IA, s.body_pA."""
+    ia = s.body_IA[b, w]
+    pa = s.body_pA[b, w]
+    c = m.nbody - 1
+    while c > b + 1:
+        if m.body_parent[c] == b:
+            ia = ia + s.body_IA[c, w]
+            pa = pa + s.body_pA[c, w]
+        c = c - 1
+    if b + 1 < m.nbody:
+        if m.body_parent[b + 1] == b:
+            ia = ia + s.body_IA[b + 1, w]
+            pa = pa + s.body_pA[b + 1, w]
+    ia, pa = aba_body_backward(m, s, w, b, ia, pa)
+    s.body_IA[b, w] = ia
+    s.body_pA[b, w] = pa
+
+
+@wp.func
+def solve_round_lanes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, lane: int,
+                      lanes: int, depth_max: int, dt: float, contacts: int, round_index: int) -> int:
+    """kernels.step.solve_round of world w by its lanes; the round's change count (every lane)."""
+    # generalized forces: a dof's passive force before its actuators add to it
+    d = lane
+    while d < m.nv:
+        passive_dof_force(m, s, w, d, dt, 1)
+        d = d + lanes
+    block_sync()
+    a = lane
+    while a < m.nu:  # one actuator per dof (the Simulator checks), so no two lanes share a dof
+        add_actuator_force(m, s, w, a, dt, 1)
+        a = a + lanes
+    origin = s.body_pos[w, 0]
+    b = lane
+    while b < m.nbody:
+        body_inertia_and_bias(m, s, w, b, origin)
+        if contacts != 0:
+            gather_contact_rows(m, cm, s, cs, w, b, dt, origin)
+        b = b + lanes
+    block_sync()
+    # articulated-body passes, one tree level at a time
+    level = depth_max
+    while level >= 0:
+        b = lane
+        while b < m.nbody:
+            if m.body_depth[b] == level:
+                aba_backward_gather(m, s, w, b)
+            b = b + lanes
+        block_sync()
+        level = level - 1
+    a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
+    level = int(0)
+    while level <= depth_max:
+        b = lane
+        while b < m.nbody:
+            if m.body_depth[b] == level:
+                acc = a_base
+                parent = m.body_parent[b]
+                if parent >= 0:
+                    acc = s.body_acc[parent, w]
+                s.body_acc[b, w] = aba_body_forward(m, s, w, b, acc)
+            b = b + lanes
+        block_sync()
+        level = level + 1
+    if lane == 0:
+        s.solve_count[w] = s.solve_count[w] + 1
+    # the active sets: torque clamps, then contact modes
+    changes = int(0)
+    a = lane
+    while a < m.nu:
+        changes = changes + mark_saturated_actuator(m, s, w, a, dt)
+        a = a + lanes
+    if contacts != 0:
+        tolerance = cm.friction_tolerance * wp.pow(cm.friction_tolerance_growth, float(round_index))
+        last = int(round_index == MAX_SOLVES - 2)
+        c = lane
+        while c < cs.count[w]:
+            changes = changes + update_contact_mode(m, cm, s, cs, w, c, dt, last, tolerance, origin)
+            c = c + lanes
+    return block_sum(changes)
+
+
+@wp.kernel
+def solve_tiled_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
+                       contacts: int, solving: wp.array(dtype=int)):
+    """Tiled layout, between substep_begin_kernel and substep_end_kernel: every active-set round
+    of a physics step for the worlds solving, a block of lanes per world (launch_tiled)."""
+    w, lane = wp.tid()
+    if solving[w] == 0:
+        return  # the whole block returns: no lane waits at a barrier
+    lanes = wp.block_dim()
+    depth = int(0)
+    b = lane
+    while b < m.nbody:
+        depth = wp.max(depth, m.body_depth[b])
+        b = b + lanes
+    depth_max = block_max(depth)
+    for round_index in range(MAX_SOLVES):
+        if solve_round_lanes(m, cm, s, cs, w, lane, lanes, depth_max, dt, contacts, round_index) == 0:
+            break
