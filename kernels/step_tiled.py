@@ -58,32 +58,30 @@ def gather_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Co
     """add_contact_rows for body x alone: the rows of the contacts on x (as body a or b) added to
     its inertia and bias force in the order the world loop adds them (a run of contacts on one
     body a is summed before it is added; the b side row by row), so the sums are bitwise the
-    same. Reads and writes only body x's s.body_IA, s.body_pA."""
-    mine_ia = s.body_IA[x, w]
-    mine_pa = s.body_pA[x, w]
+    same. As there, x's sums stay in memory while a run is summed in registers (one 6x6 sum
+    live, not two). Reads and writes only body x's s.body_IA, s.body_pA."""
     run_body = int(-1)
     run_ia = wp.spatial_matrix()
     run_pa = wp.spatial_vector()
     for c in range(cs.count[w]):
         if cs.mode[c, w] != CONTACT_OFF:
             a = cs.body_a[c, w]
-            b = cs.body_b[c, w]
             if a != run_body:
                 if run_body == x:
-                    mine_ia = mine_ia + run_ia
-                    mine_pa = mine_pa + run_pa
+                    s.body_IA[x, w] = s.body_IA[x, w] + run_ia
+                    s.body_pA[x, w] = s.body_pA[x, w] + run_pa
                 run_body = a
                 run_ia = wp.spatial_matrix()
                 run_pa = wp.spatial_vector()
             if a == x:
                 run_ia, run_pa = contact_rows_on_a(m, cm, s, cs, w, c, dt, origin, run_ia, run_pa)
-            elif b == x:
-                mine_ia, mine_pa = contact_rows_on_b(m, cm, s, cs, w, c, dt, origin, mine_ia, mine_pa)
+            elif cs.body_b[c, w] == x:
+                ia, pa = contact_rows_on_b(m, cm, s, cs, w, c, dt, origin, s.body_IA[x, w], s.body_pA[x, w])
+                s.body_IA[x, w] = ia
+                s.body_pA[x, w] = pa
     if run_body == x:
-        mine_ia = mine_ia + run_ia
-        mine_pa = mine_pa + run_pa
-    s.body_IA[x, w] = mine_ia
-    s.body_pA[x, w] = mine_pa
+        s.body_IA[x, w] = s.body_IA[x, w] + run_ia
+        s.body_pA[x, w] = s.body_pA[x, w] + run_pa
 
 
 @wp.func
