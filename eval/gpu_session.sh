@@ -5,9 +5,9 @@
 # which keeps them between calls while it stays warm; results go to $OUT as they finish.
 #
 #   bash eval/gpu_session.sh bench            # step layouts vs MuJoCo Warp and their A/Bs, env
-#                                             # table, network-only PPO cost (at most 570 s)
-#   bash eval/gpu_session.sh bench-short [S]  # fused, tiled, compact and pairs vs MuJoCo Warp (S s,
-#                                             # default 200), then the base A/B (55 s)
+#                                             # table, network-only PPO cost (at most 580 s)
+#   bash eval/gpu_session.sh bench-short [S]  # fused, tiled, pairs and compact vs MuJoCo Warp (S s,
+#                                             # default 240), then the base A/B (55 s)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
 #                                             # tiled, compact, pairs, fused spilling to shared (at
 #                                             # most 9 min)
@@ -95,10 +95,10 @@ base_ab() {  # seconds
 
 case "${1:-}" in
     bench-short)
-        # for a call with little device time: fused, tiled, compact and pairs beside MuJoCo Warp, then the base A/B
+        # for a call with little device time: fused, tiled, pairs and compact beside MuJoCo Warp, then the base A/B
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
-        layouts_vs_mjw "${2:-200}" fused tiled compact pairs
+        layouts_vs_mjw "${2:-240}" fused tiled pairs compact
         base_ab 55
         ;;
     bench)
@@ -146,7 +146,7 @@ case "${1:-}" in
             read -r layout skip count spill <<< "$spec"
             echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout${spill:+, spill to shared $spill}" \
                 >> "$out/gpu.txt"
-            WARP_SIM_SPILL_TO_SHARED=${spill:-} timeout -k 10 100 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|solve_tiled|substep_end|pair_contacts" \
+            WARP_SIM_SPILL_TO_SHARED=${spill:-} timeout -k 10 95 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|solve_tiled|substep_end|pair_contacts" \
                 --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
                 --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
                 python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \

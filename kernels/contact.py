@@ -345,63 +345,74 @@ def _row_to_b(m: ModelArrays, cm: ContactModel, a: int, f: wp.spatial_vector, la
     return _row_inertia(f, k_implicit, scale), f * (lam0 * scale - wp.dot(f * (k_implicit * scale), a_base))
 
 
+@wp.struct
+class ContactRows:
+    """The three implicit rows of one contact (normal, then the two tangents) about the
+    reference point: force directions, free forces, and the implicit gains of the normal and
+    tangent rows (contact_rows)."""
+
+    fn: wp.spatial_vector
+    f1: wp.spatial_vector
+    f2: wp.spatial_vector
+    lam0: float
+    lam1: float
+    lam2: float
+    kn: float
+    kt: float
+
+
 @wp.func
-def _contact_row_terms(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
-                       dt: float, origin: wp.vec3):
-    """The three rows of contact c (normal, then the two tangents): their force directions and
-    free forces, the implicit gains of the normal and tangent rows, and the series scales of the
-    rows on body a (origin: the root body's position, the reference point) (reads only)."""
-    kn = (cm.stiffness * dt + cm.damping) * dt
+def contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
+                 dt: float, origin: wp.vec3) -> ContactRows:
+    """The rows of active contact c (origin: the root body's position, the reference point)."""
+    r = ContactRows()
+    r.kn = (cm.stiffness * dt + cm.damping) * dt
     b = cs.body_b[c, w]
     n = cs.points.normal[_point(cs, w, c)]
     p = cs.points.pos[_point(cs, w, c)] - origin
     v = relative_velocity(s, w, cs.body_a[c, w], b)
-    fn = row_force(p, n)
-    vn = wp.dot(fn, v)
-    lam0 = normal_force_at_rest_acc(cm, cs.points.depth[_point(cs, w, c)], vn, dt, b)
+    r.fn = row_force(p, n)
+    vn = wp.dot(r.fn, v)
+    r.lam0 = normal_force_at_rest_acc(cm, cs.points.depth[_point(cs, w, c)], vn, dt, b)
     # friction: viscous rows along both tangents (coefficient of this contact) plus
     # the explicit force of a contact that left sticking in this step
     t1, t2 = tangent_basis(n)
-    f1 = row_force(p, t1)
-    f2 = row_force(p, t2)
+    r.f1 = row_force(p, t1)
+    r.f2 = row_force(p, t2)
     coef = cs.friction_coef[c, w]
-    kt = coef * dt
+    r.kt = coef * dt
     sf = cs.slide_force[c, w]
-    lam1 = -coef * wp.dot(f1, v) + wp.dot(sf, t1)
-    lam2 = -coef * wp.dot(f2, v) + wp.dot(sf, t2)
-    return fn, lam0, f1, lam1, f2, lam2, kn, kt
+    r.lam1 = -coef * wp.dot(r.f1, v) + wp.dot(sf, t1)
+    r.lam2 = -coef * wp.dot(r.f2, v) + wp.dot(sf, t2)
+    return r
 
 
 @wp.func
-def contact_rows_on_a(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
-                      dt: float, origin: wp.vec3, ia: wp.spatial_matrix, pa: wp.spatial_vector):
-    """Active contact c's rows added to body a's inertia and bias force (ia, pa): the normal
-    row, then both tangent rows; returns the sums."""
-    fn, lam0, f1, lam1, f2, lam2, kn, kt = _contact_row_terms(m, cm, s, cs, w, c, dt, origin)
-    b = cs.body_b[c, w]
-    scale_n = _row_scale(cm, b, kn)
-    ia = ia + _row_inertia(fn, kn, scale_n)
-    pa = pa + _row_bias(m, fn, lam0, kn, scale_n)
-    scale_t = _row_scale(cm, b, kt)
-    ia = ia + _row_inertia(f1, kt, scale_t) + _row_inertia(f2, kt, scale_t)
-    pa = pa + _row_bias(m, f1, lam1, kt, scale_t) + _row_bias(m, f2, lam2, kt, scale_t)
+def rows_on_a(m: ModelArrays, cm: ContactModel, b: int, r: ContactRows, ia: wp.spatial_matrix,
+              pa: wp.spatial_vector):
+    """A contact's rows r added to its body a's inertia and bias force (ia, pa; b: its other
+    body, -1 for static geometry): the normal row, then both tangent rows; returns the sums."""
+    scale_n = _row_scale(cm, b, r.kn)
+    ia = ia + _row_inertia(r.fn, r.kn, scale_n)
+    pa = pa + _row_bias(m, r.fn, r.lam0, r.kn, scale_n)
+    scale_t = _row_scale(cm, b, r.kt)
+    ia = ia + _row_inertia(r.f1, r.kt, scale_t) + _row_inertia(r.f2, r.kt, scale_t)
+    pa = pa + _row_bias(m, r.f1, r.lam1, r.kt, scale_t) + _row_bias(m, r.f2, r.lam2, r.kt, scale_t)
     return ia, pa
 
 
 @wp.func
-def contact_rows_on_b(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, c: int,
-                      dt: float, origin: wp.vec3, ia: wp.spatial_matrix, pa: wp.spatial_vector):
-    """Body-body contact c's rows on its body b (ia, pa: b's inertia and bias force), row by
-    row in the order normal, tangent 1, tangent 2; returns the sums."""
-    fn, lam0, f1, lam1, f2, lam2, kn, kt = _contact_row_terms(m, cm, s, cs, w, c, dt, origin)
-    a = cs.body_a[c, w]
-    i0, p0 = _row_to_b(m, cm, a, fn, lam0, kn)
+def rows_on_b(m: ModelArrays, cm: ContactModel, a: int, r: ContactRows, ia: wp.spatial_matrix,
+              pa: wp.spatial_vector):
+    """A body-body contact's rows r on its body b (ia, pa: b's inertia and bias force; a: its
+    body a), row by row in the order normal, tangent 1, tangent 2; returns the sums."""
+    i0, p0 = _row_to_b(m, cm, a, r.fn, r.lam0, r.kn)
     ia = ia + i0
     pa = pa + p0
-    i1, p1 = _row_to_b(m, cm, a, f1, lam1, kt)
+    i1, p1 = _row_to_b(m, cm, a, r.f1, r.lam1, r.kt)
     ia = ia + i1
     pa = pa + p1
-    i2, p2 = _row_to_b(m, cm, a, f2, lam2, kt)
+    i2, p2 = _row_to_b(m, cm, a, r.f2, r.lam2, r.kt)
     ia = ia + i2
     pa = pa + p2
     return ia, pa
@@ -433,9 +444,10 @@ def add_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Conta
                 run_body = a
                 run_ia = wp.spatial_matrix()
                 run_pa = wp.spatial_vector()
-            run_ia, run_pa = contact_rows_on_a(m, cm, s, cs, w, c, dt, origin, run_ia, run_pa)
+            r = contact_rows(m, cm, s, cs, w, c, dt, origin)
+            run_ia, run_pa = rows_on_a(m, cm, b, r, run_ia, run_pa)
             if b >= 0:
-                ia_b, pa_b = contact_rows_on_b(m, cm, s, cs, w, c, dt, origin, s.body_IA[b, w], s.body_pA[b, w])
+                ia_b, pa_b = rows_on_b(m, cm, a, r, s.body_IA[b, w], s.body_pA[b, w])
                 s.body_IA[b, w] = ia_b
                 s.body_pA[b, w] = pa_b
     if run_body >= 0:

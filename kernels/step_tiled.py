@@ -21,7 +21,7 @@ A module of its own: a tile module is built for one block size.
 
 import warp as wp
 
-from kernels.contact import (CONTACT_OFF, ContactModel, ContactState, contact_rows_on_a, contact_rows_on_b,
+from kernels.contact import (CONTACT_OFF, ContactModel, ContactState, contact_rows, rows_on_a, rows_on_b,
                              update_contact_mode)
 from kernels.dynamics import (aba_body_backward, aba_body_forward, add_actuator_force, body_inertia_and_bias,
                               mark_saturated_actuator, passive_dof_force)
@@ -73,10 +73,12 @@ def gather_contact_rows(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Co
                 run_body = a
                 run_ia = wp.spatial_matrix()
                 run_pa = wp.spatial_vector()
+            b = cs.body_b[c, w]
             if a == x:
-                run_ia, run_pa = contact_rows_on_a(m, cm, s, cs, w, c, dt, origin, run_ia, run_pa)
-            elif cs.body_b[c, w] == x:
-                ia, pa = contact_rows_on_b(m, cm, s, cs, w, c, dt, origin, s.body_IA[x, w], s.body_pA[x, w])
+                run_ia, run_pa = rows_on_a(m, cm, b, contact_rows(m, cm, s, cs, w, c, dt, origin), run_ia, run_pa)
+            elif b == x:
+                ia, pa = rows_on_b(m, cm, a, contact_rows(m, cm, s, cs, w, c, dt, origin), s.body_IA[x, w],
+                                   s.body_pA[x, w])
                 s.body_IA[x, w] = ia
                 s.body_pA[x, w] = pa
     if run_body == x:

@@ -377,7 +377,8 @@ class Simulator:
     rounds after the first over a list of the worlds still solving), "pairs" (compact, with
     the body-body narrow phase a thread per pair and world) or "tiled" (pairs' detection, then
     every active-set round of a world by a block of 32 lanes: kernels/step_tiled.py); all give
-    the same states.
+    the same states on the CPU (bitwise; on a GPU the compiler may round a fused kernel
+    differently from separate ones).
     """
 
     # writable inputs: assignment copies into the kernels' arrays (zero-copy views stay valid)

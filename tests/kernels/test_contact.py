@@ -591,32 +591,64 @@ def cpu_lanes():
     wp.config.enable_cpu_blocks = before
 
 
-def test_tiled_layout_with_32_lanes_equals_the_fused_kernel(cpu_lanes):
-    """step_layout="tiled" (kernels/step_tiled.py) solves each world with a block of 32 lanes
-    that split dofs, bodies, tree levels and contacts between barriers. With the lanes really
-    running side by side (CPU fibers), the limp humanoid with self-collision (body-body rows on
-    both bodies, stick/slide rounds to the cap) and a world that diverges in a later control
-    step give bitwise the fused kernel's states, contacts and solve counts. (Without the
-    barrier between two tree levels the states differ from the first control step on.)"""
-    from eval.bench import _prepare_model, initial_state
-
-    model = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
-    q, _, _ = initial_state(model, 4, "ragdoll")
-    sims = [Simulator(model, 4, device="cpu", dt=DT, substeps=4, self_collision=True, step_layout=layout)
+def _fused_and_tiled_agree(model, q, steps, self_collision, ctrl=None, diverge_at=None):
+    """Step a fused and a tiled Simulator from the states q in lockstep and assert bitwise
+    equal states, contacts and solve counts after every control step; the tiled one back."""
+    W = q.shape[0]
+    sims = [Simulator(model, W, device="cpu", dt=DT, substeps=4, self_collision=self_collision, step_layout=layout)
             for layout in ("fused", "tiled")]
     for sim in sims:
-        sim.reset(list(range(4)), torch.as_tensor(q, dtype=torch.float32))
-    for step in range(40):  # falls, lands at ~0.45 s, settles
+        sim.reset(list(range(W)), torch.as_tensor(q, dtype=torch.float32))
+        if ctrl is not None:
+            sim.ctrl = ctrl
+    saturated = 0
+    for step in range(steps):
         for sim in sims:
-            if step == 30:
-                sim.qfrc_applied[3, 6:] = 1.0e9  # world 3 diverges: its block returns at once
+            if step == diverge_at:
+                sim.qfrc_applied[W - 1, 6:] = 1.0e9  # the last world diverges: its block returns at once
             sim.step()
         fused, tiled = sims
+        saturated += int((tiled._s.dof_saturated.numpy() != 0).sum())
         for name in ("qpos", "qvel", "qacc", "qfrc_actuator", "diverged", "contact_count", "contact_mode",
                      "contact_force", "body_contact_force", "solve_count"):
             assert torch.equal(getattr(fused, name), getattr(tiled, name)), f"{name} at control step {step}"
+    return tiled, saturated
+
+
+@pytest.mark.parametrize("lanes", [32, 5])
+def test_tiled_layout_lanes_equal_the_fused_kernel(cpu_lanes, monkeypatch, lanes):
+    """step_layout="tiled" (kernels/step_tiled.py) solves each world with a block of lanes that
+    split dofs, bodies, tree levels and contacts between barriers. With the lanes really running
+    side by side (CPU fibers) it gives bitwise the fused kernel's states, contacts and solve
+    counts: the limp humanoid with self-collision (body-body rows on both bodies, stick/slide
+    rounds to the cap) with a world that diverges in a later control step; the humanoid holding
+    targets its torque limits cannot reach (the clamp's active set); free bodies stacked on the
+    floor (several tree roots). The fibers run lanes 0, 1, ... in turn between barriers, so a
+    missing barrier shows only where a lane reads what a higher lane writes: with 32 lanes a
+    parent body is always on a lower lane than its child; with 5 each lane holds several bodies
+    and the order mixes (each barrier of step_tiled.py taken out fails this test at 5 lanes)."""
+    import warp_sim.simulator as simulator
+    from eval.bench import _prepare_model, initial_state
+
+    monkeypatch.setattr(simulator, "TILE_LANES", lanes)
+    ragdoll = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
+    q, _, _ = initial_state(ragdoll, 4, "ragdoll")
+    tiled, _ = _fused_and_tiled_agree(ragdoll, q, 40, True, diverge_at=30)  # falls, lands at ~0.45 s
     assert int(tiled.diverged.sum()) == 1 and int(tiled.contact_count[:3].min()) > 10
     assert float(tiled.solve_count[:3].sum()) > 1.5 * 3 * 40 * 4  # stick/slide rounds were taken
+
+    humanoid = load_ours(HUMANOID_XML)
+    q, _, _ = initial_state(humanoid, 2, "pd-stand")
+    ctrl = torch.full((2, humanoid.nu), 0.8)
+    ctrl[1] = -0.8
+    _, saturated = _fused_and_tiled_agree(humanoid, q, 15, True, ctrl=ctrl)
+    assert saturated > 0  # torque clamps were set, and read again in the next rounds
+
+    drop = load_ours(ASSETS / "contact_drop.xml")
+    q = np.repeat(drop.qpos0[None].astype(np.float32), 2, axis=0)
+    q[1, 2] += 0.3
+    tiled, _ = _fused_and_tiled_agree(drop, q, 40, False)
+    assert int(tiled.contact_count.min()) > 0
 
 
 def test_tiled_layout_refuses_two_actuators_on_one_joint():
