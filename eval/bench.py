@@ -78,7 +78,7 @@ def _prepare_model(model, scenario: str):
 
 
 def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=64,
-               self_collision=False, step_layout="fused", friction_tolerance_growth=1.0):
+               self_collision=False, step_layout="fused", friction_tolerance_growth=1.0, tile_lanes=32):
     import torch
     import warp as wp
 
@@ -87,7 +87,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
 
     sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps,
                     contacts=scenario != "pd-air", block_dim=block_dim, self_collision=self_collision,
-                    step_layout=step_layout,
+                    step_layout=step_layout, tile_lanes=tile_lanes,
                     contact_params=ContactParams(friction_tolerance_growth=friction_tolerance_growth))
     qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
@@ -134,6 +134,7 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
         "contacts_mean": float(sim.contact_count.float().mean().item()) if sim.contacts else 0.0,
         "contacts_on": sim.contacts, "self_collision": self_collision, "block_dim": block_dim, "solves_per_step": solves,
         "step_layout": step_layout, "friction_tolerance_growth": friction_tolerance_growth,
+        "tile_lanes": tile_lanes if step_layout == "tiled" else None,
         "device_bytes_per_world": device_bytes(sim) / num_worlds,  # model included, shared by all
         "max_unroll": _step_max_unroll(),  # WARP_SIM_MAX_UNROLL (kernels/types.py)
         "spill_to_shared": _step_spill_to_shared(),  # WARP_SIM_SPILL_TO_SHARED (kernels/types.py)
@@ -322,6 +323,11 @@ def _load(mjcf):
     return warp_sim.load_mjcf(mjcf)
 
 
+def layout_variants(layouts, tile_lanes):
+    """(step layout, tile lanes) pairs to time: the tiled layout once per lane count."""
+    return [(layout, lanes) for layout in layouts for lanes in (tile_lanes if layout == "tiled" else [32])]
+
+
 def main(argv=None) -> int:
     from warp_sim.simulator import STEP_LAYOUTS, ContactParams
 
@@ -338,6 +344,8 @@ def main(argv=None) -> int:
                    help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=list(STEP_LAYOUTS),
                    help="our step's kernel layouts to time (kernels/step.py, step_staged.py, step_tiled.py)")
+    p.add_argument("--tile-lanes", type=int, nargs="+", default=[32],
+                   help="threads per world of the tiled layout to time (divisors of 32; 32: a warp per world)")
     p.add_argument("--friction-tolerance-growths", type=float, nargs="+", default=[1.0],
                    help="ContactParams.friction_tolerance_growth values to time (physics scenarios, ours)")
     p.add_argument("--mujoco-steps", type=int, default=2000)
@@ -396,9 +404,9 @@ def main(argv=None) -> int:
             model = _load(mjcf)
             for W in args.worlds:
                 for bd in args.block_dims:
-                    for layout in args.step_layouts:
+                    for layout, lanes in layout_variants(args.step_layouts, args.tile_lanes):
                         r = bench_track_ours(args.motions, model, W, args.device, args.dt, args.substeps,
-                                             args.steps, bd, step_layout=layout)
+                                             args.steps, bd, step_layout=layout, tile_lanes=lanes)
                         emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
                 if "mujoco-warp" in args.vs:
                     try:
@@ -411,10 +419,10 @@ def main(argv=None) -> int:
         for W in args.worlds:
             model = _prepare_model(_load(mjcf), scenario)
             for bd in args.block_dims:
-                for layout in args.step_layouts:
+                for layout, lanes in layout_variants(args.step_layouts, args.tile_lanes):
                     for growth in args.friction_tolerance_growths:
                         r = bench_ours(model, W, args.device, args.dt, args.substeps, args.steps, scenario, bd,
-                                       args.self_collision, layout, growth)
+                                       args.self_collision, layout, growth, lanes)
                         emit({"engine": "ours", "scenario": scenario, "worlds": W, **r})
             if "mujoco-warp" in args.vs:
                 try:

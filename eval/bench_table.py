@@ -17,7 +17,7 @@ import pathlib
 import sys
 
 DEFAULTS = {"source": None, "max_unroll": 16, "spill_to_shared": None, "friction_tolerance_growth": 1.0,
-            "block_dim": 64}
+            "block_dim": 64, "tile_lanes": 32}
 
 
 def read_records(paths) -> list[dict]:
@@ -51,7 +51,7 @@ def variant(rec: dict) -> str:
     parts = []
     for key, default in DEFAULTS.items():
         value = rec.get(key, default)
-        if value != default:
+        if value is not None and value != default:  # None: the setting does not apply (tile_lanes)
             parts.append(f"{key} {value}")
     return ", ".join(parts)
 

@@ -36,6 +36,7 @@ DEVICE=${DEVICE:-cuda:0}
 EXTRA=${EXTRA:-}  # more train.imitate options (e.g. small networks for a CPU dry run)
 INIT=${INIT:-}  # a new run (no latest.pt, no .gpu/warm/NAME.safetensors) starts from this file (of the
                # run's action mode: the shipped policy's residual fits a, b_res and b_sub, not b_phc)
+LANES=${LANES:-32}  # threads per world of the tiled layout that the layout benches time
 EVAL_EVERY=${EVAL_EVERY:-25}  # iterations between the runner's clip evaluations (the learning curve)
 
 # name -> "motions worlds action-mode learning-rate" (the start of the adaptive schedule)
@@ -77,7 +78,7 @@ layouts_vs_mjw() {  # seconds layouts...
     local secs=$1; shift
     timeout "$secs" python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
         --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
-        --step-layouts "$@" --vs mujoco-warp --cuda-output cubin 2>&1 | keep "$out/layouts.jsonl"
+        --step-layouts "$@" --tile-lanes $LANES --vs mujoco-warp --cuda-output cubin 2>&1 | keep "$out/layouts.jsonl"
 }
 
 base_ab() {  # seconds
@@ -105,7 +106,8 @@ case "${1:-}" in
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
         # first, so that a call cut short still brings it back
-        layouts_vs_mjw 300 fused tiled compact pairs
+        # the tiled layout with a warp per world and with 8 threads per world (4 worlds a warp)
+        LANES="32 8" layouts_vs_mjw 300 fused tiled compact pairs
         base_ab 45
         timeout 80 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \

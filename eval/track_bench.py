@@ -146,11 +146,11 @@ def _drive(tracker, engine, steps: int, warmup: int) -> dict:
 
 
 class _Ours:
-    def __init__(self, model, num_worlds, device, dt, substeps, block_dim, step_layout="fused"):
+    def __init__(self, model, num_worlds, device, dt, substeps, block_dim, step_layout="fused", tile_lanes=32):
         from warp_sim import Simulator
 
         self.sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps, self_collision=True,
-                             block_dim=block_dim, step_layout=step_layout)
+                             block_dim=block_dim, step_layout=step_layout, tile_lanes=tile_lanes)
         self.substeps, self.device = substeps, self.sim.device
 
     def set_targets(self, targets):
@@ -191,14 +191,15 @@ class _Ours:
         return {"solves_per_step": solves, "finite": bool(torch.isfinite(sim.qpos).all().item()),
                 "device_bytes_per_world": device_bytes(sim) / sim.num_worlds,
                 "self_collision": True, "contact_overflow_worlds_now": int((sim.contact_overflow > 0).sum().item()),
-                "step_layout": sim.step_layout, "qpos_sha1": state_digest(sim.qpos)}
+                "step_layout": sim.step_layout, "qpos_sha1": state_digest(sim.qpos),
+                "tile_lanes": sim.tile_lanes if sim.step_layout == "tiled" else None}
 
 
 def bench_track_ours(motions, model, num_worlds, device, dt, substeps, steps, block_dim=64, seed=0,
-                     warmup=WARMUP, step_layout="fused") -> dict:
+                     warmup=WARMUP, step_layout="fused", tile_lanes=32) -> dict:
     from warp_sim.data.library import MotionLibrary
 
-    engine = _Ours(model, num_worlds, device, dt, substeps, block_dim, step_layout)
+    engine = _Ours(model, num_worlds, device, dt, substeps, block_dim, step_layout, tile_lanes)
     lib = MotionLibrary.load(motions, device=str(engine.sim.device))
     tracker = ReferenceTracker(lib, model, num_worlds, dt * substeps, seed)
     return {"block_dim": block_dim, **_run(tracker, engine, steps, warmup)}

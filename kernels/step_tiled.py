@@ -1,22 +1,25 @@
-"""The tiled layout's active-set solve (``Simulator(step_layout="tiled")``): a block of
-``TILE_LANES`` threads per world instead of one thread.
+"""The tiled layout's active-set solve (``Simulator(step_layout="tiled")``): several threads per
+world instead of one, ``tile_lanes`` of them (32 by default: a warp per world; 16, 8, ... put
+TILE_LANES / tile_lanes worlds in one block).
 
-One launch per physics step runs every active-set round of ``kernels.step.solve_substep`` for a
-world, its lanes splitting the work: dofs and actuators, bodies (inertias, bias forces and the
-contact rows gathered per body), the articulated-body passes one tree level at a time (the
-bodies of a level are independent: SMPL's 24 bodies are 9 levels, at most 5 bodies wide), and
-the contacts' mode updates; the round's change count is a block reduction, so every lane leaves
-the loop together. Contact detection before it and integration after it stay a thread per
-world (kernels/step_staged.py). The point is the small batch: 4,096 worlds are 4,096 warps
-instead of 128, and no lane holds a whole world's solve live at once.
+One launch per physics step runs every active-set round of a physics step, a world's lanes
+splitting the work: dofs and actuators, bodies (inertias, bias forces and the contact rows
+gathered per body), the articulated-body passes one tree level at a time (the bodies of a level
+are independent: SMPL's 24 bodies are 9 levels, at most 5 bodies wide), and the contacts' mode
+updates. A world's change count is its lanes' sum (an atomic add per lane into world_changes);
+a world whose round changes nothing stops, the block when all of its worlds have. Contact
+detection before it and integration after it stay a thread per world (kernels/step_staged.py).
+The point is the small batch: 4,096 worlds are 4,096 warps instead of 128, and no thread holds a
+whole world's solve live at once.
 
 The lanes call the same per-item functions as the fused kernel, in the same order per item (the
 contact rows of a body and the children of a body are summed in the fused loop's order), so on
 the CPU the states are bitwise the fused kernel's, with one lane (Warp's CPU default) and with
-``TILE_LANES`` lanes (``warp.config.enable_cpu_blocks``: cooperative fibers; tests/kernels). The
-per-world scratch stays in the global [item, world] arrays of the other layouts: between the
-phases the lanes meet at a block barrier (``block_sync``), which orders those reads and writes.
-A module of its own: a tile module is built for one block size.
+many (``warp.config.enable_cpu_blocks``: cooperative fibers; tests/kernels). The per-world
+scratch stays in the global [item, world] arrays of the other layouts: between the phases the
+threads of a block meet at a block barrier (``block_sync``), which orders those reads and writes;
+every thread reaches every barrier, those of a world that is done (or past the last world) doing
+nothing in between. A module of its own: a tile module is built for one block size.
 """
 
 import warp as wp
@@ -30,7 +33,7 @@ from kernels.types import ModelArrays, StateArrays, step_module_options
 
 wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
 
-TILE_LANES = 32  # threads per world (the launch's block_dim): one warp
+TILE_LANES = 32  # threads per block (the launch's block_dim): one warp
 
 
 @wp.func_native("WP_TILE_SYNC();")
@@ -38,12 +41,6 @@ def block_sync():
     """Barrier of the block's lanes (__syncthreads on CUDA; the fibers' sync on the CPU): the
     scratch writes of every lane before it are seen by every lane after it."""
     ...
-
-
-@wp.func
-def block_sum(x: int) -> int:
-    """Sum of x over the block's lanes, in every lane (a barrier too)."""
-    return wp.tile_sum(wp.tile(x))[0]
 
 
 @wp.func
@@ -109,78 +106,91 @@ def aba_backward_gather(m: ModelArrays, s: StateArrays, w: int, b: int):
 
 
 @wp.func
-def solve_round_lanes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, lane: int,
-                      lanes: int, depth_max: int, dt: float, contacts: int, round_index: int) -> int:
-    """kernels.step.solve_round of world w by its lanes; the round's change count (every lane)."""
-    # generalized forces: a dof's passive force before its actuators add to it
-    d = lane
-    while d < m.nv:
-        passive_dof_force(m, s, w, d, dt, 1)
-        d = d + lanes
+def solve_round_lanes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, w: int, live: int,
+                      lane: int, lanes: int, depth_max: int, dt: float, contacts: int, round_index: int) -> int:
+    """kernels.step.solve_round of world w by its lanes (lane of lanes); this lane's share of the
+    round's change count. Every thread of the block calls it, to meet at the barriers; those of a
+    world that is not solving (live == 0) do nothing else."""
+    if live != 0:  # generalized forces: a dof's passive force before its actuators add to it
+        d = lane
+        while d < m.nv:
+            passive_dof_force(m, s, w, d, dt, 1)
+            d = d + lanes
     block_sync()
-    a = lane
-    while a < m.nu:  # one actuator per dof (the Simulator checks), so no two lanes share a dof
-        add_actuator_force(m, s, w, a, dt, 1)
-        a = a + lanes
-    origin = s.body_pos[w, 0]
-    b = lane
-    while b < m.nbody:
-        body_inertia_and_bias(m, s, w, b, origin)
-        if contacts != 0:
-            gather_contact_rows(m, cm, s, cs, w, b, dt, origin)
-        b = b + lanes
+    origin = wp.vec3()
+    if live != 0:
+        a = lane
+        while a < m.nu:  # one actuator per dof (the Simulator checks), so no two lanes share a dof
+            add_actuator_force(m, s, w, a, dt, 1)
+            a = a + lanes
+        origin = s.body_pos[w, 0]
+        b = lane
+        while b < m.nbody:
+            body_inertia_and_bias(m, s, w, b, origin)
+            if contacts != 0:
+                gather_contact_rows(m, cm, s, cs, w, b, dt, origin)
+            b = b + lanes
     block_sync()
     # articulated-body passes, one tree level at a time
     level = depth_max
     while level >= 0:
-        b = lane
-        while b < m.nbody:
-            if m.body_depth[b] == level:
-                aba_backward_gather(m, s, w, b)
-            b = b + lanes
+        if live != 0:
+            b = lane
+            while b < m.nbody:
+                if m.body_depth[b] == level:
+                    aba_backward_gather(m, s, w, b)
+                b = b + lanes
         block_sync()
         level = level - 1
     a_base = wp.spatial_vector(wp.vec3(0.0), -m.gravity)
     level = int(0)
     while level <= depth_max:
-        b = lane
-        while b < m.nbody:
-            if m.body_depth[b] == level:
-                acc = a_base
-                parent = m.body_parent[b]
-                if parent >= 0:
-                    acc = s.body_acc[parent, w]
-                s.body_acc[b, w] = aba_body_forward(m, s, w, b, acc)
-            b = b + lanes
+        if live != 0:
+            b = lane
+            while b < m.nbody:
+                if m.body_depth[b] == level:
+                    acc = a_base
+                    parent = m.body_parent[b]
+                    if parent >= 0:
+                        acc = s.body_acc[parent, w]
+                    s.body_acc[b, w] = aba_body_forward(m, s, w, b, acc)
+                b = b + lanes
         block_sync()
         level = level + 1
-    if lane == 0:
-        s.solve_count[w] = s.solve_count[w] + 1
     # the active sets: torque clamps, then contact modes
     changes = int(0)
-    a = lane
-    while a < m.nu:
-        changes = changes + mark_saturated_actuator(m, s, w, a, dt)
-        a = a + lanes
-    if contacts != 0:
-        tolerance = cm.friction_tolerance * wp.pow(cm.friction_tolerance_growth, float(round_index))
-        last = int(round_index == MAX_SOLVES - 2)
-        c = lane
-        while c < cs.count[w]:
-            changes = changes + update_contact_mode(m, cm, s, cs, w, c, dt, last, tolerance, origin)
-            c = c + lanes
-    return block_sum(changes)
+    if live != 0:
+        if lane == 0:
+            s.solve_count[w] = s.solve_count[w] + 1
+        a = lane
+        while a < m.nu:
+            changes = changes + mark_saturated_actuator(m, s, w, a, dt)
+            a = a + lanes
+        if contacts != 0:
+            tolerance = cm.friction_tolerance * wp.pow(cm.friction_tolerance_growth, float(round_index))
+            last = int(round_index == MAX_SOLVES - 2)
+            c = lane
+            while c < cs.count[w]:
+                changes = changes + update_contact_mode(m, cm, s, cs, w, c, dt, last, tolerance, origin)
+                c = c + lanes
+    return changes
 
 
 @wp.kernel
 def solve_tiled_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
-                       contacts: int, solving: wp.array(dtype=int)):
+                       contacts: int, solving: wp.array(dtype=int), lanes: int, world_changes: wp.array(dtype=int)):
     """Tiled layout, between substep_begin_kernel and substep_end_kernel: every active-set round
-    of a physics step for the worlds solving, a block of lanes per world (launch_tiled)."""
-    w, lane = wp.tid()
-    if solving[w] == 0:
-        return  # the whole block returns: no lane waits at a barrier
-    lanes = wp.block_dim()
+    of a physics step for the worlds solving, ``lanes`` threads per world and block_dim / lanes
+    worlds per block (launch_tiled over the blocks). A world leaves the loop when its round
+    changes nothing (its lanes' counts summed in world_changes), the block when all its worlds
+    have; until then a world that is done only meets the others at the barriers."""
+    block, t = wp.tid()
+    worlds = solving.shape[0]
+    w = block * (wp.block_dim() // lanes) + t // lanes
+    lane = t - (t // lanes) * lanes
+    live = int(0)
+    if w < worlds:
+        live = solving[w]
     depth = int(0)
     b = lane
     while b < m.nbody:
@@ -188,5 +198,13 @@ def solve_tiled_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
         b = b + lanes
     depth_max = block_max(depth)
     for round_index in range(MAX_SOLVES):
-        if solve_round_lanes(m, cm, s, cs, w, lane, lanes, depth_max, dt, contacts, round_index) == 0:
-            break
+        if block_max(live) == 0:
+            break  # every world of the block is done (the same answer in every thread)
+        if live != 0 and lane == 0:
+            world_changes[w] = 0  # read last round before block_max; added to after the round's barriers
+        changes = solve_round_lanes(m, cm, s, cs, w, live, lane, lanes, depth_max, dt, contacts, round_index)
+        if changes != 0:
+            wp.atomic_add(world_changes, w, changes)
+        block_sync()
+        if live != 0 and world_changes[w] == 0:
+            live = 0

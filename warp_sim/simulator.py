@@ -376,7 +376,8 @@ class Simulator:
     stage, substep and active-set round, fewer register spills), "compact" (staged, with the
     rounds after the first over a list of the worlds still solving), "pairs" (compact, with
     the body-body narrow phase a thread per pair and world) or "tiled" (pairs' detection, then
-    every active-set round of a world by a block of 32 lanes: kernels/step_tiled.py); all give
+    every active-set round of a world by ``tile_lanes`` threads, 32 by default: a warp per
+    world; kernels/step_tiled.py); all give
     the same states on the CPU (bitwise; on a GPU the compiler may round a fused kernel
     differently from separate ones).
     """
@@ -410,7 +411,8 @@ class Simulator:
                  limit_stiffness: float = 1000.0, limit_damping: float = 10.0,
                  max_dof_speed: float = 1000.0, contacts: bool = True,
                  contact_params: ContactParams | None = None, terrain=None, world_terrain=None,
-                 self_collision: bool = False, block_dim: int = 64, step_layout: str = "fused"):
+                 self_collision: bool = False, block_dim: int = 64, step_layout: str = "fused",
+                 tile_lanes: int = TILE_LANES):
         _init_warp()
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
@@ -457,8 +459,16 @@ class Simulator:
         compact = step_layout in ("compact", "pairs")
         self._pairs = (pair_scratch(model, self._cm, self.num_worlds, self.device)
                        if step_layout in ("pairs", "tiled") else None)
+        # tiled: threads per world of the solve (a divisor of its block of TILE_LANES), and each
+        # world's change count of the round
+        self.tile_lanes = int(tile_lanes)
+        self._world_changes = None
         if step_layout == "tiled":
             _check_one_actuator_per_dof(model)
+            if self.tile_lanes < 1 or TILE_LANES % self.tile_lanes != 0:
+                raise ValueError(f"tile_lanes must divide the tiled solve's block of {TILE_LANES} threads, "
+                                 f"got {tile_lanes}")
+            self._world_changes = wp.zeros(self.num_worlds, dtype=int, device=self.device)
         self._solving_worlds = wp.zeros(self.num_worlds, dtype=int, device=self.device) if compact else None
         self._solving_count = wp.zeros(1, dtype=int, device=self.device) if compact else None
         has_geometry = (self._cm.plane_geoms.shape[0] > 0 or self._cm.has_terrain != 0
@@ -538,7 +548,12 @@ class Simulator:
                 wp.launch(substep_contacts_kernel, inputs=[m, cm, s, cs, pairs, self.dt, contacts,
                                                            self._solving], **launch)
             if self._step_layout == "tiled":
-                wp.launch_tiled(solve_tiled_kernel, dim=[W], inputs=[m, cm, s, cs, self.dt, contacts, self._solving],
+                # a CPU block is one thread unless Warp's CPU blocks are on: then one lane per world
+                block = TILE_LANES if self.device.is_cuda or wp.config.enable_cpu_blocks else 1
+                lanes = min(self.tile_lanes, block)
+                per_block = block // lanes
+                wp.launch_tiled(solve_tiled_kernel, dim=[(W + per_block - 1) // per_block],
+                                inputs=[m, cm, s, cs, self.dt, contacts, self._solving, lanes, self._world_changes],
                                 block_dim=TILE_LANES, device=self.device)
             for solve_round in range(MAX_SOLVES if self._step_layout != "tiled" else 0):
                 if compact and solve_round > 0:  # every live world solves the first round

@@ -591,12 +591,14 @@ def cpu_lanes():
     wp.config.enable_cpu_blocks = before
 
 
-def _fused_and_tiled_agree(model, q, steps, self_collision, ctrl=None, diverge_at=None):
-    """Step a fused and a tiled Simulator from the states q in lockstep and assert bitwise
-    equal states, contacts and solve counts after every control step; the tiled one back."""
+def _fused_and_tiled_agree(model, q, steps, self_collision, lanes, ctrl=None, diverge_at=None):
+    """Step a fused and a tiled Simulator (lanes threads per world) from the states q in
+    lockstep and assert bitwise equal states, contacts and solve counts after every control
+    step; the tiled one back."""
     W = q.shape[0]
-    sims = [Simulator(model, W, device="cpu", dt=DT, substeps=4, self_collision=self_collision, step_layout=layout)
-            for layout in ("fused", "tiled")]
+    sims = [Simulator(model, W, device="cpu", dt=DT, substeps=4, self_collision=self_collision, step_layout="fused"),
+            Simulator(model, W, device="cpu", dt=DT, substeps=4, self_collision=self_collision, step_layout="tiled",
+                      tile_lanes=lanes)]
     for sim in sims:
         sim.reset(list(range(W)), torch.as_tensor(q, dtype=torch.float32))
         if ctrl is not None:
@@ -615,39 +617,42 @@ def _fused_and_tiled_agree(model, q, steps, self_collision, ctrl=None, diverge_a
     return tiled, saturated
 
 
-@pytest.mark.parametrize("lanes", [32, 5])
-def test_tiled_layout_lanes_equal_the_fused_kernel(cpu_lanes, monkeypatch, lanes):
-    """step_layout="tiled" (kernels/step_tiled.py) solves each world with a block of lanes that
-    split dofs, bodies, tree levels and contacts between barriers. With the lanes really running
-    side by side (CPU fibers) it gives bitwise the fused kernel's states, contacts and solve
-    counts: the limp humanoid with self-collision (body-body rows on both bodies, stick/slide
-    rounds to the cap) with a world that diverges in a later control step; the humanoid holding
+@pytest.mark.parametrize("block, lanes", [(32, 32), (32, 8), (5, 5)])
+def test_tiled_layout_lanes_equal_the_fused_kernel(cpu_lanes, monkeypatch, block, lanes):
+    """step_layout="tiled" (kernels/step_tiled.py) solves each world with lanes threads that
+    split dofs, bodies, tree levels and contacts between barriers, block / lanes worlds to a
+    block. With the threads really running side by side (CPU fibers) it gives bitwise the fused
+    kernel's states, contacts and solve counts: the limp humanoid with self-collision (body-body
+    rows on both bodies, stick/slide rounds to the cap, worlds of one block leaving the rounds at
+    different times) with a world that diverges in a later control step; the humanoid holding
     targets its torque limits cannot reach (the clamp's active set); free bodies stacked on the
-    floor (several tree roots). The fibers run lanes 0, 1, ... in turn between barriers, so a
+    floor (several tree roots). The fibers run threads 0, 1, ... in turn between barriers, so a
     missing barrier shows only where a lane reads what a higher lane writes: with 32 lanes a
-    parent body is always on a lower lane than its child; with 5 each lane holds several bodies
-    and the order mixes (each barrier of step_tiled.py taken out fails this test at 5 lanes)."""
+    parent body is always on a lower lane than its child; with 8 or 5 a lane holds several
+    bodies and the order mixes (each barrier of step_tiled.py taken out fails this test at 5).
+    With 8 lanes the 6 worlds fill one block of 4 and half of another."""
     import warp_sim.simulator as simulator
     from eval.bench import _prepare_model, initial_state
 
-    monkeypatch.setattr(simulator, "TILE_LANES", lanes)
+    monkeypatch.setattr(simulator, "TILE_LANES", block)
     ragdoll = _prepare_model(load_ours(HUMANOID_XML), "ragdoll")
-    q, _, _ = initial_state(ragdoll, 4, "ragdoll")
-    tiled, _ = _fused_and_tiled_agree(ragdoll, q, 40, True, diverge_at=30)  # falls, lands at ~0.45 s
-    assert int(tiled.diverged.sum()) == 1 and int(tiled.contact_count[:3].min()) > 10
-    assert float(tiled.solve_count[:3].sum()) > 1.5 * 3 * 40 * 4  # stick/slide rounds were taken
+    q, _, _ = initial_state(ragdoll, 6, "ragdoll")
+    tiled, _ = _fused_and_tiled_agree(ragdoll, q, 40, True, lanes, diverge_at=30)  # falls, lands at ~0.45 s
+    assert int(tiled.diverged.sum()) == 1 and int(tiled.contact_count[:5].min()) > 10
+    solves = tiled.solve_count[:5]
+    assert float(solves.sum()) > 1.5 * 5 * 40 * 4 and int(solves.max()) > int(solves.min())
 
     humanoid = load_ours(HUMANOID_XML)
     q, _, _ = initial_state(humanoid, 2, "pd-stand")
     ctrl = torch.full((2, humanoid.nu), 0.8)
     ctrl[1] = -0.8
-    _, saturated = _fused_and_tiled_agree(humanoid, q, 15, True, ctrl=ctrl)
+    _, saturated = _fused_and_tiled_agree(humanoid, q, 15, True, lanes, ctrl=ctrl)
     assert saturated > 0  # torque clamps were set, and read again in the next rounds
 
     drop = load_ours(ASSETS / "contact_drop.xml")
     q = np.repeat(drop.qpos0[None].astype(np.float32), 2, axis=0)
     q[1, 2] += 0.3
-    tiled, _ = _fused_and_tiled_agree(drop, q, 40, False)
+    tiled, _ = _fused_and_tiled_agree(drop, q, 40, False, lanes)
     assert int(tiled.contact_count.min()) > 0
 
 
@@ -655,6 +660,9 @@ def test_tiled_layout_refuses_two_actuators_on_one_joint():
     # its lanes add actuator forces an actuator each: two on one dof would race
     model = load_ours(ASSETS / "hinge_chain.xml")
     Simulator(model, 1, device="cpu", step_layout="tiled")
+    for lanes in (0, 3, 64):
+        with pytest.raises(ValueError, match="tile_lanes must divide"):
+            Simulator(model, 1, device="cpu", step_layout="tiled", tile_lanes=lanes)
     model.actuator_dof[2] = model.actuator_dof[0]  # m5 onto hinge1, beside m1
     with pytest.raises(ValueError, match="'m1' and 'm5' drive the same joint.*tiled"):
         Simulator(model, 1, device="cpu", step_layout="tiled")
