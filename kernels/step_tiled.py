@@ -9,8 +9,8 @@ are independent: SMPL's 24 bodies are 9 levels, at most 5 bodies wide), and the 
 updates. A world's change count is its lanes' sum (an atomic add per lane into world_changes);
 a world whose round changes nothing stops, the block when all of its worlds have. Contact
 detection before it and integration after it stay a thread per world (kernels/step_staged.py).
-The point is the small batch: 4,096 worlds are 4,096 warps instead of 128, and no thread holds a
-whole world's solve live at once.
+The point is the small batch: at 32 lanes 4,096 worlds are 4,096 warps instead of 128, and no
+thread holds a whole world's solve live at once.
 
 The lanes call the same per-item functions as the fused kernel, in the same order per item (the
 contact rows of a body and the children of a body are summed in the fused loop's order), so on
@@ -178,12 +178,14 @@ def solve_round_lanes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Cont
 
 @wp.kernel
 def solve_tiled_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
-                       contacts: int, solving: wp.array(dtype=int), lanes: int, world_changes: wp.array(dtype=int)):
+                       contacts: int, solving: wp.array(dtype=int), lanes: int, depth_max: int,
+                       world_changes: wp.array(dtype=int)):
     """Tiled layout, between substep_begin_kernel and substep_end_kernel: every active-set round
     of a physics step for the worlds solving, ``lanes`` threads per world and block_dim / lanes
     worlds per block (launch_tiled over the blocks). A world leaves the loop when its round
     changes nothing (its lanes' counts summed in world_changes), the block when all its worlds
-    have; until then a world that is done only meets the others at the barriers."""
+    have; until then a world that is done only meets the others at the barriers. depth_max: the
+    model's deepest tree level (max of m.body_depth)."""
     block, t = wp.tid()
     worlds = solving.shape[0]
     w = block * (wp.block_dim() // lanes) + t // lanes
@@ -191,17 +193,13 @@ def solve_tiled_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Con
     live = int(0)
     if w < worlds:
         live = solving[w]
-    depth = int(0)
-    b = lane
-    while b < m.nbody:
-        depth = wp.max(depth, m.body_depth[b])
-        b = b + lanes
-    depth_max = block_max(depth)
     for round_index in range(MAX_SOLVES):
         if block_max(live) == 0:
             break  # every world of the block is done (the same answer in every thread)
         if live != 0 and lane == 0:
-            world_changes[w] = 0  # read last round before block_max; added to after the round's barriers
+            # read last round before the block_max above; added to only after the round's first
+            # barrier, so no barrier of its own (one must stay between this and the adds)
+            world_changes[w] = 0
         changes = solve_round_lanes(m, cm, s, cs, w, live, lane, lanes, depth_max, dt, contacts, round_index)
         if changes != 0:
             wp.atomic_add(world_changes, w, changes)

@@ -469,6 +469,7 @@ class Simulator:
                 raise ValueError(f"tile_lanes must divide the tiled solve's block of {TILE_LANES} threads, "
                                  f"got {tile_lanes}")
             self._world_changes = wp.zeros(self.num_worlds, dtype=int, device=self.device)
+            self._depth_max = int(self._m.body_depth.numpy().max())  # the solve's deepest tree level
         self._solving_worlds = wp.zeros(self.num_worlds, dtype=int, device=self.device) if compact else None
         self._solving_count = wp.zeros(1, dtype=int, device=self.device) if compact else None
         has_geometry = (self._cm.plane_geoms.shape[0] > 0 or self._cm.has_terrain != 0
@@ -548,12 +549,13 @@ class Simulator:
                 wp.launch(substep_contacts_kernel, inputs=[m, cm, s, cs, pairs, self.dt, contacts,
                                                            self._solving], **launch)
             if self._step_layout == "tiled":
-                # a CPU block is one thread unless Warp's CPU blocks are on: then one lane per world
+                # with Warp's CPU blocks off a CPU block is one thread: one lane per world there
                 block = TILE_LANES if self.device.is_cuda or wp.config.enable_cpu_blocks else 1
                 lanes = min(self.tile_lanes, block)
                 per_block = block // lanes
                 wp.launch_tiled(solve_tiled_kernel, dim=[(W + per_block - 1) // per_block],
-                                inputs=[m, cm, s, cs, self.dt, contacts, self._solving, lanes, self._world_changes],
+                                inputs=[m, cm, s, cs, self.dt, contacts, self._solving, lanes, self._depth_max,
+                                        self._world_changes],
                                 block_dim=TILE_LANES, device=self.device)
             for solve_round in range(MAX_SOLVES if self._step_layout != "tiled" else 0):
                 if compact and solve_round > 0:  # every live world solves the first round

@@ -607,7 +607,7 @@ def _fused_and_tiled_agree(model, q, steps, self_collision, lanes, ctrl=None, di
     for step in range(steps):
         for sim in sims:
             if step == diverge_at:
-                sim.qfrc_applied[W - 1, 6:] = 1.0e9  # the last world diverges: its block returns at once
+                sim.qfrc_applied[W - 1, 6:] = 1.0e9  # the last world diverges: its lanes only meet the barriers
             sim.step()
         fused, tiled = sims
         saturated += int((tiled._s.dof_saturated.numpy() != 0).sum())
