@@ -180,7 +180,7 @@ def solve_round_lanes(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: Cont
 def solve_tiled_kernel(m: ModelArrays, cm: ContactModel, s: StateArrays, cs: ContactState, dt: float,
                        contacts: int, solving: wp.array(dtype=int), lanes: int, depth_max: int,
                        world_changes: wp.array(dtype=int)):
-    """Tiled layout, between substep_begin_kernel and substep_end_kernel: every active-set round
+    """Tiled layout, between substep_contacts_kernel and substep_end_kernel: every active-set round
     of a physics step for the worlds solving, ``lanes`` threads per world and block_dim / lanes
     worlds per block (launch_tiled over the blocks). A world leaves the loop when its round
     changes nothing (its lanes' counts summed in world_changes), the block when all its worlds
