@@ -25,6 +25,11 @@
 # one walking clip of run a. WARP_SIM_CUDA_OUTPUT=cubin uses kernels precompiled by eval/precompile.py.
 set -uo pipefail
 export PYTHONUNBUFFERED=1 WARP_SIM_CUDA_OUTPUT=${WARP_SIM_CUDA_OUTPUT:-cubin}
+# the wheels that an earlier call installed into out/site (tyro, safetensors, ...: not on the GPU
+# image) stay on a warm machine, but an export of that call does not
+if [ -d out/site ] && [[ ":${PYTHONPATH:-}:" != *":$PWD/out/site:"* ]]; then
+    export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD/out/site
+fi
 out=${OUT:-out/gpu}
 mkdir -p "$out" out/runs
 MOTIONS=${MOTIONS:-.gpu/motions.npz}
@@ -64,6 +69,7 @@ train_run() {  # name seconds
         --ppo.learning-rate "$lr" --env.action-mode "$mode" "${resume[@]}" $EXTRA \
         >> "out/runs/$name.log" 2>&1
     cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl" 2>/dev/null
+    cp "out/runs/$name/profile.txt" "$out/$name.profile.txt" 2>/dev/null  # --profile-iteration's table
 }
 
 keep() {  # the bench's record lines (a killed call keeps those it finished), appended to $1
@@ -104,14 +110,14 @@ case "${1:-}" in
         ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
-        : > "$out/layouts.jsonl"
+        : > "$out/layouts.jsonl"; : > "$out/env.jsonl"
         # first, so that a call cut short still brings it back
         # the tiled layout with a warp per world and with 8 threads per world (4 worlds a warp)
-        LANES="32 8" layouts_vs_mjw 300 fused tiled compact pairs
+        LANES="32 8" layouts_vs_mjw 285 fused tiled compact pairs
         base_ab 45
         timeout 80 python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 4096 16384 65536 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --cuda-output cubin --out "$out/env_bench.json" \
-            2>&1 | grep -v '^ \|^{$\|^}$' | tail -c 20000
+            2>&1 | keep "$out/env.jsonl"  # its records as they come: env_bench.json is written at the end
         # the step kernels with Warp's loop-unroll limit at 2 instead of 16 (kernels/types.py: a
         # local-memory frame of 552 instead of 944 bytes in the sm_90 cubin), against the
         # default records above; each record carries its max_unroll
@@ -172,8 +178,8 @@ case "${1:-}" in
         name=${2:?run name}
         read -r motions worlds mode lr < <(run_args "$name") || exit 2
         for split in train test; do
-            python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$motions" --split "$split" \
-                --device "$DEVICE" --worlds 512 --out "$out/$name.$split.json" 2>&1 | tail -12
+            timeout 150 python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$motions" \
+                --split "$split" --device "$DEVICE" --worlds 512 --out "$out/$name.$split.json" 2>&1 | tail -12
         done
         # networks and normalisers without Adam (about 34 MB in bf16; the act-only policy is
         # `python -m train.export_policy warm.safetensors policy.safetensors` of it); a file comes
@@ -186,8 +192,12 @@ case "${1:-}" in
         res=out/gpu-results
         [ -n "${KEEP:-}" ] || rm -rf "$res"
         mkdir -p "$res"
+        # results.tar.gz after training and after each evaluation, so that a call cut short (its
+        # device time ran out) still brings back the logs and whatever was evaluated
+        pack() { tar -czf "$out/results.tar.gz" --exclude='*.warm.part*' -C "$res" .; }
         OUT=$res bash "$0" train "${2:-400}"
-        for name in $RUNS; do OUT=$res bash "$0" eval "$name"; done
+        pack
+        for name in $RUNS; do OUT=$res bash "$0" eval "$name"; pack; done
         # the b run with the highest training-split success ships
         best=$(python3 - "$res" <<'PY'
 import json, pathlib, sys
@@ -201,7 +211,7 @@ PY
         echo "best b run: $best"
         [ -n "$best" ] && cp "$res/$best".warm.part* "$out/" && echo "$best" > "$res/best.txt"
         rm -f "$res"/*.warm.part*
-        tar -czf "$out/results.tar.gz" -C "$res" .
+        pack
         ;;
     ablations)
         # a seed ablation table (eval.ablations phc | pulse): every row to SAMPLES samples, then
