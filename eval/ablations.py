@@ -225,11 +225,12 @@ def main(argv=None) -> list[dict]:
     if args.table == "pulse":
         if not pathlib.Path(args.teacher).is_file():
             raise SystemExit(f"--teacher: no such file {args.teacher!r} (the pulse table distils it)")
-        from train.policy import load_teacher, teacher_env_flags
+        from train.policy import TEACHER_ENV_FIELDS, load_teacher, teacher_env_flags
 
-        # the distilled rows take the teacher's env settings (action mode, goal form, ...); the
-        # from-scratch row gets them as overrides, so all rows train in one env
-        args.teacher_env_flags = teacher_env_flags(load_teacher(args.teacher).env_config)
+        # the distilled rows take the teacher's physics and observation settings (goal form, ...;
+        # their actions are their own, the teacher's labels relabelled); the from-scratch row gets
+        # them as overrides, so all rows train in one env
+        args.teacher_env_flags = teacher_env_flags(load_teacher(args.teacher).env_config, fields=TEACHER_ENV_FIELDS)
     if args.samples < 1:
         raise SystemExit(f"--samples must be >= 1, got {args.samples}")
     out = pathlib.Path(args.out)

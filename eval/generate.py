@@ -109,6 +109,12 @@ def generation_config(env_config: dict, start: str, worlds: int):
     from warp_sim.envs.config import ImitationConfig
 
     cfg = ImitationConfig.from_dict(dict(env_config or {}))
+    if cfg.action_mode == "residual":
+        # its PD targets are offsets of the reference clip's angles, which go on playing in the
+        # env: a rollout would replay the start clip, not a motion of the model's own
+        raise ValueError("the model acts in action mode 'residual' (targets relative to a reference clip), so it "
+                         "cannot move without one; distil it with absolute actions (train.distill_pulse --env.action-mode "
+                         "phc, the default, relabels a residual teacher)")
     return dataclasses.replace(cfg, random_heading=False, use_eval_rule=False, recovery_episode_prob=0.0,
                                far_init_prob=0.0, zero_out_far=False, max_episode_steps=0,
                                fall_init_prob=1.0 if start == "fallen" else 0.0,

@@ -218,9 +218,12 @@ PY
         # evaluated; resumable, so the same command in the next call goes on where this one stopped
         table=${2:?phc or pulse}
         res=out/runs/abl_$table
+        # the PHC+ rows act in residual mode (as the shipped imitator); PULSE's decoder acts with
+        # absolute targets (the default "phc" mode, the residual teacher's labels relabelled)
+        mode=""; [ "$table" = phc ] && mode="--env.action-mode residual"
         python3 -m eval.ablations "$table" --motions "$MOTIONS" --out "$res" --samples "${SAMPLES:-1e8}" \
             --device "$DEVICE" --time-limit "${3:-540}" --teacher "${TEACHER:-checkpoints/imitator/policy.safetensors}" \
-            --extra "--num-worlds $WORLDS --env.action-mode residual $EXTRA" \
+            --extra "--num-worlds $WORLDS $mode $EXTRA" \
             ${ABL_ARGS:-} 2>&1 | grep -E '^\[ablations\]|^\||Error|error' | tail -c 8000
         for f in table.md table.json; do [ -f "$res/$f" ] && cp "$res/$f" "$out/abl_$table.$f"; done
         ;;

@@ -14,6 +14,23 @@ from kernels.types import ModelArrays, StateArrays
 wp.set_module_options({"enable_backward": False})
 
 
+@wp.func
+def pd_target(x: float, scale: float, clip_actions: int, residual: int, ref: float, residual_clamp: float,
+              q: float) -> float:
+    """One hinge's PD target for action x (see ImitationConfig.action_mode): ref is the reference
+    angle of the next step, q the current angle."""
+    if not wp.isfinite(x):
+        x = 0.0  # a non-finite action must not reach the solver (checked before the clamp, which maps NaN to -1)
+    if clip_actions != 0:
+        x = wp.clamp(x, -1.0, 1.0)
+    target = scale * x
+    if residual != 0:
+        target = target + ref
+        if residual_clamp > 0.0:
+            target = wp.clamp(target, q - residual_clamp, q + residual_clamp)
+    return target
+
+
 @wp.kernel
 def action_to_target_kernel(
     actions: wp.array2d(dtype=float),  # (world, nu) policy output
@@ -26,18 +43,36 @@ def action_to_target_kernel(
     ctrl: wp.array2d(dtype=float),  # out: PD targets (world, nu)
 ):
     w, a = wp.tid()
-    x = actions[w, a]
-    if not wp.isfinite(x):
-        x = 0.0  # a non-finite action must not reach the solver (checked before the clamp, which maps NaN to -1)
-    if clip_actions != 0:
+    ctrl[w, a] = pd_target(actions[w, a], action_scale[a], clip_actions, residual, ref_dof_pos[w, a],
+                           residual_clamp, qpos[w, 7 + a])
+
+
+@wp.kernel
+def relabel_actions_kernel(
+    actions: wp.array2d(dtype=float),  # (world, nu) actions of another mapping (a teacher's)
+    src_scale: wp.array(dtype=float),  # (nu,) that mapping's action scale
+    src_clip: int,
+    src_residual: int,
+    src_residual_clamp: float,
+    dst_scale: wp.array(dtype=float),  # (nu,) the env's own mapping
+    dst_clip: int,
+    dst_residual: int,
+    ref_dof_pos: wp.array2d(dtype=float),  # (world, nu) reference hinge angles of the next step
+    qpos: wp.array2d(dtype=float),  # (world, nq) current state
+    out: wp.array2d(dtype=float),  # (world, nu) the env's actions that give the same PD targets
+):
+    """The inverse of the env's mapping applied to the other mapping's PD target, clipped to the
+    env's action range where it clips: the nearest target the env's actions reach. (A residual
+    clamp of the env's own is not inverted: any action past it gives the clamped target.)"""
+    w, a = wp.tid()
+    ref = ref_dof_pos[w, a]
+    x = pd_target(actions[w, a], src_scale[a], src_clip, src_residual, ref, src_residual_clamp, qpos[w, 7 + a])
+    if dst_residual != 0:
+        x = x - ref
+    x = x / dst_scale[a]
+    if dst_clip != 0:
         x = wp.clamp(x, -1.0, 1.0)
-    target = action_scale[a] * x
-    if residual != 0:
-        target = target + ref_dof_pos[w, a]
-        if residual_clamp > 0.0:
-            q = qpos[w, 7 + a]
-            target = wp.clamp(target, q - residual_clamp, q + residual_clamp)
-    ctrl[w, a] = target
+    out[w, a] = x
 
 
 @wp.kernel

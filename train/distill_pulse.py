@@ -33,6 +33,7 @@ from train import distributed
 from train.config import MiningConfig, RunConfig
 from train.hard_negatives import HardNegativeMiner, mining_round
 from train.normalizer import RunningNormalizer
+from train.policy import action_mapping_differs
 from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, annealed_beta,
                          export_pulse, gaussian_kl, latent_regu, quantize, read_pulse_checkpoint,
@@ -134,6 +135,14 @@ class PulseDistiller:
         for name in ("obs_dim", "act_dim"):
             if int(getattr(teacher, name)) != int(getattr(env, name)):
                 raise ValueError(f"teacher field {name!r} is {getattr(teacher, name)}, the env has {getattr(env, name)}")
+        # A teacher that acted in another action mapping (the shipped imitator's "residual": targets
+        # are offsets of the reference clip) labels in the student's own (ImitationConfig's "phc"
+        # by default: absolute targets, which a decoder can act with where no reference exists,
+        # as in random generation): the same PD targets, relabelled by the env each step.
+        self.teacher_mapping = action_mapping_differs(getattr(teacher, "env_config", None), cfg.env)
+        if self.teacher_mapping is not None and not hasattr(env, "relabel_actions"):
+            raise ValueError(f"the teacher acts with {self.teacher_mapping}, the env with another action mapping, and "
+                             "the env has no relabel_actions")
         # Under torchrun every rank builds the networks from the same seed and takes rank 0's to be
         # sure, then draws from seed + rank (train/distributed.py; a no-op in one process).
         self.rank, self.world_size = distributed.rank(), distributed.world_size()
@@ -237,7 +246,10 @@ class PulseDistiller:
             for t in range(self.dcfg.horizon):
                 self.buf_obs[t].copy_(obs)
                 self.buf_first[t].copy_(self.first)
-                self.buf_teacher[t].copy_(self.teacher(obs).to(self.device))  # DAgger: label the visited state
+                label = self.teacher(obs).to(self.device)  # DAgger: label the visited state
+                if self.teacher_mapping is not None:
+                    label = self.env.relabel_actions(label, self.teacher_mapping)
+                self.buf_teacher[t].copy_(label)
                 obs, reward, done, info = self.env.step(self.act(obs))
                 ended = done | info["diverged"] if "diverged" in info else done
                 self.first = ended.clone()
@@ -530,23 +542,28 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
     fields it does not set are the teacher's."""
     from train.imitate import join_ranks, make_rank_env
     from train.cli import given_env_fields
-    from train.policy import TEACHER_CONTRACT_FIELDS, adopt_teacher_env, check_teacher_env, load_teacher
+    from train.policy import TEACHER_ENV_FIELDS, adopt_teacher_env, check_teacher_env, load_teacher
 
     if not cfg.teacher:
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
     cfg, rank = join_ranks(cfg)  # under torchrun: this rank's device
     try:
         teacher = load_teacher(cfg.teacher, cfg.run.device)
-        # its action labels mean something only in the env it was trained in: the student's env
-        # takes the teacher's settings it left at their defaults, and must agree on the rest
+        # its labels mean something only in the physics and observations it was trained with: the
+        # student's env takes the teacher's settings it left at their defaults, and must agree on
+        # the rest. The action mapping is the student's own (PulseDistiller relabels).
         env_cfg, adopted = adopt_teacher_env(getattr(teacher, "env_config", None), cfg.env,
-                                             given_env_fields(given, TEACHER_CONTRACT_FIELDS))
+                                             given_env_fields(given, TEACHER_ENV_FIELDS), fields=TEACHER_ENV_FIELDS)
         if adopted:
             cfg = dataclasses.replace(cfg, env=env_cfg)
             if rank == 0:
                 print("[pulse] the student's env takes the teacher's " + ", ".join(
                     f"{k} = {getattr(env_cfg, k)!r}" for k in adopted) + f" ({cfg.teacher})")
-        check_teacher_env(cfg.teacher, getattr(teacher, "env_config", None), cfg.env)
+        check_teacher_env(cfg.teacher, getattr(teacher, "env_config", None), cfg.env, fields=TEACHER_ENV_FIELDS)
+        mapping = action_mapping_differs(getattr(teacher, "env_config", None), cfg.env)
+        if mapping is not None and rank == 0:
+            print(f"[pulse] the teacher acts in action mode {mapping['action_mode']!r}, the student in "
+                  f"{cfg.env.action_mode!r}: the teacher's actions are relabelled to the same PD targets")
         env, evaluator = make_rank_env(cfg, rank)
         distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
         record = distiller.learn()

@@ -32,6 +32,7 @@ from train.composer import Composer, PrimitiveStack, compose_action
 from train.networks import Actor
 from train.normalizer import RunningNormalizer
 from train.runner import CHECKPOINT_KIND
+from warp_sim.envs.config import ACTION_MAPPING_FIELDS
 from warp_sim.io_atomic import atomic_write_bytes
 
 POLICY_KIND = "ppo-mlp"
@@ -417,11 +418,13 @@ def load_teacher(path: str | os.PathLike, device="cpu", expect_obs_dim: int | No
 
 
 # The env settings that give a teacher's action its meaning (how it drives the PD targets, the
-# physics it was trained in) and its observation its content: a student labelled by the teacher
-# must act in an env with the same ones.
-TEACHER_CONTRACT_FIELDS = ("action_mode", "clip_actions", "residual_clamp", "physics_dt", "substeps",
-                           "self_collision", "tracked_bodies", "goal_form", "zero_out_far", "close_distance",
-                           "far_distance")
+# physics it was trained in) and its observation its content: a policy that goes on from it
+# (a warm start, a resumed run) must act in an env with the same ones. A distilled student needs
+# only the physics and observation ones (TEACHER_ENV_FIELDS): its labels can be relabelled into
+# another action mapping (ImitationEnv.relabel_actions).
+TEACHER_ENV_FIELDS = ("physics_dt", "substeps", "self_collision", "tracked_bodies", "goal_form", "zero_out_far",
+                      "close_distance", "far_distance")
+TEACHER_CONTRACT_FIELDS = (*ACTION_MAPPING_FIELDS, *TEACHER_ENV_FIELDS)
 
 
 def _same(a, b) -> bool:
@@ -437,12 +440,27 @@ def _recorded_contract(teacher_env_config: dict) -> dict:
     return {**RECORDED_BEFORE_FIELD_EXISTED, **recorded} if recorded else recorded
 
 
-def adopt_teacher_env(teacher_env_config: dict, env_config, given: set[str] | None = None):
+def action_mapping_differs(teacher_env_config: dict, env_config) -> dict | None:
+    """The teacher's recorded action mapping (ACTION_MAPPING_FIELDS, as recorded: a field it
+    predates has its old value) when its actions become other PD targets than the same actions
+    in ``env_config`` (an ImitationConfig), else None (also when it records no action mode)."""
+    recorded = _recorded_contract(teacher_env_config)
+    if "action_mode" not in recorded:
+        return None
+    mapping = {k: recorded.get(k, getattr(env_config, k)) for k in ACTION_MAPPING_FIELDS}
+    mine = {k: getattr(env_config, k) for k in ACTION_MAPPING_FIELDS}
+    same = (mapping["action_mode"] == mine["action_mode"] and bool(mapping["clip_actions"]) == bool(mine["clip_actions"])
+            and (mine["action_mode"] != "residual" or float(mapping["residual_clamp"]) == float(mine["residual_clamp"])))
+    return None if same else mapping
+
+
+def adopt_teacher_env(teacher_env_config: dict, env_config, given: set[str] | None = None,
+                      fields: tuple[str, ...] = TEACHER_CONTRACT_FIELDS):
     """The student's env with the teacher's contract settings for the fields not ``given`` on the
     command line: (new config, names of the fields taken; the caller prints them). A given field
     is kept, so that check_teacher_env (or the runner's warm start) then names a conflict. Without
     ``given`` (a caller from code), a field is taken where the student's value is the
-    ImitationConfig default."""
+    ImitationConfig default. ``fields``: the settings compared (the whole contract by default)."""
     import dataclasses
 
     from warp_sim.envs.config import ImitationConfig
@@ -450,7 +468,7 @@ def adopt_teacher_env(teacher_env_config: dict, env_config, given: set[str] | No
     recorded = _recorded_contract(teacher_env_config)
     default = ImitationConfig()
     changes = {}
-    for key in TEACHER_CONTRACT_FIELDS:
+    for key in fields:
         if key not in recorded or not hasattr(env_config, key):
             continue
         mine, theirs = getattr(env_config, key), recorded[key]
@@ -460,7 +478,7 @@ def adopt_teacher_env(teacher_env_config: dict, env_config, given: set[str] | No
     return (dataclasses.replace(env_config, **changes) if changes else env_config), sorted(changes)
 
 
-def teacher_env_flags(teacher_env_config: dict) -> list[str]:
+def teacher_env_flags(teacher_env_config: dict, fields: tuple[str, ...] = TEACHER_CONTRACT_FIELDS) -> list[str]:
     """CLI overrides (--env.NAME VALUE) that set a trainer's env to the teacher's contract settings
     that differ from the ImitationConfig default (e.g. a from-scratch row beside distilled ones)."""
     from warp_sim.envs.config import ImitationConfig
@@ -468,7 +486,7 @@ def teacher_env_flags(teacher_env_config: dict) -> list[str]:
     default = ImitationConfig()
     flags: list[str] = []
     for key, value in sorted(_recorded_contract(teacher_env_config).items()):
-        if key not in TEACHER_CONTRACT_FIELDS or not hasattr(default, key) or _same(value, getattr(default, key)):
+        if key not in fields or not hasattr(default, key) or _same(value, getattr(default, key)):
             continue
         name = key.replace("_", "-")
         if isinstance(value, bool):
@@ -480,7 +498,8 @@ def teacher_env_flags(teacher_env_config: dict) -> list[str]:
     return flags
 
 
-def check_teacher_env(path, teacher_env_config: dict, env_config) -> None:
+def check_teacher_env(path, teacher_env_config: dict, env_config,
+                      fields: tuple[str, ...] = TEACHER_CONTRACT_FIELDS) -> None:
     """A ValueError naming the teacher file and each contract field whose value differs between
     the teacher's recorded env config and the student's env (``env_config``, an
     ImitationConfig); fields the teacher does not record are not compared (but a missing
@@ -488,7 +507,7 @@ def check_teacher_env(path, teacher_env_config: dict, env_config) -> None:
     recorded = _recorded_contract(teacher_env_config)
     ours = env_config.to_dict() if hasattr(env_config, "to_dict") else dict(env_config)
     diffs = []
-    for key in TEACHER_CONTRACT_FIELDS:
+    for key in fields:
         if key not in recorded or key not in ours:
             continue
         theirs, mine = recorded[key], ours[key]

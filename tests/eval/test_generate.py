@@ -146,3 +146,9 @@ def test_bad_inputs_name_the_file(tmp_path, files):
         generate.main(["--model", str(tmp_path / "junk.pt"), *base])
     with pytest.raises(SystemExit, match="nope.npz"):
         generate.main(["--model", str(model), "--motions", str(tmp_path / "nope.npz"), "--out", str(tmp_path)])
+    # a model acting in residual mode would only replay its start clip: refused, naming the file
+    ckpt = torch.load(model.with_suffix(".pt"), weights_only=False)
+    ckpt["env_config"] = {"action_mode": "residual"}
+    torch.save(ckpt, tmp_path / "residual.pt")
+    with pytest.raises(SystemExit, match=r"residual.pt: the model acts in action mode 'residual'"):
+        generate.main(["--model", str(tmp_path / "residual.pt"), *base])

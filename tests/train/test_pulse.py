@@ -1,6 +1,7 @@
 """PULSE (train/pulse.py, train/distill_pulse.py): shapes, loss formulas against numpy, online
 distillation of a small frozen teacher, prior sampling, export round trip, exact resume."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -391,11 +392,12 @@ def test_ablation_latents_distill_export_and_sample(tmp_path, teacher_path, late
 
 
 def test_teacher_from_another_env_is_refused(tmp_path, teacher_path, monkeypatch):
-    """The teacher's labels mean something only in its own env: a student env with another
-    action mode (or physics, or goal form) is an error naming the file and each field."""
+    """The teacher's labels mean something only in its own physics and observations: a student
+    env with other ones is an error naming the file and each field (the whole contract, action
+    mode included, for a run that goes on from a policy; the distillation relabels actions)."""
     import warp_sim.envs
     from train import distill_pulse, imitate
-    from train.policy import check_teacher_env
+    from train.policy import TEACHER_ENV_FIELDS, check_teacher_env
     from warp_sim.envs.config import ImitationConfig
 
     recorded = load_teacher(teacher_path).env_config
@@ -405,23 +407,39 @@ def test_teacher_from_another_env_is_refused(tmp_path, teacher_path, monkeypatch
     with pytest.raises(ValueError, match=r"teacher.safetensors: .*env_config.action_mode is 'phc' in the teacher, "
                                          r"'residual' here \(--env.action-mode\); env_config.substeps is 4"):
         check_teacher_env(teacher_path, recorded, ImitationConfig(action_mode="residual", substeps=2))
+    check_teacher_env(teacher_path, recorded, ImitationConfig(action_mode="residual"), fields=TEACHER_ENV_FIELDS)
     monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda *a, **k: pytest.fail("the env was built"))
     monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
-    with pytest.raises(ValueError, match="env_config.action_mode"):
+    with pytest.raises(ValueError, match="env_config.substeps is 4 in the teacher, 2 here"):
         distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(tmp_path / "r"),
-                            "--device", "cpu", "--env.action-mode", "residual"])
+                            "--device", "cpu", "--env.substeps", "2"])
+
+
+class RelabelEnv(SelfGoalEnv):
+    """SelfGoalEnv with a stand-in for ImitationEnv.relabel_actions (recorded, and visibly
+    different from its input)."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.relabelled = []
+
+    def relabel_actions(self, actions, mapping):
+        self.relabelled.append(dict(mapping))
+        return actions * 0.5 + 0.25
 
 
 def test_student_env_takes_the_teachers_settings_left_at_their_defaults(tmp_path, teacher_path, monkeypatch, capsys):
     """A teacher trained with residual actions and zero_out_far (a PHC+ export): the student's env
-    takes both where the command left them at the defaults, and says so; the from-scratch ablation
-    row gets the same settings as CLI overrides."""
+    takes zero_out_far where the command left it at the default, and says so, but acts in its own
+    action mode ("phc", absolute targets), the teacher's labels relabelled to the same PD
+    targets; the from-scratch ablation row gets the same settings as CLI overrides. A run that goes
+    on from such a policy (adopt_teacher_env's whole contract) takes its action mode too."""
     import tyro
 
     import train.policy as policy
     import warp_sim.envs
     from train import distill_pulse, imitate
-    from train.policy import adopt_teacher_env, teacher_env_flags
+    from train.policy import TEACHER_ENV_FIELDS, adopt_teacher_env, teacher_env_flags
     from warp_sim.envs.config import ImitationConfig
 
     real_load = policy.load_teacher
@@ -441,26 +459,42 @@ def test_student_env_takes_the_teachers_settings_left_at_their_defaults(tmp_path
     cfg_old, adopted = adopt_teacher_env(old, ImitationConfig())
     assert "residual_clamp" in adopted and cfg_old.residual_clamp == 0.0
     assert "--env.residual-clamp" in teacher_env_flags(old)
-    flags = teacher_env_flags(teacher_env)
-    assert flags == ["--env.action-mode", "residual", "--env.zero-out-far"]
+    assert teacher_env_flags(teacher_env) == ["--env.action-mode", "residual", "--env.zero-out-far"]
+    flags = teacher_env_flags(teacher_env, fields=TEACHER_ENV_FIELDS)
+    assert flags == ["--env.zero-out-far"]
     parsed = tyro.cli(distill_pulse.DistillArgs, args=["--teacher", "t", "--motions", "m", *flags])
-    assert parsed.env.action_mode == "residual" and parsed.env.zero_out_far
+    assert parsed.env.action_mode == "phc" and parsed.env.zero_out_far
 
     monkeypatch.setattr(policy, "load_teacher", load_residual_teacher)
-    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", lambda motions, n, device, config, seed, step_layout: SelfGoalEnv(n))
+    envs = []
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv",
+                        lambda motions, n, device, config, seed, step_layout: envs.append(RelabelEnv(n)) or envs[-1])
     monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
     out = tmp_path / "run"
     distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(out), "--num-worlds", "16",
                         "--device", "cpu", "--precision", "fp32", "--max-iterations", "1", "--distill.horizon", "4",
                         "--distill.minibatch-size", "32", "--net.latent-dim", "3", "--net.encoder-hidden", "8",
                         "--net.prior-hidden", "8", "--net.decoder-hidden", "8"])
-    assert "the student's env takes the teacher's action_mode = 'residual', zero_out_far = True" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "the student's env takes the teacher's zero_out_far = True" in printed
+    assert "the teacher acts in action mode 'residual', the student in 'phc'" in printed
     env = json.loads((out / "config.json").read_text())["env"]
-    assert env["action_mode"] == "residual" and env["zero_out_far"] is True
-    # a flag given is kept, also at the default value: the conflict is named
-    with pytest.raises(ValueError, match=r"env_config.action_mode is 'residual' in the teacher, 'phc' here"):
-        distill_pulse.main(["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(tmp_path / "r2"),
-                            "--device", "cpu", "--env.action-mode", "phc"])
+    assert env["action_mode"] == "phc" and env["zero_out_far"] is True
+    assert len(envs[0].relabelled) == 4 and envs[0].relabelled[0]["action_mode"] == "residual"  # every step's label
+
+    # the labels in the buffer are the relabelled teacher actions of the visited obs
+    teacher = load_residual_teacher(teacher_path)
+    d = PulseDistiller(RelabelEnv(8), teacher, dataclasses.replace(_cfg(tmp_path / "d", 1), env=ImitationConfig()))
+    d.obs = d.env.reset()
+    d.collect_rollout()
+    torch.testing.assert_close(d.buf_teacher, teacher(d.buf_obs.reshape(-1, d.env.obs_dim)).reshape(d.buf_teacher.shape)
+                               * 0.5 + 0.25)
+    # a student that acts as the teacher does: no relabelling
+    same = PulseDistiller(RelabelEnv(8), teacher, dataclasses.replace(_cfg(tmp_path / "e", 1),
+                                                                      env=ImitationConfig(action_mode="residual")))
+    same.obs = same.env.reset()
+    same.collect_rollout()
+    assert same.teacher_mapping is None and not same.env.relabelled
     # called from code (no command line): a value equal to the default counts as not given
     assert adopt_teacher_env(teacher_env, ImitationConfig(), given=None)[1] == ["action_mode", "zero_out_far"]
     assert adopt_teacher_env(teacher_env, ImitationConfig(), given={"action_mode"})[1] == ["zero_out_far"]

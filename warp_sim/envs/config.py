@@ -13,6 +13,11 @@ TERMINATION_EXCLUDE = ("L_Ankle", "L_Toe", "R_Ankle", "R_Toe")
 EVAL_EXCLUDE = ("L_Toe", "R_Toe", "L_Hand", "R_Hand")
 
 
+# the fields that say how an action becomes a PD target (a policy's actions mean something only
+# under its own): train.policy's teacher contract, ImitationEnv.relabel_actions
+ACTION_MAPPING_FIELDS = ("action_mode", "clip_actions", "residual_clamp")
+
+
 @dataclasses.dataclass
 class ImitationConfig:
     # timing: physics at 120 Hz, the policy at 30 Hz

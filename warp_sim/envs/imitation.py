@@ -18,12 +18,12 @@ import torch
 import warp as wp
 
 from kernels.episodes import (action_to_target_kernel, begin_episodes_kernel, place_reference_kernel,
-                              reset_to_reference_kernel)
+                              relabel_actions_kernel, reset_to_reference_kernel)
 from kernels.motion import motion_state_kernel
 from kernels.observations import GOAL_FULL, GOAL_KEYPOINTS, amp_features_kernel, goal_obs_kernel, self_obs_kernel
 from kernels.rewards import (ENERGY_ABS_POWER, ENERGY_SQUARED, NUM_TERMS, REWARD_MSE, REWARD_NORM, EndParams,
                              RewardParams, imitation_reward_kernel)
-from warp_sim.envs.config import EVAL_EXCLUDE, TERMINATION_EXCLUDE, ImitationConfig
+from warp_sim.envs.config import ACTION_MAPPING_FIELDS, EVAL_EXCLUDE, TERMINATION_EXCLUDE, ImitationConfig
 
 DEMO_CHUNK = 32768  # demo rows per library query in sample_amp_demo (bounds its scratch)
 DEMO_SEED_OFFSET = 0x5EED  # the demo stream's seed is the env's seed plus this
@@ -33,6 +33,18 @@ REWARD_TERM_NAMES = ("pos", "rot", "vel", "ang_vel", "imitation", "energy", "poi
 AMP_EXCLUDE = ("Pelvis", "L_Hand", "R_Hand", "L_Toe", "R_Toe")
 AMP_KEY_BODIES = ("R_Ankle", "L_Ankle", "R_Wrist", "L_Wrist")
 KNEE_FLEXION_SCALE = 5.0  # the public code's "stronger knee": knee y targets are 5 a, not pi a
+
+
+def action_scale(model, action_mode: str) -> np.ndarray:
+    """(nu,) float32: the PD target per unit action, pi on every hinge (knee flexion 5) in the "phc"
+    and "residual" modes, 1 in "direct"."""
+    scale = np.ones(model.nu, np.float32)
+    if action_mode in ("phc", "residual"):
+        scale[:] = math.pi
+        for knee in ("L_Knee_y", "R_Knee_y"):
+            if knee in model.actuator_name:
+                scale[model.actuator_name.index(knee)] = KNEE_FLEXION_SCALE
+    return scale
 
 
 def _has_ground_plane(model) -> bool:
@@ -131,14 +143,8 @@ class ImitationEnv:
         self._term_mask = i32(term_mask)
         self._eval_mask = i32(eval_mask)
 
-        # action scale: pi on every hinge (knee flexion 5) in "phc" and "residual" modes, 1 in "direct"
-        scale = np.ones(m.nu, np.float32)
-        if cfg.action_mode in ("phc", "residual"):
-            scale[:] = math.pi
-            for knee in ("L_Knee_y", "R_Knee_y"):
-                if knee in m.actuator_name:
-                    scale[m.actuator_name.index(knee)] = KNEE_FLEXION_SCALE
-        self._action_scale = wp.array(scale, dtype=float, device=dev)
+        self._action_scale = wp.array(action_scale(m, cfg.action_mode), dtype=float, device=dev)
+        self._relabeled = None  # relabel_actions' output (W, nu), made on first use
 
         # --- per-world episode state -----------------------------------------------------------
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
@@ -307,6 +313,33 @@ class ImitationEnv:
                           float(self.config.residual_clamp), sim._s.qpos],
                   outputs=[sim._s.ctrl], device=self.wp_device)
         sim.step()
+
+    def relabel_actions(self, actions: torch.Tensor, mapping: dict) -> torch.Tensor:
+        """The actions in this env's action mapping that give, at the current state, the PD targets
+        that ``actions`` give under ``mapping`` (a dict with ImitationConfig's ``action_mode``,
+        ``clip_actions`` and ``residual_clamp``; missing keys are this env's), clipped to this
+        env's action range where it clips. For a teacher trained with other actions, e.g. a
+        residual teacher's labels for a student acting in "phc" mode (train/distill_pulse.py).
+        Call it on the observation's state, before step(); the result (W, act_dim) is a buffer
+        that the next call overwrites."""
+        cfg = self.config
+        src = {name: mapping.get(name, getattr(cfg, name)) for name in ACTION_MAPPING_FIELDS}
+        if src["action_mode"] not in ("phc", "direct", "residual"):
+            raise ValueError(f"relabel_actions: unknown action_mode {src['action_mode']!r}")
+        if self._relabeled is None:
+            self._relabeled = torch.zeros(self.num_worlds, self.act_dim, device=self.device)
+        actions = actions.detach().to(device=self.device, dtype=torch.float32).contiguous()
+        if tuple(actions.shape) != (self.num_worlds, self.act_dim):
+            raise ValueError(f"relabel_actions: actions of shape {tuple(actions.shape)}, expected "
+                             f"{(self.num_worlds, self.act_dim)}")
+        src_scale = wp.array(action_scale(self.sim.model, src["action_mode"]), dtype=float, device=self.wp_device)
+        wp.launch(relabel_actions_kernel, dim=(self.num_worlds, self.act_dim),
+                  inputs=[wp.from_torch(actions), src_scale, int(bool(src["clip_actions"])),
+                          int(src["action_mode"] == "residual"), float(src["residual_clamp"]), self._action_scale,
+                          int(cfg.clip_actions), int(cfg.action_mode == "residual"), self._ref_next.clip["dof_pos"],
+                          self.sim._s.qpos],
+                  outputs=[wp.from_torch(self._relabeled)], device=self.wp_device)
+        return self._relabeled
 
     def step_rewards(self) -> None:
         """The reference of the current time, rewards and episode ends."""

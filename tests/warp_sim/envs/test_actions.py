@@ -41,6 +41,49 @@ def test_action_modes_give_the_documented_targets(motions_path, mode, residual_c
     torch.testing.assert_close(env.sim.ctrl, want, atol=1e-5, rtol=1e-6)
 
 
+def _scale(env, mode):
+    scale = torch.ones(env.act_dim)
+    if mode != "direct":
+        scale[:] = math.pi
+        scale[_knee_columns(env)] = 5.0
+    return scale
+
+
+@pytest.mark.parametrize("src, src_clamp, dst", [("residual", 0.0, "phc"), ("residual", math.pi / 2, "phc"),
+                                                 ("residual", 0.0, "direct"), ("phc", 0.0, "residual")])
+def test_relabelled_actions_give_the_other_mappings_targets(motions_path, src, src_clamp, dst):  # noqa: F811
+    """relabel_actions (a residual teacher's labels for a student acting in "phc" mode): the env's
+    actions that drive its PD targets to those of the other mapping, by hand: q* = s a (+ q_ref,
+    clamped to q +- c), then clipped to what the env's own action range reaches."""
+    env = make_env(motions_path, num_worlds=3, action_mode=dst, residual_clamp=0.0)
+    env.reset()
+    g = torch.Generator().manual_seed(4)
+    a = torch.rand(3, env.act_dim, generator=g) * 2.4 - 1.2  # some beyond [-1, 1]: the source clips them
+    ref_next = wp.to_torch(env._ref_next.clip["dof_pos"]).clone()
+    q_now = env.sim.qpos[:, 7:].clone()
+    src_scale, dst_scale = _scale(env, src), _scale(env, dst)
+    target = src_scale * a.clamp(-1.0, 1.0) + (ref_next if src == "residual" else 0.0)
+    if src == "residual" and src_clamp > 0.0:
+        target = torch.minimum(torch.maximum(target, q_now - src_clamp), q_now + src_clamp)
+    relabelled = env.relabel_actions(a, {"action_mode": src, "clip_actions": True, "residual_clamp": src_clamp}).clone()
+    assert relabelled.abs().max() <= 1.0
+    env.step_physics(relabelled)
+    base = ref_next if dst == "residual" else 0.0
+    reachable = ((target - base).abs() <= dst_scale).float().mean()
+    assert 0.1 < reachable < 1.0, "the case has targets the env's actions reach and some they do not"
+    want = base + torch.minimum(torch.maximum(target - base, -dst_scale), dst_scale)  # the nearest reachable
+    torch.testing.assert_close(env.sim.ctrl, want, atol=2e-5, rtol=1e-6)
+
+
+def test_relabel_actions_refuses_bad_input(motions_path):  # noqa: F811
+    env = make_env(motions_path, num_worlds=2)
+    env.reset()
+    with pytest.raises(ValueError, match="unknown action_mode 'absolute'"):
+        env.relabel_actions(torch.zeros(2, env.act_dim), {"action_mode": "absolute"})
+    with pytest.raises(ValueError, match=r"actions of shape \(2, 3\)"):
+        env.relabel_actions(torch.zeros(2, 3), {"action_mode": "residual"})
+
+
 def test_configs_from_before_the_residual_clamp_read_as_unclamped():
     from warp_sim.envs import ImitationConfig
 
