@@ -10,7 +10,11 @@
    without a checkpoint (``--ckpt none``), the PD controllers replay the reference joint angles
    open loop and the humanoids fall;
 3. print per-world success and tracking errors, and write a USD stage and an MP4 (simulated
-   humanoid next to the reference ghost).
+   humanoid next to the reference ghost);
+4. with a PULSE model (checkpoints/pulse/pulse.safetensors when present; --pulse), random motion
+   from its learned prior (eval.generate): 2 humanoids from the first clip's start pose for
+   --pulse-seconds, no reference; their time standing and root path printed, generate.usdc and
+   generate.mp4 written.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_CKPT = ROOT / "checkpoints" / "imitator" / "policy.safetensors"
+DEFAULT_PULSE = ROOT / "checkpoints" / "pulse" / "pulse.safetensors"
 CREDIT = ("Motion data: Bandai Namco Research Motion Dataset, (c) Bandai Namco Research Inc., CC BY-NC 4.0 "
           "(https://creativecommons.org/licenses/by-nc/4.0/), unmodified BVH, retargeted here.")
 
@@ -38,10 +43,19 @@ def main(argv=None) -> int:
     p.add_argument("--fallen", type=int, default=0,
                    help="extra worlds that start fallen (the env's fall pool) and must get up: recovered when "
                         "the mean body distance to the held reference pose is <= 0.5 m within 5 s")
+    p.add_argument("--pulse", default=None,
+                   help=f"PULSE model for random motion (default {DEFAULT_PULSE.relative_to(ROOT)} when present), "
+                        "or 'none'")
+    p.add_argument("--pulse-seconds", type=float, default=10.0)
     p.add_argument("--device", default="cpu")
     args = p.parse_args(argv)
-    if args.worlds < 1 or args.fallen < 0:
-        print("error: need --worlds >= 1 and --fallen >= 0", file=sys.stderr)
+    if args.worlds < 1 or args.fallen < 0 or not args.pulse_seconds > 0:
+        print("error: need --worlds >= 1, --fallen >= 0 and --pulse-seconds > 0", file=sys.stderr)
+        return 2
+    if args.pulse is None:
+        args.pulse = str(DEFAULT_PULSE) if DEFAULT_PULSE.is_file() else "none"
+    if args.pulse.lower() != "none" and not pathlib.Path(args.pulse).is_file():
+        print(f"error: no PULSE model at {args.pulse} (pass --pulse none to skip the random motion)", file=sys.stderr)
         return 2
 
     import numpy as np
@@ -60,7 +74,8 @@ def main(argv=None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     motions = out / "demo_motions.npz"
-    print(f"[1/3] motion library from {args.data}", flush=True)
+    stages = 3 if args.pulse.lower() == "none" else 4
+    print(f"[1/{stages}] motion library from {args.data}", flush=True)
     rc = build_main(["build", "--src", args.data, "--out", str(motions), "--report", str(out / "demo_report.json"),
                      "--test-fraction", "0"])
     if rc != 0:
@@ -100,7 +115,7 @@ def main(argv=None) -> int:
         mode = "the shipped imitation policy"
     else:
         mode = f"the policy {args.ckpt}"
-    print(f"[2/3] {W} worlds tracking their clips with {mode} (physics 120 Hz, control 30 Hz, "
+    print(f"[2/{stages}] {W} worlds tracking their clips with {mode} (physics 120 Hz, control 30 Hz, "
           f"self-collision {'on' if env_cfg.self_collision else 'off'})", flush=True)
     env = ImitationEnv(lib, W, device=args.device, config=env_cfg)
     if policy is not None and policy.obs_dim != env.obs_dim:
@@ -153,7 +168,7 @@ def main(argv=None) -> int:
         summary["fallen_starts"] = fallen.result()
     print(json.dumps(summary, indent=1))
 
-    print("[3/3] export", flush=True)
+    print(f"[3/{stages}] export", flush=True)
     rollout = Rollout(body_pos=torch.stack(sim_pos).numpy(), body_quat=torch.stack(sim_quat).numpy(),
                       fps=1.0 / env_cfg.control_dt, ref_body_pos=torch.stack(ref_pos).numpy(),
                       ref_body_quat=torch.stack(ref_quat).numpy(), model_name=env.model.name)
@@ -161,7 +176,51 @@ def main(argv=None) -> int:
     n = write_video(out / "demo.mp4", env.model, rollout, world=0)
     print(f"USD stage: {usd_path}")
     print(f"video ({n} frames, world 0: {names[clip_ids[0]]}): {out / 'demo.mp4'}")
+    if stages == 4:
+        rc = random_motion(args.pulse, motions, clip_ids[0], names[clip_ids[0]], args.pulse_seconds, args.device, out)
+        if rc != 0:
+            return rc
     print(CREDIT)
+    return 0
+
+
+PULSE_WORLDS = 2
+
+
+def random_motion(model_path, motions, clip: int, clip_name: str, seconds: float, device, out: pathlib.Path) -> int:
+    """Stage 4: PULSE_WORLDS humanoids from frame 0 of ``clip``, each acting on z drawn from the
+    prior every control step (eval.generate, seed 0); prints their statistics and writes
+    generate.usdc, generate.mp4 and generate.json under ``out``."""
+    from eval.generate import generate, generation_stats
+    from train.pulse import load_pulse
+    from warp_sim.export import Rollout, write_usd, write_video
+
+    print(f"[4/4] random motion from the PULSE prior of {model_path}: {PULSE_WORLDS} humanoids from the start "
+          f"pose of {clip_name}, {seconds:g} s, no reference", flush=True)
+    try:
+        model = load_pulse(model_path, device)
+        run = generate(model, str(motions), seconds, 0, PULSE_WORLDS, start="standing", clip=clip, device=device)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {model_path}: {e}", file=sys.stderr)
+        return 2
+    stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
+    env = run["env"]
+    rollout = Rollout(body_pos=run["body_pos"], body_quat=run["body_quat"], fps=1.0 / run["dt"],
+                      model_name=env.model.name)
+    usd = write_usd(out / "generate.usdc", env.model, rollout, worlds=list(range(PULSE_WORLDS)))
+    n = write_video(out / "generate.mp4", env.model, rollout, world=0)
+    summary = {"model": str(model_path), "clip": clip_name, "seconds": seconds, "seed": 0,
+               "per_world": [{k: (round(v, 2) if isinstance(v, float) else v) for k, v in r.items()}
+                             for r in stats["per_world"]],
+               "diversity_root_m": stats["diversity_root_m"]}
+    (out / "generate.json").write_text(json.dumps(summary, indent=1))
+    for w, r in enumerate(stats["per_world"]):
+        if r["diverged_step"] is not None:
+            print(f"      world {w}: the simulator flagged it diverged at step {r['diverged_step']}")
+        print(f"      world {w}: up {r['seconds_up']:.1f} of {seconds:g} s, root path {r['path_length_m']:.2f} m, "
+              f"displacement {r['displacement_m']:.2f} m")
+    print(f"USD stage: {usd}")
+    print(f"video ({n} frames, world 0): {out / 'generate.mp4'}")
     return 0
 
 

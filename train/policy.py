@@ -449,8 +449,10 @@ def action_mapping_differs(teacher_env_config: dict, env_config) -> dict | None:
         return None
     mapping = {k: recorded.get(k, getattr(env_config, k)) for k in ACTION_MAPPING_FIELDS}
     mine = {k: getattr(env_config, k) for k in ACTION_MAPPING_FIELDS}
-    same = (mapping["action_mode"] == mine["action_mode"] and bool(mapping["clip_actions"]) == bool(mine["clip_actions"])
-            and (mine["action_mode"] != "residual" or float(mapping["residual_clamp"]) == float(mine["residual_clamp"])))
+    same = (mapping["action_mode"] == mine["action_mode"]
+            and bool(mapping["clip_actions"]) == bool(mine["clip_actions"])
+            and (mine["action_mode"] != "residual"
+                 or float(mapping["residual_clamp"]) == float(mine["residual_clamp"])))
     return None if same else mapping
 
 

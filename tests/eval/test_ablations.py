@@ -114,7 +114,8 @@ def test_demo_runs_any_policy_file(tmp_path, motions, capsys):
     _phc(motions, tmp_path / "phc", "--rows", "silu-fixed")
     ckpt = tmp_path / "phc" / "silu-fixed" / "latest.pt"
     out = tmp_path / "demo"
-    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--fallen", "1", "--out", str(out)]) == 0
+    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--fallen", "1", "--out", str(out),
+                      "--pulse", "none"]) == 0
     assert (out / "demo.usdc").is_file()
     printed = capsys.readouterr().out
     summary = json.loads(printed[printed.index("{\n"):printed.index("\n}\n") + 2])
@@ -144,7 +145,8 @@ def test_demo_fallen_worlds_get_the_policys_training_config(tmp_path, motions, m
     monkeypatch.setattr(demo, "FallenWorlds", lambda policy, lib, n, cfg, *a: seen.append(cfg) or real(
         policy, lib, n, cfg, *a))
     ckpt = tmp_path / "phc" / "silu-fixed" / "latest.pt"
-    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--fallen", "1", "--out", str(tmp_path / "d")]) == 0
+    assert demo.main(["--ckpt", str(ckpt), "--worlds", "1", "--fallen", "1", "--out", str(tmp_path / "d"),
+                      "--pulse", "none"]) == 0
     trained = ImitationConfig.from_dict(json.loads((tmp_path / "phc" / "silu-fixed" / "config.json").read_text())["env"])
     assert seen == [trained] and trained.random_heading  # not eval_config's (which turns it off)
     fallen = real(None, motions, 1, dataclasses.replace(trained, zero_out_far=True), "cpu", 30)

@@ -152,3 +152,19 @@ def test_bad_inputs_name_the_file(tmp_path, files):
     torch.save(ckpt, tmp_path / "residual.pt")
     with pytest.raises(SystemExit, match=r"residual.pt: the model acts in action mode 'residual'"):
         generate.main(["--model", str(tmp_path / "residual.pt"), *base])
+
+
+def test_demo_shows_random_motion_from_a_pulse_model(tmp_path, files):
+    """make demo's stage 4: two humanoids on prior samples of the PULSE model, written out; a
+    missing model file is an error before any work."""
+    from eval import demo
+
+    _, model = files
+    out = tmp_path / "demo"
+    assert demo.main(["--ckpt", "none", "--worlds", "1", "--pulse", str(model), "--pulse-seconds", "0.5",
+                      "--out", str(out)]) == 0
+    summary = json.loads((out / "generate.json").read_text())
+    assert summary["seconds"] == 0.5 and len(summary["per_world"]) == demo.PULSE_WORLDS
+    assert all(r["seconds_simulated"] == pytest.approx(0.5) for r in summary["per_world"])
+    assert (out / "generate.usdc").is_file() and (out / "generate.mp4").stat().st_size > 0
+    assert demo.main(["--ckpt", "none", "--pulse", str(tmp_path / "missing.safetensors"), "--out", str(out)]) == 2
