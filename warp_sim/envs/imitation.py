@@ -145,6 +145,7 @@ class ImitationEnv:
 
         self._action_scale = wp.array(action_scale(m, cfg.action_mode), dtype=float, device=dev)
         self._relabeled = None  # relabel_actions' output (W, nu), made on first use
+        self._mode_scales = {cfg.action_mode: self._action_scale}  # action scale per mode, for relabel_actions
 
         # --- per-world episode state -----------------------------------------------------------
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
@@ -332,7 +333,10 @@ class ImitationEnv:
         if tuple(actions.shape) != (self.num_worlds, self.act_dim):
             raise ValueError(f"relabel_actions: actions of shape {tuple(actions.shape)}, expected "
                              f"{(self.num_worlds, self.act_dim)}")
-        src_scale = wp.array(action_scale(self.sim.model, src["action_mode"]), dtype=float, device=self.wp_device)
+        src_scale = self._mode_scales.get(src["action_mode"])
+        if src_scale is None:  # once per mode, not per step (no host copy in the loop)
+            src_scale = wp.array(action_scale(self.sim.model, src["action_mode"]), dtype=float, device=self.wp_device)
+            self._mode_scales[src["action_mode"]] = src_scale
         wp.launch(relabel_actions_kernel, dim=(self.num_worlds, self.act_dim),
                   inputs=[wp.from_torch(actions), src_scale, int(bool(src["clip_actions"])),
                           int(src["action_mode"] == "residual"), float(src["residual_clamp"]), self._action_scale,
