@@ -41,7 +41,7 @@ from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_
 from train.runner import (EpisodeStats, _to_plain, append_jsonl, fresh_rank_envs, git_revision, local_stop_reason,
                           note_step_layout_change, rank_state_path, ranks_restore_together, read_rank_state,
                           save_atomic)
-from warp_sim.envs.config import ImitationConfig
+from warp_sim.envs.config import ACTION_MAPPING_FIELDS, ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
 # beta's window in samples: the PULSE code anneals over epochs 2500..5000 of 98,304 samples
@@ -379,6 +379,13 @@ class PulseDistiller:
         if ("mining" in ckpt) != (self.miner is not None):
             raise ValueError(f"{path}: field 'mining' is {'present' if 'mining' in ckpt else 'missing'} but "
                              f"PulseConfig.mining.enabled is {self.miner is not None}")
+        recorded = ckpt.get("env_config") or {}
+        mine = _to_plain(getattr(self.cfg, "env", {})) or {}
+        changed = [f"{k} is {recorded[k]!r} there, {mine[k]!r} here" for k in ACTION_MAPPING_FIELDS
+                   if k in recorded and k in mine and recorded[k] != mine[k]]
+        if changed:  # the decoder learned one action mapping: it must go on acting in it
+            raise ValueError(f"{path}: field env_config: the run was distilled with another action mapping ("
+                             + "; ".join(changed) + "); resume with the checkpoint's (--env.action-mode ...)")
         note_step_layout_change(path, ckpt, self.run_cfg, "pulse")
         self.nets.load_state_dict(ckpt["nets"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
@@ -540,7 +547,7 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
           start_time: float | None = None, given: set[str] | None = None) -> dict:
     """Distil (or resume); ``given``: the command line's flags (train.cli.given_flags): the env
     fields it does not set are the teacher's."""
-    from train.imitate import join_ranks, make_rank_env
+    from train.imitate import inherit_env_contract, join_ranks, make_rank_env
     from train.cli import given_env_fields
     from train.policy import TEACHER_ENV_FIELDS, adopt_teacher_env, check_teacher_env, load_teacher
 
@@ -548,6 +555,9 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
         raise ValueError("PulseConfig.teacher: no teacher policy file given (--teacher)")
     cfg, rank = join_ranks(cfg)  # under torchrun: this rank's device
     try:
+        # a resumed run keeps its checkpoint's env (its action mapping above all: the student's own,
+        # not the teacher's) and --num-worlds where the command line does not set them
+        cfg = inherit_env_contract(cfg, rank, given, who="pulse")
         teacher = load_teacher(cfg.teacher, cfg.run.device)
         # its labels mean something only in the physics and observations it was trained with: the
         # student's env takes the teacher's settings it left at their defaults, and must agree on

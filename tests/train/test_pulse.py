@@ -500,6 +500,30 @@ def test_student_env_takes_the_teachers_settings_left_at_their_defaults(tmp_path
     assert adopt_teacher_env(teacher_env, ImitationConfig(), given={"action_mode"})[1] == ["zero_out_far"]
 
 
+def test_resume_keeps_the_students_action_mapping(tmp_path, teacher_path, monkeypatch, capsys):
+    """A distillation that acts in another mode than its teacher (here residual, the teacher phc)
+    resumes in its own mode without the flag, and a resume with another one is refused, naming
+    the checkpoint: its decoder learned one mapping."""
+    import warp_sim.envs
+    from train import distill_pulse, imitate
+
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv",
+                        lambda motions, n, device, config, seed, step_layout: RelabelEnv(n))
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
+    out = tmp_path / "run"
+    base = ["--teacher", str(teacher_path), "--motions", "m.npz", "--out", str(out), "--num-worlds", "16",
+            "--device", "cpu", "--precision", "fp32", "--distill.horizon", "4", "--distill.minibatch-size", "32",
+            "--net.latent-dim", "3", "--net.encoder-hidden", "8", "--net.prior-hidden", "8",
+            "--net.decoder-hidden", "8", "--checkpoint-every", "1"]
+    distill_pulse.main([*base, "--max-iterations", "1", "--env.action-mode", "residual"])
+    assert "the teacher acts in action mode 'phc', the student in 'residual'" in capsys.readouterr().out
+    distill_pulse.main([*base, "--max-iterations", "2", "--resume"])
+    assert "the run takes action_mode = 'residual'" in capsys.readouterr().out
+    assert json.loads((out / "config.json").read_text())["env"]["action_mode"] == "residual"
+    with pytest.raises(ValueError, match=r"latest.pt: field env_config: .*action_mode is 'residual' there, 'direct'"):
+        distill_pulse.main([*base, "--max-iterations", "3", "--resume", "--env.action-mode", "direct"])
+
+
 def test_quantize_picks_the_same_codes_under_bf16_autocast():
     rng = np.random.default_rng(7)
     e = torch.tensor(rng.normal(size=(256, 16)), dtype=torch.float32)
