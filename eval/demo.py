@@ -191,9 +191,8 @@ def random_motion(model_path, motions, clip: int, clip_name: str, seconds: float
     """Stage 4: PULSE_WORLDS humanoids from frame 0 of ``clip``, each acting on z drawn from the
     prior every control step (eval.generate, seed 0); prints their statistics and writes
     generate.usdc, generate.mp4 and generate.json under ``out``."""
-    from eval.generate import generate, generation_stats
+    from eval.generate import export_run, generate
     from train.pulse import load_pulse
-    from warp_sim.export import Rollout, write_usd, write_video
 
     print(f"[4/4] random motion from the PULSE prior of {model_path}: {PULSE_WORLDS} humanoids from the start "
           f"pose of {clip_name}, {seconds:g} s, no reference", flush=True)
@@ -203,12 +202,7 @@ def random_motion(model_path, motions, clip: int, clip_name: str, seconds: float
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {model_path}: {e}", file=sys.stderr)
         return 2
-    stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
-    env = run["env"]
-    rollout = Rollout(body_pos=run["body_pos"], body_quat=run["body_quat"], fps=1.0 / run["dt"],
-                      model_name=env.model.name)
-    usd = write_usd(out / "generate.usdc", env.model, rollout, worlds=list(range(PULSE_WORLDS)))
-    n = write_video(out / "generate.mp4", env.model, rollout, world=0)
+    stats, usd, video = export_run(run, out)
     summary = {"model": str(model_path), "clip": clip_name, "seconds": seconds, "seed": 0,
                "per_world": [{k: (round(v, 2) if isinstance(v, float) else v) for k, v in r.items()}
                              for r in stats["per_world"]],
@@ -220,7 +214,8 @@ def random_motion(model_path, motions, clip: int, clip_name: str, seconds: float
         print(f"      world {w}: up {r['seconds_up']:.1f} of {seconds:g} s, root path {r['path_length_m']:.2f} m, "
               f"displacement {r['displacement_m']:.2f} m")
     print(f"USD stage: {usd}")
-    print(f"video ({n} frames, world 0): {out / 'generate.mp4'}")
+    if video is not None:
+        print(f"video (world 0): {video}")
     return 0
 
 

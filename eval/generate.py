@@ -167,6 +167,26 @@ def generate(model, motions, seconds: float, seed: int, worlds: int, noise_scale
             "diverged_step": diverged_step.numpy(), "dt": cfg.control_dt, "env": env}
 
 
+def export_run(run: dict, out: pathlib.Path, video: bool = True):
+    """generation_stats of a generate() run, its USD stage (every world) and MP4 (world 0) under
+    ``out``: (stats, usd path, video path or None when it could not be written)."""
+    from warp_sim.export import Rollout, write_usd, write_video
+
+    env = run["env"]
+    stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
+    rollout = Rollout(body_pos=run["body_pos"], body_quat=run["body_quat"], fps=1.0 / run["dt"],
+                      model_name=env.model.name)
+    usd = write_usd(out / "generate.usdc", env.model, rollout, worlds=list(range(run["body_pos"].shape[1])))
+    mp4 = None
+    if video:
+        try:
+            write_video(out / "generate.mp4", env.model, rollout, world=0)
+            mp4 = str(out / "generate.mp4")
+        except (ImportError, OSError, RuntimeError) as e:  # no imageio / ffmpeg, or the encoder failed
+            print(f"note: no video written ({type(e).__name__}: {e}); the USD stage is {usd}", file=sys.stderr)
+    return stats, usd, mp4
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help="PULSE export (.safetensors) or distillation checkpoint (.pt)")
@@ -198,22 +218,9 @@ def main(argv=None) -> int:
     except ValueError as e:
         raise SystemExit(f"error: {args.model}: {e}") from e
 
-    from warp_sim.export import Rollout, write_usd, write_video
-
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = run["env"]
-    stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
-    rollout = Rollout(body_pos=run["body_pos"], body_quat=run["body_quat"], fps=1.0 / run["dt"],
-                      model_name=env.model.name)
-    usd = write_usd(out / "generate.usdc", env.model, rollout, worlds=list(range(args.worlds)))
-    video = None
-    if args.video:
-        try:
-            write_video(out / "generate.mp4", env.model, rollout, world=0)
-            video = str(out / "generate.mp4")
-        except (ImportError, OSError, RuntimeError) as e:  # no imageio / ffmpeg, or the encoder failed
-            print(f"note: no video written ({type(e).__name__}: {e}); the USD stage is {usd}", file=sys.stderr)
+    stats, usd, video = export_run(run, out, args.video)
     summary = {
         "model": str(args.model), "motions": str(args.motions), "seed": args.seed, "worlds": args.worlds,
         "seconds": args.seconds, "control_steps": int(run["joint_vel"].shape[0]), "control_dt": run["dt"],
