@@ -67,8 +67,9 @@ class DistillConfig:
     mini_epochs: int = 6
     learning_rate: float = 5e-4  # Adam (PULSE kin_lr, seed Table 1)
     max_grad_norm: float = 50.0
-    # "squared_l2" (paper/seed: ||a - a*||^2), "l2" (PULSE code: ||a - a*||), "mse" (per-dim mean)
-    action_loss: str = "squared_l2"
+    # "l2" (PULSE code: ||a - a*||), "squared_l2" (paper/seed: ||a - a*||^2), "mse" (per-dim mean);
+    # l2 by default: the code's, and on the humanoid it tracked better at fewer samples (docs/training.md)
+    action_loss: str = "l2"
     beta_start: float = 0.01
     beta_end: float = 0.001
     beta_anneal_start: int = BETA_START_SAMPLES  # samples
