@@ -51,15 +51,6 @@ BETA_END_SAMPLES = 5000 * 98_304
 LOSS_TERMS = ("loss", "action", "kl", "regu", "vq")  # logged as loss/<term>
 
 
-def pulse_env_config() -> ImitationConfig:
-    """The distillation's env by default: ImitationConfig with the fail-state starts of the PULSE
-    code's env_im_vae.yaml (facts.md 4.3): a terminated world goes on from its failed state with
-    probability 0.3, a new episode starts from a pooled fallen pose with probability 0.1, each with
-    90 steps of grace. The student visits states off the reference and the teacher labels them
-    (DAgger); what it can learn there is what the teacher does there."""
-    return ImitationConfig(recovery_episode_prob=0.3, fall_init_prob=0.1, recovery_steps=90)
-
-
 @dataclasses.dataclass
 class DistillConfig:
     horizon: int = 32  # control steps per world per iteration
@@ -114,7 +105,7 @@ class PulseConfig:
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
     run: RunConfig = dataclasses.field(default_factory=lambda: RunConfig(out="runs/pulse"))
-    env: ImitationConfig = dataclasses.field(default_factory=pulse_env_config)
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
     mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
 
     def to_dict(self) -> dict:
@@ -543,7 +534,7 @@ class DistillArgs:
         default_factory=lambda: RunConfig(out="runs/pulse"))
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
-    env: ImitationConfig = dataclasses.field(default_factory=pulse_env_config)
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
     mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
     export: str | None = None  # after training, write the PULSE model (.safetensors) here
     export_fp32: bool = False  # the export's networks in float32 instead of bf16

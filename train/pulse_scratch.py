@@ -37,7 +37,7 @@ from torch import nn
 from train import distributed
 from train.amp import AMPConfig
 from train.config import MiningConfig, NetworkConfig, PPOConfig, RunConfig
-from train.distill_pulse import BETA_END_SAMPLES, BETA_START_SAMPLES, pulse_env_config
+from train.distill_pulse import BETA_END_SAMPLES, BETA_START_SAMPLES
 from train.pulse import (BOTTLENECK_ACTOR_KIND, PulseNetConfig, PulseNets, _net_meta, annealed_beta, export_pulse,
                          gaussian_kl)
 from train.runner import Runner, _to_plain
@@ -77,7 +77,7 @@ class PulseScratchConfig:
     ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(lr_schedule=SCRATCH_LR_SCHEDULE))
     critic_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)  # the imitator's critic
     run: RunConfig = dataclasses.field(default_factory=lambda: RunConfig(out="runs/pulse_rl"))
-    env: ImitationConfig = dataclasses.field(default_factory=pulse_env_config)
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
     amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)
     mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
 
@@ -184,7 +184,7 @@ class PulseScratchArgs:
     bottleneck: BottleneckConfig = dataclasses.field(default_factory=BottleneckConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(lr_schedule=SCRATCH_LR_SCHEDULE))
     critic_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)
-    env: ImitationConfig = dataclasses.field(default_factory=pulse_env_config)
+    env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
     amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)
     mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
     export: str | None = None  # after training, write the PULSE model (.safetensors) here

@@ -273,9 +273,6 @@ def test_cli_trains_and_exports(tmp_path, teacher_path, monkeypatch):
     config = json.loads((out / "config.json").read_text())
     assert config["distill"]["regu_form"] == "code" and config["net"]["latent_dim"] == 3
     assert config["teacher"] == str(teacher_path) and config["split"] == "train" and loaded == ["train"]
-    # the PULSE code's fail-state starts (env_im_vae.yaml) unless the command line sets them
-    env = config["env"]
-    assert (env["recovery_episode_prob"], env["fall_init_prob"], env["recovery_steps"]) == (0.3, 0.1, 90)
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
     model = load_pulse(export)
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)

@@ -133,13 +133,9 @@ def test_cli_trains_and_exports(tmp_path, monkeypatch):
                         "--precision", "fp32", "--max-iterations", "2", "--ppo.horizon", "4",
                         "--ppo.minibatch-size", "32", "--ppo.mini-epochs", "1", "--net.latent-dim", "3",
                         "--net.encoder-hidden", "8", "--net.prior-hidden", "8", "--net.decoder-hidden", "8",
-                        "--critic-hidden", "8", "--bottleneck.beta-start", "0.05", "--env.fall-init-prob", "0",
-                        "--export", str(export)])
+                        "--critic-hidden", "8", "--bottleneck.beta-start", "0.05", "--export", str(export)])
     config = json.loads((out / "config.json").read_text())
     assert config["net"]["latent_dim"] == 3 and config["bottleneck"]["beta_start"] == 0.05
-    # the distilled rows' env (the PULSE code's fail-state starts); a flag still wins
-    env = config["env"]
-    assert (env["recovery_episode_prob"], env["fall_init_prob"], env["recovery_steps"]) == (0.3, 0.0, 90)
     assert config["critic_hidden"] == [8]
     # constant by default: the approximate KL of two z draws is not a policy change
     assert config["ppo"]["lr_schedule"] == "constant"
