@@ -388,6 +388,13 @@ class PulseDistiller:
             raise ValueError(f"{path}: field env_config: the run was distilled with another action mapping ("
                              + "; ".join(changed) + "); resume with the checkpoint's (--env.action-mode ...)")
         note_step_layout_change(path, ckpt, self.run_cfg, "pulse")
+        # losses and schedule may be changed on purpose at a resume (or by a new default: the action
+        # loss became "l2"); say which, since the run no longer continues as it started
+        saved = (ckpt.get("config") or {}).get("distill") or {}
+        for key, value in _to_plain(self.dcfg).items():
+            if key in saved and saved[key] != value:
+                print(f"[pulse] note: {path} was distilled with distill.{key} = {saved[key]!r}, this run uses "
+                      f"{value!r} (--distill.{key.replace('_', '-')} sets it)")
         self.nets.load_state_dict(ckpt["nets"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.obs_normalizer.load_state_dict(ckpt["obs_normalizer"])

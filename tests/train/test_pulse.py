@@ -185,6 +185,16 @@ def test_resume_with_another_step_layout_says_so(tmp_path, teacher_path, capsys)
     assert "--step-layout" not in capsys.readouterr().out
 
 
+def test_resume_with_other_distill_settings_says_which(tmp_path, teacher_path, capsys):
+    _distill(tmp_path, teacher_path, 2, checkpoint_every=2, action_loss="squared_l2")
+    capsys.readouterr()
+    _distill(tmp_path, teacher_path, 3, checkpoint_every=1, resume=True)  # the default, "l2"
+    out = capsys.readouterr().out
+    assert "distill.action_loss = 'squared_l2', this run uses 'l2'" in out and "learning_rate" not in out
+    _distill(tmp_path, teacher_path, 4, checkpoint_every=1, resume=True)
+    assert "distill." not in capsys.readouterr().out
+
+
 def test_resume_continues_to_the_same_numbers(tmp_path, teacher_path):
     straight = _distill(tmp_path / "straight", teacher_path, 4, checkpoint_every=2)
     _distill(tmp_path / "split", teacher_path, 2, checkpoint_every=2)
