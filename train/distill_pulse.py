@@ -39,8 +39,8 @@ from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_
                          export_pulse, gaussian_kl, latent_regu, quantize, read_pulse_checkpoint,
                          vq_losses)
 from train.runner import (EpisodeStats, _to_plain, append_jsonl, fresh_rank_envs, git_revision, local_stop_reason,
-                          note_step_layout_change, rank_state_path, ranks_restore_together, read_rank_state,
-                          save_atomic)
+                          note_config_changes, note_step_layout_change, rank_state_path, ranks_restore_together,
+                          read_rank_state, save_atomic)
 from warp_sim.envs.config import ACTION_MAPPING_FIELDS, ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
@@ -388,13 +388,8 @@ class PulseDistiller:
             raise ValueError(f"{path}: field env_config: the run was distilled with another action mapping ("
                              + "; ".join(changed) + "); resume with the checkpoint's (--env.action-mode ...)")
         note_step_layout_change(path, ckpt, self.run_cfg, "pulse")
-        # losses and schedule may be changed on purpose at a resume (or by a new default: the action
-        # loss became "l2"); say which, since the run no longer continues as it started
-        saved = (ckpt.get("config") or {}).get("distill") or {}
-        for key, value in _to_plain(self.dcfg).items():
-            if key in saved and saved[key] != value:
-                print(f"[pulse] note: {path} was distilled with distill.{key} = {saved[key]!r}, this run uses "
-                      f"{value!r} (--distill.{key.replace('_', '-')} sets it)")
+        if self.is_main:  # e.g. the action loss, whose default became "l2"
+            note_config_changes(path, ckpt, "distill", self.dcfg, "pulse")
         self.nets.load_state_dict(ckpt["nets"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.obs_normalizer.load_state_dict(ckpt["obs_normalizer"])

@@ -46,6 +46,17 @@ def note_step_layout_change(path, ckpt: dict, run_cfg, who: str) -> None:
               "on a GPU the continuation need not be bitwise that of the original run")
 
 
+def note_config_changes(path, ckpt: dict, section: str, current, who: str) -> None:
+    """Say which fields of the config section (e.g. "ppo", "distill") a resumed run sets otherwise
+    than its checkpoint's run did: on purpose at the resume, or by a changed default. Either way
+    the run no longer continues as it started."""
+    saved = (ckpt.get("config") or {}).get(section) or {}
+    for key, value in (_to_plain(current) or {}).items():
+        if key in saved and saved[key] != value:
+            print(f"[{who}] note: {path} was trained with {section}.{key} = {saved[key]!r}, this run uses "
+                  f"{value!r} (--{section}.{key.replace('_', '-')} sets it)")
+
+
 def save_atomic(path: pathlib.Path, obj) -> None:
     """torch.save through a temp file in the same folder, moved into place when complete."""
     path = pathlib.Path(path)
@@ -485,6 +496,9 @@ class Runner:
                                  "switches the run was started with")
         if self.is_main:
             note_step_layout_change(path, ckpt, self.run_cfg, "runner")
+            for section in ("ppo", "amp"):
+                if getattr(self.cfg, section, None) is not None:
+                    note_config_changes(path, ckpt, section, getattr(self.cfg, section), "runner")
         saved_net, run_net = (ckpt.get("config") or {}).get("network") or {}, _to_plain(self.cfg.network)
         for key in sorted(set(saved_net) & set(run_net)):
             if saved_net[key] != run_net[key]:

@@ -52,6 +52,22 @@ def test_resume_continues_to_the_same_numbers(tmp_path):
     assert [r["loss/loss"] for r in m_split] == [r["loss/loss"] for r in m_straight]
 
 
+def test_resume_with_other_ppo_settings_says_which(tmp_path, capsys):
+    import dataclasses
+
+    _train(tmp_path, 2)
+    capsys.readouterr()
+    env = FakeTrackingEnv(64)
+    cfg = tiny_config(tmp_path, num_worlds=64, max_iterations=3, resume=True, checkpoint_every=2)
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, mini_epochs=2))
+    Runner(env, cfg).learn()
+    out = capsys.readouterr().out
+    assert "ppo.mini_epochs = 4, this run uses 2 (--ppo.mini-epochs sets it)" in out
+    assert "ppo.horizon" not in out and "ppo.learning_rate" not in out
+    _train(tmp_path, 4, resume=True)  # back to the checkpoint's settings: 2 again -> 4 is named
+    assert "ppo.mini_epochs = 2, this run uses 4" in capsys.readouterr().out
+
+
 def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, monkeypatch):
     """A run killed after a checkpoint that fell between two log lines: the resumed run's next line
     still sums the episodes of every iteration since the last line (the sums travel in the checkpoint)."""
