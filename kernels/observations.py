@@ -89,12 +89,13 @@ def goal_obs_kernel(
     goal_form: int,  # GOAL_FULL or GOAL_KEYPOINTS
     goal_offset: int,  # first column of the goal block in obs
     # far-reference masking (fail-state recovery): beyond close_distance only the root target
-    # remains, clipped to far_distance
+    # remains (its position, clipped to far_distance; no body keeps a velocity target)
     zero_out_far: int,
     close_distance: float,
     far_distance: float,
-    # output
+    # outputs
     obs: wp.array2d(dtype=float),
+    goal_distance: wp.array(dtype=float),  # (W,) root to reference root: the point-goal reward's d_prev
 ):
     w, i = wp.tid()
     T = tracked_bodies.shape[0]
@@ -110,17 +111,20 @@ def goal_obs_kernel(
     rq = ref_quat[w, b]
     rv = ref_lin_vel[w, b]
     rom = ref_ang_vel[w, b]
-    if zero_out_far != 0:
-        d = ref_pos[w, 0] - root_pos
-        dist = wp.length(d)
-        if dist > close_distance:
-            if b != 0:
-                rp = p
-                rq = q
-                rv = v
-                rom = om
-            elif dist > far_distance:
-                rp = root_pos + d * (far_distance / dist)
+    d = ref_pos[w, 0] - root_pos
+    dist = wp.length(d)
+    if i == 0:
+        # the distance to the goal this observation shows: the next step's reward pays for closing
+        # it, against the same reference time (the public code's _point_goal)
+        goal_distance[w] = dist
+    if zero_out_far != 0 and dist > close_distance:
+        rv = v
+        rom = om
+        if b != 0:
+            rp = p
+            rq = q
+        elif dist > far_distance:
+            rp = root_pos + d * (far_distance / dist)
     o = goal_offset
     write_vec3(obs, w, o + 3 * i, wp.quat_rotate(hinv, rp - p))
     if goal_form == GOAL_FULL:

@@ -11,11 +11,12 @@ reward = task_weight * (r_task + r_energy), r_task = r_im; with the point-goal r
 env's zero_out_far, fail-state recovery, as the public code) r_task = r_pg beyond close_distance
 of the root from the reference root and r_pg + near_imitation_weight * r_im within it, where
 r_pg = point_goal_scale * min(d_prev - d, point_goal_cap) rewards closing the root distance d
-(d_prev: the previous step's, kept per world in goal_distance, which the kernel updates).
+(d_prev: the distance the last observation showed, to the reference root of this step's time;
+goal_obs_kernel keeps it per world in goal_distance, as the public code's _point_goal).
 
 Episode ends: `terminated` when any termination body is farther than termination_distance
-from its reference (after the first step), or with the evaluation rule when the mean distance
-of the eval bodies exceeds eval_distance; or when the simulator flagged the world.
+from its reference, or with the evaluation rule when the mean distance of the eval bodies
+exceeds eval_distance, either after the first step; or when the simulator flagged the world.
 `truncated` when the clip has no reference frame left for the next step, or after
 max_episode_steps. A recovery countdown > 0 disables termination.
 """
@@ -112,7 +113,7 @@ def imitation_reward_kernel(
     eval_body: wp.array(dtype=int),  # (nbody,) 1 = enters the evaluation mean
     rp: RewardParams,
     ep: EndParams,
-    # in and out: root-to-reference-root distance of the previous step, this step's on return
+    # root to reference root that the last observation showed (goal_obs_kernel writes it)
     goal_distance: wp.array(dtype=float),
     # outputs
     reward: wp.array(dtype=float),
@@ -167,7 +168,7 @@ def imitation_reward_kernel(
     term = int(0)
     if recovery_left[w] <= 0:
         if ep.use_eval_rule != 0:
-            if eval_n > 0.0 and eval_sum / eval_n > ep.eval_distance:
+            if eval_n > 0.0 and eval_sum / eval_n > ep.eval_distance and progress[w] > 1:
                 term = 1
         elif far != 0 and progress[w] > 1:
             term = 1
@@ -176,7 +177,6 @@ def imitation_reward_kernel(
     if rp.point_goal != 0:
         root_dist = wp.length(ref_pos[w, 0] - body_pos[w, 0])
         r_pg = rp.point_goal_scale * wp.min(goal_distance[w] - root_dist, rp.point_goal_cap)
-        goal_distance[w] = root_dist
         r_task = r_pg
         if root_dist <= rp.close_distance:
             r_task = r_pg + rp.near_imitation_weight * r_im

@@ -62,7 +62,9 @@ class ImitationConfig:
     termination_distance: float = 0.25  # m, any termination body farther ends the episode
     eval_distance: float = 0.5  # m, mean over the eval bodies (evaluation rule)
     use_eval_rule: bool = False  # terminate with the 0.5 m mean rule instead (evaluation)
-    max_episode_steps: int = 0  # 0: episodes end at the clip's end; >0: also truncate after this
+    # 0: episodes end at the clip's end; >0: also truncate after this many steps (the public
+    # code's max_episode_length L ends them at progress >= L - 1: pass L - 1 to match it)
+    max_episode_steps: int = 0
     start_time_quantum: float = 1.0 / 30.0  # s, reference-init start times are floored to this
 
     # AMP observation history (discriminator issue trains on it)
@@ -77,7 +79,8 @@ class ImitationConfig:
     # far starts: a new episode starts (with prob far_init_prob) with the humanoid moved away from
     # its reference by a random horizontal offset, uniform over the annulus between the two
     # distances (0 to 5 m is the public code's zero_out_far_train, sqrt(U) * 5 m), with the
-    # recovery grace of recovery_steps (reference held, termination off)
+    # recovery grace of recovery_steps (termination off; unlike a fallen start's or a recovery
+    # episode's, the reference moves on, as the public code's _cycle_counter)
     far_init_prob: float = 0.0
     far_init_min_distance: float = 0.0
     far_init_max_distance: float = 5.0

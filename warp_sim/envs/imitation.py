@@ -156,7 +156,7 @@ class ImitationEnv:
         self._ref_turn = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (W, 1)).astype(np.float32), dtype=wp.quat, device=dev)
         self._ref_shift = z(W, dtype=wp.vec3)
         self._recovery_left = z(W, dtype=int)
-        self._goal_distance = z(W)  # root to reference root of the last step (point-goal reward)
+        self._goal_distance = z(W)  # root to the goal's reference root, of the last observation
         self._query_clip = z(W, dtype=wp.int32)
         self._query_time = z(W, dtype=wp.float32)
         self._ref_now = _Reference(W, nb, nd, dev)  # reference of the current time (reward)
@@ -179,6 +179,9 @@ class ImitationEnv:
         self._t = dict(clip_id=t(self._clip_id), start_time=t(self._start_time), progress=t(self._progress),
                        turn_angle=t(self._turn_angle), ref_turn=t(self._ref_turn), ref_shift=t(self._ref_shift),
                        recovery_left=t(self._recovery_left), goal_distance=t(self._goal_distance),
+                       # a recovery episode or fallen start holds its reference still during its
+                       # grace; a far start's moves on (the public code's _cycle_counter)
+                       hold_ref=torch.zeros(W, dtype=torch.bool, device=self.device),
                        query_clip=t(self._query_clip),
                        query_time=t(self._query_time), reward=t(self._reward), terms=t(self._terms),
                        terminated=t(self._terminated), truncated=t(self._truncated), done=t(self._done),
@@ -263,9 +266,9 @@ class ImitationEnv:
         self._t["new_clip"].copy_(ids.to(torch.int32))
         self._t["new_turn"].zero_()
         self._t["recovery_left"].zero_()  # a training env's recovery hold must not outlive it
+        self._t["hold_ref"].zero_()
         self._launch_begin(random_start=0)
         self._reset_state()
-        self._start_goal_distance()
         if self.config.compute_amp_obs:
             self._fill_amp_history()
         self._observe()
@@ -348,8 +351,8 @@ class ImitationEnv:
     def step_rewards(self) -> None:
         """The reference of the current time, rewards and episode ends."""
         sim, t = self.sim, self._t
-        # a recovery episode holds its reference still (progress frozen) while termination is off
-        t["progress"].add_((t["recovery_left"] <= 0).to(torch.int32))
+        # while termination is off, a recovery episode or fallen start holds its reference still
+        t["progress"].add_(~(t["hold_ref"] & (t["recovery_left"] > 0)))
         t["recovery_left"].sub_(1).clamp_(min=0)
         self._query(self._ref_now, 0)
         rn, s = self._ref_now, sim._s
@@ -383,6 +386,7 @@ class ImitationEnv:
             recover = t["terminated"] & ~self._diverged_out & (u < cfg.recovery_episode_prob)
             t["reset"].logical_and_(~recover)
             t["recovery_left"].masked_fill_(recover, cfg.recovery_steps)
+            t["hold_ref"].masked_fill_(recover, True)
         self._begin_episodes(random=True)
 
     # --- views for evaluation and inspection -----------------------------------------------
@@ -527,21 +531,14 @@ class ImitationEnv:
         self._launch_begin(random_start=1 if random else 0)
         self._reset_state()
         t["recovery_left"].masked_fill_(t["reset"], 0)
+        t["hold_ref"].masked_fill_(t["reset"], False)
         fallen = None
         if self.config.fall_init_prob > 0.0 and self._fall_pool is not None:
             fallen = self._start_fallen()
         if self.config.far_init_prob > 0.0:
             self._start_far(fallen)
-        self._start_goal_distance()
         if self.config.compute_amp_obs:
             self._fill_amp_history()
-
-    def _start_goal_distance(self) -> None:
-        """The point-goal reward's previous distance in new episodes: their start's root to
-        reference root (a far start's first reward pays for the first step's progress only)."""
-        t = self._t
-        d = (wp.to_torch(self._ref_start.pos)[:, 0] - self.sim.body_pos[:, 0]).norm(dim=1)
-        t["goal_distance"].copy_(torch.where(t["reset"], d, t["goal_distance"]))
 
     # --- fail-state starts -------------------------------------------------------------------
     def build_fall_pool(self, size: int, seed: int = 0, hold_steps: int = 150) -> torch.Tensor:
@@ -589,6 +586,7 @@ class ImitationEnv:
         sim.qvel.masked_fill_(fallen[:, None], 0.0)
         sim.qacc.masked_fill_(fallen[:, None], 0.0)  # as a reset: no warm start from the old episode
         t["recovery_left"].masked_fill_(fallen, cfg.recovery_steps)
+        t["hold_ref"].masked_fill_(fallen, True)
         sim.kinematics()
         return fallen
 
@@ -653,12 +651,12 @@ class ImitationEnv:
                           rn.ang_vel, self._tracked, GOAL_FULL if cfg.goal_form == "full" else GOAL_KEYPOINTS,
                           self.self_obs_dim, int(cfg.zero_out_far), float(cfg.close_distance),
                           float(cfg.far_distance)],
-                  outputs=[self._obs], device=dev)
+                  outputs=[self._obs, self._goal_distance], device=dev)
 
     # --- checkpointing -----------------------------------------------------------------------
     _STATE_KEYS = ("clip_id", "start_time", "progress", "turn_angle", "ref_turn", "ref_shift", "recovery_left",
-                   "goal_distance")
-    _STATE_KEYS_SINCE = ("goal_distance",)  # absent from older checkpoints: derived in load_state_dict
+                   "goal_distance", "hold_ref")
+    _STATE_KEYS_SINCE = ("goal_distance", "hold_ref")  # absent from older checkpoints: derived in load_state_dict
 
     def state_dict(self) -> dict:
         """Every per-world state a resumed run needs to continue to the same numbers."""
@@ -708,6 +706,8 @@ class ImitationEnv:
         self._query(self._ref_now, 0)
         self._query(self._ref_next, 1)
         self._last_ref = self._ref_now  # the reference at the restored clocks, as a step leaves it
-        if "goal_distance" not in d:  # the current root distance, as the step would have left it
-            ref_root = wp.to_torch(self._ref_now.pos)[:, 0]
+        if "goal_distance" not in d:  # the distance the restored observation shows, as _observe leaves it
+            ref_root = wp.to_torch(self._ref_next.pos)[:, 0]
             self._t["goal_distance"].copy_((ref_root - sim.body_pos[:, 0]).norm(dim=1))
+        if "hold_ref" not in d:  # before far starts moved their reference on, every grace held it
+            torch.gt(self._t["recovery_left"], 0, out=self._t["hold_ref"])

@@ -163,9 +163,14 @@ def test_far_starts_move_the_humanoid_within_the_annulus(motions_path):  # noqa:
     assert ((offset > 1.0 - 1e-4) & (offset < 3.0 + 1e-4)).all(), offset
     assert offset.std() > 0.05  # random radii, not one value
     assert (env._t["recovery_left"] == 20).all()
+    ended = torch.zeros(8, dtype=torch.bool)
     for _ in range(5):  # the grace period: no termination although every body is > 1 m off
-        _, _, _, info = env.step(torch.zeros(8, env.act_dim))
+        _, _, done, info = env.step(torch.zeros(8, env.act_dim))
         assert not info["terminated"].any()
+        ended |= done  # a start near its clip's end reaches it (truncated) and starts again
+    # unlike a fallen start's, a far start's reference moves on (the public code's zero_out_far_train)
+    assert int((~ended).sum()) >= 4
+    assert (env._t["progress"][~ended] == 5).all()
 
 
 def test_a_fallen_start_is_not_also_moved_away(motions_path):  # noqa: F811

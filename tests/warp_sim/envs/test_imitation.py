@@ -108,11 +108,25 @@ def np_self_obs(st):
     return np.concatenate(blocks, axis=1)
 
 
-def np_goal_obs(st, ref, bodies, form):
+def np_goal_obs(st, ref, bodies, form, far=None):
+    """far = (close_distance, far_distance): the public code's zero_out_far masking. Beyond
+    close_distance of the root from the reference root every velocity target and every non-root
+    target is the simulated body's own, and the root target is clipped to far_distance."""
     idx = np.asarray(bodies)
     p, q, v, om = (st[k][:, idx] for k in ("body_pos", "body_quat", "body_lin_vel", "body_ang_vel"))
-    rp, rq, rv, rom = (ref[k][:, idx] for k in ("pos", "quat", "lin_vel", "ang_vel"))
+    rp, rq, rv, rom = (ref[k][:, idx].copy() for k in ("pos", "quat", "lin_vel", "ang_vel"))
     W = p.shape[0]
+    if far is not None:
+        close, far_d = far
+        d = ref["pos"][:, 0] - st["body_pos"][:, 0]
+        dist = np.linalg.norm(d, axis=-1)
+        masked = dist > close
+        non_root = idx != 0
+        rv[masked], rom[masked] = v[masked], om[masked]
+        for w in np.nonzero(masked)[0]:
+            rp[w, non_root], rq[w, non_root] = p[w, non_root], q[w, non_root]
+            if dist[w] > far_d:
+                rp[w, ~non_root] = st["body_pos"][w, 0] + d[w] * (far_d / dist[w])
     hinv1 = heading_inv(st["body_quat"][:, 0])[:, None, :]
     hinv = np.broadcast_to(hinv1, q.shape)
     h = qconj(hinv)
@@ -157,13 +171,16 @@ def np_reward(st, ref, qvel, qfrc, progress, cfg, goal_distance_prev=None):
     return reward, np.stack([r_p, r_r, r_v, r_w, r_im, r_e, r_pg], axis=1)
 
 
-def np_terminated(st, ref, progress, names, cfg):
+def np_terminated(st, ref, progress, names, cfg, recovery_left=0):
+    """Either rule after the first step, none while a recovery grace lasts."""
     dist = np.linalg.norm(ref["pos"] - st["body_pos"], axis=-1)  # (W, nb)
     if cfg.use_eval_rule:
         keep = np.array([n not in EVAL_EXCLUDE for n in names])
-        return dist[:, keep].mean(axis=1) > cfg.eval_distance
-    keep = np.array([n not in TERMINATION_EXCLUDE for n in names])
-    return (dist[:, keep] > cfg.termination_distance).any(axis=1) & (progress > 1)
+        far = dist[:, keep].mean(axis=1) > cfg.eval_distance
+    else:
+        keep = np.array([n not in TERMINATION_EXCLUDE for n in names])
+        far = (dist[:, keep] > cfg.termination_distance).any(axis=1)
+    return far & (progress > 1) & (np.asarray(recovery_left) <= 0)
 
 
 def launch_reward(env, ref_pos, ref_quat, ref_lin, ref_ang, progress, recovery_left=None):
@@ -306,6 +323,33 @@ def test_observations_match_numpy(motions_path, cfg):
 FAR_STARTS = dict(zero_out_far=True, far_init_prob=0.5, far_init_min_distance=0.5, far_init_max_distance=2.0)
 
 
+def test_far_reference_masking_matches_numpy(motions_path):
+    """zero_out_far: worlds placed 0.1 (kept), 1 and 4 m (clipped to far_distance) from their
+    reference, and one 1 m off with the root alone tracked, against the numpy masking."""
+    env = make_env(motions_path, 4, seed=13, zero_out_far=True)
+    env.reset()
+    run(env, 3, torch.Generator().manual_seed(5))
+    sim = env.sim
+    q = sim.qpos.clone()
+    ref_root = wp.to_torch(env._ref_next.pos)[:, 0]
+    for w, off in enumerate((0.1, 1.0, 4.0, 1.0)):
+        q[w, 0:2] = ref_root[w, 0:2] + torch.tensor([off, 0.0])
+    sim.qpos.copy_(q)
+    sim.kinematics()
+    env._observe()
+    st, ref = np_state(env), np_ref(env._ref_next)
+    far = (env.config.close_distance, env.config.far_distance)
+    expected = np_goal_obs(st, ref, list(range(24)), "full", far)
+    np.testing.assert_allclose(env.obs.numpy()[:, 358:], expected, atol=1e-4, rtol=1e-4)
+    # the masking did something: the unmasked formula differs in the far worlds only
+    plain = np_goal_obs(st, ref, list(range(24)), "full")
+    differs = np.abs(plain - expected).max(axis=1) > 1e-3
+    assert differs.tolist() == [False, True, True, True]
+    # the distance the point-goal reward will compare with is the one this observation shows
+    d = np.linalg.norm(ref["pos"][:, 0] - st["body_pos"][:, 0], axis=-1)
+    np.testing.assert_allclose(env._t["goal_distance"].numpy(), d, atol=1e-5)
+
+
 @pytest.mark.parametrize("reward_form, energy_form, task_weight, extra",
                          [("mse", "abs_power", 1.0, {}), ("norm", "squared", 0.5, {}), ("mse", "squared", 1.0, {}),
                           ("norm", "abs_power", 1.0, {}), ("mse", "abs_power", 0.5, FAR_STARTS)])
@@ -314,14 +358,15 @@ def test_reward_matches_numpy(motions_path, reward_form, energy_form, task_weigh
     env = make_env(motions_path, 4, seed=7, auto_reset=False, reward_form=reward_form, energy_form=energy_form,
                    task_reward_weight=task_weight, random_heading=True, **extra)
     env.reset()
-    if extra:  # the point-goal reward: two worlds start 0.5-2 m from their reference, two on it
+    if extra:  # the point-goal reward: some worlds start 0.5-2 m from their reference, some on it
         start = (wp.to_torch(env._ref_start.pos)[:, 0] - env.sim.body_pos[:, 0]).norm(dim=1)
-        assert torch.allclose(env._t["goal_distance"], start)
         assert int((start > env.config.close_distance).sum()) in (1, 2, 3)
     gen = torch.Generator().manual_seed(4)
     names = list(env.model.body_name)
     for step in range(5):
-        d_prev = env._t["goal_distance"].double().numpy().copy()
+        # d_prev: the root distance the observation shows, to the goal reference (the next step's
+        # time), which is the reference this step's reward compares with
+        d_prev = np.linalg.norm(np_ref(env._ref_next)["pos"][:, 0] - np_state(env)["body_pos"][:, 0], axis=-1)
         _, reward, _, info = env.step(random_actions(env, gen) * 0.3)
         st, ref = np_state(env), np_ref(env._ref_now)
         progress = env._t["progress"].numpy()
@@ -334,9 +379,9 @@ def test_reward_matches_numpy(motions_path, reward_form, energy_form, task_weigh
         dist = np.linalg.norm(ref["pos"] - st["body_pos"], axis=-1)
         if np.all(np.abs(dist - 0.25) > 1e-4):
             np.testing.assert_array_equal(info["terminated"].numpy(),
-                                          np_terminated(st, ref, progress, names, env.config))
-    # the penalty was active (past the energy skip: far starts hold their progress) and the terms
-    # were informative (neither 0 nor 1)
+                                          np_terminated(st, ref, progress, names, env.config,
+                                                        env._t["recovery_left"].numpy()))
+    # the penalty was active (past the energy skip) and the terms were informative (neither 0 nor 1)
     active = progress > env.config.energy_skip_steps
     assert active.any() and (exp_terms[active, 5] < 0).all()
     assert (exp_terms[:, 6] != 0).all() == bool(extra)
@@ -379,9 +424,12 @@ def test_termination_rule_in_kernel(motions_path):
     pos[0, keep, 0] += 0.49  # mean 0.49
     pos[1, keep, 0] += 0.51  # mean 0.51
     pos[2, ~keep, 0] += 5.0  # only excluded bodies far
-    pos[3, names.index("Head"), 0] += 0.51 * n_eval  # one body carries the whole mean, at progress 1
-    _, _, term = launch_reward(env_e, pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, [5, 5, 5, 1])
+    pos[3, names.index("Head"), 0] += 0.51 * n_eval  # one body carries the whole mean, at progress 2
+    _, _, term = launch_reward(env_e, pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, [5, 5, 5, 2])
     assert term.tolist() == [False, True, False, True]
+    # after the first step only, as the training rule (the public code's progress_buf > 1 gate)
+    _, _, term = launch_reward(env_e, pos, s.body_quat, s.body_lin_vel, s.body_ang_vel, [1, 1, 1, 1])
+    assert not term.any()
 
 
 def _threshold_shift(d, names, cfg):
