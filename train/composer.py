@@ -7,8 +7,11 @@ phc/env/tasks/humanoid_im_mcp.py, phc/learning/pnn.py):
 - the composer is an MLP on the normalised obs giving one weight per primitive; the PHC+ config
   has no softmax and the MLP ends with its activation (SiLU; ReLU for the ICCV models), so the
   weights are unnormalised and (for ReLU) non-negative;
-- executed action = sum_k w_k * mu_k. (The paper describes a normalised multiplicative-Gaussian
-  composition; the code form is used so released checkpoints behave the same.)
+- executed action = sum_k w_k * mu_k with each w_k clamped to [-1, 1] (the weights are the PPO
+  actions, which rl_games clamps). (The paper describes a normalised multiplicative-Gaussian
+  composition; the code form is used so released checkpoints behave the same.) The env then
+  clamps the composite as it clamps every action (clip_actions); the public code passes it to
+  the PD targets unclamped.
 PPO acts in weight space: the composer's output is the action mean the trainer perturbs with its
 fixed std, and the env receives `compose_action(weights, means)` (`ComposedActionEnv` wraps an
 env that way for the runner and the clip evaluator).
@@ -162,8 +165,9 @@ class ComposedActionEnv:
 
 
 def compose_action(weights: torch.Tensor, primitive_means: torch.Tensor) -> torch.Tensor:
-    """sum_k w_k * mu_k: weights (B, K), primitive_means (B, K, act_dim) -> (B, act_dim)."""
+    """sum_k clamp(w_k, -1, 1) * mu_k: weights (B, K), primitive_means (B, K, act_dim) -> (B, act_dim).
+    The clamp is rl_games's of every PPO action, here the composer's weights (training and play)."""
     if weights.shape != primitive_means.shape[:2]:
         raise ValueError(f"compose_action: weights {tuple(weights.shape)} do not match primitive means "
                          f"{tuple(primitive_means.shape)} in (batch, primitives)")
-    return torch.einsum("bk,bka->ba", weights, primitive_means)
+    return torch.einsum("bk,bka->ba", weights.clamp(-1.0, 1.0), primitive_means)

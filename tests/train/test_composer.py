@@ -41,9 +41,14 @@ def test_one_hot_weight_gives_that_primitive_mean_exactly():
     weights = composer(torch.randn(5, OBS))
     assert torch.equal(weights, torch.tensor([[0.0, 1.0, 0.0]]).repeat(5, 1))
     assert torch.equal(compose_action(weights, means), actors[1](norm(obs)))
-    # Unnormalised weights (the code form): 2 * e_0 doubles primitive 0's action.
-    two = torch.tensor([[2.0, 0.0, 0.0]]).repeat(5, 1)
-    torch.testing.assert_close(compose_action(two, means), 2.0 * means[:, 0], rtol=0, atol=0)
+    # Unnormalised weights (the code form): they need not sum to 1.
+    mixed = torch.tensor([[0.6, 0.7, 0.0]]).repeat(5, 1)
+    torch.testing.assert_close(compose_action(mixed, means), 0.6 * means[:, 0] + 0.7 * means[:, 1],
+                               rtol=1e-6, atol=1e-6)
+    # Each weight is a PPO action, clamped to [-1, 1] as rl_games clamps actions: 2 e_0 acts as e_0.
+    two = torch.tensor([[2.0, 0.0, -3.0]]).repeat(5, 1)
+    expected = means[:, 0] - means[:, 2]
+    torch.testing.assert_close(compose_action(two, means), expected, rtol=0, atol=0)
 
 
 def test_composer_ends_with_activation_no_softmax():

@@ -138,7 +138,7 @@ def test_stop_after_stage_0_then_rerun_starts_stage_1(config_file, tmp_path):
     main(["--config", str(config_file), "--out", str(out)])
     assert (p0 / "latest.pt").read_bytes() == latest_bytes
 
-    # the teacher: one call, obs -> sum_k w_k mu_k of the stage checkpoints
+    # the teacher: one call, obs -> sum_k clamp(w_k, -1, 1) mu_k of the stage checkpoints
     teacher = load_teacher(out / "phc_plus.safetensors", "cpu")
     assert isinstance(teacher, ComposedPolicy) and (teacher.obs_dim, teacher.act_dim) == (934, 69)
     assert teacher.env_config["zero_out_far"] is True
@@ -153,7 +153,7 @@ def test_stop_after_stage_0_then_rerun_starts_stage_1(config_file, tmp_path):
     norm = RunningNormalizer(934)
     norm.load_state_dict(comp["ppo"]["obs_normalizer"])
     with torch.no_grad():
-        want = torch.einsum("bk,bka->ba", composer(norm(obs)), stack.means(obs))
+        want = torch.einsum("bk,bka->ba", composer(norm(obs)).clamp(-1.0, 1.0), stack.means(obs))
     # float32 export: only the normalizers' float64 -> float32 rounding differs
     torch.testing.assert_close(teacher(obs), want, atol=1e-5, rtol=1e-4)
 
@@ -255,3 +255,22 @@ def test_without_mining_the_composer_samples_every_clip(tmp_path, motions_path):
     assert 0 < int((recovery > 0).sum()) < recovery.numel(), "the fail-state primitive trains on the bow clips"
     composer = read_checkpoint(out / "composer" / "latest.pt")["env"]["env"]["clip_weights"]  # inside ComposedActionEnv
     torch.testing.assert_close(composer, torch.full_like(composer, 1.0 / composer.numel()))
+
+
+def test_the_composer_evaluates_every_500_iterations_the_primitives_every_1500(tmp_path):
+    """facts 6.1: im_pnn_big's save_frequency 1500 for the primitives, im_mcp_big's 500 for the
+    composer; a stage's eval_every overrides the run's, 0 keeps it."""
+    import time
+
+    from train.phc_plus.config import StageBudget
+    from train.phc_plus.stages import StageContext, StagesRecord
+    from warp_sim.envs import ImitationConfig
+
+    cfg = PHCPlusConfig(motions="m.npz")
+    ctx = StageContext(cfg=cfg, out=tmp_path, library=None, record=StagesRecord(tmp_path, 3),
+                       process_start=time.monotonic())
+    every = {name: ctx.imitate_config(name, i, ImitationConfig(), cfg.mining, 0.0).run.eval_every
+             for i, name in enumerate(("primitive_0", "primitive_2", "composer"))}
+    assert every == {"primitive_0": 1500, "primitive_2": 1500, "composer": 500}
+    with pytest.raises(ValueError, match="composer.eval_every"):
+        PHCPlusConfig(motions="m.npz", composer=StageBudget(max_samples=10, eval_every=-1)).check()

@@ -24,8 +24,13 @@ class StageBudget:
     # seconds of training of this stage, summed over the runs of the command that trained it
     # (a run killed from outside loses the seconds since its last clean stop)
     time_limit: float = 0.0
+    # iterations between whole-training-set evaluations (and mining rounds) in this stage; 0: the
+    # run's eval_every
+    eval_every: int = 0
 
     def check(self, where: str) -> None:
+        if isinstance(self.eval_every, bool) or not isinstance(self.eval_every, int) or self.eval_every < 0:
+            raise ValueError(f"{where}.eval_every must be an integer >= 0, got {self.eval_every!r}")
         for name in ("max_iterations", "max_samples", "time_limit"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
@@ -76,7 +81,9 @@ class PHCPlusConfig:
     stop_after: str = ""  # stop after this stage (e.g. "primitive_0"); "" = go on to the end
     primitive: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=3_000_000_000))
     recovery: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=1_000_000_000))
-    composer: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=1_000_000_000))
+    # the composer evaluates every 500 iterations (im_mcp_big's save_frequency)
+    composer: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=1_000_000_000,
+                                                                                  eval_every=500))
     recovery_env: FailStateConfig = dataclasses.field(default_factory=_recovery_env)
     composer_env: FailStateConfig = dataclasses.field(default_factory=_composer_env)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)

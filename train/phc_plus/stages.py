@@ -118,6 +118,7 @@ class StageContext:
         run = dataclasses.replace(cfg.run, out=str(self.out / name), resume=(self.out / name / "latest.pt").exists(),
                                   max_iterations=budget.max_iterations, max_samples=budget.max_samples,
                                   time_limit=time_limit, seed=cfg.run.seed + index,
+                                  eval_every=budget.eval_every or cfg.run.eval_every,
                                   init_from="")  # run.init_from starts P(0) alone (primitive.py)
         return ImitateConfig(motions=cfg.motions, ppo=cfg.ppo, network=cfg.network, run=run, env=env_cfg,
                              amp=cfg.amp, mining=mining)
