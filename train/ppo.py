@@ -93,12 +93,16 @@ def configure_precision(precision: str, device: torch.device) -> bool:
 class RolloutStorage:
     """Preallocated (horizon, num_worlds, ...) tensors of one rollout, on the training device."""
 
-    def __init__(self, horizon: int, num_worlds: int, obs_dim: int, act_dim: int, device: torch.device):
+    def __init__(self, horizon: int, num_worlds: int, obs_dim: int, act_dim: int, device: torch.device,
+                 noise_dim: int = 0):
         def zeros(*shape):
             return torch.zeros(horizon, num_worlds, *shape, device=device)
 
         self.horizon, self.num_worlds = horizon, num_worlds
         self.obs_norm = zeros(obs_dim)  # normalized with the statistics the actor saw
+        # the actor's own noise of each step (an actor with noise_dim > 0, e.g. a sampled latent):
+        # the update re-evaluates the policy with the rollout's draw, so the ratio is the policy's
+        self.actor_noise = zeros(noise_dim) if noise_dim else None
         self.actions = zeros(act_dim)
         self.log_prob = zeros()
         self.values = zeros()  # V(s_t) in return units (denormalized)
@@ -133,7 +137,9 @@ class PPO:
         # every minibatch without a host read: the CPU keeps queueing work ahead of the GPU.
         self._lr = torch.tensor(cfg.learning_rate, dtype=torch.float32, device=self.device)
         self.optimizer = torch.optim.Adam(self.params, lr=self._lr, eps=cfg.adam_eps, fused=True)
-        self.storage = RolloutStorage(cfg.horizon, num_worlds, obs_dim, act_dim, self.device)
+        # an actor with noise_dim > 0 takes (obs_norm, noise): its noise is drawn here and stored
+        self.storage = RolloutStorage(cfg.horizon, num_worlds, obs_dim, act_dim, self.device,
+                                      noise_dim=int(getattr(self.actor, "noise_dim", 0)))
         self.action_std = math.exp(cfg.action_log_std)
         # Sums of this rollout's raw observations, merged into the normalizer after the rollout.
         self._obs_sum = torch.zeros(obs_dim, dtype=torch.float64, device=self.device)
@@ -162,6 +168,9 @@ class PPO:
             return self.value_normalizer.denormalize(values_norm.unsqueeze(-1)).squeeze(-1)
         return values_norm
 
+    def _actor_mean(self, obs_norm: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        return (self.actor(obs_norm) if noise is None else self.actor(obs_norm, noise)).float()
+
     # -- rollout
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -174,8 +183,12 @@ class PPO:
             self._obs_sum += obs64.sum(0)
             self._obs_sumsq += (obs64 * obs64).sum(0)
         obs_norm = self.normalize_obs(obs)
+        noise = None
+        if s.actor_noise is not None:
+            noise = torch.randn(obs.shape[0], s.actor_noise.shape[-1], device=self.device)
+            s.actor_noise[t].copy_(noise)
         with self._autocast():
-            action_mean = self.actor(obs_norm).float()
+            action_mean = self._actor_mean(obs_norm, noise)
         actions = action_mean + self.action_std * torch.randn_like(action_mean)
         s.obs_norm[t].copy_(obs_norm)
         s.actions[t].copy_(actions)
@@ -234,6 +247,7 @@ class PPO:
         num_samples = s.horizon * s.num_worlds
         obs_norm = s.obs_norm.reshape(num_samples, self.obs_dim)
         actions = s.actions.reshape(num_samples, self.act_dim)
+        noise = None if s.actor_noise is None else s.actor_noise.reshape(num_samples, -1)
         old_log_prob = s.log_prob.reshape(num_samples)
         advantages = s.advantages.reshape(num_samples)
         if cfg.normalize_advantage:
@@ -260,7 +274,8 @@ class PPO:
             for i in range(num_minibatches):
                 idx = order[i * minibatch:(i + 1) * minibatch]
                 with self._autocast():
-                    action_mean = self.actor(obs_norm[idx]).float() if train_actor else None
+                    action_mean = self._actor_mean(obs_norm[idx], None if noise is None else noise[idx]) \
+                        if train_actor else None
                     values = self.critic(obs_norm[idx]).float()
                 v_loss = value_loss(values, old_values[idx], returns[idx], cfg.value_clip if cfg.clip_value else None)
                 if train_actor:

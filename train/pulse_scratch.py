@@ -5,17 +5,15 @@ seed C.2 (Table 3).
     python -m train.pulse_scratch --motions M --out runs/pulse_rl --resume                # continue latest.pt
     python -m train.pulse_scratch --motions M --out runs/pulse_rl --time-limit 3500 --export pulse_rl.safetensors
 
-The PPO actor is PULSE's encoder -> z -> decoder (train/pulse.py, latent "vae"): every forward,
-in the rollout and in the update alike, draws z = mu_e + sigma_e eps with the
-reparameterisation, so the policy's mean is itself random. The seed names this mix of the
-bottleneck's sampling and RL's as what keeps it from converging. Everything else is
-train.imitate's PPO: reward, PPOConfig, env, AMP, mining. Beside it each minibatch adds
+The PPO actor is PULSE's encoder -> z -> decoder (train/pulse.py, latent "vae"): each rollout
+step draws z = mu_e + sigma_e eps with the reparameterisation, so the action mean is itself
+random (the seed names this mix of the bottleneck's sampling and RL's as what keeps it from
+converging). The step's eps is stored with the rollout and the update re-evaluates the actor
+with it (the public code's z_noise), so PPO's ratio compares the policy before and after the
+update at the same z, not two z draws. Everything else is train.imitate's PPO: reward,
+PPOConfig (its adaptive rate included), env, AMP, mining. Beside it each minibatch adds
 beta KL(q || prior), with beta on the distillation's schedule in samples. PPO's minibatches are
 shuffled single samples, not sequences, so L_regu has nothing to act on and is not used.
-The learning rate is constant (PHC's 2e-5) by default: PPO's approximate KL compares actions of
-two different z draws, so its adaptive schedule reads the bottleneck's noise as a policy change
-and would hold the rate at its floor (lr_min) from the first iteration, an artifact of the
-schedule instead of the seed's point; --ppo.lr-schedule adaptive is still there.
 Evaluation and export read z = mu_e. The checkpoint is the runner's (actor_kind
 "pulse-bottleneck" plus the networks' net_meta), and load_pulse, export_pulse, eval.imitation
 and eval.generate read it as they read a distilled model. Run settings have no prefix; the
@@ -44,9 +42,6 @@ from train.runner import Runner, _to_plain
 from warp_sim.envs.config import ImitationConfig
 
 
-# the approximate KL of a policy that resamples z every forward is mostly that noise (docstring)
-SCRATCH_LR_SCHEDULE = "constant"
-
 
 @dataclasses.dataclass
 class BottleneckConfig:
@@ -74,7 +69,7 @@ class PulseScratchConfig:
     split: str = "train"  # clips trained on: "train" (the cache's training split) or "all"
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
     bottleneck: BottleneckConfig = dataclasses.field(default_factory=BottleneckConfig)
-    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(lr_schedule=SCRATCH_LR_SCHEDULE))
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     critic_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)  # the imitator's critic
     run: RunConfig = dataclasses.field(default_factory=lambda: RunConfig(out="runs/pulse_rl"))
     env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
@@ -105,11 +100,19 @@ class BottleneckActor(nn.Module):
         if nets.latent_form != "vae":
             raise ValueError(f"BottleneckActor: latent {nets.latent_form!r}; the ablation uses 'vae'")
         self.nets = nets
+        self.noise_dim = nets.cfg.latent_dim  # PPO draws eps per step and stores it with the rollout
         self.sample_latent = True  # False: z = mu_e (evaluation)
 
-    def forward(self, obs_n: torch.Tensor) -> torch.Tensor:
+    def forward(self, obs_n: torch.Tensor, eps: torch.Tensor | None = None) -> torch.Tensor:
+        """z = mu_e + sigma_e eps (eps: PPO's stored draw; None: a fresh one), or mu_e when not
+        sample_latent."""
         mu, log_var = self.nets.posterior(obs_n)
-        z = mu + torch.exp(0.5 * log_var) * torch.randn_like(mu) if self.sample_latent else mu
+        if self.sample_latent:
+            if eps is None:
+                eps = torch.randn_like(mu)
+            z = mu + torch.exp(0.5 * log_var) * eps.to(mu.dtype)
+        else:
+            z = mu
         return self.nets.decode(self.nets.self_part(obs_n), z)
 
     def kl(self, obs_n: torch.Tensor) -> torch.Tensor:
@@ -182,7 +185,7 @@ class PulseScratchArgs:
         default_factory=lambda: RunConfig(out="runs/pulse_rl"))
     net: PulseNetConfig = dataclasses.field(default_factory=PulseNetConfig)
     bottleneck: BottleneckConfig = dataclasses.field(default_factory=BottleneckConfig)
-    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(lr_schedule=SCRATCH_LR_SCHEDULE))
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     critic_hidden: tuple[int, ...] = (2048, 1536, 1024, 1024, 512, 512)
     env: ImitationConfig = dataclasses.field(default_factory=ImitationConfig)
     amp: AMPConfig = dataclasses.field(default_factory=AMPConfig)

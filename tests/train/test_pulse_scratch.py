@@ -68,6 +68,33 @@ def test_latent_sampled_in_training_not_in_evaluation(tmp_path):
         BottleneckRunner(FakeTrackingEnv(8), _cfg(tmp_path, 1, worlds=8))
 
 
+def test_the_update_re_evaluates_the_policy_at_the_rollouts_z(tmp_path):
+    """The rollout's eps is stored (the public code's z_noise): with the weights unchanged the
+    update's log-probabilities are the rollout's exactly (ratio 1, approximate KL 0), where a
+    fresh z draw would make them differ by the bottleneck's noise."""
+    from train.ppo import gaussian_log_prob
+
+    runner = BottleneckRunner(SelfGoalEnv(32), _cfg(tmp_path, 1, worlds=32))
+    with torch.no_grad():
+        runner.ppo.actor.nets.encoder.net[-1].bias[4:].fill_(0.0)  # sigma_e ~ 1: z draws differ visibly
+    ppo, env = runner.ppo, runner.env
+    obs = env.reset()
+    for _ in range(3):
+        actions = ppo.act(obs)
+        obs, reward, done, info = env.step(actions)
+        ppo.process_step(reward, done, info)
+    s, log_std = ppo.storage, ppo.cfg.action_log_std
+    assert s.actor_noise.shape == (16, 32, 4) and s.actor_noise[:3].abs().sum() > 0
+    with torch.no_grad():
+        stored = gaussian_log_prob(s.actions[:3], ppo._actor_mean(s.obs_norm[:3].reshape(96, 4),
+                                                                   s.actor_noise[:3].reshape(96, 4)).reshape(3, 32, 2),
+                                   log_std)
+        fresh = gaussian_log_prob(s.actions[:3], ppo._actor_mean(s.obs_norm[:3].reshape(96, 4), None).reshape(3, 32, 2),
+                                  log_std)
+    torch.testing.assert_close(stored, s.log_prob[:3], rtol=0, atol=1e-5)
+    assert (fresh - s.log_prob[:3]).abs().mean() > 0.1  # what the ratio measured before
+
+
 @pytest.mark.parametrize("beta", [0.0, 0.01])
 def test_kl_term_alone_trains_the_prior(tmp_path, beta):
     runner = _train(tmp_path, 2, beta=beta, worlds=64)
@@ -81,14 +108,15 @@ def test_kl_term_alone_trains_the_prior(tmp_path, beta):
 
 
 def test_learns_through_the_bottleneck(tmp_path):
-    # slower than the plain MLP actor (tests/train/test_ppo_learning.py: + 0.3 in 30 iterations):
-    # the sampled z is noise in the policy's mean. Seen: 0.41 -> 0.58 with beta 0.001.
+    # the plain MLP actor's bar (tests/train/test_ppo_learning.py: + 0.3 in 30 iterations). Seen:
+    # 0.41 -> 0.96 with the rollout's z re-used in the update, 0.41 -> 0.58 when every forward
+    # drew a new one (the ratio then measured two z draws, not the update).
     _train(tmp_path, 30, beta=0.001)
     rows = _rows(tmp_path)
     first = np.mean([r["mean_reward"] for r in rows[:3]])
     last = np.mean([r["mean_reward"] for r in rows[-3:]])
     print("mean reward", first, "->", last, "success", rows[-1]["success"])
-    assert last > first + 0.1, (first, last)
+    assert last > first + 0.3, (first, last)
 
 
 def test_export_and_load_as_a_pulse_model(tmp_path):
@@ -137,10 +165,9 @@ def test_cli_trains_and_exports(tmp_path, monkeypatch):
     config = json.loads((out / "config.json").read_text())
     assert config["net"]["latent_dim"] == 3 and config["bottleneck"]["beta_start"] == 0.05
     assert config["critic_hidden"] == [8]
-    # constant by default: the approximate KL of two z draws is not a policy change
-    assert config["ppo"]["lr_schedule"] == "constant"
+    assert config["ppo"]["lr_schedule"] == "adaptive"  # train.imitate's PPO (the ratio is the policy's)
     rows = _rows(out)
-    assert len(rows) == 2 and all(r["loss/learning_rate"] == pytest.approx(2e-5) for r in rows)
+    assert len(rows) == 2
     model = load_pulse(export)
     assert model.latent_dim == 3 and model(torch.zeros(5, 4)).shape == (5, 2)
 
