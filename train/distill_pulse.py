@@ -236,7 +236,10 @@ class PulseDistiller:
             codebook, commitment = vq_losses(mu_e, self.nets.codebook, self.nets.cfg.vq_partitions)
             l_vq = codebook + self.dcfg.vq_commitment * commitment
             extra["codes"] = quantize(mu_e.detach(), self.nets.codebook.detach(), self.nets.cfg.vq_partitions)[1]
-        l_regu = latent_regu(mu_e, first, self.dcfg.regu_form)
+        # the latent the decoder reads is smoothed: mu_e, the projected z of "sphere" (on e the term
+        # could only shrink |e|, which the decoder never sees), and e of "vq" (the quantised z has
+        # the straight-through gradient only)
+        l_regu = latent_regu(z.float() if form == "sphere" else mu_e, first, self.dcfg.regu_form)
         total = l_act + beta * l_kl + l_vq + self.dcfg.alpha * l_regu
         return {"loss": total, "action": l_act, "kl": l_kl, "regu": l_regu, "vq": l_vq, **extra}
 

@@ -258,8 +258,9 @@ def latent_regu(mu: torch.Tensor, first: torch.Tensor, form: str = "paper") -> t
     """Smoothness of consecutive posterior means. mu (T, B, L) in time order, first (T, B) bool:
     step t starts an episode (no pair (t-1, t) across the boundary).
     "paper": mean over valid pairs of ||mu_t - mu_{t-1}||^2.
-    "code" (PULSE code): mean of ||mu_t - 0.99 mu_{t-1}|| over pairs whose step t is neither an
-    episode's first nor second step."""
+    "code" (PULSE code, _optimize_kin): ||mu_t - 0.99 mu_{t-1}||, zero for pairs whose step t is an
+    episode's first or second step, averaged over all T - 1 pairs of each sequence (the code zeroes
+    the masked errors and takes the mean)."""
     if mu.shape[0] < 2:
         return mu.sum() * 0.0
     valid = ~first[1:]
@@ -271,6 +272,8 @@ def latent_regu(mu: torch.Tensor, first: torch.Tensor, form: str = "paper") -> t
     else:
         raise ValueError(f"latent_regu: unknown form {form!r}")
     w = valid.to(term.dtype)
+    if form == "code":
+        return (term * w).mean()
     return (term * w).sum() / w.sum().clamp_min(1.0)
 
 

@@ -107,11 +107,12 @@ def test_regu_matches_numpy_and_skips_episode_starts():
     assert len(pairs) == 5
     got = latent_regu(torch.tensor(mu), torch.tensor(first), "paper").item()
     assert abs(got - np.mean(pairs)) < 1e-12
-    # the code's form: ||mu_t - 0.99 mu_{t-1}||, also not at an episode's second step
+    # the code's form: ||mu_t - 0.99 mu_{t-1}||, also not at an episode's second step; the masked
+    # pairs count as zeros in the mean over all 6 pairs, as the code zeroes them and averages
     code = [np.linalg.norm(mu[t, b] - 0.99 * mu[t - 1, b]) for t in range(1, 4) for b in range(2)
             if not first[t, b] and not first[t - 1, b]]
     assert len(code) == 4
-    assert abs(latent_regu(torch.tensor(mu), torch.tensor(first), "code").item() - np.mean(code)) < 1e-12
+    assert abs(latent_regu(torch.tensor(mu), torch.tensor(first), "code").item() - np.sum(code) / 6) < 1e-12
 
 
 def test_beta_schedule():
@@ -399,6 +400,15 @@ def test_ablation_latents_distill_export_and_sample(tmp_path, teacher_path, late
     assert torch.equal(a1, a2) and a1.shape == (16, 2) and torch.isfinite(a1).all()
     with pytest.raises(ValueError, match="no learned prior"):
         model.prior(obs[:, 2:4])
+    # L_regu smooths the latent the decoder reads: the projected z of "sphere", e of "vq"
+    seq = torch.randn(6, 5, 4, generator=torch.Generator().manual_seed(4)) * 3.0
+    first = torch.zeros(6, 5, dtype=torch.bool)
+    terms = d.losses(seq, torch.zeros(6, 5, 2), first, beta=0.0)
+    with torch.no_grad():
+        e, z = d.nets.encode_point(d.normalize(seq))
+    smoothed = z if latent == "sphere" else e
+    torch.testing.assert_close(terms["regu"], latent_regu(smoothed.float(), first, d.dcfg.regu_form))
+    assert not torch.allclose(latent_regu(z.float(), first), latent_regu(e.float(), first))
 
 
 def test_teacher_from_another_env_is_refused(tmp_path, teacher_path, monkeypatch):
