@@ -294,7 +294,9 @@ class PPO:
                 if cfg.entropy_coef:  # the std is fixed: the entropy is a constant with no gradient
                     entropy = self.act_dim * (cfg.action_log_std + 0.5 * (1.0 + LOG_2PI))
                     loss = loss - cfg.entropy_coef * entropy
-                if aux_loss is not None:  # outside autocast: the discriminator's penalty wants fp32
+                # outside autocast: the discriminator's penalty wants fp32 tensors (its matmuls are
+                # TF32 under the bf16 and tf32 precisions, configure_precision's process setting)
+                if aux_loss is not None:
                     extra, extra_stats = aux_loss(idx)
                     loss = loss + extra
                     for k, v in extra_stats.items():
