@@ -320,6 +320,48 @@ def test_observations_match_numpy(motions_path, cfg):
     assert torch.allclose(env._t["query_time"], t_next)
 
 
+# the public PHC code's AMP frame: every joint but the root's, the hands' and the toes', and
+# four key bodies (facts.md section 2), written out here rather than imported from the env
+AMP_JOINTS_EXCLUDED = ("Pelvis", "L_Hand", "R_Hand", "L_Toe", "R_Toe")
+AMP_KEYS = ("R_Ankle", "L_Ankle", "R_Wrist", "L_Wrist")
+
+
+def np_amp_frame(st, qvel, names, parent):
+    """(W, 196) one AMP frame: root height | heading-frame root rotation (6) | heading-frame root
+    linear and angular velocity | each AMP joint's local rotation (6) | its 3 dof velocities |
+    key bodies - root in the heading frame."""
+    p, q, v, om = st["body_pos"], st["body_quat"], st["body_lin_vel"], st["body_ang_vel"]
+    W = p.shape[0]
+    hinv = heading_inv(q[:, 0])
+    joints = [b for b, n in enumerate(names) if n not in AMP_JOINTS_EXCLUDED]
+    keys = [names.index(n) for n in AMP_KEYS]
+    local = np.stack([qmul(qconj(q[:, parent[b]]), q[:, b]) for b in joints], axis=1)
+    dof = np.stack([qvel[:, 6 + 3 * (b - 1):9 + 3 * (b - 1)] for b in joints], axis=1)
+    key_pos = np.stack([qrot(hinv, p[:, k] - p[:, 0]) for k in keys], axis=1)
+    return np.concatenate([p[:, 0, 2:3], tan_norm(qmul(hinv, q[:, 0])), qrot(hinv, v[:, 0]), qrot(hinv, om[:, 0]),
+                           tan_norm(local).reshape(W, -1), dof.reshape(W, -1), key_pos.reshape(W, -1)], axis=1)
+
+
+def test_amp_features_match_numpy(motions_path):
+    """The newest frame of the AMP history is the numpy frame of the state after the step, the
+    one before it the previous step's (no auto reset, so no history is refilled)."""
+    env = make_env(motions_path, 4, seed=17, auto_reset=False, compute_amp_obs=True)
+    env.reset()
+    names, parent = list(env.model.body_name), np.asarray(env.model.body_parent)
+    gen = torch.Generator().manual_seed(6)
+    frames = []
+    for _ in range(3):
+        env.step(random_actions(env, gen) * 0.5)
+        frames.append(np_amp_frame(np_state(env), env.sim.qvel.double().numpy(), names, parent))
+    d = frames[-1].shape[1]
+    assert d == env.amp_obs_dim == 196
+    hist = env.amp_obs.numpy().reshape(4, env.config.amp_steps, d)
+    np.testing.assert_allclose(hist[:, 0], frames[-1], atol=1e-4, rtol=1e-4)
+    np.testing.assert_allclose(hist[:, 1], frames[-2], atol=1e-4, rtol=1e-4)
+    np.testing.assert_allclose(hist[:, 2], frames[-3], atol=1e-4, rtol=1e-4)
+    assert np.abs(frames[-1] - frames[-2]).max() > 1e-2  # the frames moved
+
+
 FAR_STARTS = dict(zero_out_far=True, far_init_prob=0.5, far_init_min_distance=0.5, far_init_max_distance=2.0)
 
 
