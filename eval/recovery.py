@@ -101,7 +101,8 @@ def recovery_config(env_config, mode: str, max_steps: int, far_distance: tuple[f
     lo, hi = far_distance
     cfg = dataclasses.replace(eval_config(env_config), zero_out_far=env_config.zero_out_far,
                               recovery_steps=int(max_steps), fall_init_prob=0.0, far_init_prob=0.0,
-                              far_init_min_distance=float(lo), far_init_max_distance=float(hi))
+                              far_init_min_distance=float(lo), far_init_max_distance=float(hi),
+                              far_init_hold_reference=True)
     if mode == "fallen":
         return dataclasses.replace(cfg, fall_init_prob=1.0)
     return dataclasses.replace(cfg, far_init_prob=1.0)

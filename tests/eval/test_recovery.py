@@ -180,6 +180,12 @@ def test_real_env_fail_state_starts(motions_path):  # noqa: F811
         env = make_env(4)
         env.reset()
         start = RecoveryTracker(4, 1, 0.5, DT).mean_distance(env.current_body_pos, env.current_ref_body_pos)
+        ref0 = env.current_ref_body_pos.clone()
+        for _ in range(3):  # the target is fixed: fallen and far starts both hold their reference
+            env.step(torch.zeros(4, 69))
+        assert (env._t["progress"] == 0).all(), mode
+        torch.testing.assert_close(env.current_ref_body_pos, ref0)
+        env.reset()
         if mode == "far":  # standing in the reference pose, moved 1 - 3 m: every body that far
             assert ((start > 1.0 - 1e-3) & (start < 3.0 + 1e-3)).all(), start
         else:  # lying on the ground under a standing reference

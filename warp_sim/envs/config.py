@@ -84,6 +84,7 @@ class ImitationConfig:
     far_init_prob: float = 0.0
     far_init_min_distance: float = 0.0
     far_init_max_distance: float = 5.0
+    far_init_hold_reference: bool = False  # True: far starts hold their reference too (eval.recovery's fixed target)
     # far reference (public code's zero_out_far): beyond close_distance of the root from the
     # reference root the goal keeps only the root target (clipped at far_distance) and the task
     # reward is the point-goal reward point_goal_scale * min(d_prev - d, point_goal_cap) for

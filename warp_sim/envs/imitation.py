@@ -611,6 +611,8 @@ class ImitationEnv:
         q[:, 0:2] += offset
         sim.qpos.copy_(torch.where(far[:, None], q, sim.qpos))
         t["recovery_left"].masked_fill_(far, cfg.recovery_steps)
+        if cfg.far_init_hold_reference:
+            t["hold_ref"].masked_fill_(far, True)
         sim.kinematics()
 
     def _launch_begin(self, random_start: int) -> None:
