@@ -5,10 +5,11 @@ state (the simulator is put on the reference there, so its error is zero by cons
 after control step ``k`` (k = 1 .. S) the simulated bodies ``p_k`` are compared with reference
 frame ``k``. Per clip:
 
-- success: the clip fails at the first step k in 1 .. S where the mean over the 20 eval bodies
-  (all but L/R_Toe and L/R_Hand) of ``||p_k - p_ref_k||`` exceeds ``fail_distance`` (0.5 m);
-  ``fail_step`` = that k, -1 if it never happens; a step where the simulator flags the world
-  as diverged fails it too. Errors keep accumulating after a failure
+- success: the clip fails at the first step k in 2 .. S where the mean over the 20 eval bodies
+  (all but L/R_Toe and L/R_Hand) of ``||p_k - p_ref_k||`` exceeds ``fail_distance`` (0.5 m):
+  as the env's evaluation rule and the public code's reset (``progress_buf > 1``), the first
+  step is never judged by distance; ``fail_step`` = that k, -1 if it never happens; a step
+  (the first included) where the simulator flags the world as diverged fails it too. Errors keep accumulating after a failure
   (the "all clips" line of the protocol includes failed clips in full).
 - E_g-mpjpe, E_mpjpe, PA-MPJPE: one sample per step k = 1 .. S (S samples), each the mean over
   all 24 bodies of the world-frame error, the error after subtracting the pelvis (body 0) from
@@ -161,6 +162,8 @@ class ImitationMetrics:
         # success rule on the eval bodies only; the first exceeding step is kept
         mean_eval = dist @ self._eval_weight
         exceeded = mean_eval > self.fail_distance
+        if k < 2:  # the env's and the public code's rule: not judged after the first step
+            exceeded = torch.zeros_like(exceeded)
         if diverged is not None:
             exceeded = exceeded | diverged.to(self.device, torch.bool)
         newly = active & ~self.failed & exceeded

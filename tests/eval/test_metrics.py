@@ -101,6 +101,7 @@ def test_failure_at_the_step_and_not_before():
     sim[1:, 2, [4, 8, 18, 23]] += 10.0  # toes and hands are not eval bodies
     sim[3, 3, 13, 0] += 11.0  # one eval body: mean 11/20 = 0.55 m at step 3
     sim[1, 3, 12, 0] += 9.0  # and 9/20 = 0.45 m at step 1
+    sim[1, 1, :, 0] += 0.5  # 0.99 m at step 1 only: the first step is not judged by distance
     pc = run(sim, ref, [3, 3, 3, 3])
     assert pc["failed"].tolist() == [True, False, False, True]
     assert pc["fail_step"].tolist() == [2, -1, -1, 3]
@@ -152,13 +153,13 @@ def test_summary_success_only_and_all():
     ref = np.zeros((4, 2, NB, 3))
     sim = ref.copy()
     sim[1:, 0] += [0.1, 0, 0]  # success, 3 samples at 100 mm
-    sim[1:2, 1] += [1.0, 0, 0]  # fails at step 1, 1 sample at 1000 mm
-    pc = run(sim, ref, [3, 1])
+    sim[1:3, 1] += [1.0, 0, 0]  # fails at step 2, 2 samples at 1000 mm
+    pc = run(sim, ref, [3, 2])
     s = M.summarize(pc)
     assert s["succ"] == 0.5 and s["num_clips"] == 2 and s["num_failed"] == 1
     assert s["e_g_mpjpe"] == pytest.approx(100.0, abs=1e-3)
-    assert s["all_e_g_mpjpe"] == pytest.approx((3 * 100 + 1000) / 4, abs=1e-3)
-    assert s["num_frames"] == 3 and s["all_num_frames"] == 4
+    assert s["all_e_g_mpjpe"] == pytest.approx((3 * 100 + 2 * 1000) / 5, abs=1e-3)
+    assert s["num_frames"] == 3 and s["all_num_frames"] == 5
     # batches joined (with padding dropped) give the same numbers
     s2 = M.summarize([{k: v[:1] for k, v in pc.items()}, {k: v[1:] for k, v in pc.items()}])
     assert s2 == s
@@ -167,8 +168,8 @@ def test_summary_success_only_and_all():
 
 
 def test_no_successful_clip_gives_none():
-    ref = np.zeros((2, 1, NB, 3))
-    pc = run(ref + [0.0, 0.0, 1.0], ref, [1])
+    ref = np.zeros((3, 1, NB, 3))
+    pc = run(ref + [0.0, 0.0, 1.0], ref, [2])  # 1 m off at both steps: fails at step 2
     s = M.summarize(pc)
     assert s["succ"] == 0.0 and s["e_g_mpjpe"] is None and s["all_e_g_mpjpe"] == pytest.approx(1000.0, abs=1e-3)
 
@@ -225,8 +226,8 @@ def np_clip(sim, ref, n_frames, eval_mask):
     p, q = sim[:n_frames], ref[:n_frames]
     S = n_frames - 1
     d = np.linalg.norm(p - q, axis=-1)  # (N, B)
-    bad = np.flatnonzero(d[1:, eval_mask].mean(1) > 0.5)
-    fail_step = int(bad[0]) + 1 if bad.size else -1
+    bad = np.flatnonzero(d[2:, eval_mask].mean(1) > 0.5)  # steps 2 .. S: never at the first step
+    fail_step = int(bad[0]) + 2 if bad.size else -1
     out = {"fail_step": fail_step, "n_pos": S, "n_vel": max(S - 1, 0), "n_acc": max(S - 2, 0)}
     out["g"] = d[1:].mean(1).sum()
     out["l"] = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1)[1:].mean(1).sum()
