@@ -378,8 +378,10 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
     cal_lpos = m.offsets.copy()
     roots = m.parents < 0
     cal_lpos[roots] = 0.0
+    # the calibration angles and OFFSETs are in the file's axes (the rig's up), whatever axes the
+    # motion was handed over in (a motion already turned by to_z_up says up = "z")
     cal_local[roots] = rot.quat_mul(
-        np.broadcast_to([0.5, 0.5, 0.5, 0.5], cal_local[roots].shape) if motion.up == "y"
+        np.broadcast_to([0.5, 0.5, 0.5, 0.5], cal_local[roots].shape) if rig.up == "y"
         else rot.quat_identity(cal_local[roots].shape[:-1]), cal_local[roots])
     cal_pos, cal_quat = _fk_single(m.parents, cal_lpos, cal_local)
 

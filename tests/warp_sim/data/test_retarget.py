@@ -97,6 +97,16 @@ def test_shipped_clips_retarget_error(shipped_results):
         assert np.isfinite(res.qpos).all()
 
 
+def test_a_motion_handed_over_z_up_retargets_the_same(humanoid, shipped_results):
+    """The calibration pose is in the file's axes: a clip turned Z-up before retargeting (its up
+    attribute says "z") gives the same humanoid motion as the clip as read."""
+    name = sorted(shipped_results)[0]
+    m, rig, res = shipped_results[name]
+    turned = retarget.retarget_bvh(m.to_z_up(), humanoid, rig)
+    assert m.up == "y" and turned.qpos.shape == res.qpos.shape
+    np.testing.assert_allclose(turned.qpos, res.qpos, atol=1e-5)
+
+
 def test_shipped_clips_grounded_and_canonical(humanoid, shipped_results):
     for name, (_, _, res) in shipped_results.items():
         q = res.qpos.astype(np.float64)
