@@ -262,15 +262,27 @@ def matrix_to_euler_xyz(m: np.ndarray, prev: np.ndarray | None = None,
     return out
 
 
+def _wrap_pi(angle: np.ndarray) -> np.ndarray:
+    """angle + 2*pi*k in [-pi, pi)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3) -> np.ndarray:
     """(T, ..., 4) local rotations -> (T, ..., 3) hinge angles, continuous along axis 0.
 
-    The first frame takes the principal solution; every later frame the solution nearest to
-    the frame before (see :func:`matrix_to_euler_xyz`).
+    The first frame takes, of the two exact solutions (a, b, c) and (a + pi, pi - b, c + pi)
+    wrapped into [-pi, pi), the one nearer zero: a knee bent 115 deg about y is (0, 2.0, 0), not
+    the principal (pi, 1.14, pi), which no PD target pi * a with |a| <= 1 reaches. Every later
+    frame takes the solution nearest to the frame before (see :func:`matrix_to_euler_xyz`), so
+    the angles stay continuous.
     """
     m = quat_to_matrix(q)
     out = np.empty(m.shape[:-2] + (3,))
-    out[0] = matrix_to_euler_xyz(m[0], lock_eps=lock_eps)
+    p = matrix_to_euler_xyz(m[0], lock_eps=lock_eps)
+    p1 = _wrap_pi(p)
+    p2 = _wrap_pi(np.stack([p[..., 0] + np.pi, np.pi - p[..., 1], p[..., 2] + np.pi], axis=-1))
+    nearer = np.sum(p2 ** 2, axis=-1) < np.sum(p1 ** 2, axis=-1)
+    out[0] = np.where(nearer[..., None], p2, p1)
     for t in range(1, m.shape[0]):
         out[t] = matrix_to_euler_xyz(m[t], prev=out[t - 1], lock_eps=lock_eps)
     return out

@@ -33,6 +33,21 @@ def test_euler_sequence_is_continuous_through_large_angles():
     np.testing.assert_allclose(got, ang, atol=1e-8)
 
 
+def test_euler_sequence_starts_on_the_solution_nearer_zero():
+    """A knee bent 115 deg about y, with small x and z: the first frame is (x, 2.0, z), not the
+    principal (x + pi, pi - 2.0, z + pi) whose x and z no PD target pi * a (|a| <= 1) holds; a
+    first frame whose principal solution is the nearer keeps it."""
+    knee = np.array([[0.05, np.radians(115.0), -0.04]])
+    got = rot.quat_to_euler_xyz_sequence(rot.euler_to_quat(knee, "xyz"))
+    np.testing.assert_allclose(got, knee, atol=1e-9)
+    seq = np.stack([np.full(20, 0.3), np.linspace(np.radians(115.0), np.radians(40.0), 20), np.full(20, -0.2)], -1)
+    got = rot.quat_to_euler_xyz_sequence(rot.euler_to_quat(seq, "xyz"))
+    np.testing.assert_allclose(got, seq, atol=1e-8)  # continuous from there on
+    bent_back = np.array([[2.5, 0.4, -0.3]])  # principal (2.5, 0.4, -0.3) vs (-0.64, 2.74, 2.84)
+    got = rot.quat_to_euler_xyz_sequence(rot.euler_to_quat(bent_back, "xyz"))
+    np.testing.assert_allclose(got, bent_back, atol=1e-9)
+
+
 def test_euler_sequence_through_exact_gimbal_lock_stays_continuous_and_exact():
     t = np.linspace(0, 1, 101)
     ang = np.stack([0.4 * t, np.pi / 2 * (0.5 + t), 0.3 - 0.2 * t], axis=-1)  # b hits pi/2 exactly
