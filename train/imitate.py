@@ -81,16 +81,19 @@ def train(cfg: ImitateConfig, export: str | None = None, start_time: float | Non
 
 
 def inherit_env_contract(cfg, rank: int = 0, given: set[str] | None = None, who: str = "imitate"):
-    """A run that goes on from a policy (--init-from a warm start or policy file) or from its own
-    checkpoint (--resume) takes that file's env settings its actions depend on (action mode,
-    residual clamp, physics, goal form: train.policy.TEACHER_CONTRACT_FIELDS) where the command
-    did not set them (``given``, the command line's flags; None: where they are at the
-    ImitationConfig default), so that it acts as the policy was trained and every call of a resumed
-    run builds the same env; a value given is kept (a different action mode is then refused by the
-    runner's warm start). A resumed run also keeps its checkpoint's --num-worlds unless given.
-    ``cfg``: any trainer config with ``run`` and ``env`` (train.pulse_scratch's too)."""
+    """A run that goes on from a policy (--init-from a warm start or policy file) takes that
+    file's env settings its actions depend on (action mode, residual clamp, physics, goal form:
+    train.policy.TEACHER_CONTRACT_FIELDS), so that it acts as the policy was trained; a run that
+    goes on from its own checkpoint (--resume) takes every env setting of that checkpoint (rewards,
+    fail-state starts and termination too), so that every call of a resumed run builds the same
+    env. Either only where the command did not set them (``given``, the command line's flags;
+    None: where they are at the ImitationConfig default); a value given is kept (a different
+    action mode is then refused by the runner's warm start), and a resume says which given ones
+    differ from the checkpoint's. A resumed run also keeps its checkpoint's --num-worlds unless
+    given. ``cfg``: any trainer config with ``run`` and ``env`` (train.pulse_scratch's too)."""
     from train.cli import given_env_fields
     from train.policy import TEACHER_CONTRACT_FIELDS, adopt_teacher_env
+    from train.runner import note_config_changes
 
     run = cfg.run
     recorded, source, worlds = None, None, None
@@ -109,7 +112,12 @@ def inherit_env_contract(cfg, rank: int = 0, given: set[str] | None = None, who:
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(run, num_worlds=int(worlds)))
         notes.append(f"num_worlds = {int(worlds)}")
     if recorded:
-        env, adopted = adopt_teacher_env(recorded, cfg.env, given_env_fields(given, TEACHER_CONTRACT_FIELDS))
+        fields = TEACHER_CONTRACT_FIELDS
+        if source == latest:  # the run's own env, whole
+            fields = tuple(f.name for f in dataclasses.fields(cfg.env))
+        env, adopted = adopt_teacher_env(recorded, cfg.env, given_env_fields(given, fields), fields=fields)
+        if source == latest and rank == 0:
+            note_config_changes(latest, {"config": {"env": recorded}}, "env", env, who)
         if adopted:
             cfg = dataclasses.replace(cfg, env=env)
             notes += [f"{k} = {getattr(env, k)!r}" for k in adopted]

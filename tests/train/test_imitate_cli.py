@@ -143,3 +143,31 @@ def test_runs_from_a_policy_or_a_checkpoint_take_its_env_settings(tmp_path, monk
                                          r"ImitationConfig.action_mode is 'phc'"):
         imitate.main(small + ["--out", str(tmp_path / "fourth"), "--max-iterations", "3", "--init-from", str(policy),
                               "--env.action-mode", "phc"])
+
+
+def test_a_resumed_run_keeps_every_env_setting_of_its_checkpoint(tmp_path, monkeypatch, capsys):
+    """--resume without the first call's --env flags builds the env it started with (fail-state
+    starts, rewards, termination as well as the action contract); a flag given anew wins, and
+    the run says it differs from the checkpoint's."""
+    built = []
+
+    def fake_env(motions, num_worlds, device, config, seed, step_layout):
+        built.append((config.recovery_episode_prob, config.energy_coef, config.termination_distance))
+        return FakeTrackingEnv(num_worlds, device=device)
+
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", fake_env)
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
+    small = ["--motions", "m.npz", "--num-worlds", "16", "--device", "cpu", "--precision", "fp32", "--ppo.horizon", "4",
+             "--ppo.minibatch-size", "32", "--ppo.mini-epochs", "1", "--network.actor-hidden", "16",
+             "--network.critic-hidden", "16", "--out", str(tmp_path / "run")]
+    imitate.main(small + ["--max-iterations", "1", "--env.recovery-episode-prob", "0.3", "--env.energy-coef", "1e-4",
+                          "--env.termination-distance", "0.3"])
+    capsys.readouterr()
+    imitate.main(small + ["--max-iterations", "2", "--resume"])
+    assert built[-1] == (0.3, 1e-4, 0.3)
+    out = capsys.readouterr().out
+    assert "recovery_episode_prob = 0.3" in out and "energy_coef = 0.0001" in out and "was trained with" not in out
+    imitate.main(small + ["--max-iterations", "3", "--resume", "--env.energy-coef", "2e-4"])
+    assert built[-1] == (0.3, 2e-4, 0.3)
+    assert "was trained with env.energy_coef = 0.0001, this run uses 0.0002 (--env.energy-coef sets it)" \
+        in capsys.readouterr().out
