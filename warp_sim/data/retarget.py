@@ -203,14 +203,22 @@ def load_rig_map(path: str | os.PathLike) -> RigMap:
 # Hinge angles <-> rotations
 # --------------------------------------------------------------------------------------------
 
+# damped decomposition near the hinge chain's lock (rotations.quat_to_euler_xyz_sequence): on the
+# shared data's runs and dashes it keeps the knees within +-2.7 rad (up to 9.6 rad exact) and
+# their rates under 32 rad/s (up to 47), for at most 3.3 cm of direction error at those frames
+LOCK_DAMPING = 0.2
+LOCK_BAND = 0.6  # |cos| of the middle hinge below which the damping acts (0.3 left catch-up jumps at its edge)
+
+
 def qpos_from_rotations(root_pos: np.ndarray, root_quat: np.ndarray,
                         local_quat: np.ndarray) -> np.ndarray:
     """(T,3), (T,4), (T,23,4) local rotations of bodies 1..23 -> qpos (T, 7 + 69).
 
-    Hinge angles are the intrinsic XYZ decomposition, continuous over time.
+    Hinge angles are the intrinsic XYZ decomposition, continuous over time, damped near the
+    lock of the middle hinge (LOCK_DAMPING, LOCK_BAND).
     """
     T = root_pos.shape[0]
-    hinge = rot.quat_to_euler_xyz_sequence(local_quat)  # (T, 23, 3)
+    hinge = rot.quat_to_euler_xyz_sequence(local_quat, lock_damping=LOCK_DAMPING, lock_band=LOCK_BAND)  # (T, 23, 3)
     qpos = np.empty((T, 7 + 3 * local_quat.shape[1]))
     qpos[:, 0:3] = root_pos
     qpos[:, 3:7] = rot.quat_make_continuous(rot.quat_normalize(root_quat))

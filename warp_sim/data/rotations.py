@@ -267,7 +267,51 @@ def _wrap_pi(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3) -> np.ndarray:
+def _euler_xyz_matrix(ang: np.ndarray) -> np.ndarray:
+    """Rx(a) Ry(b) Rz(c) of (..., 3) angles: (..., 3, 3)."""
+    a, b, c = np.moveaxis(ang, -1, 0)
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    return np.stack([
+        np.stack([cb * cc, -cb * sc, sb], -1),
+        np.stack([sa * sb * cc + ca * sc, -sa * sb * sc + ca * cc, -sa * cb], -1),
+        np.stack([-ca * sb * cc + sa * sc, ca * sb * sc + sa * cc, ca * cb], -1)], -2)
+
+
+def _matrix_log(m: np.ndarray) -> np.ndarray:
+    """Rotation vector of (..., 3, 3) rotations (angles below pi)."""
+    return quat_to_axis_angle(matrix_to_quat(m))
+
+
+def _damped_euler_step(m: np.ndarray, prev: np.ndarray, lam2: np.ndarray, iterations: int) -> np.ndarray:
+    """Damped Gauss-Newton from prev towards the rotation m: each step solves
+    (J^T J + lam2 I) d = J^T e, e the rotation vector of m R(theta)^T and J's columns the hinge
+    axes x, Rx(a) y, Rx(a) Ry(b) z in the parent frame. lam2 = 0 converges to the exact solution
+    nearest prev; lam2 > 0 holds back the direction that becomes singular at the lock."""
+    theta = prev.copy()
+    for _ in range(iterations):
+        r = _euler_xyz_matrix(theta)
+        e = _matrix_log(m @ np.swapaxes(r, -1, -2))
+        a, b = theta[..., 0], theta[..., 1]
+        ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+        one, zero = np.ones_like(a), np.zeros_like(a)
+        jac = np.stack([np.stack([one, zero, zero], -1),  # x
+                        np.stack([zero, ca, sa], -1),  # Rx(a) y
+                        np.stack([sb, -sa * cb, ca * cb], -1)], -1)  # Rx(a) Ry(b) z; columns
+        jt = np.swapaxes(jac, -1, -2)
+        lhs = jt @ jac + lam2[..., None, None] * np.eye(3)
+        step = np.linalg.solve(lhs, (jt @ e[..., None]))[..., 0]
+        # at most 0.5 rad per hinge and iteration: a near-singular step must not leap to another
+        # branch of the decomposition
+        big = np.max(np.abs(step), axis=-1, keepdims=True)
+        theta = theta + step * np.minimum(1.0, 0.5 / np.maximum(big, 1e-12))
+        if big.max() < 1e-6:  # converged (the damped fixed point)
+            break
+    return theta
+
+
+def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3, lock_damping: float = 0.0,
+                               lock_band: float = 0.3, iterations: int = 12,
+                               max_lock_error: float = 0.1) -> np.ndarray:
     """(T, ..., 4) local rotations -> (T, ..., 3) hinge angles, continuous along axis 0.
 
     The first frame takes, of the two exact solutions (a, b, c) and (a + pi, pi - b, c + pi)
@@ -275,6 +319,13 @@ def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3) -> np.ndar
     the principal (pi, 1.14, pi), which no PD target pi * a with |a| <= 1 reaches. Every later
     frame takes the solution nearest to the frame before (see :func:`matrix_to_euler_xyz`), so
     the angles stay continuous.
+
+    ``lock_damping`` > 0: where the middle hinge is within ``lock_band`` of the lock (|cos b| <
+    lock_band), a frame is instead a damped least-squares step from the frame before, with
+    damping lock_damping^2 (1 - (|cos b| / lock_band)^2), zero at the band's edge: near the lock
+    an exact decomposition turns a small off-axis rotation into fast, opposite x and z rates
+    (a bent knee's twist), which the damping trades for a small orientation error there; a
+    damped frame more than ``max_lock_error`` rad from the rotation takes the exact solution.
     """
     m = quat_to_matrix(q)
     out = np.empty(m.shape[:-2] + (3,))
@@ -284,7 +335,18 @@ def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3) -> np.ndar
     nearer = np.sum(p2 ** 2, axis=-1) < np.sum(p1 ** 2, axis=-1)
     out[0] = np.where(nearer[..., None], p2, p1)
     for t in range(1, m.shape[0]):
-        out[t] = matrix_to_euler_xyz(m[t], prev=out[t - 1], lock_eps=lock_eps)
+        exact = matrix_to_euler_xyz(m[t], prev=out[t - 1], lock_eps=lock_eps)
+        if lock_damping > 0.0:
+            cos_b = np.abs(np.cos(exact[..., 1]))
+            near = cos_b < lock_band
+            if np.any(near):  # only the hinges near the lock (most are not)
+                lam2 = lock_damping ** 2 * np.clip(1.0 - (cos_b[near] / lock_band) ** 2, 0.0, 1.0)
+                mt = m[t][near]
+                damped = _damped_euler_step(mt, out[t - 1][near], lam2, iterations)
+                # the damped frame stays within max_lock_error of the rotation, else the exact one
+                miss = np.linalg.norm(_matrix_log(mt @ np.swapaxes(_euler_xyz_matrix(damped), -1, -2)), axis=-1)
+                exact[near] = np.where((miss <= max_lock_error)[:, None], damped, exact[near])
+        out[t] = exact
     return out
 
 

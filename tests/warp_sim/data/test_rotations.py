@@ -83,3 +83,29 @@ def test_gaussian_filter_preserves_constants_and_lines():
     y = rot.gaussian_filter1d(x, 2.0, axis=0)
     np.testing.assert_allclose(y[:, 0], 3.0)
     np.testing.assert_allclose(y[10:30, 1], x[10:30, 1], atol=1e-9)  # interior of a line unchanged
+
+
+def test_damped_decomposition_near_the_lock_bounds_the_rates():
+    """A knee flexing through 90 deg twice with a 0.15 rad twist about the parent's z: exactly
+    decomposed, x and z swing to 1.16 rad at 35 rad/s; with lock_damping the rates stay under
+    15 rad/s for at most max_lock_error of rotation error, and frames away from the lock
+    (|cos b| >= lock_band) are the exact solution."""
+    t = np.linspace(0, 2, 61)
+    b = 0.4 + 1.5 * np.sin(np.pi * t / 2) ** 2
+    q = rot.quat_mul(rot.quat_from_axis("z", 0.15 * np.sin(3 * np.pi * t)), rot.quat_from_axis("y", b))
+    exact = rot.quat_to_euler_xyz_sequence(q)
+    damped = rot.quat_to_euler_xyz_sequence(q, lock_damping=0.2, lock_band=0.6)
+
+    def rate(ang):
+        return np.abs(np.diff(ang, axis=0)).max() * 30.0
+
+    def error(ang):
+        back = rot.euler_to_quat(ang, "xyz")
+        return 2.0 * np.arccos(np.clip(np.abs(np.sum(back * q, axis=-1)), 0.0, 1.0))
+
+    assert rate(exact) > 25.0 and error(exact).max() < 1e-6
+    assert rate(damped) < 15.0 and error(damped).max() <= 0.1
+    far = np.abs(np.cos(exact[:, 1])) >= 0.6
+    first_near = int(np.argmin(far))
+    assert first_near > 0
+    np.testing.assert_allclose(damped[:first_near], exact[:first_near], atol=1e-12)
