@@ -34,10 +34,14 @@ def test_hinge_convention_matches_simulator_fk(humanoid, rng):
     pos_np, quat_np = numpy_fk(humanoid, qpos)
     np.testing.assert_allclose(pos.numpy(), pos_np, atol=2e-5)
     assert np.all(np.abs(np.sum(quat.numpy() * quat_np, axis=-1)) > 1 - 1e-5)
-    # rotations -> qpos -> rotations round trip
+    # rotations -> qpos -> rotations round trip: exact with the exact decomposition; the
+    # retargeting's (damped near the lock) converges to the same smooth angles within its
+    # early stop (steps below 1e-6 rad)
     rp, rq, lq = retarget.rotations_from_qpos(qpos)
+    exact = rot.quat_to_euler_xyz_sequence(lq).reshape(qpos.shape[0], -1)
+    np.testing.assert_allclose(exact, qpos[:, 7:], atol=1e-9)
     back = retarget.qpos_from_rotations(rp, rq, lq)
-    np.testing.assert_allclose(back, qpos, atol=1e-9)
+    np.testing.assert_allclose(back, qpos, atol=1e-6)
 
 
 def _humanoid_as_bvh(model, qpos):
