@@ -111,6 +111,23 @@ def test_a_motion_handed_over_z_up_retargets_the_same(humanoid, shipped_results)
     np.testing.assert_allclose(turned.qpos, res.qpos, atol=1e-5)
 
 
+def test_standing_feet_are_flat_and_upright(humanoid, shipped_results):
+    """What the bone-direction error cannot see (a twist about a bone): at the first frame of
+    the standing bow the ankle and toe boxes lie flat (their z axes within 20 deg of vertical)
+    and the pelvis faces +X (the canonical heading). A calibration turned about the wrong
+    axes rolled the feet by 90 deg with the same direction error."""
+    name = next(n for n in shipped_results if "bow" in n)
+    res = shipped_results[name][2]
+    _, quat = warp_sim.forward_kinematics(humanoid, torch.tensor(res.qpos[:1], dtype=torch.float32))
+    quat = quat.numpy()[0].astype(np.float64)
+    names = list(humanoid.body_name)
+    for body in ("L_Ankle", "R_Ankle", "L_Toe", "R_Toe"):
+        z = rot.quat_rotate(quat[names.index(body)], np.array([0.0, 0.0, 1.0]))
+        assert np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))) < 20.0, (body, z)
+    x = rot.quat_rotate(quat[0], np.array([1.0, 0.0, 0.0]))
+    assert np.degrees(abs(np.arctan2(x[1], x[0]))) < 20.0, x
+
+
 def test_shipped_clips_grounded_and_canonical(humanoid, shipped_results):
     for name, (_, _, res) in shipped_results.items():
         q = res.qpos.astype(np.float64)
