@@ -9,8 +9,9 @@ frame ``k``. Per clip:
   (all but L/R_Toe and L/R_Hand) of ``||p_k - p_ref_k||`` exceeds ``fail_distance`` (0.5 m):
   as the env's evaluation rule and the public code's reset (``progress_buf > 1``), the first
   step is never judged by distance; ``fail_step`` = that k, -1 if it never happens; a step
-  (the first included) where the simulator flags the world as diverged fails it too. Errors keep accumulating after a failure
-  (the "all clips" line of the protocol includes failed clips in full).
+  (the first included) where the simulator flags the world as diverged fails it too. Errors
+  keep accumulating after a failure (the "all clips" line of the protocol includes failed clips
+  in full).
 - E_g-mpjpe, E_mpjpe, PA-MPJPE: one sample per step k = 1 .. S (S samples), each the mean over
   all 24 bodies of the world-frame error, the error after subtracting the pelvis (body 0) from
   both, and the error after a similarity Procrustes fit of the simulated bodies to the reference.
