@@ -262,21 +262,6 @@ def matrix_to_euler_xyz(m: np.ndarray, prev: np.ndarray | None = None,
     return out
 
 
-def _wrap_pi(angle: np.ndarray) -> np.ndarray:
-    """angle + 2*pi*k in [-pi, pi)."""
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def _euler_xyz_matrix(ang: np.ndarray) -> np.ndarray:
-    """Rx(a) Ry(b) Rz(c) of (..., 3) angles: (..., 3, 3)."""
-    a, b, c = np.moveaxis(ang, -1, 0)
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    return np.stack([
-        np.stack([cb * cc, -cb * sc, sb], -1),
-        np.stack([sa * sb * cc + ca * sc, -sa * sb * sc + ca * cc, -sa * cb], -1),
-        np.stack([-ca * sb * cc + sa * sc, ca * sb * sc + sa * cc, ca * cb], -1)], -2)
-
-
 def _matrix_log(m: np.ndarray) -> np.ndarray:
     """Rotation vector of (..., 3, 3) rotations (angles below pi)."""
     return quat_to_axis_angle(matrix_to_quat(m))
@@ -289,7 +274,7 @@ def _damped_euler_step(m: np.ndarray, prev: np.ndarray, lam2: np.ndarray, iterat
     nearest prev; lam2 > 0 holds back the direction that becomes singular at the lock."""
     theta = prev.copy()
     for _ in range(iterations):
-        r = _euler_xyz_matrix(theta)
+        r = quat_to_matrix(euler_to_quat(theta, "xyz"))
         e = _matrix_log(m @ np.swapaxes(r, -1, -2))
         a, b = theta[..., 0], theta[..., 1]
         ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
@@ -315,7 +300,7 @@ def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3, lock_dampi
     """(T, ..., 4) local rotations -> (T, ..., 3) hinge angles, continuous along axis 0.
 
     The first frame takes, of the two exact solutions (a, b, c) and (a + pi, pi - b, c + pi)
-    wrapped into [-pi, pi), the one nearer zero: a knee bent 115 deg about y is (0, 2.0, 0), not
+    wrapped into [-pi, pi], the one nearer zero: a knee bent 115 deg about y is (0, 2.0, 0), not
     the principal (pi, 1.14, pi), which no PD target pi * a with |a| <= 1 reaches. Every later
     frame takes the solution nearest to the frame before (see :func:`matrix_to_euler_xyz`), so
     the angles stay continuous.
@@ -330,8 +315,8 @@ def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3, lock_dampi
     m = quat_to_matrix(q)
     out = np.empty(m.shape[:-2] + (3,))
     p = matrix_to_euler_xyz(m[0], lock_eps=lock_eps)
-    p1 = _wrap_pi(p)
-    p2 = _wrap_pi(np.stack([p[..., 0] + np.pi, np.pi - p[..., 1], p[..., 2] + np.pi], axis=-1))
+    p1 = _wrap_near(p, 0.0)
+    p2 = _wrap_near(np.stack([p[..., 0] + np.pi, np.pi - p[..., 1], p[..., 2] + np.pi], axis=-1), 0.0)
     nearer = np.sum(p2 ** 2, axis=-1) < np.sum(p1 ** 2, axis=-1)
     out[0] = np.where(nearer[..., None], p2, p1)
     for t in range(1, m.shape[0]):
@@ -344,7 +329,7 @@ def quat_to_euler_xyz_sequence(q: np.ndarray, lock_eps: float = 1e-3, lock_dampi
                 mt = m[t][near]
                 damped = _damped_euler_step(mt, out[t - 1][near], lam2, iterations)
                 # the damped frame stays within max_lock_error of the rotation, else the exact one
-                miss = np.linalg.norm(_matrix_log(mt @ np.swapaxes(_euler_xyz_matrix(damped), -1, -2)), axis=-1)
+                miss = np.linalg.norm(_matrix_log(mt @ np.swapaxes(quat_to_matrix(euler_to_quat(damped, "xyz")), -1, -2)), axis=-1)
                 exact[near] = np.where((miss <= max_lock_error)[:, None], damped, exact[near])
         out[t] = exact
     return out
