@@ -40,7 +40,7 @@ from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_
                          vq_losses)
 from train.runner import (EpisodeStats, _to_plain, append_jsonl, fresh_rank_envs, git_revision, local_stop_reason,
                           note_config_changes, note_step_layout_change, rank_state_path, ranks_restore_together,
-                          read_rank_state, save_atomic)
+                          read_rank_state, save_atomic, trim_jsonl)
 from warp_sim.envs.config import ACTION_MAPPING_FIELDS, ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
@@ -181,6 +181,7 @@ class PulseDistiller:
         self.samples_per_iteration = T * W * self.world_size  # all ranks
         self.iteration_seconds: list[float] = []
         self._save_seconds = 0.0
+        self._eval_seconds = 0.0  # the slowest evaluation (and mining round) so far
         self.obs = None
         self.first = torch.ones(W, dtype=torch.bool, device=self.device)  # the next obs starts an episode
         # latent "vq": updates in a row in which no rank's minibatch picked each code (equal on all ranks)
@@ -416,12 +417,16 @@ class PulseDistiller:
                 self.stats.episode_return.zero_()
                 return
             ckpt = state
-        self._restore_rank_state(ckpt)
+        self._restore_rank_state(ckpt, path)
 
-    def _restore_rank_state(self, ckpt: dict) -> None:
+    def _restore_rank_state(self, ckpt: dict, path) -> None:
         """Env state, observation, episode flags and returns, then the RNG (checkpoint or rank file)."""
         if "env" in ckpt and hasattr(self.env, "load_state_dict"):
-            self.env.load_state_dict(ckpt["env"])
+            try:
+                self.env.load_state_dict(ckpt["env"])
+            except (RuntimeError, ValueError, KeyError) as e:
+                raise ValueError(f"{path}: field 'env' does not fit this run's env (another --num-worlds or "
+                                 f"motion set?): {e}") from e
         self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
         self.first = ckpt["first"].to(self.device)
         self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
@@ -443,8 +448,10 @@ class PulseDistiller:
     _STOP_REASONS = (None, "max_iterations", "max_samples", "time_limit")
 
     def _stop_reason(self) -> str | None:
+        every = self.run_cfg.eval_every
+        eval_due = self._eval_seconds if every and (self.iteration + 1) % every == 0 else 0.0
         reason = local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
-                                   self.start_time, self._save_seconds)
+                                   self.start_time, self._save_seconds, eval_due)
         if self.world_size > 1:  # the ranks' clocks differ: all stop together when any one would
             code = torch.tensor([self._STOP_REASONS.index(reason)], dtype=torch.int64, device=self.device)
             reason = self._STOP_REASONS[int(distributed.all_reduce_max_(code).item())]
@@ -468,6 +475,10 @@ class PulseDistiller:
             self.load(latest)
             if self.is_main:
                 print(f"[pulse] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
+                dropped = trim_jsonl(self.out_dir / "metrics.jsonl", self.iteration)
+                if dropped:
+                    print(f"[pulse] dropped {dropped} line(s) of metrics.jsonl past iteration {self.iteration} "
+                          f"(logged after the checkpoint; this run logs them again)")
         else:
             if self.miner is not None:
                 self.env.set_clip_weights(self.miner.weights().to(torch.float32))
@@ -492,11 +503,14 @@ class PulseDistiller:
             # the same on every rank (collectives follow); rank 0 alone holds an evaluator
             eval_now = bool(run.eval_every) and self.iteration % run.eval_every == 0
             result = None
+            t_eval = time.perf_counter()
             if eval_now and self.evaluator is not None:
                 result = self.evaluator(self.act_deterministic)
                 extra = {f"eval/{k}": v for k, v in result.items() if isinstance(v, (int, float))}
             if eval_now and self.miner is not None:
                 extra.update(self._mine(result["failed"] if self.is_main else None))
+            if eval_now:
+                self._eval_seconds = max(self._eval_seconds, time.perf_counter() - t_eval)
             stop = self._stop_reason()
             if self.iteration % run.log_every == 0 or stop is not None or eval_now:
                 now = time.perf_counter()

@@ -99,7 +99,13 @@ def inherit_env_contract(cfg, rank: int = 0, given: set[str] | None = None, who:
     recorded, source, worlds = None, None, None
     latest = pathlib.Path(run.out) / "latest.pt"
     if run.resume and latest.is_file():
-        ckpt = torch.load(latest, map_location="cpu", weights_only=True, mmap=True)
+        try:
+            ckpt = torch.load(latest, map_location="cpu", weights_only=True, mmap=True)
+        except Exception as e:  # noqa: BLE001 - torch raises many types for a truncated or foreign file
+            numbered = sorted(latest.parent.glob("ckpt_*.pt"))
+            hint = (f"; the run's numbered checkpoints ({numbered[-1].name} the last) can replace it"
+                    if numbered else "")
+            raise ValueError(f"{latest}: not a readable training checkpoint ({type(e).__name__}: {e}){hint}") from e
         if isinstance(ckpt, dict):
             recorded, source = ckpt.get("env_config"), latest
             worlds = ((ckpt.get("config") or {}).get("run") or {}).get("num_worlds")

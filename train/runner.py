@@ -122,17 +122,40 @@ def append_jsonl(path: pathlib.Path, record: dict) -> dict:
     return plain
 
 
+def trim_jsonl(path: pathlib.Path, iteration: int) -> int:
+    """Before a resumed run logs: keep the records of iterations up to ``iteration`` (the
+    checkpoint's) and drop the rest, and a torn last line. A run killed between a log line and its
+    next checkpoint would otherwise log those iterations twice, and a torn line would swallow the
+    next record. Rewritten atomically; returns how many lines were dropped."""
+    if not path.is_file():
+        return 0
+    kept, dropped = [], 0
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            record = None
+        if isinstance(record, dict) and int(record.get("iteration", 0)) <= iteration:
+            kept.append(line)
+        else:
+            dropped += 1
+    if dropped:
+        atomic_write_text(path, "".join(line + "\n" for line in kept))
+    return dropped
+
+
 def local_stop_reason(run, iteration: int, samples: int, iteration_seconds: list[float], start_time: float,
-                      save_seconds: float) -> str | None:
+                      save_seconds: float, extra_seconds: float = 0.0) -> str | None:
     """Why this process should stop now under RunConfig ``run`` (None: go on). The time limit
-    leaves room for the next iteration and a checkpoint, both estimated from the slowest recent
-    iteration and checkpoint (one second for a checkpoint before any was timed)."""
+    leaves room for the next iteration, the work due after it (``extra_seconds``: an evaluation)
+    and a checkpoint, estimated from the slowest recent iteration, evaluation and checkpoint (one
+    second for a checkpoint before any was timed)."""
     if run.max_iterations and iteration >= run.max_iterations:
         return "max_iterations"
     if run.max_samples and samples >= run.max_samples:
         return "max_samples"
     if run.time_limit and iteration_seconds:
-        estimate = 1.25 * max(iteration_seconds[-5:]) + (save_seconds or 1.0)
+        estimate = 1.25 * (max(iteration_seconds[-5:]) + extra_seconds) + (save_seconds or 1.0)
         if time.monotonic() - start_time + estimate > run.time_limit:
             return "time_limit"
     return None
@@ -306,6 +329,7 @@ class Runner:
         self.obs = None
         self._writer = None
         self._save_seconds = 0.0  # the slowest checkpoint write so far
+        self._eval_seconds = 0.0  # the slowest evaluation (and mining round) so far
 
     # -- AMP and mining
     def _make_amp(self, env, cfg) -> AMP | None:
@@ -575,7 +599,9 @@ class Runner:
         except ImportError:
             print("[runner] note: tensorboard is not installed; writing metrics.jsonl only")
         else:
-            self._writer = SummaryWriter(str(self.out_dir / "tb"))
+            # a resumed run purges the events logged after its checkpoint, as it does metrics.jsonl
+            purge = self.samples + 1 if self.run_cfg.resume else None
+            self._writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=purge)
 
     @torch.no_grad()
     def act_deterministic(self, obs: torch.Tensor) -> torch.Tensor:
@@ -639,7 +665,13 @@ class Runner:
 
     def _local_stop_reason(self) -> str | None:
         return local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
-                                 self.start_time, self._save_seconds)
+                                 self.start_time, self._save_seconds, self._eval_due_seconds())
+
+    def _eval_due_seconds(self) -> float:
+        """The slowest evaluation (with its mining round) so far when the next iteration ends in
+        one, else 0."""
+        every = self.run_cfg.eval_every
+        return self._eval_seconds if every and (self.iteration + 1) % every == 0 else 0.0
 
     def collect_rollout(self) -> None:
         """horizon env steps with the sampling policy, then the returns (GAE)."""
@@ -685,6 +717,10 @@ class Runner:
             self.load(latest)
             if self.is_main:
                 print(f"[runner] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
+                dropped = trim_jsonl(self.out_dir / "metrics.jsonl", self.iteration)
+                if dropped:
+                    print(f"[runner] dropped {dropped} line(s) of metrics.jsonl past iteration {self.iteration} "
+                          f"(logged after the checkpoint; this run logs them again)")
         else:
             if run.init_from:
                 self.warm_start(run.init_from)
@@ -724,6 +760,7 @@ class Runner:
             self.iteration_seconds.append(t2 - t0)
 
             eval_record = {}
+            t_eval = time.perf_counter()
             # only rank 0 evaluates (it alone is given an evaluator under torchrun)
             if self.evaluator is not None and run.eval_every and self.iteration % run.eval_every == 0:
                 te = time.perf_counter()
@@ -736,6 +773,8 @@ class Runner:
                 eval_record.update(self._mine(self.last_eval["failed"] if self.is_main else None))
                 if self.is_main:
                     print(f"[runner] hard negatives: |Q_hard| = {eval_record['mining/q_hard_size']}")
+            if eval_record:
+                self._eval_seconds = max(self._eval_seconds, time.perf_counter() - t_eval)
 
             if self.iteration % run.log_every == 0 or self._should_stop() is not None:
                 now = time.perf_counter()

@@ -168,3 +168,22 @@ def kill_after_save(monkeypatch, trainer_cls, iteration: int):
 
     monkeypatch.setattr(trainer_cls, "save", save_then_die)
     return lambda: monkeypatch.setattr(trainer_cls, "save", real_save)
+
+
+def kill_after_log(monkeypatch, module, iteration: int, torn_line: str | None = None):
+    """Make ``module.append_jsonl`` (a trainer module's metrics writer) raise Killed right after
+    writing the record of ``iteration``, first appending ``torn_line`` without its newline (a
+    write cut short) when given; returns a function that restores the real writer."""
+    real_append = module.append_jsonl
+
+    def append_then_die(path, record):
+        plain = real_append(path, record)
+        if record.get("iteration") == iteration:
+            if torn_line is not None:
+                with open(path, "a") as f:
+                    f.write(torn_line)
+            raise Killed
+        return plain
+
+    monkeypatch.setattr(module, "append_jsonl", append_then_die)
+    return lambda: monkeypatch.setattr(module, "append_jsonl", real_append)

@@ -171,3 +171,20 @@ def test_a_resumed_run_keeps_every_env_setting_of_its_checkpoint(tmp_path, monke
     assert built[-1] == (0.3, 2e-4, 0.3)
     assert "was trained with env.energy_coef = 0.0001, this run uses 0.0002 (--env.energy-coef sets it)" \
         in capsys.readouterr().out
+
+
+def test_resume_from_a_truncated_checkpoint_names_it(tmp_path, monkeypatch):
+    """A latest.pt cut short (a full disk, a copy interrupted): a ValueError naming the file and
+    the numbered checkpoint that can replace it, not torch's reader error."""
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv",
+                        lambda motions, num_worlds, device, config, seed, step_layout: FakeTrackingEnv(num_worlds))
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: path)
+    run = tmp_path / "run"
+    small = ["--motions", "m.npz", "--num-worlds", "16", "--device", "cpu", "--precision", "fp32", "--ppo.horizon", "4",
+             "--ppo.minibatch-size", "32", "--ppo.mini-epochs", "1", "--network.actor-hidden", "16",
+             "--network.critic-hidden", "16", "--out", str(run), "--checkpoint-every", "1"]
+    imitate.main(small + ["--max-iterations", "2"])
+    latest = run / "latest.pt"
+    latest.write_bytes(latest.read_bytes()[: latest.stat().st_size // 2])
+    with pytest.raises(ValueError, match=r"latest\.pt: not a readable training checkpoint .*ckpt_000002\.pt the last"):
+        imitate.main(small + ["--max-iterations", "3", "--resume"])

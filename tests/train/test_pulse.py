@@ -228,6 +228,23 @@ def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, teacher_path
         assert [r[key] for r in a] == [r[key] for r in b], key
 
 
+def test_killed_after_a_log_line_logs_each_iteration_once(tmp_path, teacher_path, monkeypatch):
+    import train.distill_pulse
+    from fake_tracking_env import Killed, kill_after_log
+
+    _distill(tmp_path / "straight", teacher_path, 4, checkpoint_every=2)
+    restore = kill_after_log(monkeypatch, train.distill_pulse, 3, torn_line='{"itera')
+    with pytest.raises(Killed):
+        _distill(tmp_path / "split", teacher_path, 4, checkpoint_every=2)
+    restore()
+    _distill(tmp_path / "split", teacher_path, 4, checkpoint_every=2, resume=True)
+    rows = lambda p: [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    a, b = rows(tmp_path / "straight"), rows(tmp_path / "split")
+    assert [r["iteration"] for r in b] == [1, 2, 3, 4]
+    for key in ("loss/action", "loss/kl", "mean_reward"):
+        assert [r[key] for r in a] == [r[key] for r in b], key
+
+
 def test_bad_inputs_name_the_field(tmp_path, teacher_path):
     env = FakeTrackingEnv(8)  # no "self" entry in its obs_layout
     with pytest.raises(ValueError, match="self_obs_key"):

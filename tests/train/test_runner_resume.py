@@ -89,6 +89,28 @@ def test_killed_between_log_lines_resumes_to_the_same_log(tmp_path, monkeypatch)
         assert [r[key] for r in m_split] == [r[key] for r in m_straight], key
 
 
+def test_killed_after_a_log_line_logs_each_iteration_once(tmp_path, monkeypatch, capsys):
+    """Killed after logging iteration 3 (a torn line half-written after it) with the last
+    checkpoint at 2: the resumed run drops the records past 2 and the torn line, and logs 3 again."""
+    import pytest
+
+    import train.runner
+    from fake_tracking_env import Killed, kill_after_log
+
+    _train(tmp_path / "straight", 5, checkpoint_every=2)
+    restore = kill_after_log(monkeypatch, train.runner, 3, torn_line='{"iteration": 4, "samp')
+    with pytest.raises(Killed):
+        _train(tmp_path / "split", 5, checkpoint_every=2)
+    restore()
+    _train(tmp_path / "split", 5, checkpoint_every=2, resume=True)
+    assert "dropped 2 line(s) of metrics.jsonl past iteration 2" in capsys.readouterr().out
+    lines = lambda d: [json.loads(x) for x in (tmp_path / d / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    m_straight, m_split = lines("straight"), lines("split")
+    assert [r["iteration"] for r in m_split] == [1, 2, 3, 4, 5]
+    for key in ("mean_reward", "loss/loss", "samples"):
+        assert [r[key] for r in m_split] == [r[key] for r in m_straight], key
+
+
 def test_resume_with_another_step_layout_says_so(tmp_path, capsys):
     _train(tmp_path, 2)  # the default, fused
     capsys.readouterr()
@@ -113,6 +135,26 @@ def test_time_limit_stops_with_a_checkpoint(tmp_path):
     assert elapsed < limit + 1.0, elapsed
     ckpt = torch.load(tmp_path / "latest.pt", weights_only=True)
     assert ckpt["iteration"] == runner.iteration
+
+
+def test_time_limit_leaves_room_for_a_due_evaluation(tmp_path):
+    """An evaluation of 3 s every 4 iterations of a few hundredths of a second: once one was
+    timed, the run stops before an iteration that ends in one would pass the limit (the old
+    estimate, one iteration and a checkpoint, let the second evaluation start near 5 s and end
+    near 8 s)."""
+    limit, eval_s = 7.0, 3.0
+
+    def slow_evaluator(act):
+        time.sleep(eval_s)
+        return {"succ": 1.0}
+
+    runner = Runner(FakeTrackingEnv(64), tiny_config(tmp_path, num_worlds=64, max_iterations=100000,
+                                                     time_limit=limit, checkpoint_every=0, eval_every=4),
+                    evaluator=slow_evaluator)
+    record = runner.learn()
+    elapsed = time.monotonic() - runner.start_time
+    assert record["stop_reason"] == "time_limit" and runner.iteration >= 4
+    assert elapsed < limit, elapsed
 
 
 def test_profile_iteration_writes_the_operator_table(tmp_path):
