@@ -132,9 +132,23 @@ def _build_actor(path, meta: dict, actor_state: dict) -> Actor:
     return actor
 
 
+def check_finite(path, field: str, tensor: torch.Tensor, nonnegative: bool = False) -> None:
+    """A ValueError naming the file and the field when ``tensor`` holds NaN or infinity (or,
+    with ``nonnegative``, a value below zero): such weights act, but every action is NaN."""
+    if not tensor.is_floating_point():
+        return  # integers are finite
+    bad = ~torch.isfinite(tensor)
+    if bad.any():
+        raise ValueError(f"{path}: field {field!r} holds {int(bad.sum())} non-finite value(s) (NaN or inf), "
+                         f"the first at flat index {int(bad.flatten().nonzero()[0])}")
+    if nonnegative and (tensor < 0).any():
+        raise ValueError(f"{path}: field {field!r} holds negative values (min {float(tensor.min()):.3g}); "
+                         "a variance is >= 0")
+
+
 def _load_checked(path, prefix: str, module: torch.nn.Module, state: dict, shape_source: str = "") -> None:
     """Load state into module (as float32) after checking that every field is there with the
-    module's shape and nothing else is; errors name the file and the field."""
+    module's shape, finite, and nothing else is; errors name the file and the field."""
     expected = module.state_dict()
     for name, tensor in expected.items():
         if name not in state:
@@ -142,6 +156,7 @@ def _load_checked(path, prefix: str, module: torch.nn.Module, state: dict, shape
         if tuple(state[name].shape) != tuple(tensor.shape):
             raise ValueError(f"{path}: field '{prefix}.{name}' has shape {tuple(state[name].shape)}, "
                              f"expected {tuple(tensor.shape)}{shape_source}")
+        check_finite(path, f"{prefix}.{name}", state[name])
     extra = sorted(set(state) - set(expected))
     if extra:
         raise ValueError(f"{path}: unexpected {prefix} fields {extra}")
@@ -152,6 +167,7 @@ def _check_normalizer(path, meta: dict, obs_mean: torch.Tensor, obs_var: torch.T
     for name, t in (("obs_mean", obs_mean), ("obs_var", obs_var)):
         if tuple(t.shape) != (int(meta["obs_dim"]),):
             raise ValueError(f"{path}: field {name!r} has shape {tuple(t.shape)}, expected ({meta['obs_dim']},)")
+        check_finite(path, name, t, nonnegative=name == "obs_var")
 
 
 def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLike,

@@ -45,7 +45,7 @@ import torch
 from torch import nn
 
 from train.networks import mlp
-from train.policy import load_checked_checkpoint, read_safetensors_with_meta
+from train.policy import check_finite, load_checked_checkpoint, read_safetensors_with_meta
 from warp_sim.io_atomic import atomic_write_bytes
 
 PULSE_KIND = "pulse"
@@ -378,6 +378,7 @@ def _load_nets(path, nets: PulseNets, state: dict) -> None:
             raise ValueError(f"{path}: field {name!r} missing")
         if tuple(state[name].shape) != tuple(t.shape):
             raise ValueError(f"{path}: field {name!r} has shape {tuple(state[name].shape)}, expected {tuple(t.shape)}")
+        check_finite(path, name, state[name])
     extra = sorted(set(state) - set(expected))
     if extra:
         raise ValueError(f"{path}: unexpected fields {extra}")
@@ -508,4 +509,5 @@ def load_pulse(path: str | os.PathLike, device="cpu") -> PulseModel:
     for name, t in (("obs_mean", obs_mean), ("obs_var", obs_var)):
         if tuple(t.shape) != (nets.obs_dim,):
             raise ValueError(f"{path}: field {name!r} has shape {tuple(t.shape)}, expected ({nets.obs_dim},)")
+        check_finite(path, name, t, nonnegative=name == "obs_var")
     return PulseModel(nets, obs_mean, obs_var, meta, device=device)

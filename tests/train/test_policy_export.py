@@ -119,3 +119,29 @@ def test_missing_fields_and_foreign_files(trained, tmp_path):
     save_file(tensors, str(wrong_norm), metadata={"policy": json.dumps(meta)})
     with pytest.raises(ValueError, match=r"wrong_norm\.safetensors.*obs_mean"):
         load_policy(wrong_norm)
+
+
+def test_non_finite_weights_and_negative_variances_name_the_field(trained, tmp_path):
+    """A NaN weight or a negative variance loads into a policy whose every action is NaN: refused
+    with the file and the field, in checkpoints and exports alike."""
+    _, ckpt_path = trained
+    export = export_policy(ckpt_path, tmp_path / "good.safetensors")
+    from safetensors.torch import load_file, save_file
+
+    meta = {"policy": json.dumps(load_policy(export).meta)}
+    for field, value, message in (("actor.net.2.weight", float("nan"), r"'actor\.net\.2\.weight' holds 1 non-finite"),
+                                  ("obs_mean", float("inf"), r"'obs_mean' holds 1 non-finite"),
+                                  ("obs_var", -1.0, r"'obs_var' holds negative values")):
+        tensors = load_file(str(export))
+        tensors[field] = tensors[field].clone()
+        tensors[field].view(-1)[1] = value
+        bad = tmp_path / f"bad_{field}.safetensors"
+        save_file(tensors, str(bad), metadata=meta)
+        with pytest.raises(ValueError, match=rf"bad_{field}\.safetensors: field {message}"):
+            load_policy(bad)
+    ckpt = torch.load(ckpt_path, weights_only=True)
+    ckpt["ppo"]["actor"]["net.0.bias"][0] = float("nan")
+    torch.save(ckpt, tmp_path / "nan.pt")
+    for read in (load_policy, lambda p: export_policy(p, tmp_path / "x.safetensors")):
+        with pytest.raises(ValueError, match=r"nan\.pt: field 'actor\.net\.0\.bias' holds 1 non-finite"):
+            read(tmp_path / "nan.pt")

@@ -177,6 +177,29 @@ def test_export_load_round_trip_and_prior_sampling(tmp_path, teacher_path):
         load_pulse(teacher_path)
 
 
+def test_non_finite_weights_and_negative_variances_name_the_field(tmp_path, teacher_path):
+    from safetensors.torch import load_file, save_file
+
+    _distill(tmp_path / "run", teacher_path, 1)
+    ckpt = torch.load(tmp_path / "run" / "latest.pt", weights_only=True)
+    name = next(iter(ckpt["nets"]))
+    ckpt["nets"][name].view(-1)[0] = float("nan")
+    torch.save(ckpt, tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match=rf"nan\.pt: field '{name}' holds 1 non-finite"):
+        load_pulse(tmp_path / "nan.pt")
+    export = export_pulse(tmp_path / "run" / "latest.pt", tmp_path / "good.safetensors")
+    tensors = load_file(str(export))
+    tensors["obs_var"] = tensors["obs_var"].clone()
+    tensors["obs_var"][2] = -0.5
+    from safetensors import safe_open
+
+    with safe_open(str(export), "pt") as f:
+        meta = f.metadata()
+    save_file(tensors, str(tmp_path / "neg.safetensors"), metadata=meta)
+    with pytest.raises(ValueError, match=r"neg\.safetensors: field 'obs_var' holds negative values"):
+        load_pulse(tmp_path / "neg.safetensors")
+
+
 def test_resume_with_another_step_layout_says_so(tmp_path, teacher_path, capsys):
     _distill(tmp_path, teacher_path, 2, checkpoint_every=2)
     capsys.readouterr()

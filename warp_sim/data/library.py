@@ -30,6 +30,7 @@ import dataclasses
 import hashlib
 import os
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -194,7 +195,8 @@ class MotionData:
             data = cls._read(path)
         except ValueError:
             raise
-        except (OSError, EOFError, zipfile.BadZipFile) as e:  # empty, truncated, bad CRC
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, UnicodeDecodeError) as e:
+            # empty, truncated, bad CRC, corrupt data or zip headers
             raise ValueError(f"{path}: cannot read motion cache: {type(e).__name__}: {e}") from None
         data._check(path)
         return data
@@ -222,6 +224,16 @@ class MotionData:
             raise ValueError(f"{path}: motion cache fields clip_start/clip_len are not back-to-back clips of >= 1 frame")
         if not np.all(np.isfinite(self.clip_fps) & (self.clip_fps >= 1.0) & (self.clip_fps <= 1000.0)):
             raise ValueError(f"{path}: motion cache field clip_fps must be finite frame rates of 1 to 1000 fps")
+        # NaN or inf in a reference would reach every reward and observation of its worlds unnoticed
+        for field in ("qpos", "body_pos", "body_quat", "body_lin_vel", "body_ang_vel", "dof_vel"):
+            finite = np.isfinite(getattr(self, field)).reshape(F, -1).all(axis=1)
+            if not finite.all():
+                self._raise_at_frame(path, field, int(np.flatnonzero(~finite)[0]), "holds NaN or inf")
+
+    def _raise_at_frame(self, path: str, field: str, frame: int, what: str) -> None:
+        clip = int(np.searchsorted(self.clip_start, frame, side="right")) - 1
+        raise ValueError(f"{path}: motion cache field {field} {what} at frame {frame} (clip "
+                         f"{self.clip_names[clip]!r}, its frame {frame - int(self.clip_start[clip])})")
 
     @classmethod
     def _read(cls, path: str) -> "MotionData":
@@ -237,11 +249,16 @@ class MotionData:
             missing = [k for k in need if k not in z]
             if missing:
                 raise ValueError(f"{path}: motion cache lacks fields {missing}")
-            if int(z["version"]) != CACHE_VERSION:
-                raise ValueError(f"{path}: motion cache version {int(z['version'])}, expected {CACHE_VERSION}")
+            try:
+                version = int(z["version"])
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"{path}: motion cache field version is not an integer ({e})") from None
+            if version != CACHE_VERSION:
+                raise ValueError(f"{path}: motion cache version {version}, expected {CACHE_VERSION}")
             names = [str(s) for s in z["clip_names"]]
             C = len(names)
             f32 = lambda k: np.asarray(z[k], dtype=np.float32)  # noqa: E731
+            quat = f32("body_quat")
             data = cls(
                 clip_names=names, clip_fps=f32("clip_fps"),
                 clip_start=np.asarray(z["clip_start"], dtype=np.int32),
@@ -250,11 +267,17 @@ class MotionData:
                 clip_source=[str(s) for s in z["clip_source"]] if "clip_source" in z else [""] * C,
                 clip_error=f32("clip_error") if "clip_error" in z else np.full(C, np.nan, np.float32),
                 qpos=f32("qpos"), body_pos=f32("body_pos"),
-                body_quat=rot.quat_normalize(f32("body_quat")).astype(np.float32),
+                body_quat=rot.quat_normalize(quat).astype(np.float32),
                 body_lin_vel=f32("body_lin_vel"), body_ang_vel=f32("body_ang_vel"), dof_vel=f32("dof_vel"))
         F = data.qpos.shape[0]
         if int(data.clip_len.sum()) != F or (C and int(data.clip_start[-1] + data.clip_len[-1]) != F):
             raise ValueError(f"{path}: clip_start/clip_len do not cover the {F} frames")
+        if quat.ndim == 3 and quat.shape[0] == F:  # a zero quaternion normalises to garbage: say where
+            with np.errstate(invalid="ignore"):
+                degenerate = ~(np.linalg.norm(quat, axis=-1) > 0.5).all(axis=1)
+            if degenerate.any():
+                data._raise_at_frame(path, "body_quat", int(np.flatnonzero(degenerate)[0]),
+                                     "holds a quaternion of norm below 0.5 (or NaN)")
         return data
 
 
@@ -366,6 +389,8 @@ class MotionLibrary:
         data = MotionData.load(path)
         if split is not None:
             data = data.subset(data.clip_split == split_code(split))
+            if data.num_clips == 0:
+                raise ValueError(f"{path}: the motion cache has no clips in split {split!r}")
         return cls(data, device=device)
 
     @property

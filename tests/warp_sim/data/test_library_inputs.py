@@ -91,6 +91,47 @@ def test_damaged_cache_names_the_file(tmp_path, case):
     assert str(path) in str(ei.value)
 
 
+def test_any_flipped_byte_loads_the_same_data_or_names_the_file(tmp_path):
+    """One flipped byte anywhere (a bad copy): the cache loads unchanged or the error names it,
+    never a reader error of zipfile or zlib without the path."""
+    path = tmp_path / "c.npz"
+    _tiny_data().save(path)
+    raw, good = path.read_bytes(), library.MotionData.load(path)
+    for i in range(0, len(raw), 5):  # every fifth byte (every byte passes too, in 10 s)
+        path.write_bytes(raw[:i] + bytes([raw[i] ^ 0x5A]) + raw[i + 1:])
+        try:
+            d = library.MotionData.load(path)
+        except ValueError as e:
+            assert str(path) in str(e), (i, e)
+        else:
+            np.testing.assert_array_equal(d.qpos, good.qpos)
+            np.testing.assert_array_equal(d.body_quat, good.body_quat)
+
+
+@pytest.mark.parametrize("field, frame, value, match", [
+    ("qpos", 7, np.nan, r"field qpos holds NaN or inf at frame 7 \(clip 'c1', its frame 2\)"),
+    ("body_pos", 3, np.inf, r"field body_pos holds NaN or inf at frame 3 \(clip 'c0', its frame 3\)"),
+    ("dof_vel", 0, -np.inf, r"field dof_vel holds NaN or inf at frame 0"),
+    ("body_quat", 9, 0.0, r"field body_quat holds a quaternion of norm below 0.5 \(or NaN\) at frame 9 "
+                          r"\(clip 'c1', its frame 4\)"),
+])
+def test_non_finite_frames_name_the_field_and_clip(tmp_path, field, frame, value, match):
+    d = _tiny_data()
+    getattr(d, field)[frame] = value  # a whole frame's row (for body_quat: every body's zero quaternion)
+    path = tmp_path / "bad.npz"
+    d.save(path)
+    with pytest.raises(ValueError, match=match) as ei:
+        library.MotionLibrary.load(path)
+    assert str(path) in str(ei.value)
+
+
+def test_an_empty_split_names_the_file(tmp_path):
+    path = tmp_path / "c.npz"
+    _tiny_data().save(path)  # every clip in the training split
+    with pytest.raises(ValueError, match=r"c\.npz: the motion cache has no clips in split 'test'"):
+        library.MotionLibrary.load(path, split="test")
+
+
 def test_views_of_other_query_sizes_stay_valid():
     lib = library.MotionLibrary(_tiny_data(), device="cpu")
     all_ids = torch.tensor([0, 1, 1], dtype=torch.long)
