@@ -124,14 +124,14 @@ def build(args: argparse.Namespace) -> int:
             rejected.append({"name": name, "source": path, "reasons": [
                 {"kind": "read_error", "detail": str(e) if expected else f"{type(e).__name__}: {e}",
                  "frames": []}]})
-            _progress(i, len(sources), name, "read error")
+            _progress(i, len(sources), name, "read error: " + rejected[-1]["reasons"][0]["detail"])
             continue
         try:
             issues = clean.check_clip(model, qpos, body_pos, body_quat, args.fps, cfg)
         except Exception as e:  # noqa: BLE001
             rejected.append({"name": name, "source": path, "reasons": [
                 {"kind": "check_error", "detail": f"{type(e).__name__}: {e}", "frames": []}]})
-            _progress(i, len(sources), name, "check error")
+            _progress(i, len(sources), name, "check error: " + rejected[-1]["reasons"][0]["detail"])
             continue
         if issues:
             rejected.append({"name": name, "source": path, "frames": int(qpos.shape[0]),
@@ -145,7 +145,16 @@ def build(args: argparse.Namespace) -> int:
                   + (f", retarget error {err_mean * 100:.1f} cm" if np.isfinite(err_mean) else ""))
 
     if not accepted:
-        raise SystemExit("error: every clip was rejected; nothing to write")
+        if args.report:  # the reasons are what the user needs now
+            from warp_sim.io_atomic import atomic_write_text
+
+            atomic_write_text(args.report, json.dumps({"summary": {"clips_found": clips_found, "clips_accepted": 0,
+                                                                   "clips_rejected": len(rejected)},
+                                                       "rejected": rejected, "accepted": []}, indent=1) + "\n")
+        for r in rejected:
+            print(f"  {r['name']}: " + "; ".join(x["detail"] for x in r["reasons"]), file=sys.stderr)
+        raise SystemExit(f"error: every clip was rejected ({len(rejected)}, reasons above"
+                         + (f" and in {args.report}" if args.report else "") + "); nothing to write")
     data = library.build_motion_data(model, accepted, device=args.device)
     size = data.save(args.out)
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 
 import numpy as np
@@ -149,8 +150,14 @@ def detect_rig(motion: BVHMotion) -> RigMap:
     for rig in BUILTIN_RIGS.values():
         if rig.matches(motion.joint_names):
             return rig
+    # the nearest map names what the clip lacks (a renamed or missing joint)
+    names = set(motion.joint_names)
+    nearest = min(BUILTIN_RIGS.values(), key=lambda r: sum(j not in names for j in r.joints.values()))
+    lacks = [j for j in nearest.joints.values() if j not in names]
     raise ValueError(f"{motion.source}: no built-in joint map matches joints "
-                     f"{', '.join(motion.joint_names[:8])}...; pass a JSON/YAML map (--rig)")
+                     f"{', '.join(motion.joint_names[:8])}...; the nearest, {nearest.name!r}, needs "
+                     f"{', '.join(repr(j) for j in lacks[:6])}{'...' if len(lacks) > 6 else ''}, not in the clip; "
+                     "pass a JSON/YAML map (--rig)")
 
 
 def load_rig_map(path: str | os.PathLike) -> RigMap:
@@ -191,12 +198,46 @@ def load_rig_map(path: str | os.PathLike) -> RigMap:
     if extra:
         raise ValueError(f"{path}: unknown fields {sorted(extra)}")
     data.setdefault("name", os.path.splitext(os.path.basename(path))[0])
+    _check_rig_fields(path, data)
     if "level_bodies" in data:
         data["level_bodies"] = tuple(data["level_bodies"])
-    rig = RigMap(**data)
-    if rig.up not in ("y", "z"):
-        raise ValueError(f"{path}: field 'up' must be 'y' or 'z', got {rig.up!r}")
-    return rig
+    return RigMap(**data)
+
+
+def _check_rig_fields(path: str, data: dict) -> None:
+    """Each field of a joint-map file of the type and range RigMap needs, else a ValueError
+    naming the file and the field (a wrong one would fail deep in the retargeting, or scale and
+    turn every clip silently)."""
+    for body, joint in data["joints"].items():
+        if not isinstance(joint, str) or not joint:
+            raise ValueError(f"{path}: field 'joints.{body}' must be a source joint name, got {joint!r}")
+    scale = data.get("scale", 1.0)
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale <= 0:
+        raise ValueError(f"{path}: field 'scale' must be a finite number > 0 (file length unit to metres), "
+                         f"got {scale!r}")
+    if data.get("up", "y") not in ("y", "z"):
+        raise ValueError(f"{path}: field 'up' must be 'y' or 'z', got {data['up']!r}")
+    skip = data.get("skip_frames", 0)
+    if isinstance(skip, bool) or not isinstance(skip, int) or skip < 0:
+        raise ValueError(f"{path}: field 'skip_frames' must be an integer >= 0, got {skip!r}")
+    order = data.get("calibration_order", "zxy")
+    if not isinstance(order, str) or len(order) != 3 or set(order) != set("xyz"):
+        raise ValueError(f"{path}: field 'calibration_order' must name the axes x, y, z once each "
+                         f"(e.g. 'zxy'), got {order!r}")
+    calibration = data.get("calibration", "zero")
+    if isinstance(calibration, dict):
+        for joint, euler in calibration.items():
+            ok = (isinstance(euler, (list, tuple)) and len(euler) == 3 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in euler))
+            if not ok:
+                raise ValueError(f"{path}: field 'calibration.{joint}' must be 3 finite Euler angles in degrees "
+                                 f"(order {order}), got {euler!r}")
+    elif calibration != "zero":
+        raise ValueError(f"{path}: field 'calibration' must be \"zero\" or a map of source joint to 3 Euler "
+                         f"degrees, got {calibration!r}")
+    level = data.get("level_bodies", ("L_Ankle", "R_Ankle"))
+    if not isinstance(level, (list, tuple)) or any(b not in HUMANOID_BODY_NAMES for b in level):
+        raise ValueError(f"{path}: field 'level_bodies' must list humanoid bodies, got {level!r}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -367,6 +408,9 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
     # --- source: skip added frames, project frame, target rate, world FK ---------------------
     m = motion
     if rig.skip_frames:
+        if motion.num_frames <= rig.skip_frames:
+            raise ValueError(f"{motion.source}: {motion.num_frames} frame(s), and rig {rig.name!r} skips the first "
+                             f"{rig.skip_frames}: no frame left")
         m = m.slice(rig.skip_frames)
     if m.up != "z":
         m = m.to_z_up()

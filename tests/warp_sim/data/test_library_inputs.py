@@ -52,6 +52,21 @@ def test_cli_build_rejects_every_bad_clip_and_goes_on(tmp_path, shipped_clips, m
     assert library.MotionLibrary.load(out).num_clips == 1
 
 
+def test_cli_build_with_every_clip_rejected_says_why(tmp_path, capsys):
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "empty.npz").write_bytes(b"")
+    (src / "short.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    out, rep = tmp_path / "m.npz", tmp_path / "r.json"
+    with pytest.raises(SystemExit, match=r"every clip was rejected \(2, reasons above and in .*r\.json\)"):
+        cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep)])
+    err = capsys.readouterr().err
+    assert "short.bvh:3: no MOTION section" in err  # the reader's own words, per clip
+    report = json.loads(rep.read_text())
+    assert report["summary"]["clips_rejected"] == 2 and not out.exists()
+    assert {r["name"] for r in report["rejected"]} == {"src/empty", "src/short"}
+
+
 @pytest.mark.parametrize("field, value, match", [
     ("qpos", lambda d: d.qpos[:, :10], "qpos"),
     ("body_pos", lambda d: d.body_pos[:-2], "body_pos"),

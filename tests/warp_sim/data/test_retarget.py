@@ -1,6 +1,7 @@
 """Retargeting: hinge convention vs the simulator FK, exact recovery on an identical skeleton,
 the shipped Bandai Namco clips (error, ground, heading, joint angles), joint-map files."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -190,6 +191,38 @@ def test_rig_detection_and_map_errors(tmp_path, shipped_clips):
     bad.write_text(json.dumps({"joints": {"L_Hip": "UpperLeg_L"}}))
     with pytest.raises(ValueError, match="must map 'Pelvis'"):
         retarget.load_rig_map(bad)
+    m = bvh.read_bvh(shipped_clips[0], scale=0.01)
+    m.joint_names = [("Foot_Left" if n == "Foot_L" else n) for n in m.joint_names]  # one joint renamed
+    with pytest.raises(ValueError, match="the nearest, 'bandai_namco', needs 'Foot_L', not in the clip"):
+        retarget.detect_rig(m)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("scale", "abc", "field 'scale' must be a finite number > 0"),
+    ("scale", -1.0, "field 'scale' must be a finite number > 0"),
+    ("skip_frames", "a", "field 'skip_frames' must be an integer >= 0"),
+    ("skip_frames", -2, "field 'skip_frames' must be an integer >= 0"),
+    ("calibration_order", "xxz", "field 'calibration_order' must name the axes x, y, z once each"),
+    ("calibration", {"Hips": [1.0, 2.0]}, r"field 'calibration.Hips' must be 3 finite Euler angles"),
+    ("calibration", "tpose", "field 'calibration' must be \"zero\" or a map"),
+    ("level_bodies", ["L_Foot"], "field 'level_bodies' must list humanoid bodies"),
+    ("joints", {"Pelvis": 3}, r"field 'joints.Pelvis' must be a source joint name"),
+])
+def test_rig_map_fields_are_checked(tmp_path, field, value, match):
+    rig = {"joints": {"Pelvis": "Hips"}, field: value}
+    path = tmp_path / "rig.json"
+    path.write_text(json.dumps(rig))
+    with pytest.raises(ValueError, match=match) as e:
+        retarget.load_rig_map(path)
+    assert str(path) in str(e.value)
+
+
+def test_a_clip_shorter_than_the_rigs_skipped_frames_is_named(shipped_clips, humanoid):
+    m = bvh.read_bvh(shipped_clips[0], scale=0.01)
+    m = m.slice(0, 1)  # one frame, and the rig skips it
+    rig = dataclasses.replace(retarget.detect_rig(m), skip_frames=1)
+    with pytest.raises(ValueError, match=r"1 frame\(s\), and rig 'bandai_namco' skips the first 1: no frame left"):
+        retarget.retarget_bvh(m, humanoid, rig=rig)
 
 
 CMU_CLIPS = [SHARED_DATA / "cmu" / "cgspeed-3dsmax" / "131_01.bvh",
