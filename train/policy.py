@@ -100,20 +100,31 @@ class Policy:
         return self.actor(x).float()
 
 
-def _meta_from_checkpoint(ckpt: dict) -> dict:
+def _int_field(path, field: str, value) -> int:
+    """int(value) of a checkpoint's header field, or a ValueError naming the file and the field."""
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: field {field!r} is {value!r}, expected an integer") from None
+
+
+def _meta_from_checkpoint(ckpt: dict, path="checkpoint") -> dict:
     net, ppo_cfg = ckpt["network"], ckpt["ppo_config"]
+    hidden = net.get("actor_hidden")
+    if not isinstance(hidden, (list, tuple)):
+        raise ValueError(f"{path}: field 'network.actor_hidden' is {hidden!r}, expected a list of layer sizes")
     return {
         "kind": POLICY_KIND,
-        "obs_dim": int(ckpt["obs_dim"]),
-        "act_dim": int(ckpt["act_dim"]),
-        "actor_hidden": [int(h) for h in net["actor_hidden"]],
-        "activation": net["activation"],
+        "obs_dim": _int_field(path, "obs_dim", ckpt["obs_dim"]),
+        "act_dim": _int_field(path, "act_dim", ckpt["act_dim"]),
+        "actor_hidden": [_int_field(path, "network.actor_hidden", h) for h in hidden],
+        "activation": net.get("activation"),
         "normalize_obs": bool(ppo_cfg.get("normalize_obs", True)),
         "obs_eps": 1e-5,
         "obs_clip": 5.0,
         "env_config": ckpt.get("env_config") or {},
-        "samples": int(ckpt["samples"]),
-        "iteration": int(ckpt["iteration"]),
+        "samples": _int_field(path, "samples", ckpt["samples"]),
+        "iteration": _int_field(path, "iteration", ckpt["iteration"]),
         # the clips it was trained on (None: no record, as in checkpoints before it)
         "trained_clips": list(ckpt["trained_clips"]) if "trained_clips" in ckpt else None,
         "trained_clips_partial": bool(ckpt.get("trained_clips_partial", False)),
@@ -130,6 +141,21 @@ def _build_actor(path, meta: dict, actor_state: dict) -> Actor:
         raise ValueError(f"{path}: metadata fields 'actor_hidden'/'activation' are invalid ({e})") from e
     _load_checked(path, "actor", actor, actor_state, " from obs_dim/act_dim/actor_hidden")
     return actor
+
+
+def check_env_config(path, env_config) -> None:
+    """A recorded env config that ImitationConfig reads (the file and field named otherwise):
+    a policy acts in an env built from it."""
+    from warp_sim.envs.config import ImitationConfig
+
+    if not env_config:
+        return
+    if not isinstance(env_config, dict):
+        raise ValueError(f"{path}: field 'env_config' is a {type(env_config).__name__}, expected a mapping")
+    try:
+        ImitationConfig.from_dict(dict(env_config))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: field 'env_config': {e}") from None
 
 
 def check_finite(path, field: str, tensor: torch.Tensor, nonnegative: bool = False) -> None:
@@ -180,7 +206,7 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
         meta, actor_state, obs_mean, obs_var = _load_safetensors(pathlib.Path(checkpoint_path))
     else:
         ckpt = read_checkpoint(checkpoint_path)
-        meta = _meta_from_checkpoint(ckpt)
+        meta = _meta_from_checkpoint(ckpt, checkpoint_path)
         actor_state = ckpt["ppo"]["actor"]
         obs_mean, obs_var = ckpt["ppo"]["obs_normalizer"]["mean"], ckpt["ppo"]["obs_normalizer"]["var"]
     actor = _build_actor(checkpoint_path, meta, actor_state)  # validates shapes
@@ -241,11 +267,12 @@ def load_policy(path: str | os.PathLike, device="cpu", expect_obs_dim: int | Non
             raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}, not an MLP actor: a PHC+ "
                              "composer stage (load the run's exported phc_plus.safetensors with load_teacher) or "
                              "PULSE's networks trained with PPO (load_pulse)")
-        meta = _meta_from_checkpoint(ckpt)
+        meta = _meta_from_checkpoint(ckpt, path)
         actor_state = ckpt["ppo"]["actor"]
         obs_mean, obs_var = ckpt["ppo"]["obs_normalizer"]["mean"], ckpt["ppo"]["obs_normalizer"]["var"]
     actor = _build_actor(path, meta, actor_state)
     _check_normalizer(path, meta, obs_mean, obs_var)
+    check_env_config(path, meta.get("env_config"))
     if expect_obs_dim is not None and int(meta["obs_dim"]) != int(expect_obs_dim):
         raise ValueError(f"{path}: field 'obs_dim' is {meta['obs_dim']}, the caller expects {expect_obs_dim}")
     if expect_act_dim is not None and int(meta["act_dim"]) != int(expect_act_dim):
@@ -313,7 +340,7 @@ def export_phc_plus(primitive_checkpoints: list, composer_checkpoint: str | os.P
         ckpt = read_checkpoint(path)
         if ckpt.get("actor_kind", "mlp") != "mlp":
             raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}; a primitive is an MLP actor")
-        meta = _meta_from_checkpoint(ckpt)
+        meta = _meta_from_checkpoint(ckpt, path)
         actor = _build_actor(path, meta, ckpt["ppo"]["actor"])
         tensors.update({f"primitive{k}.actor.{n}": v.detach().to(dtype).contiguous() for n, v in actor.state_dict().items()})
         norm = ckpt["ppo"]["obs_normalizer"]
@@ -427,6 +454,7 @@ def load_teacher(path: str | os.PathLike, device="cpu", expect_obs_dim: int | No
         raise ValueError(f"{path}: metadata field 'kind' is {meta.get('kind')!r}, expected "
                          f"{POLICY_KIND!r} or {PHC_PLUS_KIND!r}")
     teacher = _load_phc_plus(path, meta, tensors, device)
+    check_env_config(path, meta.get("env_config"))
     for name, want in (("obs_dim", expect_obs_dim), ("act_dim", expect_act_dim)):
         if want is not None and getattr(teacher, name) != int(want):
             raise ValueError(f"{path}: field {name!r} is {getattr(teacher, name)}, the caller expects {want}")
@@ -544,7 +572,7 @@ def load_primitive_stack(checkpoint_paths: list, device="cpu") -> PrimitiveStack
         ckpt = read_checkpoint(path, map_location="cpu")
         if ckpt.get("actor_kind", "mlp") != "mlp":
             raise ValueError(f"{path}: field 'actor_kind' is {ckpt['actor_kind']!r}; a primitive is an MLP actor")
-        meta = _meta_from_checkpoint(ckpt)
+        meta = _meta_from_checkpoint(ckpt, path)
         actors.append(_build_actor(path, meta, ckpt["ppo"]["actor"]))
         if meta["normalize_obs"]:
             norm = RunningNormalizer(meta["obs_dim"])

@@ -45,7 +45,7 @@ import torch
 from torch import nn
 
 from train.networks import mlp
-from train.policy import check_finite, load_checked_checkpoint, read_safetensors_with_meta
+from train.policy import check_env_config, check_finite, load_checked_checkpoint, read_safetensors_with_meta
 from warp_sim.io_atomic import atomic_write_bytes
 
 PULSE_KIND = "pulse"
@@ -510,4 +510,5 @@ def load_pulse(path: str | os.PathLike, device="cpu") -> PulseModel:
         if tuple(t.shape) != (nets.obs_dim,):
             raise ValueError(f"{path}: field {name!r} has shape {tuple(t.shape)}, expected ({nets.obs_dim},)")
         check_finite(path, name, t, nonnegative=name == "obs_var")
+    check_env_config(path, meta.get("env_config"))
     return PulseModel(nets, obs_mean, obs_var, meta, device=device)

@@ -47,7 +47,7 @@ def export_warm_start(checkpoint_path: str | os.PathLike, out_path: str | os.Pat
     for key in ("critic", "value_normalizer", "optimizer"):
         if key not in ppo:
             raise ValueError(f"{checkpoint_path}: field 'ppo.{key}' missing: not a training checkpoint")
-    policy_meta = _meta_from_checkpoint(ckpt)
+    policy_meta = _meta_from_checkpoint(ckpt, checkpoint_path)
     _build_actor(checkpoint_path, policy_meta, ppo["actor"])  # validates the actor's shapes
     tensors = {f"actor.{k}": v.detach().to(dtype).contiguous() for k, v in ppo["actor"].items()}
     tensors.update({f"critic.{k}": v.detach().to(dtype).contiguous() for k, v in ppo["critic"].items()})

@@ -145,3 +145,32 @@ def test_non_finite_weights_and_negative_variances_name_the_field(trained, tmp_p
     for read in (load_policy, lambda p: export_policy(p, tmp_path / "x.safetensors")):
         with pytest.raises(ValueError, match=r"nan\.pt: field 'actor\.net\.0\.bias' holds 1 non-finite"):
             read(tmp_path / "nan.pt")
+
+
+def test_header_fields_of_the_wrong_type_name_the_field(trained, tmp_path):
+    """A hand-edited header: a string where a number belongs is named with the file and field
+    (it failed in int() or deep in the env's construction)."""
+    _, ckpt_path = trained
+    for edit, message in ((lambda c: c.update(obs_dim="abc"), r"field 'obs_dim' is 'abc', expected an integer"),
+                          (lambda c: c["network"].update(actor_hidden="big"),
+                           r"field 'network.actor_hidden' is 'big', expected a list"),
+                          (lambda c: c["env_config"].update(physics_dt="fast"),
+                           r"field 'env_config': ImitationConfig: field 'physics_dt' is 'fast' \(str\), expected a "
+                           r"float"),
+                          (lambda c: c["env_config"].update(self_collision=1),
+                           r"field 'self_collision' is 1 \(int\), expected a bool")):
+        ckpt = torch.load(ckpt_path, weights_only=True)
+        edit(ckpt)
+        torch.save(ckpt, tmp_path / "edited.pt")
+        with pytest.raises(ValueError, match=message) as e:
+            load_policy(tmp_path / "edited.pt")
+        assert "edited.pt" in str(e.value)
+
+
+def test_recorded_env_config_reads_json_integers_of_float_fields():
+    from warp_sim.envs.config import ImitationConfig
+
+    cfg = ImitationConfig.from_dict({"physics_dt": 1, "substeps": 4.0, "k_pos": 100})
+    assert cfg.physics_dt == 1.0 and type(cfg.substeps) is int and cfg.substeps == 4
+    with pytest.raises(ValueError, match=r"field 'substeps' is 4.5 \(float\), expected a int"):
+        ImitationConfig.from_dict({"substeps": 4.5})

@@ -23,7 +23,9 @@ neutral body, in the model frame; the root rotation pivots about it).
 from __future__ import annotations
 
 import os
+import tokenize
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -56,7 +58,11 @@ MIN_FPS, MAX_FPS = 1.0, 1000.0  # accepted source frame rates
 def _framerate(data, path: str) -> float:
     for key in ("mocap_framerate", "mocap_frame_rate"):
         if key in data:
-            fr = float(np.asarray(data[key]).reshape(-1)[0])
+            values = np.asarray(data[key]).reshape(-1)
+            if values.size != 1 or values.dtype.kind not in "iuf":
+                raise AMASSError(f"{path}: field {key} must be one number (a frame rate), got "
+                                 f"{values.size} value(s) of dtype {values.dtype}")
+            fr = float(values[0])
             # outside this range resampling would allocate absurd frame counts (1e-9 fps: 1e10)
             if not (np.isfinite(fr) and MIN_FPS <= fr <= MAX_FPS):
                 raise AMASSError(f"{path}: field {key} must be a frame rate between {MIN_FPS:g} and "
@@ -120,13 +126,18 @@ def read_amass(path: str | os.PathLike, fps: float = 30.0) -> tuple[np.ndarray, 
             for key in ("poses", "trans"):
                 if key not in data:
                     raise AMASSError(f"{path}: missing field {key!r} (keys: {sorted(data.keys())})")
-            poses = np.asarray(data["poses"], dtype=np.float64)
-            trans = np.asarray(data["trans"], dtype=np.float64)
+            raw = {key: data[key] for key in ("poses", "trans")}
+            for key, array in raw.items():  # complex would drop its imaginary part; strings fail in asarray
+                if array.dtype.kind not in "iuf":
+                    raise AMASSError(f"{path}: field {key} must hold real numbers, got dtype {array.dtype}")
+            poses = np.asarray(raw["poses"], dtype=np.float64)
+            trans = np.asarray(raw["trans"], dtype=np.float64)
             fr = _framerate(data, path)
     except AMASSError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        # empty, truncated or bad-CRC archives surface as any of these
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, UnicodeDecodeError,
+            SyntaxError, tokenize.TokenError) as e:
+        # empty, truncated, bad-CRC or corrupt (compressed) archives, or a damaged .npy header, surface as any of these
         raise AMASSError(f"{path}: cannot read npz: {type(e).__name__}: {e}") from None
     if poses.ndim != 2 or poses.shape[1] < 66:
         raise AMASSError(f"{path}: field poses must be (N, >= 66), got {poses.shape}")

@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import tokenize
 import zipfile
 import zlib
 
@@ -193,10 +194,13 @@ class MotionData:
         path = str(path)
         try:
             data = cls._read(path)
-        except ValueError:
-            raise
-        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, UnicodeDecodeError) as e:
-            # empty, truncated, bad CRC, corrupt data or zip headers
+        except ValueError as e:
+            if path in str(e):  # ours, naming the file and field
+                raise
+            raise ValueError(f"{path}: cannot read motion cache: {e}") from None  # numpy's, on a damaged member
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, UnicodeDecodeError,
+                SyntaxError, tokenize.TokenError) as e:
+            # empty, truncated, bad CRC, corrupt data, zip headers or .npy headers (numpy parses them)
             raise ValueError(f"{path}: cannot read motion cache: {type(e).__name__}: {e}") from None
         data._check(path)
         return data

@@ -131,6 +131,24 @@ class ImitationConfig:
         if unknown:
             raise ValueError(f"ImitationConfig: unknown fields {unknown}")
         d = {**RECORDED_BEFORE_FIELD_EXISTED, **d}
+        # a recorded value of another type (a hand-edited file) would fail deep in a kernel launch
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        for name, value in d.items():
+            default = defaults[name]
+            if isinstance(default, bool):
+                ok = isinstance(value, bool)
+            elif isinstance(default, (int, float)):
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool) \
+                    and (isinstance(default, float) or float(value).is_integer())
+            elif isinstance(default, str):
+                ok = isinstance(value, str)
+            else:
+                ok = True  # None or a tuple: the constructor checks them
+            if not ok:
+                raise ValueError(f"ImitationConfig: field {name!r} is {value!r} ({type(value).__name__}), "
+                                 f"expected a {type(default).__name__} like its default {default!r}")
+            if type(default) is int:
+                d[name] = int(value)  # 4.0 from a JSON writer that prints floats
         if d.get("tracked_bodies") is not None:
             d["tracked_bodies"] = tuple(d["tracked_bodies"])
         return cls(**d)

@@ -141,3 +141,38 @@ def test_damaged_npz_gives_amass_error(tmp_path, case):
     with pytest.raises(amass.AMASSError) as ei:
         amass.read_amass(path)
     assert str(path) in str(ei.value)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("mocap_framerate", np.zeros(0), r"field mocap_framerate must be one number .*0 value\(s\)"),
+    ("mocap_framerate", np.array("30"), r"field mocap_framerate must be one number .*dtype <U2"),
+    ("poses", np.zeros((4, 156), np.complex128), r"field poses must hold real numbers, got dtype complex128"),
+    ("trans", np.full((4, 3), "a"), r"field trans must hold real numbers, got dtype <U1"),
+])
+def test_fields_of_the_wrong_kind_are_named(tmp_path, field, value, match):
+    clip = dict(poses=np.zeros((4, 156)), trans=np.zeros((4, 3)), mocap_framerate=np.array(30.0))
+    clip[field] = value
+    path = tmp_path / "odd.npz"
+    np.savez(path, **clip)
+    with pytest.raises(amass.AMASSError, match=match) as ei:
+        amass.read_amass(path)
+    assert str(path) in str(ei.value)
+
+
+def test_any_flipped_byte_of_a_compressed_clip_reads_the_same_or_names_the_file(tmp_path):
+    """AMASS ships np.savez_compressed archives: a flipped byte in a deflate stream is zlib's
+    error, in a zip header zipfile's; both are AMASSError naming the file."""
+    path = tmp_path / "c.npz"
+    rng = np.random.default_rng(1)
+    np.savez_compressed(path, poses=rng.normal(size=(8, 156)) * 0.1, trans=rng.normal(size=(8, 3)),
+                        mocap_framerate=np.array(30.0))
+    raw = path.read_bytes()
+    good, _ = amass.read_amass(path)
+    for i in range(0, len(raw), 3):
+        path.write_bytes(raw[:i] + bytes([raw[i] ^ 0x5A]) + raw[i + 1:])
+        try:
+            q, _ = amass.read_amass(path)
+        except amass.AMASSError as e:
+            assert str(path) in str(e), (i, e)
+        else:
+            assert q.shape == good.shape, i  # a flip in a value that still reads: same layout
