@@ -113,7 +113,9 @@ def main(argv=None) -> int:
         raise SystemExit(str(e)) from None
     print(text, end="")
     if args.out:
-        pathlib.Path(args.out).write_text(text)
+        from warp_sim.io_atomic import atomic_write_text
+
+        atomic_write_text(args.out, text)
     return 0
 
 

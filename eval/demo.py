@@ -52,11 +52,27 @@ def main(argv=None) -> int:
     if args.worlds < 1 or args.fallen < 0 or not args.pulse_seconds > 0:
         print("error: need --worlds >= 1, --fallen >= 0 and --pulse-seconds > 0", file=sys.stderr)
         return 2
+    from train.cli import check_device
+
+    try:
+        check_device(args.device)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.pulse is None:
         args.pulse = str(DEFAULT_PULSE) if DEFAULT_PULSE.is_file() else "none"
     if args.pulse.lower() != "none" and not pathlib.Path(args.pulse).is_file():
         print(f"error: no PULSE model at {args.pulse} (pass --pulse none to skip the random motion)", file=sys.stderr)
         return 2
+    pulse_model = None
+    if args.pulse.lower() != "none":  # a wrong file is named now, not after the three other stages
+        from train.pulse import load_pulse
+
+        try:
+            pulse_model = load_pulse(args.pulse, args.device)
+        except ValueError as e:
+            print(f"error: {e} (pass --pulse none to skip the random motion)", file=sys.stderr)
+            return 2
 
     import numpy as np
     import torch
@@ -177,7 +193,8 @@ def main(argv=None) -> int:
     print(f"USD stage: {usd_path}")
     print(f"video ({n} frames, world 0: {names[clip_ids[0]]}): {out / 'demo.mp4'}")
     if stages == 4:
-        rc = random_motion(args.pulse, motions, clip_ids[0], names[clip_ids[0]], args.pulse_seconds, args.device, out)
+        rc = random_motion(args.pulse, pulse_model, motions, clip_ids[0], names[clip_ids[0]], args.pulse_seconds,
+                           args.device, out)
         if rc != 0:
             return rc
     print(CREDIT)
@@ -187,27 +204,28 @@ def main(argv=None) -> int:
 PULSE_WORLDS = 2
 
 
-def random_motion(model_path, motions, clip: int, clip_name: str, seconds: float, device, out: pathlib.Path) -> int:
+def random_motion(model_path, model, motions, clip: int, clip_name: str, seconds: float, device,
+                  out: pathlib.Path) -> int:
     """Stage 4: PULSE_WORLDS humanoids from frame 0 of ``clip``, each acting on z drawn from the
-    prior every control step (eval.generate, seed 0); prints their statistics and writes
-    generate.usdc, generate.mp4 and generate.json under ``out``."""
+    prior of ``model`` (train.pulse.load_pulse of ``model_path``) every control step
+    (eval.generate, seed 0); prints their statistics and writes generate.usdc, generate.mp4 and
+    generate.json under ``out``."""
     from eval.generate import export_run, generate
-    from train.pulse import load_pulse
+    from warp_sim.io_atomic import atomic_write_text
 
     print(f"[4/4] random motion from the PULSE prior of {model_path}: {PULSE_WORLDS} humanoids from the start "
           f"pose of {clip_name}, {seconds:g} s, no reference", flush=True)
     try:
-        model = load_pulse(model_path, device)
         run = generate(model, str(motions), seconds, 0, PULSE_WORLDS, start="standing", clip=clip, device=device)
     except (FileNotFoundError, ValueError) as e:
-        print(f"error: {model_path}: {e}", file=sys.stderr)
+        print(f"error: {e}", file=sys.stderr)
         return 2
     stats, usd, video = export_run(run, out)
     summary = {"model": str(model_path), "clip": clip_name, "seconds": seconds, "seed": 0,
                "per_world": [{k: (round(v, 2) if isinstance(v, float) else v) for k, v in r.items()}
                              for r in stats["per_world"]],
                "diversity_root_m": stats["diversity_root_m"]}
-    (out / "generate.json").write_text(json.dumps(summary, indent=1))
+    atomic_write_text(out / "generate.json", json.dumps(summary, indent=1) + "\n")
     for w, r in enumerate(stats["per_world"]):
         if r["diverged_step"] is not None:
             print(f"      world {w}: the simulator flagged it diverged at step {r['diverged_step']}")

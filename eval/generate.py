@@ -201,10 +201,16 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True)
     args = p.parse_args(argv)
-    if args.worlds < 1 or not args.seconds > 0 or args.noise_scale < 0:
+    if args.worlds < 1 or not args.seconds > 0 or not 0 <= args.noise_scale < float("inf"):  # NaN fails too
         raise SystemExit("error: need --worlds >= 1, --seconds > 0 and --noise-scale >= 0")
     if not pathlib.Path(args.motions).is_file():
         raise SystemExit(f"error: {args.motions}: no such motion file")
+    from train.cli import check_device
+
+    try:
+        check_device(args.device)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
 
     from train.pulse import load_pulse
 
@@ -231,7 +237,9 @@ def main(argv=None) -> int:
                            "horizontal root distance (m)"),
         "usd": str(usd), "video": video, **stats,
     }
-    (out / "stats.json").write_text(json.dumps(_finite_or_none(summary), indent=1))
+    from warp_sim.io_atomic import atomic_write_text
+
+    atomic_write_text(out / "stats.json", json.dumps(_finite_or_none(summary), indent=1) + "\n")
     up = [r["seconds_up"] for r in stats["per_world"]]
     print(f"{args.worlds} worlds, {args.seconds} s: seconds up {up}, diversity {stats['diversity_root_m']} m; "
           f"wrote {out / 'stats.json'}")

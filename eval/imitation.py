@@ -262,7 +262,9 @@ def main(argv=None) -> dict:
     for flag, path in (("--ckpt", args.ckpt), ("--motions", args.motions)):
         if not os.path.isfile(path):
             raise SystemExit(f"{flag}: no such file {path}")
-    device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
+    from train.cli import check_device
+
+    device = check_device(args.device) if args.device else ("cuda:0" if torch.cuda.is_available() else "cpu")
     t0 = time.perf_counter()
     policy = load_any_policy(args.ckpt, device)
     library = _load_library(args.motions, device, None if args.split == "all" else args.split)
@@ -306,4 +308,6 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from train.cli import run_main
+
+    sys.exit(run_main(main))  # a bad file or field: one line naming it, exit status 2

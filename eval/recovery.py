@@ -131,3 +131,10 @@ def format_recovery(results: dict) -> str:
         lines.append(f"{mode:8}{100 * r['success']:11.2f}{t:>13}{r['episodes']:>10}{r['time_limit_s']:9.2f}"
                      f"{r['distance']:10.2f}")
     return "\n".join(lines)
+
+
+if __name__ == "__main__":  # the command line is eval.imitation's; say so rather than exit quietly
+    import sys
+
+    sys.exit("eval.recovery is a library: run `python -m eval.imitation --ckpt CKPT --motions MOTIONS "
+             "--recovery fallen|far|both` for the recovery metric")

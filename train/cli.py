@@ -24,6 +24,29 @@ def run_main(main) -> int:
     return 0
 
 
+def check_device(device: str) -> str:
+    """``device`` when torch and Warp can both run on it here ("cpu", "cuda" or "cuda:N" of a
+    present GPU), else a ValueError saying why (a name like "gpu7" was torch's RuntimeError, a
+    CUDA device on a CPU-only torch an AssertionError, both deep in the first tensor)."""
+    import re
+
+    import torch
+
+    if device == "cpu":
+        return device
+    match = re.fullmatch(r"cuda(?::(\d+))?", device)
+    if match is None:
+        raise ValueError(f"--device {device!r}: expected cpu, cuda or cuda:N")
+    if not torch.cuda.is_available():
+        build = "a CPU-only build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}"
+        raise ValueError(f"--device {device}: torch ({torch.__version__}, {build}) finds no CUDA device here; "
+                         "give --device cpu")
+    index = int(match.group(1) or 0)
+    if index >= torch.cuda.device_count():
+        raise ValueError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return device
+
+
 def given_flags(argv: list[str] | None) -> set[str]:
     """The long flags of a command line, without dashes and values, '_' read as '-': e.g.
     {"env.action-mode", "env.no-zero-out-far", "num-worlds"}. A trainer tells a setting given on

@@ -125,6 +125,9 @@ class RunConfig:
             raise ValueError(f"RunConfig.critic_warmup must be >= 0, got {self.critic_warmup}")
         if self.checkpoint_every < 0 or self.log_every < 1:
             raise ValueError("RunConfig: checkpoint_every must be >= 0 and log_every >= 1")
+        for name in ("max_iterations", "max_samples", "time_limit"):  # -5 trained nothing and exited 0
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"RunConfig.{name} must be >= 0 (0: no limit), got {getattr(self, name)}")
         if self.step_layout not in get_args(StepLayout):
             raise ValueError(f"RunConfig.step_layout must be one of {get_args(StepLayout)}, got {self.step_layout!r}")
 

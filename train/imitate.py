@@ -19,6 +19,7 @@ Several GPUs (docs/training.md): torchrun --standalone --nproc_per_node N -m tra
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
 import time
 from typing import Annotated
@@ -138,9 +139,10 @@ def join_ranks(cfg):
     when done."""
     from train import distributed
 
-    if torch.device(cfg.run.device).type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"RunConfig.device is {cfg.run.device!r} but torch finds no CUDA device here: "
-                         "give --device cpu")
+    from train.cli import check_device
+
+    several = int(os.environ.get("WORLD_SIZE", "1")) > 1  # then distributed.init gives each rank its GPU
+    check_device(cfg.run.device.split(":")[0] if several else cfg.run.device)
     device = distributed.init(cfg.run.device)
     if device != cfg.run.device:
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=device))

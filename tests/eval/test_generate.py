@@ -152,6 +152,11 @@ def test_bad_inputs_name_the_file(tmp_path, files):
     torch.save(ckpt, tmp_path / "residual.pt")
     with pytest.raises(SystemExit, match=r"residual.pt: the model acts in action mode 'residual'"):
         generate.main(["--model", str(tmp_path / "residual.pt"), *base])
+    for scale in ("nan", "inf", "-1"):  # NaN passed a "< 0" check and ran, writing noise_scale null
+        with pytest.raises(SystemExit, match="--noise-scale >= 0"):
+            generate.main(["--model", str(model), *base, "--noise-scale", scale])
+    with pytest.raises(SystemExit, match=r"--device 'gpu7': expected cpu, cuda or cuda:N"):
+        generate.main(["--model", str(model), *base, "--device", "gpu7"])
 
 
 def test_demo_shows_random_motion_from_a_pulse_model(tmp_path, files):

@@ -188,3 +188,23 @@ def test_resume_from_a_truncated_checkpoint_names_it(tmp_path, monkeypatch):
     latest.write_bytes(latest.read_bytes()[: latest.stat().st_size // 2])
     with pytest.raises(ValueError, match=r"latest\.pt: not a readable training checkpoint .*ckpt_000002\.pt the last"):
         imitate.main(small + ["--max-iterations", "3", "--resume"])
+
+
+def test_device_and_limit_flags_are_checked_before_any_work():
+    import torch
+
+    from train.cli import check_device
+    from train.config import RunConfig
+
+    assert check_device("cpu") == "cpu"
+    with pytest.raises(ValueError, match=r"--device 'gpu7': expected cpu, cuda or cuda:N"):
+        check_device("gpu7")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="finds no CUDA device here; give --device cpu"):
+            check_device("cuda:0")
+    else:
+        with pytest.raises(ValueError, match="CUDA device"):
+            check_device(f"cuda:{torch.cuda.device_count()}")
+    for name, value in (("max_iterations", -5), ("max_samples", -1), ("time_limit", float("nan"))):
+        with pytest.raises(ValueError, match=rf"RunConfig.{name} must be >= 0"):
+            RunConfig(**{name: value})
