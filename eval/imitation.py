@@ -262,6 +262,14 @@ def main(argv=None) -> dict:
     for flag, path in (("--ckpt", args.ckpt), ("--motions", args.motions)):
         if not os.path.isfile(path):
             raise SystemExit(f"{flag}: no such file {path}")
+    if args.out:  # before the evaluation, not after it: its folder is made now and must take the file
+        folder = os.path.dirname(os.path.abspath(args.out))
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as e:
+            raise SystemExit(f"--out {args.out}: cannot make its folder ({e.strerror})") from None
+        if os.path.isdir(args.out) or not os.access(folder, os.W_OK):
+            raise SystemExit(f"--out {args.out}: not a writable file path")
     from train.cli import check_device
 
     device = check_device(args.device) if args.device else ("cuda:0" if torch.cuda.is_available() else "cpu")

@@ -170,6 +170,19 @@ def test_main_rejects_missing_files(tmp_path):
         imitation.main(["--ckpt", str(tmp_path / "none.pt"), "--motions", str(tmp_path / "m.npz")])
 
 
+def test_main_rejects_a_bad_out_path_and_device_before_evaluating(tmp_path):
+    for name in ("c.pt", "m.npz"):
+        (tmp_path / name).write_bytes(b"x")  # never read: the flags are checked first
+    (tmp_path / "blocker").write_text("a file where a folder is needed")
+    base = ["--ckpt", str(tmp_path / "c.pt"), "--motions", str(tmp_path / "m.npz")]
+    with pytest.raises(SystemExit, match="--out .*cannot make its folder"):
+        imitation.main(base + ["--out", str(tmp_path / "blocker" / "metrics.json")])
+    with pytest.raises(SystemExit, match="not a writable file path"):
+        imitation.main(base + ["--out", str(tmp_path)])
+    with pytest.raises(ValueError, match=r"--device 'gpu7': expected cpu, cuda or cuda:N"):
+        imitation.main(base + ["--device", "gpu7"])
+
+
 # --- the real environment, once it is in the tree -----------------------------------------------
 
 def _real_env_or_skip():
