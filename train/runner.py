@@ -135,7 +135,8 @@ def trim_jsonl(path: pathlib.Path, iteration: int) -> int:
             record = json.loads(line)
         except ValueError:
             record = None
-        if isinstance(record, dict) and int(record.get("iteration", 0)) <= iteration:
+        if isinstance(record, dict) and isinstance(record.get("iteration", 0), int) \
+                and record.get("iteration", 0) <= iteration:
             kept.append(line)
         else:
             dropped += 1
