@@ -355,6 +355,7 @@ class MotionLibrary:
         import torch
         import warp as wp
 
+        self.source = "motion data"  # the cache file's path when load() made it, for messages
         if data.num_clips == 0:
             raise ValueError("motion library has no clips")
         data._check("motion data")  # the same shape checks as a cache file gets: kernels index by them
@@ -395,7 +396,9 @@ class MotionLibrary:
             data = data.subset(data.clip_split == split_code(split))
             if data.num_clips == 0:
                 raise ValueError(f"{path}: the motion cache has no clips in split {split!r}")
-        return cls(data, device=device)
+        lib = cls(data, device=device)
+        lib.source = str(path)
+        return lib
 
     @property
     def num_clips(self) -> int:

@@ -108,8 +108,9 @@ class ImitationEnv:
             raise ValueError(f"motion library is on {motions.device}, the env on {sim.device}")
         m = self.model
         if motions.num_bodies != m.nbody or motions.num_dofs != m.nv - 6:
-            raise ValueError(f"motion library has {motions.num_bodies} bodies / {motions.num_dofs} dofs, "
-                             f"the model {m.nbody} / {m.nv - 6}")
+            raise ValueError(f"{getattr(motions, 'source', 'motion library')}: {motions.num_bodies} bodies / "
+                             f"{motions.num_dofs} dofs, the model {m.nbody} / {m.nv - 6} (a cache built for "
+                             "another humanoid?)")
         self.num_worlds = W = int(num_worlds)
         self.auto_reset = (not cfg.use_eval_rule) if auto_reset is None else bool(auto_reset)
         nb, nd, dev = m.nbody, m.nv - 6, self.wp_device

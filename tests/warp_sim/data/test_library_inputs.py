@@ -257,3 +257,14 @@ def test_split_names():
     assert library.amass_subset_split("data/mine/x_poses") == (None, None)
     with pytest.raises(ValueError, match="split must be one of 'train', 'test', 'valid'"):
         library.split_code("val")
+
+
+def test_a_cache_of_another_humanoid_is_named_by_the_env(tmp_path):
+    """A cache that loads (its shapes agree with each other) but holds 3 bodies: the env says
+    which file does not fit its humanoid."""
+    from warp_sim.envs import ImitationEnv
+
+    path = tmp_path / "three_bodies.npz"
+    _tiny_data().save(path)
+    with pytest.raises(ValueError, match=r"three_bodies\.npz: 3 bodies / 4 dofs, the model 24 / 69"):
+        ImitationEnv(str(path), 1, device="cpu")
