@@ -154,3 +154,30 @@ def test_replay_buffer_sample_draws_only_stored_rows():
     sample = buf.sample(500)
     assert sample.shape == (500, 1)
     assert set(sample[:, 0].tolist()) == {1.0, 2.0, 3.0}  # never an empty (zero) slot
+
+
+def test_minibatch_loss_scores_the_agent_rows_and_replayed_ones_as_fake(monkeypatch):
+    """The fake half of the discriminator's batch: this rollout's agent rows, then as many drawn
+    from the replay buffer (ASE/PHC's replay), once the buffer holds any."""
+    import train.amp as amp_module
+    from train.amp import AMP, AMPConfig
+
+    amp = AMP(amp_obs_dim=2, horizon=2, num_worlds=3, cfg=AMPConfig(amp_minibatch=4, disc_hidden=(4,), demo_source="reference"))
+    amp.agent_obs.fill_(1.0)
+    amp.demo_obs.fill_(-1.0)
+    seen = {}
+    real_loss = amp_module.discriminator_loss
+
+    def spy(disc, demo, agent, cfg):
+        seen["demo"], seen["agent"] = demo.clone(), agent.clone()
+        return real_loss(disc, demo, agent, cfg)
+
+    monkeypatch.setattr(amp_module, "discriminator_loss", spy)
+    idx = torch.arange(6)
+    amp.prepare_update()  # replay empty: the agent rows twice
+    amp.minibatch_loss(idx)
+    assert seen["agent"].shape == (8, 2) and torch.all(seen["agent"] == 1.0) and torch.all(seen["demo"] == -1.0)
+    amp.replay.insert(torch.full((5, 2), 7.0))
+    amp.prepare_update()
+    amp.minibatch_loss(idx)
+    assert torch.all(seen["agent"][:4] == 1.0) and torch.all(seen["agent"][4:] == 7.0)

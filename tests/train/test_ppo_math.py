@@ -156,3 +156,24 @@ def test_loading_an_older_checkpoint_keeps_the_fused_adam_and_the_rate_tensor():
     assert all(g["lr"] is ppo._lr for g in ppo.optimizer.param_groups)
     assert math.isclose(ppo.learning_rate, 3e-5, rel_tol=1e-6)
     assert old["optimizer"]["param_groups"][0]["fused"] is None  # the caller's dict is not changed
+
+
+def test_update_loss_is_surrogate_plus_weighted_value_and_bounds():
+    """The minibatch loss PPO descends: surrogate + critic_coef * value + bounds_coef * bounds
+    (facts.md: 5 and 10 in the public code; other weights here so a dropped weight shows)."""
+    torch.manual_seed(1)
+    cfg = PPOConfig(horizon=4, minibatch_size=4, mini_epochs=2, learning_rate=1e-3, critic_coef=3.0,
+                    bounds_loss_coef=2.0, lr_schedule="constant")
+    ppo = PPO(obs_dim=3, act_dim=2, num_worlds=2, cfg=cfg,
+              network=NetworkConfig(actor_hidden=(8,), critic_hidden=(8,)))
+    with torch.no_grad():
+        ppo.actor.net[-1].bias.fill_(1.5)  # means beyond the soft bound: the bounds term is not zero
+    info = {"truncated": torch.zeros(2, dtype=torch.bool), "terminated": torch.zeros(2, dtype=torch.bool)}
+    for _ in range(4):
+        ppo.act(torch.randn(2, 3))
+        ppo.process_step(torch.randn(2), torch.zeros(2, dtype=torch.bool), info)
+    ppo.compute_returns(torch.randn(2, 3))
+    s = {k: float(v) for k, v in ppo.update().items()}
+    assert s["bounds"] > 1e-3 and s["value"] > 1e-3
+    expected = s["surrogate"] + 3.0 * s["value"] + 2.0 * s["bounds"]
+    assert math.isclose(s["loss"], expected, rel_tol=1e-5, abs_tol=1e-6), (s, expected)

@@ -3,6 +3,7 @@ distillation of a small frozen teacher, prior sampling, export round trip, exact
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -644,3 +645,38 @@ def test_vq_resume_continues_to_the_same_numbers(tmp_path, teacher_path):
     assert sum(r["vq_restarted"] for r in a) > 0
     for key in ("loss/action", "loss/vq", "vq_used", "vq_restarted"):
         assert [r[key] for r in a] == [r[key] for r in b], key
+
+
+def test_loss_terms_are_kl_of_posterior_to_prior_and_weighted_sum(tmp_path, teacher_path, monkeypatch):
+    """losses(): KL(q || prior) with the posterior first (gaussian_kl is not symmetric), the
+    reparameterised z = mu_e + exp(lv_e / 2) * eps, and loss = action + beta * kl + alpha * regu."""
+    torch.manual_seed(3)
+    d = PulseDistiller(SelfGoalEnv(32), load_teacher(teacher_path), _cfg(tmp_path, 1, alpha=0.5))
+    T, B = 4, 512
+    obs, teacher = torch.randn(T, B, 4), torch.randn(T, B, 2)
+    first = torch.zeros(T, B, dtype=torch.bool)
+    nets = d.nets
+    with torch.no_grad():
+        x = d.normalize(obs)
+        mu_p, lv_p = nets.prior(nets.self_part(x))
+        mu_e, lv_e = nets.posterior(x, prior_mu=mu_p)
+    terms = d.losses(obs, teacher, first, beta=0.25)
+    kl = gaussian_kl(mu_e, lv_e, mu_p, lv_p).mean()
+    assert not torch.isclose(kl, gaussian_kl(mu_p, lv_p, mu_e, lv_e).mean(), rtol=1e-3)  # the order matters here
+    assert torch.isclose(terms["kl"], kl, rtol=1e-5), (terms["kl"], kl)
+    expected = terms["action"] + 0.25 * terms["kl"] + terms["vq"] + 0.5 * terms["regu"]
+    assert torch.isclose(terms["loss"], expected, rtol=1e-6), (terms["loss"], expected)
+    # the noise of z: a posterior of log-variance -2 (std 0.37) gives z - mu of std 0.37, not exp(-2)
+    seen = {}
+    real_decode = nets.decode
+
+    def spy(s, z):
+        seen["z"] = z.detach().clone()
+        return real_decode(s, z)
+
+    monkeypatch.setattr(nets, "posterior", lambda x, prior_mu=None: (torch.zeros(*x.shape[:-1], 4),
+                                                                      torch.full((*x.shape[:-1], 4), -2.0)))
+    monkeypatch.setattr(nets, "decode", spy)
+    d.losses(obs, teacher, first, beta=0.25)
+    std = float(seen["z"].std())
+    assert abs(std - math.exp(-1.0)) < 0.02, std

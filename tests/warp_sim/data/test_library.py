@@ -214,3 +214,17 @@ def test_cli_builds_real_cmu_clips(tmp_path):
     assert report["summary"]["clips_accepted"] + report["summary"]["clips_rejected"] == 4
     for c in report["accepted"]:
         assert c["retarget_error_mean_m"] < 0.03
+
+
+def test_interpolation_takes_the_short_way_between_sign_flipped_frames(data):
+    """q and -q are one rotation: a library whose stored quaternions change sign from frame to
+    frame (a cache from another writer) interpolates the same rotations as a continuous one."""
+    import copy
+
+    flipped = copy.deepcopy(data)
+    flipped.body_quat[1::2] *= -1.0
+    lib, ref_lib = library.MotionLibrary(flipped, device="cpu"), library.MotionLibrary(data, device="cpu")
+    ids = torch.zeros(8, dtype=torch.int64)
+    times = torch.tensor([(k + 0.5) / float(data.clip_fps[0]) for k in range(8)])  # between frames
+    got, want = lib.get_state(ids, times).body_quat.clone(), ref_lib.get_state(ids, times).body_quat
+    assert float(torch.abs((got * want).sum(-1)).min()) > 1 - 1e-6

@@ -206,6 +206,17 @@ def launch_reward(env, ref_pos, ref_quat, ref_lin, ref_ang, progress, recovery_l
 
 
 # --- 1. shapes and dtypes ---------------------------------------------------------------------
+def test_defaults_match_the_public_code():
+    """The reward, energy, termination and control settings of facts.md (the released PHC
+    config): the numpy oracles read their weights from the config, so only this pins them."""
+    c = ImitationConfig()
+    assert (c.w_pos, c.w_rot, c.w_vel, c.w_ang_vel) == (0.5, 0.3, 0.1, 0.1)
+    assert (c.k_pos, c.k_rot, c.k_vel, c.k_ang_vel) == (100.0, 10.0, 0.1, 0.1)
+    assert (c.reward_form, c.energy_form, c.energy_coef) == ("mse", "abs_power", 5.0e-4)
+    assert (c.termination_distance, c.self_collision, c.action_mode) == (0.25, True, "phc")
+    assert (c.physics_dt, c.substeps) == (1.0 / 120.0, 4) and abs(c.control_dt - 1.0 / 30.0) < 1e-12
+
+
 @pytest.mark.parametrize("cfg, goal_dim", [({}, 576), ({"goal_form": "keypoints"}, 216),
                                            ({"tracked_bodies": VR_BODIES}, 72)])
 def test_shapes_and_dtypes(motions_path, cfg, goal_dim):
