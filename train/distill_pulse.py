@@ -38,9 +38,9 @@ from train.ppo import configure_precision
 from train.pulse import (PULSE_CHECKPOINT_KIND, PulseNetConfig, PulseNets, _net_meta, action_loss, annealed_beta,
                          export_pulse, gaussian_kl, latent_regu, quantize, read_pulse_checkpoint,
                          vq_losses)
-from train.runner import (EpisodeStats, _to_plain, append_jsonl, fresh_rank_envs, git_revision, local_stop_reason,
-                          note_config_changes, note_step_layout_change, rank_state_path, ranks_restore_together,
-                          read_rank_state, save_atomic, trim_jsonl)
+from train.runner import (EpisodeStats, _to_plain, append_jsonl, eval_due_seconds, fresh_rank_envs, git_revision,
+                          local_stop_reason, note_config_changes, note_step_layout_change, rank_state_path,
+                          ranks_restore_together, read_rank_state, resume_metrics_log, save_atomic)
 from warp_sim.envs.config import ACTION_MAPPING_FIELDS, ImitationConfig
 from warp_sim.io_atomic import atomic_write_text
 
@@ -448,10 +448,9 @@ class PulseDistiller:
     _STOP_REASONS = (None, "max_iterations", "max_samples", "time_limit")
 
     def _stop_reason(self) -> str | None:
-        every = self.run_cfg.eval_every
-        eval_due = self._eval_seconds if every and (self.iteration + 1) % every == 0 else 0.0
         reason = local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
-                                   self.start_time, self._save_seconds, eval_due)
+                                   self.start_time, self._save_seconds,
+                                   eval_due_seconds(self.run_cfg, self.iteration, self._eval_seconds))
         if self.world_size > 1:  # the ranks' clocks differ: all stop together when any one would
             code = torch.tensor([self._STOP_REASONS.index(reason)], dtype=torch.int64, device=self.device)
             reason = self._STOP_REASONS[int(distributed.all_reduce_max_(code).item())]
@@ -475,10 +474,7 @@ class PulseDistiller:
             self.load(latest)
             if self.is_main:
                 print(f"[pulse] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
-                dropped = trim_jsonl(self.out_dir / "metrics.jsonl", self.iteration)
-                if dropped:
-                    print(f"[pulse] dropped {dropped} line(s) of metrics.jsonl past iteration {self.iteration} "
-                          f"(logged after the checkpoint; this run logs them again)")
+                resume_metrics_log(self.out_dir, self.iteration, "pulse")
         else:
             if self.miner is not None:
                 self.env.set_clip_weights(self.miner.weights().to(torch.float32))

@@ -145,6 +145,20 @@ def trim_jsonl(path: pathlib.Path, iteration: int) -> int:
     return dropped
 
 
+def resume_metrics_log(out_dir: pathlib.Path, iteration: int, who: str) -> None:
+    """A resumed run's metrics.jsonl cut back to its checkpoint (trim_jsonl), said when it was."""
+    dropped = trim_jsonl(out_dir / "metrics.jsonl", iteration)
+    if dropped:
+        print(f"[{who}] dropped {dropped} line(s) of metrics.jsonl past iteration {iteration} "
+              f"(logged after the checkpoint; this run logs them again)")
+
+
+def eval_due_seconds(run, iteration: int, slowest_eval: float) -> float:
+    """The time to allow for an evaluation after iteration ``iteration + 1``: the slowest so far
+    (with its mining round) when RunConfig ``run`` evaluates then, else 0."""
+    return slowest_eval if run.eval_every and (iteration + 1) % run.eval_every == 0 else 0.0
+
+
 def local_stop_reason(run, iteration: int, samples: int, iteration_seconds: list[float], start_time: float,
                       save_seconds: float, extra_seconds: float = 0.0) -> str | None:
     """Why this process should stop now under RunConfig ``run`` (None: go on). The time limit
@@ -666,13 +680,8 @@ class Runner:
 
     def _local_stop_reason(self) -> str | None:
         return local_stop_reason(self.run_cfg, self.iteration, self.samples, self.iteration_seconds,
-                                 self.start_time, self._save_seconds, self._eval_due_seconds())
-
-    def _eval_due_seconds(self) -> float:
-        """The slowest evaluation (with its mining round) so far when the next iteration ends in
-        one, else 0."""
-        every = self.run_cfg.eval_every
-        return self._eval_seconds if every and (self.iteration + 1) % every == 0 else 0.0
+                                 self.start_time, self._save_seconds,
+                                 eval_due_seconds(self.run_cfg, self.iteration, self._eval_seconds))
 
     def collect_rollout(self) -> None:
         """horizon env steps with the sampling policy, then the returns (GAE)."""
@@ -718,10 +727,7 @@ class Runner:
             self.load(latest)
             if self.is_main:
                 print(f"[runner] resumed from {latest} at iteration {self.iteration}, {self.samples} samples")
-                dropped = trim_jsonl(self.out_dir / "metrics.jsonl", self.iteration)
-                if dropped:
-                    print(f"[runner] dropped {dropped} line(s) of metrics.jsonl past iteration {self.iteration} "
-                          f"(logged after the checkpoint; this run logs them again)")
+                resume_metrics_log(self.out_dir, self.iteration, "runner")
         else:
             if run.init_from:
                 self.warm_start(run.init_from)
