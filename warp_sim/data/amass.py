@@ -23,13 +23,11 @@ neutral body, in the model frame; the root rotation pivots about it).
 from __future__ import annotations
 
 import os
-import tokenize
-import zipfile
-import zlib
 
 import numpy as np
 
 from . import rotations as rot
+from .library import NPZ_READ_ERRORS
 from .retarget import qpos_from_rotations
 
 SMPL_BONE_ORDER = [
@@ -135,9 +133,7 @@ def read_amass(path: str | os.PathLike, fps: float = 30.0) -> tuple[np.ndarray, 
             fr = _framerate(data, path)
     except AMASSError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, UnicodeDecodeError,
-            SyntaxError, tokenize.TokenError) as e:
-        # empty, truncated, bad-CRC or corrupt (compressed) archives, or a damaged .npy header, surface as any of these
+    except (ValueError, *NPZ_READ_ERRORS) as e:  # an empty, truncated or otherwise damaged archive
         raise AMASSError(f"{path}: cannot read npz: {type(e).__name__}: {e}") from None
     if poses.ndim != 2 or poses.shape[1] < 66:
         raise AMASSError(f"{path}: field poses must be (N, >= 66), got {poses.shape}")

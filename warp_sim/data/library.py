@@ -38,6 +38,14 @@ import numpy as np
 from ..io_atomic import atomic_open
 from . import rotations as rot
 
+# What np.load and its NpzFile raise on a damaged archive, besides ValueError: empty or truncated
+# (OSError, EOFError), bad CRC or zip header (BadZipFile, NotImplementedError for a garbled
+# compression method, UnicodeDecodeError for a garbled member name), a corrupt deflate stream
+# (zlib.error), a corrupt .npy header (numpy parses it with tokenize and ast). The npz readers
+# (this cache, AMASS clips) turn them into errors naming the file.
+NPZ_READ_ERRORS = (OSError, EOFError, zipfile.BadZipFile, NotImplementedError, UnicodeDecodeError, zlib.error,
+                   SyntaxError, tokenize.TokenError)
+
 CACHE_VERSION = 1
 SPLIT_TRAIN = 0
 SPLIT_TEST = 1
@@ -198,9 +206,7 @@ class MotionData:
             if path in str(e):  # ours, naming the file and field
                 raise
             raise ValueError(f"{path}: cannot read motion cache: {e}") from None  # numpy's, on a damaged member
-        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, UnicodeDecodeError,
-                SyntaxError, tokenize.TokenError) as e:
-            # empty, truncated, bad CRC, corrupt data, zip headers or .npy headers (numpy parses them)
+        except NPZ_READ_ERRORS as e:
             raise ValueError(f"{path}: cannot read motion cache: {type(e).__name__}: {e}") from None
         data._check(path)
         return data
