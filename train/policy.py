@@ -22,6 +22,7 @@ composer_activation. The action is sum_k w_k(obs) * mu_k(obs).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import pathlib
@@ -200,8 +201,6 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
                   dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
     """Write the act-only weights of a training checkpoint (.pt), or of a warm-start file
     (train/warm_start.py, .safetensors), as safetensors (atomically)."""
-    from safetensors.torch import save
-
     if pathlib.Path(checkpoint_path).suffix == ".safetensors":
         meta, actor_state, obs_mean, obs_var = _load_safetensors(pathlib.Path(checkpoint_path))
     else:
@@ -213,7 +212,28 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
     tensors = {f"actor.{k}": v.detach().to(dtype).contiguous() for k, v in actor.state_dict().items()}
     tensors["obs_mean"] = obs_mean.to(torch.float32).contiguous()
     tensors["obs_var"] = obs_var.to(torch.float32).contiguous()
-    data = save(tensors, metadata={"policy": json.dumps(meta)})
+    return write_safetensors(out_path, tensors, {"policy": json.dumps(meta)})
+
+
+# Metadata key of the SHA-256 of a file's tensor bytes. safetensors itself stores no checksum, so
+# without it a flipped bit in a weight loads silently as a different policy.
+DIGEST_FIELD = "sha256"
+
+
+def _tensor_bytes(data: bytes) -> bytes:
+    """The tensor-data section of a serialized safetensors file (after the u64 length and header)."""
+    header_len = int.from_bytes(data[:8], "little")
+    return data[8 + header_len:]
+
+
+def write_safetensors(out_path: str | os.PathLike, tensors: dict, metadata: dict) -> pathlib.Path:
+    """Serialize tensors with string metadata plus the SHA-256 of the tensor bytes, atomically.
+    The tensor section does not depend on the metadata, so the digest of a first serialization
+    is the digest of the file written."""
+    from safetensors.torch import save
+
+    digest = hashlib.sha256(_tensor_bytes(save(tensors, metadata=metadata))).hexdigest()
+    data = save(tensors, metadata={**metadata, DIGEST_FIELD: digest})
     out_path = pathlib.Path(out_path)
     atomic_write_bytes(out_path, data)
     return out_path
@@ -221,16 +241,24 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
 
 def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tuple[dict, dict]:
     """(metadata `field` parsed as a JSON object, tensors) of a safetensors file; errors name the
-    file and the field. The one reader of our exports (policies, PHC+ and PULSE models)."""
+    file and the field. The one reader of our exports (policies, PHC+ and PULSE models). A file
+    with a digest (every export since it was added) must match it; older files carry none."""
     from safetensors import SafetensorError, safe_open
     from safetensors.torch import load
 
     try:
-        tensors = load(path.read_bytes())
+        data = path.read_bytes()
+        tensors = load(data)
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata() or {}
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
+    if DIGEST_FIELD in metadata:
+        digest = hashlib.sha256(_tensor_bytes(data)).hexdigest()
+        if digest != metadata[DIGEST_FIELD]:
+            raise ValueError(f"{path}: tensor data does not match metadata field {DIGEST_FIELD!r} "
+                             f"(file has {digest[:12]}..., expected {metadata[DIGEST_FIELD][:12]}...): "
+                             "the file is damaged")
     if field not in metadata:
         raise ValueError(f"{path}: metadata field {field!r} missing")
     try:
@@ -330,8 +358,6 @@ def export_phc_plus(primitive_checkpoints: list, composer_checkpoint: str | os.P
                     dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
     """Write K primitives' actors and normalizers (their stage checkpoints, in order) and the
     composer (its stage checkpoint) as one safetensors file, atomically."""
-    from safetensors.torch import save
-
     if len(primitive_checkpoints) < 1:
         raise ValueError("export_phc_plus: needs at least one primitive checkpoint")
     tensors: dict[str, torch.Tensor] = {}
@@ -389,10 +415,7 @@ def export_phc_plus(primitive_checkpoints: list, composer_checkpoint: str | os.P
         meta["trained_clips"] = sorted(set().union(*stage_clips))
         meta["trained_clips_partial"] = any(m.get("trained_clips_partial", False) for m in prim_meta) or \
             bool(ckpt.get("trained_clips_partial", False))
-    data = save(tensors, metadata={"policy": json.dumps(meta)})
-    out_path = pathlib.Path(out_path)
-    atomic_write_bytes(out_path, data)
-    return out_path
+    return write_safetensors(out_path, tensors, {"policy": json.dumps(meta)})
 
 
 def _build_composer(path, obs_dim: int, num_primitives: int, hidden, activation: str, state: dict) -> Composer:

@@ -45,8 +45,8 @@ import torch
 from torch import nn
 
 from train.networks import mlp
-from train.policy import check_env_config, check_finite, load_checked_checkpoint, read_safetensors_with_meta
-from warp_sim.io_atomic import atomic_write_bytes
+from train.policy import (check_env_config, check_finite, load_checked_checkpoint, read_safetensors_with_meta,
+                          write_safetensors)
 
 PULSE_KIND = "pulse"
 PULSE_CHECKPOINT_KIND = "warp-humanoid-pulse-checkpoint"
@@ -356,8 +356,6 @@ def _checkpoint_meta(ckpt: dict) -> dict:
 def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
     """Write encoder, prior, decoder (in dtype) and the f32 normalizer of a distillation
     checkpoint as safetensors, atomically."""
-    from safetensors.torch import save
-
     ckpt = read_pulse_checkpoint(checkpoint_path)
     nets = _nets_from_meta(checkpoint_path, ckpt["net_meta"])
     _load_nets(checkpoint_path, nets, ckpt["nets"])  # validates names and shapes
@@ -366,9 +364,7 @@ def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16)
     tensors["obs_mean"] = norm["mean"].to(torch.float32).contiguous()
     tensors["obs_var"] = norm["var"].to(torch.float32).contiguous()
     meta = _checkpoint_meta(ckpt)
-    out_path = pathlib.Path(out_path)
-    atomic_write_bytes(out_path, save(tensors, metadata={"pulse": json.dumps(meta)}))
-    return out_path
+    return write_safetensors(out_path, tensors, {"pulse": json.dumps(meta)})
 
 
 def _load_nets(path, nets: PulseNets, state: dict) -> None:

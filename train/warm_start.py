@@ -26,8 +26,7 @@ import pathlib
 import torch
 
 from train.policy import (POLICY_KIND, _build_actor, _check_normalizer, _meta_from_checkpoint, read_checkpoint,
-                          read_safetensors_with_meta)
-from warp_sim.io_atomic import atomic_write_bytes
+                          read_safetensors_with_meta, write_safetensors)
 
 WARM_START_KIND = "ppo-warm-start"
 NORMALIZERS = ("obs_normalizer", "value_normalizer")
@@ -37,8 +36,6 @@ def export_warm_start(checkpoint_path: str | os.PathLike, out_path: str | os.Pat
                       dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
     """Write actor, critic (in `dtype`) and both normalisers (float64) of a training checkpoint
     as one safetensors file, atomically."""
-    from safetensors.torch import save
-
     ckpt = read_checkpoint(checkpoint_path)
     if ckpt.get("actor_kind", "mlp") != "mlp":
         raise ValueError(f"{checkpoint_path}: field 'actor_kind' is {ckpt['actor_kind']!r}: warm starts hold "
@@ -62,10 +59,8 @@ def export_warm_start(checkpoint_path: str | os.PathLike, out_path: str | os.Pat
         "network": ckpt["network"], "iteration": int(ckpt["iteration"]), "samples": int(ckpt["samples"]),
         "learning_rate": float(ppo["optimizer"]["param_groups"][0]["lr"]),
     }
-    data = save(tensors, metadata={"policy": json.dumps(policy_meta), "warm_start": json.dumps(warm)})
-    out_path = pathlib.Path(out_path)
-    atomic_write_bytes(out_path, data)
-    return out_path
+    return write_safetensors(out_path, tensors,
+                             {"policy": json.dumps(policy_meta), "warm_start": json.dumps(warm)})
 
 
 def read_warm_start(path: str | os.PathLike) -> tuple[dict, dict]:

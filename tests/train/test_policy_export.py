@@ -174,3 +174,26 @@ def test_recorded_env_config_reads_json_integers_of_float_fields():
     assert cfg.physics_dt == 1.0 and type(cfg.substeps) is int and cfg.substeps == 4
     with pytest.raises(ValueError, match=r"field 'substeps' is 4.5 \(float\), expected a int"):
         ImitationConfig.from_dict({"substeps": 4.5})
+
+
+def test_flipped_bit_in_an_export_is_refused(trained, tmp_path):
+    """safetensors keeps no checksum: a damaged byte in a weight loaded silently as another policy.
+    Exports carry the SHA-256 of their tensor bytes; a file that does not match is refused."""
+    import hashlib
+
+    from safetensors import safe_open
+
+    _, ckpt = trained
+    path = export_policy(ckpt, tmp_path / "policy.safetensors")
+    data = bytearray(path.read_bytes())
+    header_len = int.from_bytes(data[:8], "little")
+    with safe_open(str(path), "pt") as f:
+        stored = f.metadata()["sha256"]
+    assert stored == hashlib.sha256(data[8 + header_len:]).hexdigest()  # an independent recomputation
+    load_policy(path)
+    data[8 + header_len + 100] ^= 0x04  # one bit of one weight
+    bad = tmp_path / "flipped.safetensors"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"flipped\.safetensors: tensor data does not match metadata field "
+                                         r"'sha256'.*damaged"):
+        load_policy(bad)

@@ -196,6 +196,11 @@ def test_non_finite_weights_and_negative_variances_name_the_field(tmp_path, teac
 
     with safe_open(str(export), "pt") as f:
         meta = f.metadata()
+    stale_digest = dict(meta)
+    del meta["sha256"]  # a hand edit that rewrote the digest too; with the old one it is refused as damaged
+    save_file(tensors, str(tmp_path / "stale.safetensors"), metadata=stale_digest)
+    with pytest.raises(ValueError, match=r"stale\.safetensors: tensor data does not match metadata field 'sha256'"):
+        load_pulse(tmp_path / "stale.safetensors")
     save_file(tensors, str(tmp_path / "neg.safetensors"), metadata=meta)
     with pytest.raises(ValueError, match=r"neg\.safetensors: field 'obs_var' holds negative values"):
         load_pulse(tmp_path / "neg.safetensors")
