@@ -71,6 +71,19 @@ class RigMap:
     # humanoid's ankle->toe line is steeper than most rigs'). Only the yaw of the source bone
     # (toe-out) is kept for them.
     level_bodies: tuple[str, ...] = ("L_Ankle", "R_Ankle")
+    source: str = ""  # the joint-map file it was read from ("" for a built-in map); errors name it
+
+    def check_joints(self, motion: BVHMotion) -> None:
+        """Every source joint the map names (in 'joints' and 'calibration') is in the clip, else a
+        ValueError naming the clip, the map (its file) and the fields whose joints are absent."""
+        names = set(motion.joint_names)
+        fields = [f"joints.{body}" for body, joint in self.joints.items() if joint not in names]
+        if self.calibration != "zero":
+            fields += [f"calibration.{joint}" for joint in self.calibration if joint not in names]
+        if fields:
+            where = self.source or f"built-in rig {self.name!r}"
+            raise ValueError(f"{motion.source}: the clip has no joint for field(s) {', '.join(fields)} of "
+                             f"{where} (clip joints: {', '.join(motion.joint_names)})")
 
     def calibration_local_quat(self, motion: BVHMotion) -> np.ndarray:
         q = rot.quat_identity((motion.num_joints,))
@@ -193,7 +206,7 @@ def load_rig_map(path: str | os.PathLike) -> RigMap:
                          f"known: {', '.join(HUMANOID_BODY_NAMES)}")
     if "Pelvis" not in data["joints"]:
         raise ValueError(f"{path}: field 'joints' must map 'Pelvis'")
-    allowed = {f.name for f in dataclasses.fields(RigMap)}
+    allowed = {f.name for f in dataclasses.fields(RigMap)} - {"source"}
     extra = set(data) - allowed
     if extra:
         raise ValueError(f"{path}: unknown fields {sorted(extra)}")
@@ -201,7 +214,7 @@ def load_rig_map(path: str | os.PathLike) -> RigMap:
     _check_rig_fields(path, data)
     if "level_bodies" in data:
         data["level_bodies"] = tuple(data["level_bodies"])
-    return RigMap(**data)
+    return RigMap(**data, source=path)
 
 
 def _check_rig_fields(path: str, data: dict) -> None:
@@ -415,6 +428,7 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
     if m.up != "z":
         m = m.to_z_up()
     m = m.resample(fps)
+    rig.check_joints(m)
     src_pos, src_quat = m.world_fk()  # (T, J, 3), (T, J, 4)
     T = m.num_frames
 

@@ -225,6 +225,30 @@ def test_a_clip_shorter_than_the_rigs_skipped_frames_is_named(shipped_clips, hum
         retarget.retarget_bvh(m, humanoid, rig=rig)
 
 
+def test_a_map_joint_the_clip_lacks_names_the_clip_map_file_and_fields(tmp_path, shipped_clips, humanoid):
+    """A --rig file naming a joint the BVH does not have failed with the BVH path only; the error
+    now names the map file and each field whose joint is absent (joints and calibration)."""
+    m = bvh.read_bvh(shipped_clips[0], scale=0.01)
+    builtin = retarget.detect_rig(m)
+    joints = dict(builtin.joints, L_Hand="Hand_Left")
+    path = tmp_path / "my_rig.json"
+    path.write_text(json.dumps({"joints": joints, "scale": builtin.scale, "up": builtin.up,
+                                "calibration": {"Hips": [0, 0, 0], "Neck": [0, 0, 0], "Chest9": [0, 0, 0]}}))
+    rig = retarget.load_rig_map(path)
+    assert rig.source == str(path)
+    with pytest.raises(ValueError) as e:
+        retarget.retarget_bvh(m, humanoid, rig=rig)
+    message = str(e.value)
+    assert message.startswith(f"{shipped_clips[0]}: the clip has no joint for field(s) joints.L_Hand, "
+                              f"calibration.Chest9 of {path}")
+    assert "Hand_L" in message  # the clip's own joint names, to pick from
+    with pytest.raises(ValueError, match="joints.L_Hand of built-in rig 'bandai_namco'"):
+        retarget.retarget_bvh(m, humanoid, rig=dataclasses.replace(builtin, joints=joints))
+    with pytest.raises(ValueError, match="unknown fields"):  # 'source' is not a field of the file
+        path.write_text(json.dumps({"joints": {"Pelvis": "Hips"}, "source": "x"}))
+        retarget.load_rig_map(path)
+
+
 CMU_CLIPS = [SHARED_DATA / "cmu" / "cgspeed-3dsmax" / "131_01.bvh",
              SHARED_DATA / "cmu" / "cgspeed-motionbuilder" / "01_01.bvh"]
 
