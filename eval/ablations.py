@@ -133,7 +133,7 @@ def generate_row(args, ckpt: pathlib.Path, out: pathlib.Path) -> None:
 
     model = load_pulse(ckpt, args.device)
     run = generate(model, args.motions, args.gen_seconds, args.seed, args.gen_worlds, 1.0, "standing", 0,
-                   args.device)
+                   args.device, model_name=str(ckpt))
     stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
     write_json_atomic(str(out), {"seconds": args.gen_seconds, "worlds": args.gen_worlds, "seed": args.seed,
                                  "latent": str(model.meta.get("latent", "vae")), **stats})

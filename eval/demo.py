@@ -216,7 +216,8 @@ def random_motion(model_path, model, motions, clip: int, clip_name: str, seconds
     print(f"[4/4] random motion from the PULSE prior of {model_path}: {PULSE_WORLDS} humanoids from the start "
           f"pose of {clip_name}, {seconds:g} s, no reference", flush=True)
     try:
-        run = generate(model, str(motions), seconds, 0, PULSE_WORLDS, start="standing", clip=clip, device=device)
+        run = generate(model, str(motions), seconds, 0, PULSE_WORLDS, start="standing", clip=clip, device=device,
+                       model_name=str(model_path))
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -103,7 +103,7 @@ def _finite_or_none(x):
 
 # --- the rollout ---------------------------------------------------------------------------------
 
-def generation_config(env_config: dict, start: str, worlds: int):
+def generation_config(env_config: dict, start: str, worlds: int, model_name: str = "the model"):
     """The model's env config with every reset and start randomisation off (and, for a fallen
     start, every new episode from the fall pool)."""
     from warp_sim.envs.config import ImitationConfig
@@ -112,7 +112,7 @@ def generation_config(env_config: dict, start: str, worlds: int):
     if cfg.action_mode == "residual":
         # its PD targets are offsets of the reference clip's angles, which go on playing in the
         # env: a rollout would replay the start clip, not a motion of the model's own
-        raise ValueError("the model acts in action mode 'residual' (targets relative to a reference clip), so it "
+        raise ValueError(f"{model_name} acts in action mode 'residual' (targets relative to a reference clip), so it "
                          "cannot move without one; distil it with absolute actions (train.distill_pulse --env.action-mode "
                          "phc, the default, relabels a residual teacher)")
     return dataclasses.replace(cfg, random_heading=False, use_eval_rule=False, recovery_episode_prob=0.0,
@@ -122,27 +122,29 @@ def generation_config(env_config: dict, start: str, worlds: int):
 
 
 def generate(model, motions, seconds: float, seed: int, worlds: int, noise_scale: float = 1.0,
-             start: str = "standing", clip: int = 0, device: str = "cpu") -> dict:
+             start: str = "standing", clip: int = 0, device: str = "cpu", model_name: str = "the model") -> dict:
     """Roll out the decoder with prior samples; returns body_pos (T + 1, W, nb, 3), body_quat,
-    joint_vel (T, W, ndof), diverged_step (W,) (see generation_stats), dt, env (numpy arrays)."""
+    joint_vel (T, W, ndof), diverged_step (W,) (see generation_stats), dt, env (numpy arrays).
+    Errors name the model as model_name (its file in the CLI) and the motion set by its file."""
     import torch
 
     from warp_sim.envs import ImitationEnv
 
-    cfg = generation_config(model.env_config, start, worlds)
+    cfg = generation_config(model.env_config, start, worlds, model_name)
     # Termination and resets off: auto_reset=False makes step_resets a no-op, so a world that
     # "fails" (its body far from the reference) or reaches its clip's end just goes on. The env
     # still computes a reward and done flags against the reference, which are ignored here; the
     # reference only feeds the goal part of the obs, which the prior and decoder never read.
     env = ImitationEnv(motions, worlds, device=device, config=cfg, seed=seed, auto_reset=False)
     if env.obs_dim != model.obs_dim or env.act_dim != model.act_dim:
-        raise ValueError(f"the model takes {model.obs_dim} obs / gives {model.act_dim} actions, the env has "
+        raise ValueError(f"{model_name} takes {model.obs_dim} obs / gives {model.act_dim} actions, the env has "
                          f"{env.obs_dim} / {env.act_dim}")
     self_slice = env.obs_layout["self"]
     if self_slice.stop - self_slice.start != model.self_dim:
-        raise ValueError(f"the model's self obs has {model.self_dim} features, the env's {self_slice}")
+        raise ValueError(f"{model_name}: its self obs has {model.self_dim} features, the env's {self_slice}")
     if not 0 <= clip < env.motions.num_clips:
-        raise ValueError(f"--clip {clip} is out of range: the motion set has {env.motions.num_clips} clips")
+        raise ValueError(f"{motions if isinstance(motions, (str, pathlib.Path)) else 'the motion set'}: --clip {clip} "
+                         f"is out of range: it has {env.motions.num_clips} clips")
     gen = torch.Generator(device=env.device)
     gen.manual_seed(int(seed))
     steps = int(round(seconds / cfg.control_dt))
@@ -220,9 +222,9 @@ def main(argv=None) -> int:
         raise SystemExit(f"error: {e}") from e
     try:
         run = generate(model, args.motions, args.seconds, args.seed, args.worlds, args.noise_scale,
-                       args.start, args.clip, args.device)
-    except ValueError as e:
-        raise SystemExit(f"error: {args.model}: {e}") from e
+                       args.start, args.clip, args.device, model_name=str(args.model))
+    except ValueError as e:  # each message names its file: the model's, the motion set's
+        raise SystemExit(f"error: {e}") from e
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

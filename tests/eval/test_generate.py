@@ -150,8 +150,13 @@ def test_bad_inputs_name_the_file(tmp_path, files):
     ckpt = torch.load(model.with_suffix(".pt"), weights_only=False)
     ckpt["env_config"] = {"action_mode": "residual"}
     torch.save(ckpt, tmp_path / "residual.pt")
-    with pytest.raises(SystemExit, match=r"residual.pt: the model acts in action mode 'residual'"):
+    with pytest.raises(SystemExit, match=r"error: \S*residual.pt acts in action mode 'residual'"):
         generate.main(["--model", str(tmp_path / "residual.pt"), *base])
+    # a clip index past the motion set names the motion file, not the model
+    with pytest.raises(SystemExit) as e:
+        generate.main(["--model", str(model), *base, "--clip", "99"])
+    assert str(e.value).startswith(f"error: {motions}: --clip 99 is out of range: it has ")
+    assert str(model) not in str(e.value)
     for scale in ("nan", "inf", "-1"):  # NaN passed a "< 0" check and ran, writing noise_scale null
         with pytest.raises(SystemExit, match="--noise-scale >= 0"):
             generate.main(["--model", str(model), *base, "--noise-scale", scale])
