@@ -219,6 +219,48 @@ def test_killed_inside_a_stage_resumes_to_the_same_numbers(config_file, tmp_path
         assert [r[key] for r in mb] == [r[key] for r in ma], key
 
 
+@pytest.mark.parametrize("stage", ["primitive_2", "composer"])
+def test_killed_in_the_recovery_or_composer_stage_resumes_to_the_same_numbers(config_file, tmp_path, monkeypatch,
+                                                                               stage):
+    """The fail-state primitive (its fall pool, its clip subset) and the composer (its env wrapped
+    in ComposedActionEnv, the frozen primitives) resume as primitive_0 does: a run killed after its
+    first checkpoint there and run again ends with the uninterrupted run's weights and log."""
+    straight = tmp_path / "straight"
+    main(["--config", str(config_file), "--out", str(straight), "--stop-after", stage])
+
+    killed = tmp_path / "killed"
+    real_save = Runner.save
+
+    def save_then_die(self):
+        path = real_save(self)
+        if self.out_dir.name == stage:
+            raise KeyboardInterrupt(f"killed after {stage}'s first checkpoint")
+        return path
+
+    monkeypatch.setattr(Runner, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        main(["--config", str(config_file), "--out", str(killed), "--stop-after", stage])
+    monkeypatch.setattr(Runner, "save", real_save)
+    assert stage not in _completed(killed)
+    assert read_checkpoint(killed / stage / "latest.pt")["iteration"] == 1
+
+    main(["--config", str(config_file), "--out", str(killed), "--stop-after", stage])
+    assert _completed(killed)[-1] == stage
+    a = read_checkpoint(straight / stage / "latest.pt")
+    b = read_checkpoint(killed / stage / "latest.pt")
+    assert a["iteration"] == b["iteration"] == 2
+    for part in ("actor", "critic", "obs_normalizer", "value_normalizer"):
+        for k in a["ppo"][part]:
+            assert torch.equal(a["ppo"][part][k], b["ppo"][part][k]), (part, k)
+    ma = [json.loads(x) for x in (straight / stage / "metrics.jsonl").read_text().splitlines()]
+    mb = [json.loads(x) for x in (killed / stage / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in mb] == [1, 2]
+    # the composer evaluates every 500 iterations (not in 2), the primitives every eval_every
+    keys = ("mean_reward", "loss/loss") + (("eval/succ",) if stage != "composer" else ())
+    for key in keys:
+        assert [r[key] for r in mb] == [r[key] for r in ma], key
+
+
 def test_stage_time_budget_sums_over_runs_and_the_tighter_limit_binds(tmp_path):
     import time
 
