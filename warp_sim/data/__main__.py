@@ -64,7 +64,7 @@ def build(args: argparse.Namespace) -> int:
     t0 = time.time()
     model = warp_sim.smpl_humanoid()
     rig = retarget.load_rig_map(args.rig) if args.rig else None
-    cfg = clean.CleanConfig()
+    cfg = clean.CleanConfig().with_overrides(args.clean)  # checked in main
     sources = _find_sources(args.src)
     if args.max_clips:
         sources = sources[:args.max_clips]
@@ -133,6 +133,14 @@ def build(args: argparse.Namespace) -> int:
                 {"kind": "check_error", "detail": f"{type(e).__name__}: {e}", "frames": []}]})
             _progress(i, len(sources), name, "check error: " + rejected[-1]["reasons"][0]["detail"])
             continue
+        truncated = None
+        cut = clean.truncation_frame(issues, cfg.min_frames)
+        if cut is not None:  # keep the good motion before a floating or unsupported span, as PHC does
+            rest = clean.check_clip(model, qpos[:cut], body_pos[:cut], body_quat[:cut], args.fps, cfg)
+            if not rest:
+                truncated = {"frames_kept": cut, "frames_dropped": int(qpos.shape[0]) - cut,
+                             "reasons": [x.to_json() for x in issues]}
+                qpos, issues = qpos[:cut], []
         if issues:
             rejected.append({"name": name, "source": path, "frames": int(qpos.shape[0]),
                              "reasons": [x.to_json() for x in issues]})
@@ -140,8 +148,10 @@ def build(args: argparse.Namespace) -> int:
             continue
         accepted.append({"name": name, "qpos": qpos, "fps": args.fps, "split": int(split), "source": path,
                          "error": err_mean, "error_max": err_max, "kind": kind,
-                         "mpjpe": mpjpe})
+                         "mpjpe": mpjpe, "truncated": truncated})
         _progress(i, len(sources), name, f"ok, {qpos.shape[0]} frames"
+                  + (f" (cut before frame {truncated['frames_kept']}: "
+                     f"{truncated['reasons'][0]['kind']})" if truncated else "")
                   + (f", retarget error {err_mean * 100:.1f} cm" if np.isfinite(err_mean) else ""))
 
     if not accepted:
@@ -172,6 +182,7 @@ def build(args: argparse.Namespace) -> int:
             reason_counts[k] = reason_counts.get(k, 0) + 1
     summary = {
         "clips_found": clips_found, "clips_accepted": len(accepted), "clips_rejected": len(rejected),
+        "clips_truncated": sum(c["truncated"] is not None for c in accepted),
         "rejected_by_kind": reason_counts,
         "hours": float(seconds.sum() / 3600.0), "frames": int(frames.sum()), "fps": args.fps,
         "split": {"by": args.split_by, **counts,
@@ -195,7 +206,8 @@ def build(args: argparse.Namespace) -> int:
                                 "split": split_names[c["split"]], "rig": c["kind"],
                                 "retarget_error_mean_m": c["error"] if np.isfinite(c["error"]) else None,
                                 "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None,
-                                "scaled_mpjpe_m": c["mpjpe"] if np.isfinite(c["mpjpe"]) else None}
+                                "scaled_mpjpe_m": c["mpjpe"] if np.isfinite(c["mpjpe"]) else None,
+                                **({"truncated": c["truncated"]} if c["truncated"] else {})}
                                for c in accepted]}
         from warp_sim.io_atomic import atomic_write_text
 
@@ -204,6 +216,11 @@ def build(args: argparse.Namespace) -> int:
     print(f"clips: {len(accepted)} accepted of {clips_found} ({summary['frames']} frames, "
           f"{summary['hours']:.3f} h at {args.fps:g} Hz)")
     print(f"rejected: {len(rejected)}" + (f" {reason_counts}" if rejected else ""))
+    for c in accepted:
+        if c["truncated"]:
+            t = c["truncated"]
+            print(f"  truncated {c['name']}: kept {t['frames_kept']} frames, dropped {t['frames_dropped']}: "
+                  + "; ".join(x["detail"] for x in t["reasons"]))
     for r in rejected:
         print(f"  {r['name']}: " + "; ".join(x["detail"] for x in r["reasons"]))
     print(f"split ({args.split_by}): train {summary['split']['train']}, test {summary['split']['test']}"
@@ -234,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--fps", type=float, default=30.0)
     b.add_argument("--device", default="cpu", help="Warp device for FK (cpu, cuda:0)")
     b.add_argument("--max-clips", type=int, default=0, help="only the first N files (for quick runs)")
+    b.add_argument("--clean", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="cleaning thresholds to override (warp_sim.data.clean.CleanConfig), e.g. "
+                        "max_unsupported_time=2.0; inf switches a rule off")
     s = sub.add_parser("subset", help="copy some clips of a cache into a new cache")
     s.add_argument("--in", dest="src_cache", required=True, help="cache file to read (.npz)")
     s.add_argument("--out", required=True, help="cache file to write (.npz)")
@@ -255,6 +275,12 @@ def main(argv: list[str] | None = None) -> int:
             args.test_fraction = 0.1
         if not 0.0 <= args.test_fraction <= 1.0:
             p.error("--test-fraction must be in [0, 1]")
+        from warp_sim.data.clean import CleanConfig
+
+        try:
+            CleanConfig().with_overrides(args.clean)
+        except ValueError as e:
+            p.error(str(e))
         return build(args)
     if args.cmd == "subset":
         return subset(args)

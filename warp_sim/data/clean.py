@@ -15,7 +15,20 @@ Rules (every threshold is a field of :class:`CleanConfig`):
   the span fits a ballistic parabola z(t) = z0 + v t - g t^2 / 2 (g = 9.81, z0 and v fitted by
   least squares) with RMS residual at most ``ballistic_rms``; any other long airborne span is
   floating and rejects the clip.
+* **Unsupported**: the clip leans on something the scene does not have (a chair, a table, a
+  rail: what PHC's hand-made AMASS occlusion list removes). On frames with ground contact (a
+  geometry point within ``contact_height``) and a vertical load of at least ``min_support_load``
+  of the weight, the zero-moment point of the bodies' centres of mass (multi-body cart-table
+  model: body masses, accelerations of the COMs smoothed over ``zmp_smooth_frames``, the bodies'
+  own rotational inertia left out) must lie in the convex hull of the contact points; a span
+  longer than ``max_unsupported_time`` with it more than ``support_margin`` outside rejects the
+  clip. Dynamic motion leaves the hull for short spans (0.1-0.7 s on the shipped data: steps,
+  kicks on one foot); sitting on an unseen chair leaves it for as long as the sitting lasts.
 * Clips shorter than ``min_frames`` are rejected (PHC drops clips under 10 frames).
+
+A clip whose only issues are floating or unsupported spans keeps its frames before the first
+one (``truncation_frame``; PHC truncates "sitting" and "airborne" clips the same way) when at
+least ``min_frames`` remain and they pass every rule; any other issue rejects it.
 """
 
 from __future__ import annotations
@@ -46,7 +59,30 @@ class CleanConfig:
     max_jump_time: float = 1.2  # s: longest ballistic span accepted as a jump
     ballistic_rms: float = 0.06  # m: root-height residual of the ballistic fit
     gravity: float = 9.81
+    support_margin: float = 0.15  # m: zero-moment point this far outside the contact hull = unsupported
+    max_unsupported_time: float = 1.0  # s: longest unsupported span accepted
+    zmp_smooth_frames: int = 5  # moving average of the COM positions before their second difference
+    min_support_load: float = 0.5  # fraction of the weight: below it (take-off, landing) the ZMP is undefined
     min_frames: int = 10
+
+    def with_overrides(self, items: list[str]) -> "CleanConfig":
+        """A copy with FIELD=VALUE items applied (the build's --clean); an unknown field or a value
+        that is not a number names the item. A rule is switched off by a bound of inf."""
+        fields = {f.name: f for f in dataclasses.fields(self)}
+        changes = {}
+        for item in items:
+            field, sep, value = item.partition("=")
+            if not sep or field not in fields:
+                raise ValueError(f"--clean {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
+            if field == "distal_bodies":
+                changes[field] = tuple(v for v in value.split(",") if v)
+                continue
+            try:
+                changes[field] = int(value) if fields[field].type in (int, "int") else float(value)
+            except ValueError:
+                kind = "an integer" if fields[field].type in (int, "int") else "a number"
+                raise ValueError(f"--clean {item!r}: field {field!r} takes {kind}") from None
+        return dataclasses.replace(self, **changes)
 
 
 def geom_lowest_z(model, body_pos: np.ndarray, body_quat: np.ndarray) -> np.ndarray:
@@ -77,6 +113,96 @@ def geom_lowest_z(model, body_pos: np.ndarray, body_quat: np.ndarray) -> np.ndar
     return out
 
 
+def geom_support_points(model, body_pos: np.ndarray, body_quat: np.ndarray) -> np.ndarray:
+    """Candidate ground-contact points of the body geoms, (T, P, 3): a sphere's bottom, the
+    bottoms of a capsule's two end spheres, a box's eight corners (the points where each can
+    first touch a plane: exact for a level plane, the lowest of them being geom_lowest_z)."""
+    gb = np.asarray(model.geom_body)
+    T = body_pos.shape[0]
+    down = np.array([0.0, 0.0, 1.0])
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    points = []
+    for g in np.flatnonzero(gb >= 0):
+        b = gb[g]
+        q_b = body_quat[:, b]
+        center = body_pos[:, b] + rot.quat_rotate(q_b, np.broadcast_to(model.geom_pos[g], (T, 3)))
+        m = rot.quat_to_matrix(rot.quat_mul(q_b, np.broadcast_to(model.geom_quat[g], (T, 4))))
+        size = model.geom_size[g]
+        t = int(model.geom_type[g])
+        if t == GEOM_SPHERE:
+            points.append(center[:, None] - size[0] * down)
+        elif t == GEOM_CAPSULE:
+            ends = center[:, None] + np.array([-1.0, 1.0])[None, :, None] * size[1] * m[:, None, :, 2]
+            points.append(ends - size[0] * down)
+        elif t == GEOM_BOX:
+            points.append(center[:, None] + np.einsum("tij,kj->tki", m, corners * size[:3]))
+        else:
+            points.append(center[:, None])
+    return np.concatenate(points, axis=1)
+
+
+def zero_moment_point(model, body_pos: np.ndarray, body_quat: np.ndarray, dt: float, smooth_frames: int = 5,
+                      gravity: float = 9.81) -> tuple[np.ndarray, np.ndarray]:
+    """(ZMP on the ground (T, 2), vertical load / weight (T,)) of the bodies' centres of mass:
+    p = sum m_i ((z_i'' + g) x_i - x_i'' z_i) / sum m_i (z_i'' + g), the rotational inertia of
+    each body left out. The COM positions are averaged over smooth_frames (centred; mocap noise
+    grows with the second difference) and the ends take their neighbours' accelerations."""
+    mass = np.asarray(model.body_mass, dtype=np.float64)
+    com = body_pos + rot.quat_rotate(body_quat, np.broadcast_to(model.body_ipos, body_pos.shape))  # (T, B, 3)
+    T = com.shape[0]
+    k = max(1, int(smooth_frames))
+    if k > 1 and T > k:
+        padded = np.concatenate([np.repeat(com[:1], k // 2, axis=0), com, np.repeat(com[-1:], (k - 1) // 2, axis=0)])
+        csum = np.concatenate([np.zeros((1,) + com.shape[1:]), np.cumsum(padded, axis=0)])
+        smooth = (csum[k:] - csum[:-k]) / k
+    else:
+        smooth = com
+    acc = np.zeros_like(smooth)
+    if T >= 3:
+        acc[1:-1] = (smooth[2:] - 2 * smooth[1:-1] + smooth[:-2]) / dt ** 2
+        acc[0], acc[-1] = acc[1], acc[-2]
+    vertical = mass * (acc[..., 2] + gravity)  # (T, B) vertical force each body needs
+    load = vertical.sum(axis=1)
+    moment = np.einsum("tb,tbk->tk", vertical, com[..., :2]) - np.einsum("b,tbk,tb->tk", mass, acc[..., :2],
+                                                                        com[..., 2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zmp = moment / load[:, None]
+    return zmp, load / (mass.sum() * gravity)
+
+
+def distance_outside_hull(p: np.ndarray, points: np.ndarray, valid: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Distance of p (T, 2) outside the convex hull of its frame's valid points (T, P, 2), (T, P)
+    bool; 0 inside, nan for a frame with no valid point. Exact and vectorised over frames: p is
+    inside when the points seen from p leave no angular gap wider than pi; outside, the distance
+    to the hull is the least distance to a segment between two of the points (its edges are
+    among them, every other segment lies inside it)."""
+    T, P = valid.shape
+    out = np.full(T, np.nan)
+    keep = valid.any(axis=0)  # points that never touch the ground in this clip play no part
+    points, valid = points[:, keep], valid[:, keep]
+    i, j = np.triu_indices(points.shape[1])  # i == j: the point itself (a single contact)
+    for s in range(0, T, chunk):
+        rel = points[s:s + chunk] - p[s:s + chunk, None]  # (t, P, 2) the points seen from p
+        ok = valid[s:s + chunk]
+        n = ok.sum(axis=1)
+        ang = np.sort(np.where(ok, np.arctan2(rel[..., 1], rel[..., 0]), 4 * np.pi), axis=1)  # invalid: last
+        gaps = np.diff(ang, axis=1)
+        gaps[np.arange(gaps.shape[1])[None] >= (n[:, None] - 1)] = 0.0  # past the last valid angle
+        rows = np.arange(len(n))
+        wrap = 2 * np.pi + ang[:, 0] - ang[rows, np.maximum(n - 1, 0)]
+        inside = (n >= 3) & (np.maximum(gaps.max(axis=1, initial=0.0), wrap) <= np.pi)
+        a, b = rel[:, i], rel[:, j]
+        ab = b - a
+        length2 = (ab * ab).sum(axis=-1)
+        t = np.clip(-(a * ab).sum(axis=-1) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+        seg = np.linalg.norm(a + t[..., None] * ab, axis=-1)
+        seg[~(ok[:, i] & ok[:, j])] = np.inf
+        d = np.where(inside, 0.0, seg.min(axis=1, initial=np.inf))
+        d[n == 0] = np.nan
+        out[s:s + chunk] = d
+    return out
+
+
 def lowest_point_z(model, body_pos: np.ndarray, body_quat: np.ndarray) -> np.ndarray:
     """Lowest world z of the humanoid's geometry per frame, (T,)."""
     return geom_lowest_z(model, body_pos, body_quat).min(axis=1)
@@ -84,7 +210,7 @@ def lowest_point_z(model, body_pos: np.ndarray, body_quat: np.ndarray) -> np.nda
 
 @dataclasses.dataclass
 class ClipIssue:
-    kind: str  # "discontinuity" | "penetration" | "floating" | "too_short"
+    kind: str  # "discontinuity" | "penetration" | "floating" | "unsupported" | "too_short"
     detail: str
     frames: list[int]
 
@@ -110,6 +236,21 @@ def ballistic_residual(z: np.ndarray, dt: float, g: float) -> float:
     a = np.stack([np.ones_like(t), t], axis=1)
     coef, *_ = np.linalg.lstsq(a, y, rcond=None)
     return float(np.sqrt(np.mean((a @ coef - y) ** 2)))
+
+
+# Issues after which the clip's earlier frames are still good motion: PHC truncates clips its
+# occlusion list flags "sitting" or "airborne" at the flagged frame (facts.md 10.3) and drops
+# clips with any other issue.
+TRUNCATABLE_KINDS = ("unsupported", "floating")
+
+
+def truncation_frame(issues: list[ClipIssue], min_frames: int) -> int | None:
+    """The frame to cut the clip at (keeping frames before it) when every issue is of a
+    truncatable kind and at least min_frames frames come before the earliest one; else None."""
+    if not issues or any(i.kind not in TRUNCATABLE_KINDS or not i.frames for i in issues):
+        return None
+    cut = min(i.frames[0] for i in issues)
+    return cut if cut >= min_frames else None
 
 
 def check_clip(model, qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray, fps: float,
@@ -170,4 +311,18 @@ def check_clip(model, qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndar
             why = f"longer than a jump ({cfg.max_jump_time:g} s)"
         issues.append(ClipIssue("floating", f"airborne {dur:.2f} s at frames {s}-{e - 1}, {why}",
                                 list(range(s, e))[:50]))
+
+    # --- unsupported: the zero-moment point outside the contact hull -------------------------
+    points = geom_support_points(model, body_pos, body_quat)
+    zmp, load = zero_moment_point(model, body_pos, body_quat, dt, cfg.zmp_smooth_frames, cfg.gravity)
+    outside = distance_outside_hull(np.nan_to_num(zmp), points[..., :2], points[..., 2] <= cfg.contact_height)
+    unsupported = (load >= cfg.min_support_load) & (np.nan_to_num(outside) > cfg.support_margin)
+    for s, e in _spans(unsupported):
+        dur = (e - s) * dt
+        if dur > cfg.max_unsupported_time:
+            issues.append(ClipIssue("unsupported",
+                                    f"zero-moment point up to {np.nanmax(outside[s:e]) * 100:.0f} cm outside the "
+                                    f"ground contacts for {dur:.2f} s at frames {s}-{e - 1} (> "
+                                    f"{cfg.max_unsupported_time:g} s beyond {cfg.support_margin * 100:g} cm): "
+                                    "leaning on something the scene lacks", list(range(s, e))[:50]))
     return issues

@@ -115,3 +115,126 @@ def test_ballistic_jump_is_not_floating(humanoid, clips):
 def test_short_clip_rejected(humanoid, clips):
     q = clips["dataset-1_dash_normal_001"][:5]
     assert [i.kind for i in _issues(humanoid, q)] == ["too_short"]
+
+
+def _exact_hull_distance(p, pts):
+    """Distance of p outside the convex hull of pts (N, 2): monotone chain, then edges; 0 inside."""
+    q = np.unique(pts, axis=0)
+    if len(q) == 1:
+        return float(np.linalg.norm(p - q[0]))
+    q = q[np.lexsort((q[:, 1], q[:, 0]))]
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for x in q:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], x) <= 0:
+            lower.pop()
+        lower.append(x)
+    for x in q[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], x) <= 0:
+            upper.pop()
+        upper.append(x)
+    hull = lower[:-1] + upper[:-1]
+    if len(hull) >= 3 and all(cross(hull[i], hull[(i + 1) % len(hull)], p) >= 0 for i in range(len(hull))):
+        return 0.0
+    best = np.inf
+    for i in range(len(hull)):
+        a, b = hull[i], hull[(i + 1) % len(hull)]
+        ab = b - a
+        t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-300), 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(p - (a + t * ab))))
+    return best
+
+
+def test_hull_distance_matches_the_exact_polygon_distance(rng):
+    T, P = 300, 12
+    pts = rng.normal(size=(T, P, 2)) * rng.uniform(0.05, 0.5, size=(T, 1, 1))
+    valid = rng.uniform(size=(T, P)) < 0.6
+    valid[:40] = False
+    valid[:20, 0] = True  # one point: the distance to it
+    valid[20:40, :2] = True  # two points: the distance to the segment
+    valid[40] = False  # no contact: nan
+    p = rng.normal(size=(T, 2)) * 0.4
+    got = clean.distance_outside_hull(p, pts, valid)
+    assert np.isnan(got[40])
+    want = np.array([_exact_hull_distance(p[t], pts[t, valid[t]]) if valid[t].any() else np.nan for t in range(T)])
+    inside = want == 0
+    assert 20 < inside.sum() < T - 40  # both cases occur
+    np.testing.assert_array_equal(got[inside], 0.0)
+    ok = ~np.isnan(want) & ~inside
+    # the support function over 64 directions under-reads by at most 1 - cos(pi / 64) = 0.12 %
+    assert np.all(got[ok] <= want[ok] + 1e-12)
+    np.testing.assert_allclose(got[ok], want[ok], rtol=1.3e-3)
+
+
+def test_support_points_bound_the_geometry_from_below(humanoid, rng):
+    qpos = np.zeros((8, 76))
+    qpos[:, 2] = 1.0
+    qpos[:, 3:7] = rot.quat_normalize(rng.normal(size=(8, 4)))
+    qpos[:, 7:] = rng.uniform(-1.5, 1.5, size=(8, 69))
+    bp, bq = retarget.fk_numpy_via_model(humanoid, qpos)
+    pts = clean.geom_support_points(humanoid, bp, bq)
+    np.testing.assert_allclose(pts[..., 2].min(axis=1), clean.lowest_point_z(humanoid, bp, bq), atol=1e-9)
+
+
+def test_zero_moment_point_of_static_and_accelerating_poses(humanoid, clips):
+    """Held still, the ZMP is the whole body's COM on the ground and the load is the weight; the
+    same pose carried at a constant horizontal acceleration a shifts it by -a z_com / g (the
+    cart-table model, exact for a rigid translation)."""
+    q = np.repeat(clips["dataset-1_bow_normal_001"][:1], 40, axis=0)
+    bp, bq = retarget.fk_numpy_via_model(humanoid, q)
+    m = humanoid.body_mass
+    com = np.einsum("b,tbk->tk", m, bp + rot.quat_rotate(bq, np.broadcast_to(humanoid.body_ipos, bp.shape))) / m.sum()
+    zmp, load = clean.zero_moment_point(humanoid, bp, bq, 1 / 30.0)
+    np.testing.assert_allclose(zmp, com[:, :2], atol=1e-9)
+    np.testing.assert_allclose(load, 1.0, atol=1e-12)
+    a = 2.0
+    t = np.arange(40) / 30.0
+    q2 = q.copy()
+    q2[:, 0] += 0.5 * a * t ** 2
+    bp2, bq2 = retarget.fk_numpy_via_model(humanoid, q2)
+    zmp2, load2 = clean.zero_moment_point(humanoid, bp2, bq2, 1 / 30.0)
+    inner = slice(3, -3)  # the smoothing window sees the clip's ends
+    expected = com[inner, 0] + 0.5 * a * t[inner] ** 2 - a * com[inner, 2] / 9.81
+    # the FK is float32: its rounding, differenced twice at 30 Hz, moves the ZMP by about 1e-5 m
+    np.testing.assert_allclose(zmp2[inner, 0], expected, atol=1e-4)
+    np.testing.assert_allclose(zmp2[inner, 1], com[inner, 1], atol=1e-4)
+
+
+def _seated(T):
+    """Thighs forward and shins down, the trunk upright: sitting, with nothing to sit on."""
+    q = np.zeros((T, 76))
+    q[:, 2] = 0.6
+    q[:, 6] = 1.0
+    for hip, knee in ((1, 2), (5, 6)):  # L_Hip, L_Knee, R_Hip, R_Knee; hinge y is the flexion
+        q[:, 7 + 3 * (hip - 1) + 1] = -np.pi / 2
+        q[:, 7 + 3 * (knee - 1) + 1] = np.pi / 2
+    return q
+
+
+def test_sitting_on_an_unseen_chair_is_unsupported(humanoid, clips):
+    q, _, _ = retarget.ground_qpos(humanoid, _seated(60))
+    bp, bq = retarget.fk_numpy_via_model(humanoid, q)
+    names = list(humanoid.body_name)
+    knee, hip = bp[0, names.index("L_Knee")], bp[0, names.index("L_Hip")]
+    assert knee[0] > hip[0] + 0.3 and abs(knee[2] - hip[2]) < 0.05  # the thigh is level, in front
+    iss = _issues(humanoid, q)
+    assert [i.kind for i in iss] == ["unsupported"], iss
+    assert "for 2.00 s at frames 0-59" in iss[0].detail and "cm outside the ground contacts" in iss[0].detail
+    # standing still for as long is supported; sitting down for less than the limit is accepted
+    stand = np.repeat(clips["dataset-1_bow_normal_001"][:1], 60, axis=0)
+    assert _issues(humanoid, stand) == []
+    assert _issues(humanoid, q[:25]) == []
+    strict = dataclasses.replace(clean.CleanConfig(), max_unsupported_time=0.5)
+    assert [i.kind for i in _issues(humanoid, q[:25], strict)] == ["unsupported"]
+
+
+def test_truncation_frame_keeps_what_comes_before_floating_or_unsupported_spans():
+    issue = clean.ClipIssue
+    assert clean.truncation_frame([issue("unsupported", "", [50, 51]), issue("floating", "", [30, 31])], 10) == 30
+    assert clean.truncation_frame([issue("floating", "", [5, 6])], 10) is None  # too little before it
+    assert clean.truncation_frame([issue("floating", "", [30]), issue("discontinuity", "", [80])], 10) is None
+    assert clean.truncation_frame([issue("penetration", "", [40])], 10) is None
+    assert clean.truncation_frame([], 10) is None

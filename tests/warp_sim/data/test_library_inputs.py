@@ -2,6 +2,7 @@
 caches, query buffers of several sizes, the time quantum of sample_times."""
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -65,6 +66,60 @@ def test_cli_build_with_every_clip_rejected_says_why(tmp_path, capsys):
     report = json.loads(rep.read_text())
     assert report["summary"]["clips_rejected"] == 2 and not out.exists()
     assert {r["name"] for r in report["rejected"]} == {"src/empty", "src/short"}
+
+
+def test_cli_build_keeps_the_motion_before_a_floating_span(tmp_path, shipped_clips):
+    """PHC truncates clips flagged airborne or sitting at the flagged frame: a clip that rises off
+    the ground (root lifted 30 cm over 10 frames from frame 60, in the BVH itself) keeps its first
+    frames, passing every rule; with truncation impossible (min_frames above them) it is rejected."""
+    bow = next(f for f in shipped_clips if "bow" in f.name)
+    lines = bow.read_text().splitlines()
+    first = lines.index(next(ln for ln in lines if ln.startswith("Frame Time"))) + 1
+    for k in range(first, len(lines)):
+        values = lines[k].split()
+        values[1] = f"{float(values[1]) + 30.0 * min(max((k - first - 60) / 10.0, 0.0), 1.0):.4f}"  # cm
+        lines[k] = " ".join(values)
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "lifted.bvh").write_text("\n".join(lines) + "\n")
+    out, rep = tmp_path / "m.npz", tmp_path / "r.json"
+    assert cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep)]) == 0
+    report = json.loads(rep.read_text())
+    (clip,) = report["accepted"]
+    t = clip["truncated"]
+    assert [r["kind"] for r in t["reasons"]] == ["floating"]
+    assert 60 <= t["frames_kept"] <= 70 and clip["frames"] == t["frames_kept"]
+    assert t["frames_kept"] + t["frames_dropped"] == len(lines) - first
+    assert report["summary"]["clips_truncated"] == 1
+    lib = library.MotionLibrary.load(out)
+    assert int(lib.data.clip_len[0]) == t["frames_kept"]
+    with pytest.raises(SystemExit, match="every clip was rejected"):
+        cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep), "--clean", "min_frames=80"])
+    assert json.loads(rep.read_text())["rejected"][0]["reasons"][0]["kind"] == "floating"
+
+
+def test_cli_build_clean_overrides_reach_the_rules_and_the_report(tmp_path, shipped_clips, capsys):
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(shipped_clips[0], src / shipped_clips[0].name)
+    out, rep = tmp_path / "m.npz", tmp_path / "r.json"
+    # a minimum length above the clip's rejects it: the override reaches check_clip
+    with pytest.raises(SystemExit, match="every clip was rejected"):
+        cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep),
+                  "--clean", "min_frames=100000", "max_unsupported_time=inf"])
+    assert json.loads(rep.read_text())["rejected"][0]["reasons"][0]["kind"] == "too_short"
+    assert cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep),
+                     "--clean", "max_unsupported_time=inf", "support_margin=0.3"]) == 0
+    config = json.loads(rep.read_text())["summary"]["clean_config"]
+    assert config["max_unsupported_time"] == float("inf") and config["support_margin"] == 0.3
+    assert config["min_frames"] == 10
+    for item, message in (("max_unsupported=2", r"--clean 'max_unsupported=2': expected FIELD=VALUE with FIELD one "
+                                                r"of .*max_unsupported_time"),
+                          ("min_frames=1.5", r"--clean 'min_frames=1.5': field 'min_frames' takes an integer"),
+                          ("support_margin", r"expected FIELD=VALUE")):
+        with pytest.raises(SystemExit):
+            cli_main(["build", "--src", str(src), "--out", str(out), "--clean", item])
+        assert re.search(message, capsys.readouterr().err), item
 
 
 @pytest.mark.parametrize("field, value, match", [
