@@ -85,10 +85,13 @@ def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_d
     from warp_sim import Simulator
     from warp_sim.simulator import ContactParams
 
+    # tile_lanes only for the tiled layout, and the helpers below read what an older tree may
+    # lack: the A/B of eval/gpu_session.sh runs this file against the Simulator of another commit
+    lanes = {"tile_lanes": tile_lanes} if step_layout == "tiled" else {}
     sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps,
                     contacts=scenario != "pd-air", block_dim=block_dim, self_collision=self_collision,
-                    step_layout=step_layout, tile_lanes=tile_lanes,
-                    contact_params=ContactParams(friction_tolerance_growth=friction_tolerance_growth))
+                    step_layout=step_layout, contact_params=ContactParams(
+                        friction_tolerance_growth=friction_tolerance_growth), **lanes)
     qpos, qvel, ctrl = initial_state(model, num_worlds, scenario)
     sim.qpos.copy_(torch.as_tensor(qpos, dtype=torch.float32))
     sim.qvel.copy_(torch.as_tensor(qvel, dtype=torch.float32))
@@ -192,9 +195,9 @@ def _step_max_unroll() -> int:
 
 def _step_spill_to_shared():
     """The launch bound of the step kernels built to spill registers to shared memory, or None."""
-    from kernels.types import STEP_MAX_BLOCK_DIM
+    from kernels import types
 
-    return STEP_MAX_BLOCK_DIM
+    return getattr(types, "STEP_MAX_BLOCK_DIM", None)
 
 
 def _kernel_properties(sim):
@@ -204,7 +207,7 @@ def _kernel_properties(sim):
     compile, the module a second time)."""
     import warp as wp
 
-    from kernels import step, step_staged, step_tiled
+    from kernels import step, step_staged
 
     kernels = [step.step_kernel]
     if sim.step_layout != "fused":
@@ -216,6 +219,8 @@ def _kernel_properties(sim):
         kernels += [step_staged.list_solving_kernel, step_staged.solve_round_listed_kernel]
     blocks = [sim.block_dim] * len(kernels)
     if sim.step_layout == "tiled":  # its rounds: one kernel of a block of lanes per world
+        from kernels import step_tiled
+
         kernels.remove(step_staged.solve_round_kernel)
         kernels.append(step_tiled.solve_tiled_kernel)
         blocks[-1] = step_tiled.TILE_LANES
