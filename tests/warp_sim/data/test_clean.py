@@ -27,12 +27,17 @@ def _issues(model, qpos, cfg=None):
     return clean.check_clip(model, qpos, bp, bq, 30.0, cfg)
 
 
-def test_lowest_point_matches_brute_force(humanoid, rng):
-    qpos = np.zeros((8, 76))
+def _random_poses(humanoid, rng, n=8):
+    """FK of n random poses: any root orientation, joint angles in +-1.5 rad, root 1 m up."""
+    qpos = np.zeros((n, 76))
     qpos[:, 2] = 1.0
-    qpos[:, 3:7] = rot.quat_normalize(rng.normal(size=(8, 4)))
-    qpos[:, 7:] = rng.uniform(-1.5, 1.5, size=(8, 69))
-    bp, bq = retarget.fk_numpy_via_model(humanoid, qpos)
+    qpos[:, 3:7] = rot.quat_normalize(rng.normal(size=(n, 4)))
+    qpos[:, 7:] = rng.uniform(-1.5, 1.5, size=(n, 69))
+    return retarget.fk_numpy_via_model(humanoid, qpos)
+
+
+def test_lowest_point_matches_brute_force(humanoid, rng):
+    bp, bq = _random_poses(humanoid, rng)
     got = clean.geom_lowest_z(humanoid, bp, bq)
     sel = np.flatnonzero(humanoid.geom_body >= 0)
     for n, g in enumerate(sel):
@@ -170,11 +175,7 @@ def test_hull_distance_matches_the_exact_polygon_distance(rng):
 
 
 def test_support_points_bound_the_geometry_from_below(humanoid, rng):
-    qpos = np.zeros((8, 76))
-    qpos[:, 2] = 1.0
-    qpos[:, 3:7] = rot.quat_normalize(rng.normal(size=(8, 4)))
-    qpos[:, 7:] = rng.uniform(-1.5, 1.5, size=(8, 69))
-    bp, bq = retarget.fk_numpy_via_model(humanoid, qpos)
+    bp, bq = _random_poses(humanoid, rng)
     pts = clean.geom_support_points(humanoid, bp, bq)
     np.testing.assert_allclose(pts[..., 2].min(axis=1), clean.lowest_point_z(humanoid, bp, bq), atol=1e-9)
 
