@@ -6,8 +6,9 @@
 #
 #   bash eval/gpu_session.sh bench            # step layouts vs MuJoCo Warp and their A/Bs, env
 #                                             # table, network-only PPO cost (at most 580 s)
-#   bash eval/gpu_session.sh bench-short [S]  # fused, tiled, pairs and compact vs MuJoCo Warp (S s,
-#                                             # default 240), then the base A/B (55 s)
+#   bash eval/gpu_session.sh bench-short [S] [S2]  # fused, tiled, pairs and compact vs MuJoCo Warp
+#                                             # at 4,096 and 65,536 worlds (S s, default 240), the
+#                                             # base A/B (55 s), then 16,384 and 8,192 worlds (S2, 150)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
 #                                             # tiled, compact, pairs, fused spilling to shared (at
 #                                             # most 9 min)
@@ -82,7 +83,8 @@ layouts_vs_mjw() {  # seconds layouts...
     # humanoid's own bodies as ours does with --self-collision; its kernels compile here, the
     # first scenario pays for that)
     local secs=$1; shift
-    timeout "$secs" python3 -m eval.bench --device "$DEVICE" --worlds 4096 65536 --steps 10 \
+    # shellcheck disable=SC2086  # BENCH_WORLDS is a list
+    timeout "$secs" python3 -m eval.bench --device "$DEVICE" --worlds ${BENCH_WORLDS:-4096 65536} --steps 10 \
         --scenario pd-stand ragdoll track --self-collision --motions "$MOTIONS" \
         --step-layouts "$@" --tile-lanes $LANES --vs mujoco-warp --cuda-output cubin 2>&1 | keep "$out/layouts.jsonl"
 }
@@ -107,6 +109,9 @@ case "${1:-}" in
         : > "$out/layouts.jsonl"
         layouts_vs_mjw "${2:-240}" fused tiled pairs compact
         base_ab 55
+        # then the batch sizes the first pass leaves out, last so that a call cut short loses only
+        # them: 16,384 (the physics issue's middle size) and 8,192 (what the trainings run)
+        BENCH_WORLDS="16384 8192" layouts_vs_mjw "${3:-150}" fused tiled pairs compact
         ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
