@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
@@ -197,7 +198,9 @@ def build(args: argparse.Namespace) -> int:
                           "joints vs source scaled by the leg ratio, proportion differences included"},
         "cache": {"path": args.out, "bytes": int(size), "mib": size / 2 ** 20},
         "wall_time_s": time.time() - t0,
-        "clean_config": dataclasses.asdict(cfg),
+        # inf (a rule switched off) as the string "inf": strict JSON has no infinity
+        "clean_config": {k: ("inf" if isinstance(v, float) and math.isinf(v) else v)
+                         for k, v in dataclasses.asdict(cfg).items()},
     }
     if args.report:
         report = {"summary": summary,
@@ -251,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--fps", type=float, default=30.0)
     b.add_argument("--device", default="cpu", help="Warp device for FK (cpu, cuda:0)")
     b.add_argument("--max-clips", type=int, default=0, help="only the first N files (for quick runs)")
-    b.add_argument("--clean", nargs="*", default=[], metavar="FIELD=VALUE",
+    b.add_argument("--clean", nargs="+", action="extend", default=[], metavar="FIELD=VALUE",
                    help="cleaning thresholds to override (warp_sim.data.clean.CleanConfig), e.g. "
                         "max_unsupported_time=2.0; inf switches a rule off")
     s = sub.add_parser("subset", help="copy some clips of a cache into a new cache")

@@ -22,8 +22,9 @@ Rules (every threshold is a field of :class:`CleanConfig`):
   model: body masses, accelerations of the COMs smoothed over ``zmp_smooth_frames``, the bodies'
   own rotational inertia left out) must lie in the convex hull of the contact points; a span
   longer than ``max_unsupported_time`` with it more than ``support_margin`` outside rejects the
-  clip. Dynamic motion leaves the hull for short spans (0.1-0.7 s on the shipped data: steps,
-  kicks on one foot); sitting on an unseen chair leaves it for as long as the sitting lasts.
+  clip. Dynamic motion leaves the hull for short spans (in 45 of the 155 clips built from
+  ../shared/data, median 0.07 s, longest 0.67 s: a kick on one foot); sitting on an unseen chair
+  leaves it for as long as the sitting lasts.
 * Clips shorter than ``min_frames`` are rejected (PHC drops clips under 10 frames).
 
 A clip whose only issues are floating or unsupported spans keeps its frames before the first
@@ -34,6 +35,7 @@ least ``min_frames`` remain and they pass every rule; any other issue rejects it
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -61,7 +63,7 @@ class CleanConfig:
     gravity: float = 9.81
     support_margin: float = 0.15  # m: zero-moment point this far outside the contact hull = unsupported
     max_unsupported_time: float = 1.0  # s: longest unsupported span accepted
-    zmp_smooth_frames: int = 5  # moving average of the COM positions before their second difference
+    zmp_smooth_frames: int = 5  # centred moving average (odd) of the COM positions before their second difference
     min_support_load: float = 0.5  # fraction of the weight: below it (take-off, landing) the ZMP is undefined
     min_frames: int = 10
 
@@ -77,11 +79,19 @@ class CleanConfig:
             if field == "distal_bodies":
                 changes[field] = tuple(v for v in value.split(",") if v)
                 continue
+            integer = fields[field].type in (int, "int")
             try:
-                changes[field] = int(value) if fields[field].type in (int, "int") else float(value)
+                number = int(value) if integer else float(value)
             except ValueError:
-                kind = "an integer" if fields[field].type in (int, "int") else "a number"
-                raise ValueError(f"--clean {item!r}: field {field!r} takes {kind}") from None
+                raise ValueError(f"--clean {item!r}: field {field!r} takes {'an integer' if integer else 'a number'}") \
+                    from None
+            # a NaN bound would switch its rule off silently (every comparison false); inf does it on purpose
+            low = 1 if field in ("min_frames", "zmp_smooth_frames") else 0
+            if math.isnan(number) or number < low or (field == "gravity" and number == 0):
+                raise ValueError(f"--clean {item!r}: field {field!r} must be "
+                                 + (f"an integer >= {low}" if integer else "a number >= 0 (inf: no bound)"
+                                    if field != "gravity" else "a number > 0"))
+            changes[field] = number
         return dataclasses.replace(self, **changes)
 
 
@@ -145,22 +155,27 @@ def zero_moment_point(model, body_pos: np.ndarray, body_quat: np.ndarray, dt: fl
                       gravity: float = 9.81) -> tuple[np.ndarray, np.ndarray]:
     """(ZMP on the ground (T, 2), vertical load / weight (T,)) of the bodies' centres of mass:
     p = sum m_i ((z_i'' + g) x_i - x_i'' z_i) / sum m_i (z_i'' + g), the rotational inertia of
-    each body left out. The COM positions are averaged over smooth_frames (centred; mocap noise
-    grows with the second difference) and the ends take their neighbours' accelerations."""
+    each body left out. The accelerations are second differences of the COM positions averaged
+    over a centred window of smooth_frames (rounded up to odd; mocap noise grows with the second
+    difference), computed only where the window and the difference are complete; the frames
+    nearer the ends take the nearest such value (exact for constant acceleration, where padding
+    the positions would invent one)."""
     mass = np.asarray(model.body_mass, dtype=np.float64)
     com = body_pos + rot.quat_rotate(body_quat, np.broadcast_to(model.body_ipos, body_pos.shape))  # (T, B, 3)
     T = com.shape[0]
-    k = max(1, int(smooth_frames))
-    if k > 1 and T > k:
-        padded = np.concatenate([np.repeat(com[:1], k // 2, axis=0), com, np.repeat(com[-1:], (k - 1) // 2, axis=0)])
-        csum = np.concatenate([np.zeros((1,) + com.shape[1:]), np.cumsum(padded, axis=0)])
-        smooth = (csum[k:] - csum[:-k]) / k
-    else:
-        smooth = com
-    acc = np.zeros_like(smooth)
+    half = max(0, int(smooth_frames) // 2)
+    if T < 2 * half + 3:  # too short for the window: unsmoothed
+        half = 0
+    acc = np.zeros_like(com)
     if T >= 3:
-        acc[1:-1] = (smooth[2:] - 2 * smooth[1:-1] + smooth[:-2]) / dt ** 2
-        acc[0], acc[-1] = acc[1], acc[-2]
+        w = 2 * half + 1
+        csum = np.concatenate([np.zeros((1,) + com.shape[1:]), np.cumsum(com, axis=0)])
+        smooth = (csum[w:] - csum[:-w]) / w  # frames half .. T-1-half
+        inner = (smooth[2:] - 2 * smooth[1:-1] + smooth[:-2]) / dt ** 2  # frames half+1 .. T-2-half
+        first, last = half + 1, T - 2 - half
+        acc[first:last + 1] = inner
+        acc[:first] = inner[0]
+        acc[last + 1:] = inner[-1]
     vertical = mass * (acc[..., 2] + gravity)  # (T, B) vertical force each body needs
     load = vertical.sum(axis=1)
     moment = np.einsum("tb,tbk->tk", vertical, com[..., :2]) - np.einsum("b,tbk,tb->tk", mass, acc[..., :2],

@@ -169,9 +169,7 @@ def test_hull_distance_matches_the_exact_polygon_distance(rng):
     assert 20 < inside.sum() < T - 40  # both cases occur
     np.testing.assert_array_equal(got[inside], 0.0)
     ok = ~np.isnan(want) & ~inside
-    # the support function over 64 directions under-reads by at most 1 - cos(pi / 64) = 0.12 %
-    assert np.all(got[ok] <= want[ok] + 1e-12)
-    np.testing.assert_allclose(got[ok], want[ok], rtol=1.3e-3)
+    np.testing.assert_allclose(got[ok], want[ok], rtol=1e-9, atol=1e-12)
 
 
 def test_support_points_bound_the_geometry_from_below(humanoid, rng):
@@ -191,17 +189,17 @@ def test_zero_moment_point_of_static_and_accelerating_poses(humanoid, clips):
     zmp, load = clean.zero_moment_point(humanoid, bp, bq, 1 / 30.0)
     np.testing.assert_allclose(zmp, com[:, :2], atol=1e-9)
     np.testing.assert_allclose(load, 1.0, atol=1e-12)
-    a = 2.0
     t = np.arange(40) / 30.0
-    q2 = q.copy()
-    q2[:, 0] += 0.5 * a * t ** 2
-    bp2, bq2 = retarget.fk_numpy_via_model(humanoid, q2)
-    zmp2, load2 = clean.zero_moment_point(humanoid, bp2, bq2, 1 / 30.0)
-    inner = slice(3, -3)  # the smoothing window sees the clip's ends
-    expected = com[inner, 0] + 0.5 * a * t[inner] ** 2 - a * com[inner, 2] / 9.81
-    # the FK is float32: its rounding, differenced twice at 30 Hz, moves the ZMP by about 1e-5 m
-    np.testing.assert_allclose(zmp2[inner, 0], expected, atol=1e-4)
-    np.testing.assert_allclose(zmp2[inner, 1], com[inner, 1], atol=1e-4)
+    for a, v in ((2.0, 0.0), (0.0, 1.5)):  # uniform acceleration; constant speed (no acceleration
+        q2 = q.copy()                      # at the clip's ends either: they were padded before)
+        q2[:, 0] += v * t + 0.5 * a * t ** 2
+        bp2, bq2 = retarget.fk_numpy_via_model(humanoid, q2)
+        zmp2, load2 = clean.zero_moment_point(humanoid, bp2, bq2, 1 / 30.0)
+        expected = com[:, 0] + v * t + 0.5 * a * t ** 2 - a * com[:, 2] / 9.81
+        # the FK is float32: its rounding, differenced twice at 30 Hz, moves the ZMP by about 1e-5 m
+        np.testing.assert_allclose(zmp2[:, 0], expected, atol=1e-4)
+        np.testing.assert_allclose(zmp2[:, 1], com[:, 1], atol=1e-4)
+        np.testing.assert_allclose(load2, 1.0, atol=1e-4)
 
 
 def _seated(T):

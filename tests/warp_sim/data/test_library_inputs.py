@@ -108,12 +108,18 @@ def test_cli_build_clean_overrides_reach_the_rules_and_the_report(tmp_path, ship
         cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep),
                   "--clean", "min_frames=100000", "max_unsupported_time=inf"])
     assert json.loads(rep.read_text())["rejected"][0]["reasons"][0]["kind"] == "too_short"
+    # two --clean flags add up (the second one replaced the first)
     assert cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep),
-                     "--clean", "max_unsupported_time=inf", "support_margin=0.3"]) == 0
-    config = json.loads(rep.read_text())["summary"]["clean_config"]
-    assert config["max_unsupported_time"] == float("inf") and config["support_margin"] == 0.3
+                     "--clean", "max_unsupported_time=inf", "--clean", "support_margin=0.3"]) == 0
+    text = rep.read_text()
+    assert "Infinity" not in text  # strict JSON: a switched-off bound is the string "inf"
+    config = json.loads(text)["summary"]["clean_config"]
+    assert config["max_unsupported_time"] == "inf" and config["support_margin"] == 0.3
     assert config["min_frames"] == 10
-    for item, message in (("max_unsupported=2", r"--clean 'max_unsupported=2': expected FIELD=VALUE with FIELD one "
+    for item, message in (("support_margin=nan", r"field 'support_margin' must be a number >= 0"),
+                          ("min_frames=0", r"field 'min_frames' must be an integer >= 1"),
+                          ("gravity=0", r"field 'gravity' must be a number > 0"),
+                          ("max_unsupported=2", r"--clean 'max_unsupported=2': expected FIELD=VALUE with FIELD one "
                                                 r"of .*max_unsupported_time"),
                           ("min_frames=1.5", r"--clean 'min_frames=1.5': field 'min_frames' takes an integer"),
                           ("support_margin", r"expected FIELD=VALUE")):
