@@ -220,10 +220,14 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
 DIGEST_FIELD = "sha256"
 
 
+def _header_len(data: bytes) -> int:
+    """Length of a serialized safetensors file's JSON header (the u64 that starts the file)."""
+    return int.from_bytes(data[:8], "little")
+
+
 def _tensor_bytes(data: bytes) -> bytes:
     """The tensor-data section of a serialized safetensors file (after the u64 length and header)."""
-    header_len = int.from_bytes(data[:8], "little")
-    return data[8 + header_len:]
+    return data[8 + _header_len(data):]
 
 
 def write_safetensors(out_path: str | os.PathLike, tensors: dict, metadata: dict) -> pathlib.Path:
@@ -243,14 +247,13 @@ def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tup
     """(metadata `field` parsed as a JSON object, tensors) of a safetensors file; errors name the
     file and the field. The one reader of our exports (policies, PHC+ and PULSE models). A file
     with a digest (every export since it was added) must match it; older files carry none."""
-    from safetensors import SafetensorError, safe_open
+    from safetensors import SafetensorError
     from safetensors.torch import load
 
     try:
-        data = path.read_bytes()
-        tensors = load(data)
-        with safe_open(str(path), framework="pt") as f:
-            metadata = f.metadata() or {}
+        data = path.read_bytes()  # read once: the tensors, the metadata and the digest come from it
+        tensors = load(data)  # validates the header, so it parses below
+        metadata = json.loads(data[8:8 + _header_len(data)]).get("__metadata__") or {}
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
     if DIGEST_FIELD in metadata:
