@@ -1,6 +1,7 @@
 """Act-only export (safetensors, bf16 actor) and loading, and the errors for bad files."""
 
 import json
+import re
 
 import pytest
 import torch
@@ -197,3 +198,11 @@ def test_flipped_bit_in_an_export_is_refused(trained, tmp_path):
     with pytest.raises(ValueError, match=r"flipped\.safetensors: tensor data does not match metadata field "
                                          r"'sha256'.*damaged"):
         load_policy(bad)
+
+
+def test_a_file_that_is_not_safetensors_names_itself(tmp_path):
+    for name, data in (("junk.safetensors", b"not a safetensors file at all"),
+                       ("cut.safetensors", (40).to_bytes(8, "little") + b'{"a": {"dtype"')):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(ValueError, match=re.escape(name) + ": not a readable safetensors file"):
+            load_policy(tmp_path / name)
