@@ -138,10 +138,15 @@ class MiningConfig:
     runner (RunConfig.eval_every) updates the clip sampling weights."""
     enabled: bool = False
     mode: str = "soft"  # "soft": weights ~ cumulative failures (auto_pmcp_soft); "hard": latest failures
+    # the fraction of the sampling mass kept uniform over the clips while mined weights are in use
+    # (0: the released code, every sample on the hard clips)
+    uniform_mix: float = 0.0
 
     def __post_init__(self):
         if self.mode not in ("soft", "hard"):
             raise ValueError(f"MiningConfig.mode must be 'soft' or 'hard', got {self.mode!r}")
+        if not 0.0 <= self.uniform_mix <= 1.0:
+            raise ValueError(f"MiningConfig.uniform_mix must be in [0, 1], got {self.uniform_mix}")
 
 
 @dataclasses.dataclass

@@ -171,7 +171,8 @@ class PulseDistiller:
                 raise ValueError("PulseConfig.mining.enabled needs run.eval_every > 0, a clip evaluator and an env "
                                  "with clip names")
             self.clip_names = list(names)
-            self.miner = HardNegativeMiner(len(names), device=self.device, mode=cfg.mining.mode)
+            self.miner = HardNegativeMiner(len(names), device=self.device, mode=cfg.mining.mode,
+                                           uniform_mix=cfg.mining.uniform_mix)
         W, T = env.num_worlds, self.dcfg.horizon
         self.buf_obs = torch.zeros(T, W, env.obs_dim, device=self.device)
         self.buf_teacher = torch.zeros(T, W, env.act_dim, device=self.device)

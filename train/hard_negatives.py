@@ -17,6 +17,11 @@ Per-update failure masks are kept so the hard set for the next primitive (failur
 few evaluation rounds, ZhengyiLuo/PHC scripts/pmcp) can be read with `failed_in_last`.
 The weights go to the env through `env.set_clip_weights(miner.weights())`.
 
+`uniform_mix` (0 by default, as the released code) keeps that fraction of the sampling mass uniform
+over the support while mined weights are in use. With the runner's frequent evaluations the
+cumulative counts soon put every sample on the clips that keep failing and none on the others,
+which are then forgotten (docs/training.md, the mining A/B of 2026-12-21).
+
 `support` (optional (num_clips,) bool) restricts mining to a subset of the clips: a later PHC+
 primitive trains on the clips its predecessor failed, so failures outside the subset are not
 counted and the uniform fallback is uniform over the subset.
@@ -30,12 +35,14 @@ MODES = ("soft", "hard")
 
 
 class HardNegativeMiner:
-    def __init__(self, num_clips: int, device=None, mode: str = "soft", support: torch.Tensor | None = None):
+    def __init__(self, num_clips: int, device=None, mode: str = "soft", support: torch.Tensor | None = None,
+                 uniform_mix: float = 0.0):
         if num_clips < 1:
             raise ValueError(f"HardNegativeMiner: num_clips must be >= 1, got {num_clips}")
         if mode not in MODES:
             raise ValueError(f"HardNegativeMiner: unknown mode {mode!r}; expected one of {MODES}")
-        self.num_clips, self.mode = num_clips, mode
+        _check_uniform_mix(uniform_mix)
+        self.num_clips, self.mode, self.uniform_mix = num_clips, mode, float(uniform_mix)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         if support is None:
             support = torch.ones(num_clips, dtype=torch.bool)
@@ -75,10 +82,11 @@ class HardNegativeMiner:
         """(num_clips,) float64 sampling probabilities, summing to 1."""
         mass = self._mined_mass()
         total = mass.sum()
-        if total <= 0:  # uniform over the subset (every clip without one)
-            uniform = self.support.to(torch.float64)
-            return uniform / uniform.sum()
-        return mass / total
+        uniform = self.support.to(torch.float64)
+        uniform = uniform / uniform.sum()  # over the subset (every clip without one)
+        if total <= 0:
+            return uniform
+        return (1.0 - self.uniform_mix) * (mass / total) + self.uniform_mix * uniform
 
     @property
     def q_hard(self) -> torch.Tensor:
@@ -97,6 +105,7 @@ class HardNegativeMiner:
     def state_dict(self) -> dict:
         return {
             "mode": self.mode,
+            "uniform_mix": self.uniform_mix,
             "support": self.support.clone(),
             "failure_counts": self.failure_counts.clone(),
             "latest_failed": self.latest_failed.clone(),
@@ -114,6 +123,8 @@ class HardNegativeMiner:
         if state["mode"] not in MODES:
             raise ValueError(f"HardNegativeMiner.load_state_dict: field 'mode' is {state['mode']!r}; expected one of {MODES}")
         self.mode = state["mode"]
+        self.uniform_mix = float(state.get("uniform_mix", 0.0))  # checkpoints before the field: none
+        _check_uniform_mix(self.uniform_mix)
         if "support" in state:
             if state["support"].shape != (self.num_clips,):
                 raise ValueError(f"HardNegativeMiner.load_state_dict: field 'support' has shape "
@@ -124,6 +135,11 @@ class HardNegativeMiner:
         self.failed_history = [m.to(self.device, torch.bool).clone() for m in state["failed_history"]]
         self.history = [(int(i), int(n)) for i, n in state["history"].tolist()]
         self.num_updates = int(state["num_updates"])
+
+
+def _check_uniform_mix(value: float) -> None:
+    if not 0.0 <= value <= 1.0:  # NaN fails too
+        raise ValueError(f"HardNegativeMiner: uniform_mix must be in [0, 1], got {value}")
 
 
 def mining_round(miner: HardNegativeMiner, failed: torch.Tensor | None, env, clip_names: list[str],

@@ -379,7 +379,8 @@ class Runner:
         if not names:
             raise ValueError("ImitateConfig.mining.enabled needs an env with clip names (env.motions.clip_names)")
         self.clip_names = list(names)
-        return HardNegativeMiner(len(self.clip_names), device=self.device, mode=mining.mode, support=support)
+        return HardNegativeMiner(len(self.clip_names), device=self.device, mode=mining.mode, support=support,
+                                 uniform_mix=mining.uniform_mix)
 
     def _mine(self, failed: torch.Tensor | None) -> dict:
         """One mining round after an evaluation (rank 0's failures; all ranks get its weights)."""

@@ -83,3 +83,33 @@ def test_support_restricts_mining_to_a_subset():
     assert torch.equal(restored.support, support)
     with pytest.raises(ValueError, match="support"):
         HardNegativeMiner(5, support=torch.zeros(5, dtype=torch.bool))
+
+
+def test_uniform_mix_keeps_a_share_of_samples_on_every_clip():
+    # counts [0, 1, 0, 3] of 4 clips, a quarter of the mass uniform (by hand: 0.75 * [0, 1/4, 0, 3/4]
+    # + 0.25 * [1/4] * 4)
+    miner = HardNegativeMiner(4, uniform_mix=0.25)
+    miner.update(_mask(4, [1, 3]))
+    miner.update(_mask(4, [3]))
+    miner.update(_mask(4, [3]))
+    torch.testing.assert_close(miner.weights(),
+                               torch.tensor([0.0625, 0.25, 0.0625, 0.625], dtype=torch.float64))
+    assert miner.q_hard.tolist() == [1, 3]  # the hard set is still the mined one
+    miner.update(_mask(4, []))  # nothing failed: uniform, as without the mix
+    torch.testing.assert_close(miner.weights(), torch.full((4,), 0.25, dtype=torch.float64))
+
+    # within a subset the uniform share goes to the subset only
+    subset = HardNegativeMiner(4, support=_mask(4, [0, 1]), uniform_mix=0.5)
+    subset.update(_mask(4, [1]))
+    torch.testing.assert_close(subset.weights(), torch.tensor([0.25, 0.75, 0, 0], dtype=torch.float64))
+
+    restored = HardNegativeMiner(4)  # the mix travels with the state, as the mode does
+    restored.load_state_dict(miner.state_dict())
+    assert restored.uniform_mix == 0.25
+    old_state = miner.state_dict()
+    del old_state["uniform_mix"]  # a checkpoint written before the field: no mix
+    restored.load_state_dict(old_state)
+    assert restored.uniform_mix == 0.0
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="uniform_mix must be in"):
+            HardNegativeMiner(4, uniform_mix=bad)

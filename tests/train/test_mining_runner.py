@@ -65,6 +65,18 @@ def test_miner_weights_reach_the_env_and_the_log(tmp_path):
     assert ckpt["mining"]["failure_counts"].tolist() == [1, 1, 0, 3]
 
 
+def test_uniform_mix_reaches_the_env(tmp_path):
+    torch.manual_seed(0)
+    env = FakeTrackingEnv(32)
+    cfg = tiny_config(tmp_path, num_worlds=32, eval_every=1, max_iterations=4)
+    cfg = dataclasses.replace(cfg, mining=MiningConfig(enabled=True, uniform_mix=0.5))
+    Runner(env, cfg, evaluator=ScriptedEvaluator()).learn()
+    # counts 1, 1, 0, 3 (as above): half of [0.2, 0.2, 0, 0.6] and half uniform
+    torch.testing.assert_close(env.clip_weights, torch.tensor([0.225, 0.225, 0.125, 0.425]))
+    with pytest.raises(ValueError, match="uniform_mix"):
+        MiningConfig(enabled=True, uniform_mix=2.0)
+
+
 def test_mining_resume_keeps_the_counts(tmp_path):
     torch.manual_seed(0)
     Runner(FakeTrackingEnv(32), mining_config(tmp_path, max_iterations=2), evaluator=ScriptedEvaluator()).learn()
