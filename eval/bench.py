@@ -78,7 +78,7 @@ def _prepare_model(model, scenario: str):
 
 
 def bench_ours(model, num_worlds, device, dt, substeps, steps, scenario, block_dim=64,
-               self_collision=False, step_layout="fused", friction_tolerance_growth=1.0, tile_lanes=32):
+               self_collision=False, step_layout="fused", friction_tolerance_growth=1.0, tile_lanes=8):
     import torch
     import warp as wp
 
@@ -349,8 +349,11 @@ def main(argv=None) -> int:
                    help="CUDA block sizes of our step launch to time (each is compared)")
     p.add_argument("--step-layouts", nargs="+", default=["fused"], choices=list(STEP_LAYOUTS),
                    help="our step's kernel layouts to time (kernels/step.py, step_staged.py, step_tiled.py)")
-    p.add_argument("--tile-lanes", type=int, nargs="+", default=[32],
-                   help="threads per world of the tiled layout to time (divisors of 32; 32: a warp per world)")
+    # 8 as the Simulator's default (kernels/step_tiled.py DEFAULT_TILE_LANES; not imported: this file
+    # also runs against older trees)
+    p.add_argument("--tile-lanes", type=int, nargs="+", default=[8],
+                   help="threads per world of the tiled layout to time (divisors of 32; 32: a warp per world, "
+                        "8: four worlds a warp)")
     p.add_argument("--friction-tolerance-growths", type=float, nargs="+", default=[1.0],
                    help="ContactParams.friction_tolerance_growth values to time (physics scenarios, ours)")
     p.add_argument("--mujoco-steps", type=int, default=2000)

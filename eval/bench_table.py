@@ -17,7 +17,7 @@ import pathlib
 import sys
 
 DEFAULTS = {"source": None, "max_unroll": 16, "spill_to_shared": None, "friction_tolerance_growth": 1.0,
-            "block_dim": 64, "tile_lanes": 32}
+            "block_dim": 64, "tile_lanes": 8}
 
 
 def read_records(paths) -> list[dict]:

@@ -42,7 +42,7 @@ DEVICE=${DEVICE:-cuda:0}
 EXTRA=${EXTRA:-}  # more train.imitate options (e.g. small networks for a CPU dry run)
 INIT=${INIT:-}  # a new run (no latest.pt, no .gpu/warm/NAME.safetensors) starts from this file (of the
                # run's action mode: the shipped policy's residual fits a, b_res and b_sub, not b_phc)
-LANES=${LANES:-32}  # threads per world of the tiled layout that the layout benches time
+LANES=${LANES:-8}  # threads per world of the tiled layout that the layout benches time (8: the default)
 EVAL_EVERY=${EVAL_EVERY:-25}  # iterations between the runner's clip evaluations (the learning curve)
 
 # name -> "motions worlds action-mode learning-rate" (the start of the adaptive schedule)

@@ -146,7 +146,7 @@ def _drive(tracker, engine, steps: int, warmup: int) -> dict:
 
 
 class _Ours:
-    def __init__(self, model, num_worlds, device, dt, substeps, block_dim, step_layout="fused", tile_lanes=32):
+    def __init__(self, model, num_worlds, device, dt, substeps, block_dim, step_layout="fused", tile_lanes=8):
         from warp_sim import Simulator
 
         self.sim = Simulator(model, num_worlds, device=device, dt=dt, substeps=substeps, self_collision=True,
@@ -196,7 +196,7 @@ class _Ours:
 
 
 def bench_track_ours(motions, model, num_worlds, device, dt, substeps, steps, block_dim=64, seed=0,
-                     warmup=WARMUP, step_layout="fused", tile_lanes=32) -> dict:
+                     warmup=WARMUP, step_layout="fused", tile_lanes=8) -> dict:
     from warp_sim.data.library import MotionLibrary
 
     engine = _Ours(model, num_worlds, device, dt, substeps, block_dim, step_layout, tile_lanes)

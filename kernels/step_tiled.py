@@ -34,6 +34,9 @@ from kernels.types import ModelArrays, StateArrays, step_module_options
 wp.set_module_options(step_module_options())  # WARP_SIM_MAX_UNROLL: see kernels/types.py
 
 TILE_LANES = 32  # threads per block (the launch's block_dim): one warp
+# threads per world by default: 4 worlds a warp beat a warp per world in every row timed on an
+# H200 (docs/benchmarks.md, 2026-12-21: +15 to +70 %)
+DEFAULT_TILE_LANES = 8
 
 
 @wp.func_native("WP_TILE_SYNC();")

@@ -24,7 +24,7 @@ from kernels.step import MAX_SOLVES, forward_kernel, reset_kernel, step_kernel
 from kernels.step_staged import (list_solving_kernel, pair_contacts_kernel, solve_round_kernel,
                                  solve_round_listed_kernel, substep_begin_kernel, substep_contacts_kernel,
                                  substep_end_kernel, substep_kinematics_kernel)
-from kernels.step_tiled import TILE_LANES, solve_tiled_kernel
+from kernels.step_tiled import DEFAULT_TILE_LANES, TILE_LANES, solve_tiled_kernel
 from kernels.layout import DEVICE_SIZES, GEOM_TYPE_NAMES, MODEL_FIELDS
 from kernels.types import PUBLIC_STATE_FIELDS, SCRATCH_FIELDS, STEP_MAX_BLOCK_DIM, ModelArrays, StateArrays
 from warp_sim.model import (ACT_POSITION, GEOM_BOX, GEOM_CAPSULE, GEOM_PLANE, GEOM_SPHERE, JOINT_HINGE,
@@ -376,8 +376,8 @@ class Simulator:
     stage, substep and active-set round, fewer register spills), "compact" (staged, with the
     rounds after the first over a list of the worlds still solving), "pairs" (compact, with
     the body-body narrow phase a thread per pair and world) or "tiled" (pairs' detection, then
-    every active-set round of a world by ``tile_lanes`` threads, 32 by default: a warp per
-    world; kernels/step_tiled.py); all give
+    every active-set round of a world by ``tile_lanes`` threads, 8 by default: 4 worlds a
+    warp; 32 is a warp per world; kernels/step_tiled.py); all give
     the same states on the CPU (bitwise; on a GPU the compiler may round a fused kernel
     differently from separate ones).
     """
@@ -412,7 +412,7 @@ class Simulator:
                  max_dof_speed: float = 1000.0, contacts: bool = True,
                  contact_params: ContactParams | None = None, terrain=None, world_terrain=None,
                  self_collision: bool = False, block_dim: int = 64, step_layout: str = "fused",
-                 tile_lanes: int = TILE_LANES):
+                 tile_lanes: int = DEFAULT_TILE_LANES):
         _init_warp()
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
