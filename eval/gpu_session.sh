@@ -9,6 +9,8 @@
 #   bash eval/gpu_session.sh bench-short [S] [S2]  # fused, tiled, pairs and compact vs MuJoCo Warp
 #                                             # at 4,096 and 65,536 worlds (S s, default 240), the
 #                                             # base A/B (55 s), then 16,384 and 8,192 worlds (S2, 150)
+#   bash eval/gpu_session.sh bench-mid [S]   # fused, tiled, compact and pairs vs MuJoCo Warp at 8,192 and
+#                                             # 16,384 worlds (S s, default 270)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
 #                                             # tiled, compact, pairs, fused spilling to shared (at
 #                                             # most 9 min)
@@ -112,6 +114,13 @@ case "${1:-}" in
         # then the batch sizes the first pass leaves out, last so that a call cut short loses only
         # them: 16,384 (the physics issue's middle size) and 8,192 (what the trainings run)
         BENCH_WORLDS="16384 8192" layouts_vs_mjw "${3:-150}" fused tiled pairs compact
+        ;;
+    bench-mid)
+        # the batch sizes the other benches leave out, alone: 16,384 (the physics issue's middle
+        # size) and 8,192 (what the trainings run: it picks their --step-layout)
+        nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
+        : > "$out/layouts.jsonl"
+        BENCH_WORLDS="8192 16384" layouts_vs_mjw "${2:-270}" fused tiled compact pairs
         ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
@@ -232,6 +241,6 @@ PY
             ${ABL_ARGS:-} 2>&1 | grep -E '^\[ablations\]|^\||Error|error' | tail -c 8000
         for f in table.md table.json; do [ -f "$res/$f" ] && cp "$res/$f" "$out/abl_$table.$f"; done
         ;;
-    *) echo "usage: $0 bench | bench-short [S] | profile | train SECONDS | eval RUN | finish SECONDS |" \
+    *) echo "usage: $0 bench | bench-short [S] | bench-mid [S] | profile | train SECONDS | eval RUN | finish SECONDS |" \
             "ablations phc|pulse [SECONDS]" >&2; exit 2 ;;
 esac
