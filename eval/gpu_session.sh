@@ -9,8 +9,9 @@
 #   bash eval/gpu_session.sh bench-short [S] [S2]  # fused, tiled, pairs and compact vs MuJoCo Warp
 #                                             # at 4,096 and 65,536 worlds (S s, default 240), the
 #                                             # base A/B (55 s), then 16,384 and 8,192 worlds (S2, 150)
-#   bash eval/gpu_session.sh bench-mid [S]   # fused, tiled, compact and pairs vs MuJoCo Warp at 8,192 and
-#                                             # 16,384 worlds (S s, default 270)
+#   bash eval/gpu_session.sh bench-mid [S] [S2]  # fused, tiled, compact and pairs vs MuJoCo Warp at 8,192
+#                                             # and 16,384 worlds (S s, default 270), then the imitation
+#                                             # env there with fused, compact and tiled (S2, 120)
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
 #                                             # tiled, compact, pairs, fused spilling to shared (at
 #                                             # most 9 min)
@@ -121,6 +122,11 @@ case "${1:-}" in
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
         BENCH_WORLDS="8192 16384" layouts_vs_mjw "${2:-270}" fused tiled compact pairs
+        # the imitation env itself with the layouts that could replace fused in training
+        : > "$out/env.jsonl"
+        timeout "${3:-120}" python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 8192 16384 \
+            --steps 20 --motions "$MOTIONS" --block-dims 64 --step-layouts fused compact tiled --cuda-output cubin \
+            2>&1 | keep "$out/env.jsonl"
         ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
@@ -241,6 +247,6 @@ PY
             ${ABL_ARGS:-} 2>&1 | grep -E '^\[ablations\]|^\||Error|error' | tail -c 8000
         for f in table.md table.json; do [ -f "$res/$f" ] && cp "$res/$f" "$out/abl_$table.$f"; done
         ;;
-    *) echo "usage: $0 bench | bench-short [S] | bench-mid [S] | profile | train SECONDS | eval RUN | finish SECONDS |" \
+    *) echo "usage: $0 bench | bench-short [S] | bench-mid [S] [S2] | profile | train SECONDS | eval RUN | finish SECONDS |" \
             "ablations phc|pulse [SECONDS]" >&2; exit 2 ;;
 esac
