@@ -16,7 +16,8 @@
 #                                             # tiled, compact, pairs, fused spilling to shared (at
 #                                             # most 9 min)
 #   bash eval/gpu_session.sh train SECONDS    # start (or resume) the runs in RUNS, SECONDS each
-#   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits, export
+#   bash eval/gpu_session.sh eval RUN         # metrics of run RUN on the train and test splits (latest.pt
+#                                             # and its best evaluation's checkpoint), the better exported
 #   bash eval/gpu_session.sh ablations T [S]  # the seed's ablation table T (phc | pulse) for S s
 #                                             # (default 540; SAMPLES per row, default 1e8; TEACHER)
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
@@ -197,14 +198,39 @@ case "${1:-}" in
     eval)
         name=${2:?run name}
         read -r motions worlds mode lr < <(run_args "$name") || exit 2
+        # latest.pt, and the numbered checkpoint of the best in-training evaluation where that is
+        # another one (training past a peak can lose it); the one with the higher training-split
+        # success is exported, its JSON copied to NAME.train.json / NAME.test.json
+        peak=$(python3 -c "import sys; from train.runner import best_eval_checkpoint as b; print(b(sys.argv[1]) or '')" \
+            "out/runs/$name")
+        picked=latest; ckpt="out/runs/$name/latest.pt"
+        for tag in latest peak; do
+            c="out/runs/$name/latest.pt"
+            if [ "$tag" = peak ]; then
+                [ -n "$peak" ] || continue
+                c=$peak
+            fi
+            for split in train test; do
+                echo "== $name $tag ($c), $split"
+                timeout 150 python3 -m eval.imitation --ckpt "$c" --motions "$motions" --split "$split" \
+                    --device "$DEVICE" --worlds 512 --out "$out/$name.$tag.$split.json" 2>&1 | tail -12
+            done
+        done
+        if [ -n "$peak" ] && python3 - "$out/$name.latest.train.json" "$out/$name.peak.train.json" <<'PY'
+import json, sys
+succ = [json.load(open(p))["summary"]["succ"] for p in sys.argv[1:]]
+sys.exit(0 if succ[1] > succ[0] else 1)
+PY
+        then picked=peak; ckpt=$peak
+        fi
+        echo "$name: exporting $picked ($ckpt)"
         for split in train test; do
-            timeout 150 python3 -m eval.imitation --ckpt "out/runs/$name/latest.pt" --motions "$motions" \
-                --split "$split" --device "$DEVICE" --worlds 512 --out "$out/$name.$split.json" 2>&1 | tail -12
+            [ -f "$out/$name.$picked.$split.json" ] && cp "$out/$name.$picked.$split.json" "$out/$name.$split.json"
         done
         # networks and normalisers without Adam (about 34 MB in bf16; the act-only policy is
         # `python -m train.export_policy warm.safetensors policy.safetensors` of it); a file comes
         # back only under 16 MiB, so it travels in parts
-        python3 -m train.export_policy "out/runs/$name/latest.pt" "out/runs/$name/warm.safetensors" --warm-start
+        python3 -m train.export_policy "$ckpt" "out/runs/$name/warm.safetensors" --warm-start
         split -b 15m -d "out/runs/$name/warm.safetensors" "$out/$name.warm.part"
         cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
         ;;
@@ -223,8 +249,9 @@ case "${1:-}" in
 import json, pathlib, sys
 res = pathlib.Path(sys.argv[1])
 scores = {}
-for f in res.glob("b_*.train.json"):
-    scores[f.name.split(".")[0]] = json.loads(f.read_text())["summary"]["succ"]
+for f in res.glob("b_*.train.json"):  # NAME.train.json: the exported checkpoint's (not NAME.latest/peak.*)
+    if f.name.count(".") == 2:
+        scores[f.name.split(".")[0]] = json.loads(f.read_text())["summary"]["succ"]
 print(max(scores, key=scores.get) if scores else "")
 PY
 )

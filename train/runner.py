@@ -78,6 +78,33 @@ def checkpoint_name(iteration: int) -> str:
     return f"ckpt_{iteration:06d}.pt"
 
 
+def best_eval_checkpoint(run_dir) -> pathlib.Path | None:
+    """The numbered checkpoint of the run's best periodic evaluation (highest eval/succ in
+    metrics.jsonl, the later one on a tie), or None when it is not on disk, is the run's last
+    iteration (latest.pt holds it) or nothing was evaluated. Training past a peak can lose what
+    it reached (hard-negative mining did on 2026-12-21), and latest.pt alone would not show it."""
+    run_dir = pathlib.Path(run_dir)
+    metrics = run_dir / "metrics.jsonl"
+    if not metrics.is_file():
+        return None
+    best, last = None, -1
+    for number, line in enumerate(metrics.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{metrics}:{number}: not a JSON record ({e.msg})") from None
+        last = max(last, int(record["iteration"]))
+        succ = record.get("eval/succ")
+        if succ is not None and (best is None or succ >= best[0]):
+            best = (succ, int(record["iteration"]))
+    if best is None or best[1] == last:
+        return None
+    path = run_dir / checkpoint_name(best[1])
+    return path if path.is_file() else None
+
+
 def rank_state_path(checkpoint_path: pathlib.Path, rank: int) -> pathlib.Path:
     """Where rank > 0 of a multi-process run keeps its own env state and RNG beside a checkpoint."""
     checkpoint_path = pathlib.Path(checkpoint_path)

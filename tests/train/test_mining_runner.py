@@ -104,3 +104,24 @@ def test_mining_needs_the_evaluation(tmp_path):
         Runner(FakeTrackingEnv(8), cfg)
     with pytest.raises(ValueError, match="MiningConfig.mode"):
         MiningConfig(mode="medium")
+
+
+def test_best_eval_checkpoint_is_the_peak_of_the_evaluations(tmp_path):
+    from train.runner import best_eval_checkpoint, checkpoint_name
+
+    torch.manual_seed(0)
+    assert best_eval_checkpoint(tmp_path) is None  # no run yet
+    cfg = tiny_config(tmp_path, num_worlds=32, eval_every=1, max_iterations=4, checkpoint_every=1)
+    Runner(FakeTrackingEnv(32), cfg, evaluator=ScriptedEvaluator()).learn()
+    # eval/succ 0.5, 0.75, 1.0, 0.5 (SCRIPT): the peak is iteration 3, not the latest
+    assert best_eval_checkpoint(tmp_path) == tmp_path / checkpoint_name(3)
+    peak_at_end = tmp_path / "again"
+    cfg = tiny_config(peak_at_end, num_worlds=32, eval_every=1, max_iterations=3, checkpoint_every=1)
+    Runner(FakeTrackingEnv(32), cfg, evaluator=ScriptedEvaluator()).learn()
+    assert best_eval_checkpoint(peak_at_end) is None  # the peak is the last iteration: latest.pt
+    (tmp_path / checkpoint_name(3)).unlink()  # not kept: nothing to offer
+    assert best_eval_checkpoint(tmp_path) is None
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        f.write("{not json\n")
+    with pytest.raises(ValueError, match=r"metrics.jsonl:\d+: not a JSON record"):
+        best_eval_checkpoint(tmp_path)
