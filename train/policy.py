@@ -218,6 +218,16 @@ def export_policy(checkpoint_path: str | os.PathLike, out_path: str | os.PathLik
 # Metadata key of the SHA-256 of a file's tensor bytes. safetensors itself stores no checksum, so
 # without it a flipped bit in a weight loads silently as a different policy.
 DIGEST_FIELD = "sha256"
+# ... and of the other metadata fields (the JSON of the env config, the network sizes, the action
+# scaling): a changed digit there loads as a different policy too. Files written before it have
+# only the tensor digest.
+METADATA_DIGEST_FIELD = "sha256_metadata"
+
+
+def _metadata_digest(metadata: dict) -> str:
+    """SHA-256 of the metadata fields other than the digests, in a canonical JSON form."""
+    fields = {k: v for k, v in metadata.items() if k not in (DIGEST_FIELD, METADATA_DIGEST_FIELD)}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def _header_len(data: bytes) -> int:
@@ -231,13 +241,14 @@ def _tensor_bytes(data: bytes) -> bytes:
 
 
 def write_safetensors(out_path: str | os.PathLike, tensors: dict, metadata: dict) -> pathlib.Path:
-    """Serialize tensors with string metadata plus the SHA-256 of the tensor bytes, atomically.
-    The tensor section does not depend on the metadata, so the digest of a first serialization
-    is the digest of the file written."""
+    """Serialize tensors with string metadata plus the SHA-256 of the tensor bytes and of the
+    metadata, atomically. The tensor section does not depend on the metadata, so the digest of a
+    first serialization is the digest of the file written."""
     from safetensors.torch import save
 
     digest = hashlib.sha256(_tensor_bytes(save(tensors, metadata=metadata))).hexdigest()
-    data = save(tensors, metadata={**metadata, DIGEST_FIELD: digest})
+    data = save(tensors, metadata={**metadata, DIGEST_FIELD: digest,
+                                   METADATA_DIGEST_FIELD: _metadata_digest(metadata)})
     out_path = pathlib.Path(out_path)
     atomic_write_bytes(out_path, data)
     return out_path
@@ -262,6 +273,12 @@ def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tup
             raise ValueError(f"{path}: tensor data does not match metadata field {DIGEST_FIELD!r} "
                              f"(file has {digest[:12]}..., expected {metadata[DIGEST_FIELD][:12]}...): "
                              "the file is damaged")
+    if METADATA_DIGEST_FIELD in metadata:
+        digest = _metadata_digest(metadata)
+        if digest != metadata[METADATA_DIGEST_FIELD]:
+            raise ValueError(f"{path}: metadata does not match metadata field {METADATA_DIGEST_FIELD!r} "
+                             f"(file has {digest[:12]}..., expected {metadata[METADATA_DIGEST_FIELD][:12]}...): "
+                             "the file is damaged or was edited")
     if field not in metadata:
         raise ValueError(f"{path}: metadata field {field!r} missing")
     try:

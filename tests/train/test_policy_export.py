@@ -200,6 +200,32 @@ def test_flipped_bit_in_an_export_is_refused(trained, tmp_path):
         load_policy(bad)
 
 
+def test_an_edited_metadata_field_is_refused(tmp_path, trained):
+    import hashlib
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    _, ckpt = trained
+    path = export_policy(ckpt, tmp_path / "policy.safetensors")
+    with safe_open(str(path), "pt") as f:
+        meta = f.metadata()
+    fields = {k: v for k, v in meta.items() if k not in ("sha256", "sha256_metadata")}
+    assert meta["sha256_metadata"] == hashlib.sha256(  # an independent recomputation
+        json.dumps(fields, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    policy_meta = json.loads(meta["policy"])
+    policy_meta["env_config"]["residual_clamp"] *= 2  # a plausible value, silently another policy
+    edited = dict(meta, policy=json.dumps(policy_meta))
+    save_file(load_file(str(path)), str(tmp_path / "edited.safetensors"), metadata=edited)
+    with pytest.raises(ValueError, match=r"edited\.safetensors: metadata does not match metadata field "
+                                         r"'sha256_metadata'.*edited"):
+        load_policy(tmp_path / "edited.safetensors")
+    without = {k: v for k, v in meta.items() if k != "sha256_metadata"}  # a file of before the field
+    save_file(load_file(str(path)), str(tmp_path / "older.safetensors"), metadata=without)
+    load_policy(tmp_path / "older.safetensors")
+
+
 def test_a_file_that_is_not_safetensors_names_itself(tmp_path):
     for name, data in (("junk.safetensors", b"not a safetensors file at all"),
                        ("cut.safetensors", (40).to_bytes(8, "little") + b'{"a": {"dtype"')):
