@@ -108,7 +108,10 @@ def generation_config(env_config: dict, start: str, worlds: int, model_name: str
     start, every new episode from the fall pool)."""
     from warp_sim.envs.config import ImitationConfig
 
-    cfg = ImitationConfig.from_dict(dict(env_config or {}))
+    try:
+        cfg = ImitationConfig.from_dict(dict(env_config or {}))
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{model_name}: field 'env_config': {e}") from None
     if cfg.action_mode == "residual":
         # its PD targets are offsets of the reference clip's angles, which go on playing in the
         # env: a rollout would replay the start clip, not a motion of the model's own
@@ -135,7 +138,13 @@ def generate(model, motions, seconds: float, seed: int, worlds: int, noise_scale
     # "fails" (its body far from the reference) or reaches its clip's end just goes on. The env
     # still computes a reward and done flags against the reference, which are ignored here; the
     # reference only feeds the goal part of the obs, which the prior and decoder never read.
-    env = ImitationEnv(motions, worlds, device=device, config=cfg, seed=seed, auto_reset=False)
+    try:
+        env = ImitationEnv(motions, worlds, device=device, config=cfg, seed=seed, auto_reset=False)
+    except ValueError as e:
+        if not str(e).startswith("ImitationConfig"):  # the motion set's own errors name its file
+            raise
+        # checks of the config against the humanoid (e.g. tracked_bodies' names)
+        raise ValueError(f"{model_name}: field 'env_config': {e}") from None
     if env.obs_dim != model.obs_dim or env.act_dim != model.act_dim:
         raise ValueError(f"{model_name} takes {model.obs_dim} obs / gives {model.act_dim} actions, the env has "
                          f"{env.obs_dim} / {env.act_dim}")

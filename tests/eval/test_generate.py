@@ -152,6 +152,14 @@ def test_bad_inputs_name_the_file(tmp_path, files):
     torch.save(ckpt, tmp_path / "residual.pt")
     with pytest.raises(SystemExit, match=r"error: \S*residual.pt acts in action mode 'residual'"):
         generate.main(["--model", str(tmp_path / "residual.pt"), *base])
+    # a recorded env config that does not build names the model file
+    for bad, says in (({"tracked_bodies": ["Head", "Tail"]}, "Tail"), ({"substeps": "four"}, "substeps"),
+                      ({"no_such_field": 1}, "no_such_field")):
+        ckpt["env_config"] = bad
+        torch.save(ckpt, tmp_path / "badenv.pt")
+        with pytest.raises(SystemExit) as e:
+            generate.main(["--model", str(tmp_path / "badenv.pt"), *base])
+        assert str(e.value).startswith(f"error: {tmp_path / 'badenv.pt'}: field 'env_config': ") and says in str(e.value)
     # a clip index past the motion set names the motion file, not the model
     with pytest.raises(SystemExit) as e:
         generate.main(["--model", str(model), *base, "--clip", "99"])
