@@ -135,6 +135,7 @@ def build(args: argparse.Namespace) -> int:
             _progress(i, len(sources), name, "check error: " + rejected[-1]["reasons"][0]["detail"])
             continue
         truncated = None
+        retargeted = res if path.lower().endswith(".bvh") else None
         cut = clean.truncation_frame(issues, cfg.min_frames)
         if cut is not None:  # keep the good motion before a floating or unsupported span, as PHC does
             rest = clean.check_clip(model, qpos[:cut], body_pos[:cut], body_quat[:cut], args.fps, cfg)
@@ -142,6 +143,8 @@ def build(args: argparse.Namespace) -> int:
                 truncated = {"frames_kept": cut, "frames_dropped": int(qpos.shape[0]) - cut,
                              "reasons": [x.to_json() for x in issues]}
                 qpos, issues = qpos[:cut], []
+                if retargeted is not None:  # the errors of the frames kept, not of the whole take
+                    err_mean, err_max, mpjpe = retargeted.errors_until(cut)
         if issues:
             rejected.append({"name": name, "source": path, "frames": int(qpos.shape[0]),
                              "reasons": [x.to_json() for x in issues]})

@@ -382,6 +382,18 @@ class RetargetResult:
     rig: str
     error_per_body: dict[str, float] = dataclasses.field(default_factory=dict)  # mean (m)
     scaled_mpjpe: float = float("nan")  # m, pelvis-relative vs uniformly scaled source (context)
+    # per frame (T,): the mean and max of the error over the compared bodies, and the scaled
+    # MPJPE, so that a clip cut short (the build's truncation) reports the frames it keeps
+    error_frame_mean: np.ndarray | None = None
+    error_frame_max: np.ndarray | None = None
+    scaled_mpjpe_frame: np.ndarray | None = None
+
+    def errors_until(self, frames: int) -> tuple[float, float, float]:
+        """(error_mean, error_max, scaled_mpjpe) over the first ``frames`` frames."""
+        if self.error_frame_mean is None or not 0 < frames <= len(self.error_frame_mean):
+            raise ValueError(f"{self.name}: no per-frame retarget errors for {frames} frames")
+        return (float(self.error_frame_mean[:frames].mean()), float(self.error_frame_max[:frames].max()),
+                float(self.scaled_mpjpe_frame[:frames].mean()))
 
 
 def _mapped_descendant(b, names, mapped, children, src_index, cal_pos):
@@ -581,7 +593,8 @@ def retarget_bvh(motion: BVHMotion, model, rig: RigMap | None = None, fps: float
                           error_mean=float(err.mean()), error_max=float(err.max()),
                           leg_scale=float(scale), rig=rig.name,
                           error_per_body={names[b]: float(err[:, i].mean()) for i, b in enumerate(compared)},
-                          scaled_mpjpe=float(raw.mean()))
+                          scaled_mpjpe=float(raw.mean()), error_frame_mean=err.mean(axis=1),
+                          error_frame_max=err.max(axis=1), scaled_mpjpe_frame=raw.mean(axis=1))
 
 
 def _fk_single(parents, local_pos, local_quat):

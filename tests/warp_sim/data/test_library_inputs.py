@@ -93,6 +93,20 @@ def test_cli_build_keeps_the_motion_before_a_floating_span(tmp_path, shipped_cli
     assert report["summary"]["clips_truncated"] == 1
     lib = library.MotionLibrary.load(out)
     assert int(lib.data.clip_len[0]) == t["frames_kept"]
+    # the retarget errors reported are those of the frames kept: the retarget's own per-frame
+    # errors over them (independently: the mean over the whole clip must match too)
+    from warp_sim.data import retarget
+    from warp_sim.humanoid import smpl_humanoid
+
+    motion, rig = retarget.read_rig_bvh(str(src / "lifted.bvh"))
+    res = retarget.retarget_bvh(motion, smpl_humanoid(), rig, fps=30.0, name="lifted")
+    assert res.error_frame_mean.shape == (len(res.qpos),)
+    np.testing.assert_allclose(res.errors_until(len(res.qpos))[:2], (res.error_mean, res.error_max), rtol=1e-6)
+    kept = t["frames_kept"]
+    np.testing.assert_allclose(clip["retarget_error_mean_m"], res.error_frame_mean[:kept].mean(), rtol=1e-6)
+    np.testing.assert_allclose(clip["retarget_error_max_m"], res.error_frame_max[:kept].max(), rtol=1e-6)
+    with pytest.raises(ValueError, match="lifted: no per-frame retarget errors for 0 frames"):
+        res.errors_until(0)
     with pytest.raises(SystemExit, match="every clip was rejected"):
         cli_main(["build", "--src", str(src), "--out", str(out), "--report", str(rep), "--clean", "min_frames=80"])
     assert json.loads(rep.read_text())["rejected"][0]["reasons"][0]["kind"] == "floating"
