@@ -11,7 +11,8 @@
 #                                             # base A/B (55 s), then 16,384 and 8,192 worlds (S2, 150)
 #   bash eval/gpu_session.sh bench-mid [S] [S2]  # fused, tiled, compact and pairs vs MuJoCo Warp at 8,192
 #                                             # and 16,384 worlds (S s, default 270), then the imitation
-#                                             # env there with fused, compact and tiled (S2, 120)
+#                                             # env there with fused, compact and tiled (S2, 120), and
+#                                             # the clip evaluation of the shipped policy with each
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
 #                                             # tiled, compact, pairs, fused spilling to shared (at
 #                                             # most 9 min)
@@ -128,6 +129,13 @@ case "${1:-}" in
         timeout "${3:-120}" python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 8192 16384 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --step-layouts fused compact tiled --cuda-output cubin \
             2>&1 | keep "$out/env.jsonl"
+        # the training runs' clip evaluation (one world per clip: 140 worlds, 480 steps; 5.2 s fused
+        # on 2026-12-21) with each layout: its eval_time_s picks their --eval-step-layout
+        for layout in fused tiled compact; do
+            timeout 60 python3 -m eval.imitation --ckpt checkpoints/imitator/policy.safetensors --motions "$MOTIONS" \
+                --split train --device "$DEVICE" --worlds 512 --step-layout $layout --out "$out/eval_$layout.json" \
+                2>&1 | grep -E "^Succ|clips \("
+        done
         ;;
     bench)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1

@@ -32,11 +32,13 @@ import math
 import os
 import sys
 import time
+from typing import get_args
 
 import numpy as np
 import torch
 
 from eval.metrics import ImitationMetrics, concat_per_clip, per_clip_errors, summarize
+from train.config import StepLayout
 
 
 # --- the three things this CLI takes from other packages (tests replace them) -----------------
@@ -61,16 +63,17 @@ def _load_library(path: str, device: str, split: str | None):
     return MotionLibrary.load(path, device, split=split)
 
 
-def _make_env(library, num_worlds: int, device: str, config):
+def _make_env(library, num_worlds: int, device: str, config, step_layout: str = "fused"):
     from warp_sim.envs import ImitationEnv
 
-    return ImitationEnv(library, num_worlds=num_worlds, device=device, config=config)
+    return ImitationEnv(library, num_worlds=num_worlds, device=device, config=config, step_layout=step_layout)
 
 
-def _make_recovery_env(library, num_worlds: int, device: str, config, seed: int):
+def _make_recovery_env(library, num_worlds: int, device: str, config, seed: int, step_layout: str = "fused"):
     from warp_sim.envs import ImitationEnv
 
-    return ImitationEnv(library, num_worlds=num_worlds, device=device, config=config, seed=seed)
+    return ImitationEnv(library, num_worlds=num_worlds, device=device, config=config, seed=seed,
+                        step_layout=step_layout)
 
 
 def _policy_env_config(env_config: dict):
@@ -193,6 +196,8 @@ def parse_args(argv=None):
     p.add_argument("--device", default=None, help="cpu or cuda:0 (default: cuda:0 if available)")
     p.add_argument("--out", default=None, help="JSON file to write")
     p.add_argument("--worlds", type=int, default=512, help="worlds per batch (one clip per world)")
+    p.add_argument("--step-layout", default="fused", choices=get_args(StepLayout),
+                   help="the simulator's step layout (speed only; on the CPU the states agree bitwise)")
     p.add_argument("--pa-mpjpe", action="store_true",
                    help="also PA-MPJPE (an SVD per step; synchronises a CUDA device each step)")
     r = p.add_argument_group("fail-state recovery (eval.recovery)")
@@ -224,7 +229,7 @@ def main_recovery(args, policy, library, device: str, t0: float) -> dict:
         configs[mode] = config.to_dict()
 
         def make_env(n, config=config):
-            env = _make_recovery_env(library, n, device, config, args.seed)
+            env = _make_recovery_env(library, n, device, config, args.seed, step_layout=args.step_layout)
             env_obs = getattr(env, "obs_dim", None)
             if env_obs is not None and getattr(policy, "obs_dim", env_obs) != env_obs:
                 raise SystemExit(f"{args.ckpt}: policy obs_dim {policy.obs_dim} != env obs_dim {env_obs}")
@@ -281,7 +286,7 @@ def main(argv=None) -> dict:
     config = _eval_config(getattr(policy, "env_config", None))
 
     def make_env(n):
-        env = _make_env(library, n, device, config)
+        env = _make_env(library, n, device, config, step_layout=args.step_layout)
         env_obs = getattr(env, "obs_dim", None)
         if env_obs is not None and getattr(policy, "obs_dim", env_obs) != env_obs:
             raise SystemExit(f"{args.ckpt}: policy obs_dim {policy.obs_dim} != env obs_dim {env_obs}")
@@ -295,7 +300,8 @@ def main(argv=None) -> dict:
     out = {"summary": result["summary"], "per_clip": result["per_clip"], "failed_clips": result["failed_clips"],
            "ckpt": args.ckpt, "motions": args.motions, "split": args.split, "device": device,
            "worlds": int(min(args.worlds, len(result["per_clip"]))),
-           "wall_time_s": t2 - t0, "eval_time_s": t2 - t1, "env_config": config.to_dict()}
+           "wall_time_s": t2 - t0, "eval_time_s": t2 - t1, "step_layout": args.step_layout,
+           "env_config": config.to_dict()}
     out["trained_on"] = trained_overlap(policy, [r["name"] for r in result["per_clip"]])
     print(format_table(result["summary"]))
     if out["trained_on"] is None:

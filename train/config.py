@@ -115,6 +115,9 @@ class RunConfig:
     # how the simulator's physics step is launched (Simulator(step_layout=...)): speed, not what is
     # computed (the CPU states agree bitwise; on a GPU the fused kernel may round differently)
     step_layout: StepLayout = "fused"
+    # the layout of the periodic clip evaluation's env ("" = step_layout): one world per clip, a
+    # small batch, where a layout with several threads per world ("tiled") shortens each step
+    eval_step_layout: str = ""
 
     def __post_init__(self):
         if self.precision not in ("bf16", "fp32", "tf32"):
@@ -130,6 +133,14 @@ class RunConfig:
                 raise ValueError(f"RunConfig.{name} must be >= 0 (0: no limit), got {getattr(self, name)}")
         if self.step_layout not in get_args(StepLayout):
             raise ValueError(f"RunConfig.step_layout must be one of {get_args(StepLayout)}, got {self.step_layout!r}")
+        if self.eval_step_layout and self.eval_step_layout not in get_args(StepLayout):
+            raise ValueError(f"RunConfig.eval_step_layout must be '' (the step_layout) or one of "
+                             f"{get_args(StepLayout)}, got {self.eval_step_layout!r}")
+
+    @property
+    def evaluation_step_layout(self) -> str:
+        """The step layout of the clip evaluation's env."""
+        return self.eval_step_layout or self.step_layout
 
 
 @dataclasses.dataclass

@@ -188,7 +188,7 @@ def make_clip_evaluator(motions, cfg: ImitateConfig):
 
     eval_cfg = eval_config(cfg.env)
     env = ImitationEnv(motions, motions.num_clips, device=cfg.run.device, config=eval_cfg, seed=cfg.run.seed,
-                       step_layout=cfg.run.step_layout)
+                       step_layout=cfg.run.evaluation_step_layout)
     return ClipEvaluator(env, motions.clip_steps(eval_cfg.control_dt))  # float64: exact for long clips
 
 

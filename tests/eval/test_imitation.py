@@ -136,7 +136,7 @@ def test_main_writes_json(tmp_path, monkeypatch, capsys):
         seen["split"] = split
         return lib
 
-    def make_env(library, n, device, config):
+    def make_env(library, n, device, config, step_layout="fused"):
         seen["config"] = config
         return FakeEnv(library, n)
 
@@ -233,3 +233,10 @@ def test_real_env_and_policy_end_to_end(tmp_path):
         assert r["success"] and r["fail_step"] == -1
         assert r["e_g_mpjpe"] is not None and 0.0 <= r["e_g_mpjpe"] < 200.0
     assert d["summary"]["succ"] == 1.0 and d["summary"]["num_frames"] == 5 + 3 + 2
+    # another step layout is speed only: on the CPU the same states, so the same metrics
+    tiled = tmp_path / "tiled.json"
+    imitation.main(["--ckpt", str(ckpt), "--motions", str(motions), "--split", "all", "--device", "cpu",
+                    "--worlds", "2", "--out", str(tiled), "--step-layout", "tiled"])
+    t = json.loads(tiled.read_text())
+    assert t["step_layout"] == "tiled" and d["step_layout"] == "fused"
+    assert t["per_clip"] == d["per_clip"] and t["summary"] == d["summary"]

@@ -138,7 +138,7 @@ def test_evaluate_recovery_and_cli(tmp_path, monkeypatch, capsys):
 
     built = []
 
-    def make_env(library, n, device, config, seed):
+    def make_env(library, n, device, config, seed, step_layout="fused"):
         built.append((n, config, seed))
         return ScriptedEnv(sim, ref)
 

@@ -45,6 +45,35 @@ def test_main_trains_and_exports(tmp_path, monkeypatch):
     assert policy(torch.zeros(3, 4)).shape == (3, 2)
 
 
+def test_the_clip_evaluation_can_take_its_own_step_layout(tmp_path, monkeypatch):
+    built = []
+
+    def fake_env(motions, num_worlds, device, config, seed, step_layout):
+        built.append((config.use_eval_rule, step_layout))
+        env = FakeTrackingEnv(num_worlds, device=device)
+        env.motions = Motions()
+        return env
+
+    class Motions:
+        num_clips = 3
+
+        def clip_steps(self, dt):
+            return torch.tensor([4, 4, 4])
+
+    monkeypatch.setattr(warp_sim.envs, "ImitationEnv", fake_env)
+    monkeypatch.setattr(imitate, "load_training_motions", lambda path, split, device: Motions())
+    for extra, evaluated_with in (([], "compact"), (["--eval-step-layout", "tiled"], "tiled")):
+        built.clear()
+        cfg = imitate.tyro.cli(imitate.ImitateArgs, args=[
+            "--motions", "m.npz", "--device", "cpu", "--eval-every", "5", "--step-layout", "compact", *extra]).config()
+        env, evaluator = imitate.make_rank_env(cfg, 0)
+        assert evaluator is not None and built == [(False, "compact"), (True, evaluated_with)]
+    from train.config import RunConfig
+
+    with pytest.raises(ValueError, match="RunConfig.eval_step_layout must be"):
+        RunConfig(eval_step_layout="tiles")
+
+
 def test_amp_and_mining_switches():
     from train.config import ImitateConfig
 

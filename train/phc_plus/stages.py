@@ -141,7 +141,7 @@ class StageContext:
 
         ev = eval_config(env_cfg)
         env = ImitationEnv(self.library, self.num_clips, device=self.device, config=ev, seed=self.cfg.run.seed,
-                            step_layout=self.cfg.run.step_layout)
+                            step_layout=self.cfg.run.evaluation_step_layout)
         return env, self.library.clip_steps(ev.control_dt)  # float64: exact for long clips
 
     # -- time
