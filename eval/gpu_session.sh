@@ -21,6 +21,8 @@
 #                                             # and its best evaluation's checkpoint), the better exported
 #   bash eval/gpu_session.sh ablations T [S]  # the seed's ablation table T (phc | pulse) for S s
 #                                             # (default 540; SAMPLES per row, default 1e8; TEACHER)
+#   bash eval/gpu_session.sh phc [SECONDS]    # the PHC+ stages for SECONDS (default 500) of this call,
+#                                             # resumable; the export evaluated and returned at the end
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
 #                                             # results.tar.gz and the best b run's warm start in
 #                                             # parts (cat them into .gpu/warm/NAME.safetensors: a
@@ -268,6 +270,40 @@ PY
         rm -f "$res"/*.warm.part*
         pack
         ;;
+    phc)
+        # the PHC+ stages (train.phc_plus) in budgets that fit a few calls: P(0) (AMP, soft mining
+        # with UNIFORM_MIX of the samples uniform) from INIT where given, the fail-state primitive,
+        # the composer (K = 2: one imitation primitive; PHC+ has 3); residual actions, as the
+        # shipped imitator. The same command in the next call on the machine resumes (stages.json);
+        # at the end the export is evaluated (train, test, recovery) and comes back in parts.
+        res=out/runs/phc
+        secs=${2:-500}
+        python3 -m train.phc_plus --motions "$MOTIONS" --out "$res" --run.num-worlds "$WORLDS" --run.device "$DEVICE" \
+            --env.action-mode residual --num-primitives "${K:-2}" --primitive.time-limit "${P_SECS:-420}" \
+            --recovery.time-limit "${R_SECS:-300}" --composer.time-limit "${C_SECS:-300}" --run.eval-every 25 \
+            --composer.eval-every 50 --run.checkpoint-every 50 --run.log-every 5 \
+            --mining.uniform-mix "${UNIFORM_MIX:-0.5}" --time-limit "$secs" ${INIT:+--run.init-from "$INIT"} $EXTRA \
+            >> out/runs/phc.log 2>&1
+        grep -E "^\[phc_plus\]|eval at|stopped|Error|error|Unrecognized" out/runs/phc.log | tail -20
+        # at most 8 files come back: the records in one archive, the export in parts
+        bundle=out/phc-results
+        rm -rf "$bundle"; mkdir -p "$bundle"
+        cp "$res/stages.json" "$bundle/" 2>/dev/null
+        tail -c 200000 out/runs/phc.log > "$bundle/phc.log"
+        for stage in "$res"/*/; do
+            [ -f "$stage/metrics.jsonl" ] && cp "$stage/metrics.jsonl" "$bundle/$(basename "$stage").metrics.jsonl"
+        done
+        if [ -f "$res/phc_plus.safetensors" ]; then
+            for split in train test; do
+                timeout 120 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
+                    --split "$split" --device "$DEVICE" --worlds 512 --out "$bundle/$split.json" 2>&1 | tail -4
+            done
+            timeout 120 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
+                --split train --device "$DEVICE" --recovery both --out "$bundle/recovery.json" 2>&1 | tail -6
+            split -b 15m -d "$res/phc_plus.safetensors" "$out/phc_plus.part"
+        fi
+        tar -czf "$out/phc-results.tar.gz" -C "$bundle" .
+        ;;
     ablations)
         # a seed ablation table (eval.ablations phc | pulse): every row to SAMPLES samples, then
         # evaluated; resumable, so the same command in the next call goes on where this one stopped
@@ -283,5 +319,5 @@ PY
         for f in table.md table.json; do [ -f "$res/$f" ] && cp "$res/$f" "$out/abl_$table.$f"; done
         ;;
     *) echo "usage: $0 bench | bench-short [S] | bench-mid [S] [S2] | profile | train SECONDS | eval RUN | finish SECONDS |" \
-            "ablations phc|pulse [SECONDS]" >&2; exit 2 ;;
+            "phc [SECONDS] | ablations phc|pulse [SECONDS]" >&2; exit 2 ;;
 esac
