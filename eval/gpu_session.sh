@@ -10,9 +10,10 @@
 #                                             # at 4,096 and 65,536 worlds (S s, default 240), the
 #                                             # base A/B (55 s), then 16,384 and 8,192 worlds (S2, 150)
 #   bash eval/gpu_session.sh bench-mid [S] [S2]  # fused, tiled, compact and pairs vs MuJoCo Warp at 8,192
-#                                             # and 16,384 worlds (S s, default 270), then the imitation
-#                                             # env there with fused, compact and tiled (S2, 120), and
-#                                             # the clip evaluation of the shipped policy with each
+#                                             # and 16,384 worlds (S s, default 200), then the imitation
+#                                             # env there with fused, compact and tiled (S2, 90), and the
+#                                             # clip evaluation of the shipped policy with each (at most
+#                                             # 3 x 45 s): at most 425 s
 #   bash eval/gpu_session.sh profile          # Nsight Compute of the step kernels, ragdoll: fused,
 #                                             # tiled, compact, pairs, fused spilling to shared (at
 #                                             # most 9 min)
@@ -125,16 +126,16 @@ case "${1:-}" in
         # size) and 8,192 (what the trainings run: it picks their --step-layout)
         nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1
         : > "$out/layouts.jsonl"
-        BENCH_WORLDS="8192 16384" layouts_vs_mjw "${2:-270}" fused tiled compact pairs
+        BENCH_WORLDS="8192 16384" layouts_vs_mjw "${2:-200}" fused tiled compact pairs
         # the imitation env itself with the layouts that could replace fused in training
         : > "$out/env.jsonl"
-        timeout "${3:-120}" python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 8192 16384 \
+        timeout "${3:-90}" python3 -m eval.bench --scenario imitation --device "$DEVICE" --worlds 8192 16384 \
             --steps 20 --motions "$MOTIONS" --block-dims 64 --step-layouts fused compact tiled --cuda-output cubin \
             2>&1 | keep "$out/env.jsonl"
         # the training runs' clip evaluation (one world per clip: 140 worlds, 480 steps; 5.2 s fused
         # on 2026-12-21) with each layout: its eval_time_s picks their --eval-step-layout
-        for layout in fused tiled compact; do
-            timeout 60 python3 -m eval.imitation --ckpt checkpoints/imitator/policy.safetensors --motions "$MOTIONS" \
+        for layout in fused tiled compact; do  # its printed line names the layout and the rollouts' time
+            timeout 45 python3 -m eval.imitation --ckpt checkpoints/imitator/policy.safetensors --motions "$MOTIONS" \
                 --split train --device "$DEVICE" --worlds 512 --step-layout $layout --out "$out/eval_$layout.json" \
                 2>&1 | grep -E "^Succ|clips \("
         done
@@ -210,12 +211,15 @@ case "${1:-}" in
         read -r motions worlds mode lr < <(run_args "$name") || exit 2
         # latest.pt, and the numbered checkpoint of the best in-training evaluation where that is
         # another one (training past a peak can lose it); the one with the higher training-split
-        # success is exported, its JSON copied to NAME.train.json / NAME.test.json
+        # success is exported. The candidates' JSON stay in the run folder (at most 8 files come
+        # back): $OUT gets the exported one's as NAME.train.json / NAME.test.json.
+        runs=out/runs/$name
+        rm -f "$runs"/eval.*.json "$out/$name.train.json" "$out/$name.test.json"  # none of an earlier call
         peak=$(python3 -c "import sys; from train.runner import best_eval_checkpoint as b; print(b(sys.argv[1]) or '')" \
-            "out/runs/$name")
-        picked=latest; ckpt="out/runs/$name/latest.pt"
+            "$runs")
+        picked=latest; ckpt="$runs/latest.pt"
         for tag in latest peak; do
-            c="out/runs/$name/latest.pt"
+            c="$runs/latest.pt"
             if [ "$tag" = peak ]; then
                 [ -n "$peak" ] || continue
                 c=$peak
@@ -223,26 +227,29 @@ case "${1:-}" in
             for split in train test; do
                 echo "== $name $tag ($c), $split"
                 timeout 150 python3 -m eval.imitation --ckpt "$c" --motions "$motions" --split "$split" \
-                    --device "$DEVICE" --worlds 512 --out "$out/$name.$tag.$split.json" 2>&1 | tail -12
+                    --device "$DEVICE" --worlds 512 --out "$runs/eval.$tag.$split.json" 2>&1 | tail -12
             done
         done
-        if [ -n "$peak" ] && python3 - "$out/$name.latest.train.json" "$out/$name.peak.train.json" <<'PY'
+        if [ -n "$peak" ] && python3 - "$runs/eval.latest.train.json" "$runs/eval.peak.train.json" <<'PY'
 import json, sys
-succ = [json.load(open(p))["summary"]["succ"] for p in sys.argv[1:]]
+try:
+    succ = [json.load(open(p))["summary"]["succ"] for p in sys.argv[1:]]
+except (OSError, ValueError, KeyError):  # an evaluation that did not finish: keep latest.pt
+    sys.exit(1)
 sys.exit(0 if succ[1] > succ[0] else 1)
 PY
         then picked=peak; ckpt=$peak
         fi
         echo "$name: exporting $picked ($ckpt)"
         for split in train test; do
-            [ -f "$out/$name.$picked.$split.json" ] && cp "$out/$name.$picked.$split.json" "$out/$name.$split.json"
+            [ -f "$runs/eval.$picked.$split.json" ] && cp "$runs/eval.$picked.$split.json" "$out/$name.$split.json"
         done
         # networks and normalisers without Adam (about 34 MB in bf16; the act-only policy is
         # `python -m train.export_policy warm.safetensors policy.safetensors` of it); a file comes
         # back only under 16 MiB, so it travels in parts
-        python3 -m train.export_policy "$ckpt" "out/runs/$name/warm.safetensors" --warm-start
-        split -b 15m -d "out/runs/$name/warm.safetensors" "$out/$name.warm.part"
-        cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl"
+        python3 -m train.export_policy "$ckpt" "$runs/warm.safetensors" --warm-start
+        split -b 15m -d "$runs/warm.safetensors" "$out/$name.warm.part"
+        cp "$runs/metrics.jsonl" "$out/$name.metrics.jsonl"
         ;;
     finish)
         res=out/gpu-results
@@ -285,24 +292,29 @@ PY
             --mining.uniform-mix "${UNIFORM_MIX:-0.5}" --time-limit "$secs" ${INIT:+--run.init-from "$INIT"} $EXTRA \
             >> out/runs/phc.log 2>&1
         grep -E "^\[phc_plus\]|eval at|stopped|Error|error|Unrecognized" out/runs/phc.log | tail -20
-        # at most 8 files come back: the records in one archive, the export in parts
+        # at most 8 files come back: the records in one archive (packed again after each step, so
+        # that a call cut short still brings back what it has), the export in parts
         bundle=out/phc-results
         rm -rf "$bundle"; mkdir -p "$bundle"
+        pack_phc() { tar -czf "$out/phc-results.tar.gz" -C "$bundle" .; }
         cp "$res/stages.json" "$bundle/" 2>/dev/null
         tail -c 200000 out/runs/phc.log > "$bundle/phc.log"
         for stage in "$res"/*/; do
             [ -f "$stage/metrics.jsonl" ] && cp "$stage/metrics.jsonl" "$bundle/$(basename "$stage").metrics.jsonl"
         done
+        pack_phc
         if [ -f "$res/phc_plus.safetensors" ]; then
-            for split in train test; do
-                timeout 120 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
-                    --split "$split" --device "$DEVICE" --worlds 512 --out "$bundle/$split.json" 2>&1 | tail -4
-            done
-            timeout 120 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
-                --split train --device "$DEVICE" --recovery both --out "$bundle/recovery.json" 2>&1 | tail -6
+            # K = 2 is about 51 MB in bf16 (3 parts); K = 3 (68 MB) would not fit in what a call returns
             split -b 15m -d "$res/phc_plus.safetensors" "$out/phc_plus.part"
+            for split in train test; do
+                timeout 100 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
+                    --split "$split" --device "$DEVICE" --worlds 512 --out "$bundle/$split.json" 2>&1 | tail -4
+                pack_phc
+            done
+            timeout 100 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
+                --split train --device "$DEVICE" --recovery both --out "$bundle/recovery.json" 2>&1 | tail -6
+            pack_phc
         fi
-        tar -czf "$out/phc-results.tar.gz" -C "$bundle" .
         ;;
     ablations)
         # a seed ablation table (eval.ablations phc | pulse): every row to SAMPLES samples, then

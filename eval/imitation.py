@@ -116,7 +116,9 @@ def evaluate(policy, library, make_env, num_worlds: int, device, fail_distance: 
     n = int(min(num_worlds, num_clips))
     if n < 1:
         raise ValueError(f"evaluate: --worlds must be >= 1, got {num_worlds}")
+    t_build = time.perf_counter()
     env = make_env(n)
+    env_build_s = time.perf_counter() - t_build  # apart from the rollouts: a trainer builds it once
 
     parts, takes, evaluated = [], [], []
     for b in range(0, num_clips, n):
@@ -150,7 +152,7 @@ def evaluate(policy, library, make_env, num_worlds: int, device, fail_distance: 
         row.update({k: v[i] for k, v in errs.items()})
         rows.append(row)
     return {"summary": summary, "per_clip": rows,
-            "failed_clips": [r["name"] for r in rows if not r["success"]]}
+            "failed_clips": [r["name"] for r in rows if not r["success"]], "env_build_s": env_build_s}
 
 
 # --- output ------------------------------------------------------------------------------------
@@ -300,7 +302,8 @@ def main(argv=None) -> dict:
     out = {"summary": result["summary"], "per_clip": result["per_clip"], "failed_clips": result["failed_clips"],
            "ckpt": args.ckpt, "motions": args.motions, "split": args.split, "device": device,
            "worlds": int(min(args.worlds, len(result["per_clip"]))),
-           "wall_time_s": t2 - t0, "eval_time_s": t2 - t1, "step_layout": args.step_layout,
+           "wall_time_s": t2 - t0, "eval_time_s": t2 - t1, "env_build_s": result["env_build_s"],
+           "step_layout": args.step_layout,
            "env_config": config.to_dict()}
     out["trained_on"] = trained_overlap(policy, [r["name"] for r in result["per_clip"]])
     print(format_table(result["summary"]))
@@ -314,7 +317,9 @@ def main(argv=None) -> dict:
         shown = result["failed_clips"][:20]
         more = len(result["failed_clips"]) - len(shown)
         print("failed: " + ", ".join(shown) + (f" (+{more} more)" if more > 0 else ""))
-    print(f"{len(result['per_clip'])} clips ({args.split}) on {device} in {t2 - t0:.1f} s")
+    print(f"{len(result['per_clip'])} clips ({args.split}) on {device} in {t2 - t0:.1f} s "
+          f"({args.step_layout} layout; the env built in {result['env_build_s']:.1f} s, the rollouts "
+          f"{t2 - t1 - result['env_build_s']:.1f} s)")
     if args.out:
         write_json_atomic(args.out, out)
         print(f"wrote {args.out}")

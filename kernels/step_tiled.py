@@ -1,6 +1,6 @@
 """The tiled layout's active-set solve (``Simulator(step_layout="tiled")``): several threads per
-world instead of one, ``tile_lanes`` of them (32 by default: a warp per world; 16, 8, ... put
-TILE_LANES / tile_lanes worlds in one block).
+world instead of one, ``tile_lanes`` of them (DEFAULT_TILE_LANES = 8: 4 worlds a warp; 32 is a
+warp per world; TILE_LANES / tile_lanes worlds in one block).
 
 One launch per physics step runs every active-set round of a physics step, a world's lanes
 splitting the work: dofs and actuators, bodies (inertias, bias forces and the contact rows

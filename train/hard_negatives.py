@@ -18,7 +18,8 @@ few evaluation rounds, ZhengyiLuo/PHC scripts/pmcp) can be read with `failed_in_
 The weights go to the env through `env.set_clip_weights(miner.weights())`.
 
 `uniform_mix` (0 by default, as the released code) keeps that fraction of the sampling mass uniform
-over the support while mined weights are in use. With the runner's frequent evaluations the
+over the support while mined weights are in use; a setting, so a resumed run takes the one it is
+given, not the checkpoint's. With the runner's frequent evaluations the
 cumulative counts soon put every sample on the clips that keep failing and none on the others,
 which are then forgotten (docs/training.md, the mining A/B of 2026-12-21).
 
@@ -123,8 +124,8 @@ class HardNegativeMiner:
         if state["mode"] not in MODES:
             raise ValueError(f"HardNegativeMiner.load_state_dict: field 'mode' is {state['mode']!r}; expected one of {MODES}")
         self.mode = state["mode"]
-        self.uniform_mix = float(state.get("uniform_mix", 0.0))  # checkpoints before the field: none
-        _check_uniform_mix(self.uniform_mix)
+        # uniform_mix is a sampling setting, not state: the configured value stays (a resumed
+        # run may change it; the state's is a record of what the run used until then)
         if "support" in state:
             if state["support"].shape != (self.num_clips,):
                 raise ValueError(f"HardNegativeMiner.load_state_dict: field 'support' has shape "

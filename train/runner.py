@@ -79,30 +79,37 @@ def checkpoint_name(iteration: int) -> str:
 
 
 def best_eval_checkpoint(run_dir) -> pathlib.Path | None:
-    """The numbered checkpoint of the run's best periodic evaluation (highest eval/succ in
-    metrics.jsonl, the later one on a tie), or None when it is not on disk, is the run's last
-    iteration (latest.pt holds it) or nothing was evaluated. Training past a peak can lose what
-    it reached (hard-negative mining did on 2026-12-21), and latest.pt alone would not show it."""
+    """The numbered checkpoint of the run's best periodic evaluation: the highest finite eval/succ
+    in metrics.jsonl among the evaluations whose ckpt_<iteration>.pt is on disk (the later one on
+    a tie), or None when that is the run's last iteration (latest.pt holds it) or there is none.
+    A half-written last line (a killed call) is skipped. Training past a peak can lose what it
+    reached (hard-negative mining did on 2026-12-21), and latest.pt alone would not show it."""
     run_dir = pathlib.Path(run_dir)
     metrics = run_dir / "metrics.jsonl"
     if not metrics.is_file():
         return None
+    lines = metrics.read_text().splitlines()
     best, last = None, -1
-    for number, line in enumerate(metrics.read_text().splitlines(), 1):
+    for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:
             record = json.loads(line)
         except json.JSONDecodeError as e:
+            if number == len(lines):  # the line a killed writer left
+                break
             raise ValueError(f"{metrics}:{number}: not a JSON record ({e.msg})") from None
         last = max(last, int(record["iteration"]))
         succ = record.get("eval/succ")
-        if succ is not None and (best is None or succ >= best[0]):
+        if succ is None or not math.isfinite(succ):
+            continue
+        if not (run_dir / checkpoint_name(int(record["iteration"]))).is_file():
+            continue
+        if best is None or succ >= best[0]:
             best = (succ, int(record["iteration"]))
     if best is None or best[1] == last:
         return None
-    path = run_dir / checkpoint_name(best[1])
-    return path if path.is_file() else None
+    return run_dir / checkpoint_name(best[1])
 
 
 def rank_state_path(checkpoint_path: pathlib.Path, rank: int) -> pathlib.Path:

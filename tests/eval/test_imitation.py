@@ -137,7 +137,7 @@ def test_main_writes_json(tmp_path, monkeypatch, capsys):
         return lib
 
     def make_env(library, n, device, config, step_layout="fused"):
-        seen["config"] = config
+        seen["config"], seen["step_layout"] = config, step_layout
         return FakeEnv(library, n)
 
     monkeypatch.setattr(imitation, "load_any_policy", lambda path, device: FakePolicy())
@@ -147,7 +147,8 @@ def test_main_writes_json(tmp_path, monkeypatch, capsys):
     ckpt.write_bytes(b"x")
     motions.write_bytes(b"x")
     imitation.main(["--ckpt", str(ckpt), "--motions", str(motions), "--split", "all", "--device", "cpu",
-                    "--out", str(out), "--worlds", "2", "--pa-mpjpe"])
+                    "--out", str(out), "--worlds", "2", "--pa-mpjpe", "--step-layout", "compact"])
+    assert seen["step_layout"] == "compact"  # reaches the env
     assert seen["split"] is None
     # the eval protocol was applied to the checkpoint's env config
     assert seen["config"].use_eval_rule and not seen["config"].random_heading and seen["config"].substeps == 4

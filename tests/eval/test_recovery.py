@@ -139,6 +139,7 @@ def test_evaluate_recovery_and_cli(tmp_path, monkeypatch, capsys):
     built = []
 
     def make_env(library, n, device, config, seed, step_layout="fused"):
+        assert step_layout == "fused"  # the CLI's default reaches the env
         built.append((n, config, seed))
         return ScriptedEnv(sim, ref)
 

@@ -95,6 +95,7 @@ def test_uniform_mix_keeps_a_share_of_samples_on_every_clip():
     torch.testing.assert_close(miner.weights(),
                                torch.tensor([0.0625, 0.25, 0.0625, 0.625], dtype=torch.float64))
     assert miner.q_hard.tolist() == [1, 3]  # the hard set is still the mined one
+    mined_state = miner.state_dict()
     miner.update(_mask(4, []))  # nothing failed: uniform, as without the mix
     torch.testing.assert_close(miner.weights(), torch.full((4,), 0.25, dtype=torch.float64))
 
@@ -103,13 +104,14 @@ def test_uniform_mix_keeps_a_share_of_samples_on_every_clip():
     subset.update(_mask(4, [1]))
     torch.testing.assert_close(subset.weights(), torch.tensor([0.25, 0.75, 0, 0], dtype=torch.float64))
 
-    restored = HardNegativeMiner(4)  # the mix travels with the state, as the mode does
-    restored.load_state_dict(miner.state_dict())
-    assert restored.uniform_mix == 0.25
+    # a setting, not state: a resumed miner keeps the mix it is given, with the restored counts
+    restored = HardNegativeMiner(4, uniform_mix=0.5)
+    restored.load_state_dict(mined_state)
+    assert restored.uniform_mix == 0.5 and mined_state["uniform_mix"] == 0.25
+    torch.testing.assert_close(restored.weights()[3], torch.tensor(0.5 * 0.75 + 0.5 * 0.25, dtype=torch.float64))
     old_state = miner.state_dict()
-    del old_state["uniform_mix"]  # a checkpoint written before the field: no mix
-    restored.load_state_dict(old_state)
-    assert restored.uniform_mix == 0.0
+    del old_state["uniform_mix"]  # a checkpoint written before the field loads
+    HardNegativeMiner(4).load_state_dict(old_state)
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match="uniform_mix must be in"):
             HardNegativeMiner(4, uniform_mix=bad)

@@ -119,9 +119,35 @@ def test_best_eval_checkpoint_is_the_peak_of_the_evaluations(tmp_path):
     cfg = tiny_config(peak_at_end, num_worlds=32, eval_every=1, max_iterations=3, checkpoint_every=1)
     Runner(FakeTrackingEnv(32), cfg, evaluator=ScriptedEvaluator()).learn()
     assert best_eval_checkpoint(peak_at_end) is None  # the peak is the last iteration: latest.pt
-    (tmp_path / checkpoint_name(3)).unlink()  # not kept: nothing to offer
+    (tmp_path / checkpoint_name(3)).unlink()  # not kept: the best of those on disk, iteration 2
+    assert best_eval_checkpoint(tmp_path) == tmp_path / checkpoint_name(2)
+    (tmp_path / checkpoint_name(2)).unlink()  # 1 (0.5) ties with 4, the last: latest.pt holds it
     assert best_eval_checkpoint(tmp_path) is None
-    with open(tmp_path / "metrics.jsonl", "a") as f:
-        f.write("{not json\n")
-    with pytest.raises(ValueError, match=r"metrics.jsonl:\d+: not a JSON record"):
+    metrics = tmp_path / "metrics.jsonl"
+    lines = metrics.read_text().splitlines()
+    with open(metrics, "a") as f:
+        f.write('{"iteration": 5, "eval/su')  # a killed writer's half line: skipped
+    assert best_eval_checkpoint(tmp_path) is None
+    metrics.write_text("\n".join([lines[0], "{not json", *lines[1:]]) + "\n")  # damage inside: refused
+    with pytest.raises(ValueError, match=r"metrics.jsonl:2: not a JSON record"):
         best_eval_checkpoint(tmp_path)
+    # NaN never wins, a later record on a tie does
+    ties = tmp_path / "ties"
+    ties.mkdir()
+    for it in (1, 2, 3):
+        (ties / checkpoint_name(it)).write_bytes(b"x")
+    (ties / "metrics.jsonl").write_text("".join(json.dumps({"iteration": it, "eval/succ": v}) + "\n" for it, v in
+                                                ((1, float("nan")), (2, 0.5), (3, 0.5), (4, 0.25))))
+    assert best_eval_checkpoint(ties) == ties / checkpoint_name(3)
+
+
+def test_a_resumed_run_takes_the_uniform_mix_it_is_given(tmp_path):
+    torch.manual_seed(0)
+    Runner(FakeTrackingEnv(32), mining_config(tmp_path, max_iterations=2), evaluator=ScriptedEvaluator()).learn()
+    cfg = mining_config(tmp_path, max_iterations=4, resume=True)
+    cfg = dataclasses.replace(cfg, mining=MiningConfig(enabled=True, uniform_mix=0.5))
+    env = FakeTrackingEnv(32)
+    runner = Runner(env, cfg, evaluator=ScriptedEvaluator(2))
+    runner.learn()
+    assert runner.miner.uniform_mix == 0.5 and runner.miner.failure_counts.tolist() == [1, 1, 0, 3]
+    torch.testing.assert_close(env.clip_weights, torch.tensor([0.225, 0.225, 0.125, 0.425]))

@@ -105,6 +105,10 @@ def test_cli_build_keeps_the_motion_before_a_floating_span(tmp_path, shipped_cli
     kept = t["frames_kept"]
     np.testing.assert_allclose(clip["retarget_error_mean_m"], res.error_frame_mean[:kept].mean(), rtol=1e-6)
     np.testing.assert_allclose(clip["retarget_error_max_m"], res.error_frame_max[:kept].max(), rtol=1e-6)
+    np.testing.assert_allclose(clip["scaled_mpjpe_m"], res.scaled_mpjpe_frame[:kept].mean(), rtol=1e-6)
+    # the whole take's mean and scaled MPJPE are other numbers (its max happens to lie in the kept frames)
+    assert abs(clip["retarget_error_mean_m"] - res.error_mean) > 1e-5
+    assert abs(clip["scaled_mpjpe_m"] - res.scaled_mpjpe) > 1e-5
     with pytest.raises(ValueError, match="lifted: no per-frame retarget errors for 0 frames"):
         res.errors_until(0)
     with pytest.raises(SystemExit, match="every clip was rejected"):
