@@ -91,6 +91,8 @@ def bench_imitation(motions, num_worlds: int, device: str, steps: int, warmup: i
     return {
         "scenario": "imitation", "worlds": num_worlds, "steps": steps, "device": str(env.sim.device),
         "self_collision": self_collision, "block_dim": block_dim, "step_layout": step_layout, "substeps": env.sim.substeps,
+        # the tiled layout's threads per world (the Simulator's default here), as eval.bench records it
+        "tile_lanes": getattr(env.sim, "tile_lanes", None) if step_layout == "tiled" else None,
         "env_control_steps_per_s": n / env_s,
         "physics_only_world_steps_per_s": n * env.sim.substeps / physics_s,
         "physics_only_control_steps_per_s": n / physics_s,
