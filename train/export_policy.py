@@ -4,6 +4,8 @@
     python -m train.export_policy warm.safetensors policy.safetensors    # from a warm-start file
     python -m train.export_policy runs/NAME/latest.pt warm.safetensors --warm-start
         # networks and normalisers without Adam, for --init-from (train/warm_start.py)
+    python -m train.export_policy phc_plus.safetensors p0.safetensors --primitive 0
+        # one primitive of a PHC+ export as a policy of its own (its weights as stored)
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import argparse
 
 import torch
 
-from train.policy import export_policy
+from train.policy import export_policy, export_primitive
 from train.warm_start import export_warm_start
 
 DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32, "fp16": torch.float16}
@@ -26,7 +28,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="bf16", help="network weight dtype")
     parser.add_argument("--warm-start", action="store_true",
                         help="write actor, critic and both normalisers of a .pt checkpoint (train/warm_start.py)")
+    parser.add_argument("--primitive", type=int, default=None, metavar="K",
+                        help="the checkpoint is a PHC+ export (phc_plus.safetensors): write its primitive K")
     args = parser.parse_args(argv)
+    if args.primitive is not None:
+        if args.warm_start:
+            parser.error("--primitive and --warm-start: a PHC+ export holds no critic")
+        path = export_primitive(args.checkpoint, args.primitive, args.out)
+        print(f"wrote {path}")
+        return
     export = export_warm_start if args.warm_start else export_policy
     path = export(args.checkpoint, args.out, dtype=DTYPES[args.dtype])
     print(f"wrote {path}")

@@ -428,6 +428,9 @@ def export_phc_plus(primitive_checkpoints: list, composer_checkpoint: str | os.P
         "env_config": ckpt.get("env_config") or {},
         "samples": int(ckpt["samples"]) + sum(m["samples"] for m in prim_meta),  # all stages together
         "iteration": int(ckpt["iteration"]),
+        # each primitive's own record, so that one can be taken out as a policy of its own
+        # (export_primitive) with the env config, samples and clips of its stage
+        "primitives": [{key: m[key] for key in PRIMITIVE_RECORD_FIELDS} for m in prim_meta],
     }
     # the clips of every stage (the composer's: all of the run's; the primitives': subsets of them)
     stage_clips = [m.get("trained_clips") for m in prim_meta] + [ckpt.get("trained_clips")]
@@ -436,6 +439,59 @@ def export_phc_plus(primitive_checkpoints: list, composer_checkpoint: str | os.P
         meta["trained_clips_partial"] = any(m.get("trained_clips_partial", False) for m in prim_meta) or \
             bool(ckpt.get("trained_clips_partial", False))
     return write_safetensors(out_path, tensors, {"policy": json.dumps(meta)})
+
+
+# What export_phc_plus records of each primitive's stage checkpoint (_meta_from_checkpoint's fields).
+PRIMITIVE_RECORD_FIELDS = ("env_config", "samples", "iteration", "trained_clips", "trained_clips_partial")
+
+
+def export_primitive(bundle_path: str | os.PathLike, k: int, out_path: str | os.PathLike) -> pathlib.Path:
+    """Primitive k of an exported PHC+ policy as a policy file of its own (kind "ppo-mlp", loaded
+    by load_policy), its weights as stored, atomically: the imitator P(k) without the composer
+    and the other primitives. A bundle written before the per-primitive records (metadata field
+    'primitives') lends its own env config (the composer stage's: the same action mapping and
+    physics, other training-only terms), samples and clips (all stages'); the result says so in
+    its field 'record_source'."""
+    path = pathlib.Path(bundle_path)
+    meta, tensors = read_safetensors_with_meta(path)
+    if meta.get("kind") != PHC_PLUS_KIND:
+        raise ValueError(f"{path}: metadata field 'kind' is {meta.get('kind')!r}, expected {PHC_PLUS_KIND!r} "
+                         "(a PHC+ export)")
+    num = _int_field(path, "num_primitives", meta.get("num_primitives"))
+    if not 0 <= int(k) < num:
+        raise ValueError(f"{path}: primitive {k} asked for, the file holds {num} (0 to {num - 1})")
+    k = int(k)
+    prefix = f"primitive{k}."
+    out_meta = {"kind": POLICY_KIND, "obs_dim": _int_field(path, "obs_dim", meta.get("obs_dim")),
+                "act_dim": _int_field(path, "act_dim", meta.get("act_dim")),
+                "actor_hidden": meta.get("primitive_hidden"), "activation": meta.get("primitive_activation"),
+                "normalize_obs": bool(meta.get("primitive_normalize_obs", [True] * num)[k]),
+                "obs_eps": float(meta.get("obs_eps", 1e-5)), "obs_clip": float(meta.get("obs_clip", 5.0))}
+    records = meta.get("primitives")
+    if records is not None:
+        if not isinstance(records, list) or len(records) != num or not isinstance(records[k], dict):
+            raise ValueError(f"{path}: metadata field 'primitives' is not a list of {num} records")
+        missing = [f for f in PRIMITIVE_RECORD_FIELDS if f not in records[k]]
+        if missing:
+            raise ValueError(f"{path}: metadata field 'primitives[{k}]' lacks {missing}")
+        out_meta.update({f: records[k][f] for f in PRIMITIVE_RECORD_FIELDS}, record_source=f"primitive {k}")
+    else:
+        out_meta.update(env_config=meta.get("env_config") or {}, samples=_int_field(path, "samples", meta.get("samples")),
+                        iteration=_int_field(path, "iteration", meta.get("iteration")),
+                        trained_clips=meta.get("trained_clips"),
+                        trained_clips_partial=bool(meta.get("trained_clips_partial", False)),
+                        record_source="the whole PHC+ policy (the file predates per-primitive records)")
+    state = {n[len(prefix + "actor."):]: v for n, v in tensors.items() if n.startswith(prefix + "actor.")}
+    if not state:
+        raise ValueError(f"{path}: field '{prefix}actor' missing ({num} primitives in the metadata)")
+    _build_actor(path, out_meta, state)  # validates the layer shapes against the metadata
+    out = {f"actor.{n}": v.contiguous() for n, v in state.items()}
+    for key in ("obs_mean", "obs_var"):
+        if prefix + key not in tensors:
+            raise ValueError(f"{path}: field '{prefix}{key}' missing")
+        out[key] = tensors[prefix + key].to(torch.float32).contiguous()
+    _check_normalizer(path, out_meta, out["obs_mean"], out["obs_var"])
+    return write_safetensors(out_path, out, {"policy": json.dumps(out_meta)})
 
 
 def _build_composer(path, obs_dim: int, num_primitives: int, hidden, activation: str, state: dict) -> Composer:

@@ -204,3 +204,63 @@ def test_one_hot_composer_export_is_that_primitive(tmp_path):
     assert (bf16(obs) - one_hot(obs)).abs().max() < 0.02 * one_hot(obs).abs().max() + 1e-6
     with pytest.raises(ValueError, match=r"obs_dim.*934"):
         load_teacher(out, expect_obs_dim=934)
+
+
+def test_export_primitive_is_that_primitive(tmp_path):
+    """One primitive taken out of a PHC+ export (train.export_policy --primitive K) acts as the
+    primitive inside the export (to float32 rounding), with its weights as stored, and carries its own stage's record; a file written before
+    the per-primitive records lends the whole export's, and says so; bad requests name the file."""
+    import dataclasses
+    import json
+
+    from fake_tracking_env import FakeTrackingEnv, tiny_config
+
+    from train.composer import ComposedActionEnv
+    from train.config import NetworkConfig
+    from train.export_policy import main as export_main
+    from train.policy import (export_phc_plus, export_primitive, load_policy, load_primitive_stack, load_teacher,
+                              read_safetensors_with_meta, write_safetensors)
+    from train.runner import Runner
+
+    paths = []
+    for k in range(2):
+        torch.manual_seed(k)
+        Runner(FakeTrackingEnv(32), tiny_config(tmp_path / f"p{k}", num_worlds=32, max_iterations=k + 1)).learn()
+        paths.append(tmp_path / f"p{k}" / "latest.pt")
+    stack = load_primitive_stack(paths)
+    cfg = dataclasses.replace(tiny_config(tmp_path / "comp", num_worlds=32, max_iterations=1),
+                              network=NetworkConfig(actor_hidden=(8,), critic_hidden=(8,), activation="relu"))
+    Runner(ComposedActionEnv(FakeTrackingEnv(32), stack), cfg, actor=Composer(4, 2, (8,), "relu")).learn()
+    bundle = export_phc_plus(paths, tmp_path / "comp" / "latest.pt", tmp_path / "phc.safetensors")
+    obs = torch.randn(16, 4, generator=torch.Generator().manual_seed(5)) * 2.0
+    inside = load_teacher(bundle).stack.means(obs)
+    for k in range(2):
+        out = tmp_path / f"prim{k}.safetensors"
+        export_main([str(bundle), str(out), "--primitive", str(k)])
+        policy = load_policy(out)
+        # the bf16 weights as stored, run in float32 as the bundle's stack runs them (the
+        # normalisers' square roots differ in the last bit: Policy takes it in float64)
+        torch.testing.assert_close(policy(obs), inside[:, k], rtol=1e-5, atol=1e-6)
+        assert {n: v.dtype for n, v in read_safetensors_with_meta(out)[1].items() if n.startswith("actor.")} == \
+            {n[len(f"primitive{k}."):]: v.dtype for n, v in read_safetensors_with_meta(bundle)[1].items()
+             if n.startswith(f"primitive{k}.actor.")}
+        step = torch.load(paths[k], weights_only=False)
+        assert policy.meta["samples"] == int(step["samples"]) and policy.meta["iteration"] == int(step["iteration"])
+        assert policy.meta["record_source"] == f"primitive {k}"
+    assert load_policy(tmp_path / "prim0.safetensors").meta["iteration"] != load_policy(
+        tmp_path / "prim1.safetensors").meta["iteration"]
+
+    # a bundle without the per-primitive records (exports before them): the whole export's record
+    meta, tensors = read_safetensors_with_meta(bundle)
+    del meta["primitives"]
+    old = write_safetensors(tmp_path / "old.safetensors", tensors, {"policy": json.dumps(meta)})
+    legacy = load_policy(export_primitive(old, 1, tmp_path / "legacy1.safetensors"))
+    assert legacy.meta["samples"] == meta["samples"] and "predates" in legacy.meta["record_source"]
+    assert torch.equal(legacy(obs), load_policy(tmp_path / "prim1.safetensors")(obs))
+
+    with pytest.raises(ValueError, match=r"phc\.safetensors: primitive 2 asked for, the file holds 2"):
+        export_primitive(bundle, 2, tmp_path / "x.safetensors")
+    with pytest.raises(ValueError, match=r"prim0\.safetensors: metadata field 'kind' is 'ppo-mlp'"):
+        export_primitive(tmp_path / "prim0.safetensors", 0, tmp_path / "x.safetensors")
+    assert not (tmp_path / "x.safetensors").exists()
+
