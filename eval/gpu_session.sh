@@ -77,8 +77,10 @@ train_run() {  # name seconds
         --device "$DEVICE" --time-limit "$secs" --checkpoint-every 25 --eval-every "$EVAL_EVERY" --log-every 5 \
         --ppo.learning-rate "$lr" --env.action-mode "$mode" "${resume[@]}" $EXTRA \
         >> "out/runs/$name.log" 2>&1
+    local rc=$?
     cp "out/runs/$name/metrics.jsonl" "$out/$name.metrics.jsonl" 2>/dev/null
     cp "out/runs/$name/profile.txt" "$out/$name.profile.txt" 2>/dev/null  # --profile-iteration's table
+    return $rc
 }
 
 keep() {  # the bench's record lines (a killed call keeps those it finished), appended to $1
@@ -197,14 +199,24 @@ case "${1:-}" in
         ;;
     train)
         secs=${2:-400}
+        pids=()
         for name in $RUNS; do
             train_run "$name" "$secs" &
+            pids+=($!)
         done
-        wait
+        # a run whose trainer exits non-zero (a mistyped flag in EXTRA, say) is said at once, with
+        # the end of its log, and the mode exits non-zero: finish then still evaluates the others
+        failed=0
+        for i in "${!pids[@]}"; do
+            wait "${pids[$i]}" || { rc=$?; name=$(echo $RUNS | cut -d' ' -f$((i + 1)))
+                echo "== $name: training failed (exit $rc); the end of out/runs/$name.log:"
+                tail -n 12 "out/runs/$name.log"; failed=1; }
+        done
         for name in $RUNS; do
             echo "== $name"; grep -E "^it|eval at|stopped|Error|error" "out/runs/$name.log" | tail -5
             { echo "== $name"; tail -c 60000 "out/runs/$name.log"; } >> "$out/train.log"
         done
+        exit $failed
         ;;
     eval)
         name=${2:?run name}
@@ -258,7 +270,7 @@ PY
         # results.tar.gz after training and after each evaluation, so that a call cut short (its
         # device time ran out) still brings back the logs and whatever was evaluated
         pack() { tar -czf "$out/results.tar.gz" --exclude='*.warm.part*' -C "$res" .; }
-        OUT=$res bash "$0" train "${2:-400}"
+        OUT=$res bash "$0" train "${2:-400}" || train_failed=1
         pack
         for name in $RUNS; do OUT=$res bash "$0" eval "$name"; pack; done
         # the b run with the highest training-split success ships
@@ -276,6 +288,7 @@ PY
         [ -n "$best" ] && cp "$res/$best".warm.part* "$out/" && echo "$best" > "$res/best.txt"
         rm -f "$res"/*.warm.part*
         pack
+        [ -z "${train_failed:-}" ]
         ;;
     phc)
         # the PHC+ stages (train.phc_plus) in budgets that fit a few calls: P(0) (AMP, soft mining
