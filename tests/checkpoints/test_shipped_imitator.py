@@ -67,8 +67,10 @@ def test_tracks_what_the_card_says_and_beats_replay(demo_motions, tmp_path):
     for name in TRACKED:
         assert shipped[name]["success"], name
         assert shipped[name]["e_g_mpjpe"] < 40.0, (name, shipped[name]["e_g_mpjpe"])
-    # the card's third tracked clip, which it follows with a lag (87 mm on the CPU)
-    assert shipped["dataset-1_walk-back_normal_001"]["success"]
+    # the card's two other tracked clips of the demo, at 43 and 51 mm on the CPU
+    for name in ("dataset-1_run_happy_001", "dataset-1_walk-back_normal_001"):
+        assert shipped[name]["success"], name
+        assert shipped[name]["e_g_mpjpe"] < 70.0, (name, shipped[name]["e_g_mpjpe"])
 
     # the same env settings with actions ~0: the residual mode then replays the reference
     # open loop, which is what the policy has to beat
