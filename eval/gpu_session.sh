@@ -179,16 +179,16 @@ case "${1:-}" in
         # (registers, local bytes, solves) is kept.
         # Appended to gpu.txt, so a call that also benches still brings back at most 8 files.
         # after the 30 warm-up control steps (landed), counting matching launches only: fused 1
-        # per control step (2 of them profiled), compact 24 (begin, 4 rounds, end per physics
-        # step, 4 physics steps; one physics step profiled; its listed rounds match
-        # solve_round; pairs: its pair_contacts launch and the rounds; tiled 3 per physics step:
-        # pair_contacts, solve_tiled, substep_end). Run after `bench`, which
-        # rewrites gpu.txt.
-        for spec in "fused 30 2" "tiled 360 3" "compact 720 6" "pairs 720 6" "fused 30 2 64"; do
+        # per control step (2 of them profiled), compact 6 per physics step (begin, 4 rounds,
+        # end; its listed rounds match solve_round; one physics step of the 4 per control step
+        # profiled), pairs 8 (substep_kinematics, pair_contacts, substep_contacts, the 4 rounds,
+        # end), tiled 5 (substep_kinematics, pair_contacts, substep_contacts, solve_tiled, end).
+        # The small list_solving launches are left out. Run after `bench`, which rewrites gpu.txt.
+        for spec in "fused 30 2" "tiled 600 5" "compact 720 6" "pairs 960 8" "fused 30 2 64"; do
             read -r layout skip count spill <<< "$spec"
             echo "== ncu: ragdoll, self-collision, 16384 worlds, layout $layout${spill:+, spill to shared $spill}" \
                 >> "$out/gpu.txt"
-            WARP_SIM_SPILL_TO_SHARED=${spill:-} timeout -k 10 95 ncu --kernel-name regex:"step_kernel|substep_begin|solve_round|solve_tiled|substep_end|pair_contacts" \
+            WARP_SIM_SPILL_TO_SHARED=${spill:-} timeout -k 10 95 ncu --kernel-name regex:"step_kernel|substep_begin|substep_kinematics|substep_contacts|solve_round|solve_tiled|substep_end|pair_contacts" \
                 --launch-skip "$skip" --launch-count "$count" --section SpeedOfLight --section Occupancy \
                 --section LaunchStats --section WarpStateStats --section MemoryWorkloadAnalysis \
                 python3 -m eval.bench --device "$DEVICE" --worlds 16384 --steps 2 --scenario ragdoll \
