@@ -10,7 +10,7 @@ import torch
 
 from tests.warp_sim.envs.test_imitation import motions_path  # noqa: F401 (fixture)
 from train.hard_negatives import HardNegativeMiner
-from train.phc_plus.__main__ import main
+from train.phc_plus.__main__ import given_settings, main
 from train.phc_plus.config import PHCPlusConfig, load_config_file
 from train.policy import ComposedPolicy, load_primitive_stack, load_teacher, read_checkpoint
 from train.runner import Runner
@@ -160,7 +160,8 @@ def test_stop_after_stage_0_then_rerun_starts_stage_1(config_file, tmp_path):
 
 def test_init_from_starts_primitive_0_alone(config_file, tmp_path, capsys):
     first = tmp_path / "first"
-    main(["--config", str(config_file), "--out", str(first), "--stop-after", "primitive_0"])
+    main(["--config", str(config_file), "--out", str(first), "--stop-after", "primitive_0",
+          "--env.residual-clamp", "1.0"])
     source = first / "primitive_0" / "latest.pt"
     from train.warm_start import export_warm_start
 
@@ -171,6 +172,10 @@ def test_init_from_starts_primitive_0_alone(config_file, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert printed.count("starts from") == 1 and "primitive_0 starts from" in printed
     assert _completed(out) == ["primitive_0", "primitive_1", "primitive_2", "composer"]
+    # every stage acts as the file's policy was trained to: its residual clamp, not the default
+    assert "[phc_plus] the run takes residual_clamp = 1.0" in printed
+    for stage in ("primitive_0", "primitive_2", "composer"):
+        assert read_checkpoint(out / stage / "latest.pt")["env_config"]["residual_clamp"] == 1.0, stage
     for stage in ("primitive_0", "primitive_1", "composer"):  # every stage trained its own budget
         rows = [json.loads(x) for x in (out / stage / "metrics.jsonl").read_text().splitlines()]
         assert [r["iteration"] for r in rows] == [1, 2], stage
@@ -180,6 +185,16 @@ def test_init_from_starts_primitive_0_alone(config_file, tmp_path, capsys):
     count = lambda c: float(c["ppo"]["obs_normalizer"]["count"])  # noqa: E731
     assert p0["samples"] == src["samples"] and abs(count(p0) - 2 * count(src)) < 1e-3
     assert not torch.equal(p0["ppo"]["actor"]["net.0.weight"], src["ppo"]["actor"]["net.0.weight"])
+    # a value given on the command line, or in the config file, stays
+    given = tmp_path / "given"
+    main(["--config", str(config_file), "--out", str(given), "--run.init-from", str(warm), "--stop-after",
+          "primitive_0", "--env.residual-clamp", "0.5"])
+    assert read_checkpoint(given / "primitive_0" / "latest.pt")["env_config"]["residual_clamp"] == 0.5
+    assert "env.residual-clamp" in given_settings(["--config", str(config_file), "--env.residual-clamp", "0.5"])
+    in_file = tmp_path / "clamp.toml"
+    in_file.write_text(config_file.read_text().replace("[env]\n", "[env]\nresidual_clamp = 1.5707963267948966\n"))
+    assert "env.residual-clamp" in given_settings(["--config", str(in_file)])
+    assert "env.residual-clamp" not in given_settings(["--config", str(config_file)])
     with pytest.raises(ValueError, match=r"recovery_clips must be a list.*\['walk'\]"):
         PHCPlusConfig(motions="m.npz", recovery_clips="walk")
 

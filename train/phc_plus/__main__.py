@@ -17,21 +17,26 @@ import time
 
 from train import distributed
 from train.phc_plus.composer_stage import EXPORT_NAME, export, train_composer
-from train.phc_plus.config import PHCPlusConfig, load_config_file, stage_names
+from train.phc_plus.config import PHCPlusConfig, config_file_env_fields, load_config_file, stage_names
 from train.phc_plus.primitive import train_primitive
 from train.phc_plus.stages import StageContext, StagesRecord
 from warp_sim.io_atomic import atomic_write_text
 
 
-def run(cfg: PHCPlusConfig, start_time: float | None = None) -> dict:
+def run(cfg: PHCPlusConfig, start_time: float | None = None, given: set[str] | None = None) -> dict:
     """Run (or resume) the stages; returns stages.json's content. Under torchrun (several
     processes) every rank trains each stage together (train.runner), rank 0 alone evaluates,
-    exports and writes, and every rank keeps rank 0's stages record."""
+    exports and writes, and every rank keeps rank 0's stages record. With --run.init-from every
+    stage's env takes the file's action mapping and physics (TEACHER_CONTRACT_FIELDS) where
+    ``given`` (the settings of the command line and the config file; None: those at their
+    defaults) does not set them, as train.imitate does: P(0) goes on acting as it was trained."""
     start_time = time.monotonic() if start_time is None else start_time
     cfg.check()
-    from train.imitate import join_ranks
+    from train.imitate import inherit_env_contract, join_ranks
 
-    cfg, _rank = join_ranks(cfg)  # a no-op in one process
+    cfg, rank = join_ranks(cfg)  # a no-op in one process
+    if cfg.run.init_from:
+        cfg = inherit_env_contract(cfg, rank, given, who="phc_plus")
     try:
         return _run(cfg, start_time)
     finally:
@@ -87,9 +92,27 @@ def parse_args(argv: list[str] | None = None) -> PHCPlusConfig:
     return tyro.cli(PHCPlusConfig, args=rest, default=base, prog="python -m train.phc_plus", description=__doc__)
 
 
+def given_settings(argv: list[str] | None = None) -> set[str]:
+    """The settings a command line gives: its flags, and the env fields of its --config file
+    (as --env.NAME)."""
+    import sys
+
+    from train.cli import given_flags
+
+    argv = sys.argv[1:] if argv is None else argv
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default=None)
+    known, _ = pre.parse_known_args(argv)
+    given = given_flags(argv)
+    if known.config:
+        given |= {f"env.{name.replace('_', '-')}" for name in config_file_env_fields(known.config)}
+    return given
+
+
 def main(argv: list[str] | None = None) -> dict:
     start_time = time.monotonic()  # --time-limit counts from here
-    return run(parse_args(argv), start_time=start_time)
+    cfg = parse_args(argv)
+    return run(cfg, start_time=start_time, given=given_settings(argv))
 
 
 if __name__ == "__main__":

@@ -215,6 +215,22 @@ def stage_names(num_primitives: int) -> list[str]:
 def load_config_file(path: str | pathlib.Path) -> PHCPlusConfig:
     """A PHCPlusConfig from a .toml, .yaml / .yml or .json file; errors name the file."""
     path = pathlib.Path(path)
+    data = read_config_table(path)
+    try:
+        return PHCPlusConfig.from_dict(data)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: {e}") from e
+
+
+def config_file_env_fields(path: str | pathlib.Path) -> set[str]:
+    """The ImitationConfig fields that a config file's env table sets (values equal to the
+    default included): settings given, as a command line's --env flags are."""
+    table = read_config_table(pathlib.Path(path)).get("env") or {}
+    return set(table) if isinstance(table, dict) else set()
+
+
+def read_config_table(path: pathlib.Path) -> dict:
+    """The parsed table of a .toml, .yaml / .yml or .json config file; errors name the file."""
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such config file")
     suffix = path.suffix.lower()
@@ -237,7 +253,6 @@ def load_config_file(path: str | pathlib.Path) -> PHCPlusConfig:
             data = yaml.safe_load(text) or {}
     except Exception as e:  # noqa: BLE001 - each parser raises its own error types
         raise ValueError(f"{path}: not a readable config ({type(e).__name__}: {e})") from e
-    try:
-        return PHCPlusConfig.from_dict(data)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: {e}") from e
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a table of fields, got {type(data).__name__}")
+    return data
