@@ -296,22 +296,22 @@ PY
         # the composer (K = 2: one imitation primitive; PHC+ has 3); residual actions, as the
         # shipped imitator. The same command in the next call on the machine resumes (stages.json);
         # at the end the export is evaluated (train, test, recovery) and comes back in parts.
-        res=out/runs/phc
+        res=${PHC_OUT:-out/runs/phc}  # another folder for another run (an ablation) on the same machine
         secs=${2:-500}
         python3 -m train.phc_plus --motions "$MOTIONS" --out "$res" --run.num-worlds "$WORLDS" --run.device "$DEVICE" \
             --env.action-mode residual --num-primitives "${K:-2}" --primitive.time-limit "${P_SECS:-420}" \
             --recovery.time-limit "${R_SECS:-300}" --composer.time-limit "${C_SECS:-300}" --run.eval-every 25 \
             --composer.eval-every 50 --run.checkpoint-every 50 --run.log-every 5 \
             --mining.uniform-mix "${UNIFORM_MIX:-0.5}" --time-limit "$secs" ${INIT:+--run.init-from "$INIT"} $EXTRA \
-            >> out/runs/phc.log 2>&1
-        grep -E "^\[phc_plus\]|eval at|stopped|Error|error|Unrecognized" out/runs/phc.log | tail -20
+            >> "$res.log" 2>&1
+        grep -E "^\[phc_plus\]|eval at|stopped|Error|error|Unrecognized" "$res.log" | tail -20
         # at most 8 files come back: the records in one archive (packed again after each step, so
         # that a call cut short still brings back what it has), the export in parts
         bundle=out/phc-results
         rm -rf "$bundle"; mkdir -p "$bundle"
         pack_phc() { tar -czf "$out/phc-results.tar.gz" -C "$bundle" .; }
         cp "$res/stages.json" "$bundle/" 2>/dev/null
-        tail -c 200000 out/runs/phc.log > "$bundle/phc.log"
+        tail -c 200000 "$res.log" > "$bundle/phc.log"
         for stage in "$res"/*/; do
             [ -f "$stage/metrics.jsonl" ] && cp "$stage/metrics.jsonl" "$bundle/$(basename "$stage").metrics.jsonl"
         done
