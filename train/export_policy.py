@@ -29,7 +29,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--warm-start", action="store_true",
                         help="write actor, critic and both normalisers of a .pt checkpoint (train/warm_start.py)")
     parser.add_argument("--primitive", type=int, default=None, metavar="K",
-                        help="the checkpoint is a PHC+ export (phc_plus.safetensors): write its primitive K")
+                        help="the checkpoint is a PHC+ export (phc_plus.safetensors): write its primitive K, "
+                             "its weights in the dtype stored (--dtype does not apply)")
     args = parser.parse_args(argv)
     if args.primitive is not None:
         if args.warm_start:
