@@ -207,8 +207,9 @@ case "${1:-}" in
         # a run whose trainer exits non-zero (a mistyped flag in EXTRA, say) is said at once, with
         # the end of its log, and the mode exits non-zero: finish then still evaluates the others
         failed=0
+        read -ra names <<< "$RUNS"
         for i in "${!pids[@]}"; do
-            wait "${pids[$i]}" || { rc=$?; name=$(echo $RUNS | cut -d' ' -f$((i + 1)))
+            wait "${pids[$i]}" || { rc=$?; name=${names[$i]}
                 echo "== $name: training failed (exit $rc); the end of out/runs/$name.log:"
                 tail -n 12 "out/runs/$name.log"; failed=1; }
         done

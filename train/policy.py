@@ -461,7 +461,6 @@ def export_primitive(bundle_path: str | os.PathLike, k: int, out_path: str | os.
     if not 0 <= int(k) < num:
         raise ValueError(f"{path}: primitive {k} asked for, the file holds {num} (0 to {num - 1})")
     k = int(k)
-    prefix = f"primitive{k}."
     out_meta = {"kind": POLICY_KIND, "obs_dim": _int_field(path, "obs_dim", meta.get("obs_dim")),
                 "act_dim": _int_field(path, "act_dim", meta.get("act_dim")),
                 "actor_hidden": meta.get("primitive_hidden"), "activation": meta.get("primitive_activation"),
@@ -481,17 +480,25 @@ def export_primitive(bundle_path: str | os.PathLike, k: int, out_path: str | os.
                         trained_clips=meta.get("trained_clips"),
                         trained_clips_partial=bool(meta.get("trained_clips_partial", False)),
                         record_source="the whole PHC+ policy (the file predates per-primitive records)")
+    state, _, obs_mean, obs_var = _read_primitive(path, out_meta, tensors, k, num)
+    out = {f"actor.{n}": v.contiguous() for n, v in state.items()}
+    out["obs_mean"], out["obs_var"] = obs_mean.to(torch.float32).contiguous(), obs_var.to(torch.float32).contiguous()
+    return write_safetensors(out_path, out, {"policy": json.dumps(out_meta)})
+
+
+def _read_primitive(path, meta: dict, tensors: dict, k: int, num: int):
+    """Primitive k of a PHC+ export's tensors: (actor state as stored, the actor built from it,
+    obs_mean, obs_var), shapes and values checked against ``meta``; errors name the file."""
+    prefix = f"primitive{k}."
     state = {n[len(prefix + "actor."):]: v for n, v in tensors.items() if n.startswith(prefix + "actor.")}
     if not state:
         raise ValueError(f"{path}: field '{prefix}actor' missing ({num} primitives in the metadata)")
-    _build_actor(path, out_meta, state)  # validates the layer shapes against the metadata
-    out = {f"actor.{n}": v.contiguous() for n, v in state.items()}
+    actor = _build_actor(path, meta, state)
     for key in ("obs_mean", "obs_var"):
         if prefix + key not in tensors:
             raise ValueError(f"{path}: field '{prefix}{key}' missing")
-        out[key] = tensors[prefix + key].to(torch.float32).contiguous()
-    _check_normalizer(path, out_meta, out["obs_mean"], out["obs_var"])
-    return write_safetensors(out_path, out, {"policy": json.dumps(out_meta)})
+    _check_normalizer(path, meta, tensors[prefix + "obs_mean"], tensors[prefix + "obs_var"])
+    return state, actor, tensors[prefix + "obs_mean"], tensors[prefix + "obs_var"]
 
 
 def _build_composer(path, obs_dim: int, num_primitives: int, hidden, activation: str, state: dict) -> Composer:
@@ -512,18 +519,11 @@ def _load_phc_plus(path: pathlib.Path, meta: dict, tensors: dict, device) -> Com
     flags = meta.get("primitive_normalize_obs", [True] * K)
     actors, norms = [], []
     for k in range(K):
-        prefix = f"primitive{k}."
         prim_meta = {"obs_dim": meta["obs_dim"], "act_dim": meta["act_dim"], "actor_hidden": meta["primitive_hidden"],
                      "activation": meta["primitive_activation"]}
-        state = {n[len(prefix + "actor."):]: v for n, v in tensors.items() if n.startswith(prefix + "actor.")}
-        if not state:
-            raise ValueError(f"{path}: field '{prefix}actor' missing ({K} primitives in the metadata)")
-        actors.append(_build_actor(path, prim_meta, state))
-        for key in ("obs_mean", "obs_var"):
-            if prefix + key not in tensors:
-                raise ValueError(f"{path}: field '{prefix}{key}' missing")
-        _check_normalizer(path, meta, tensors[prefix + "obs_mean"], tensors[prefix + "obs_var"])
-        norms.append(_normalizer(tensors[prefix + "obs_mean"], tensors[prefix + "obs_var"]) if flags[k] else _Identity())
+        _, actor, obs_mean, obs_var = _read_primitive(path, prim_meta, tensors, k, K)
+        actors.append(actor)
+        norms.append(_normalizer(obs_mean, obs_var) if flags[k] else _Identity())
     composer_state = {n[len("composer."):]: v for n, v in tensors.items() if n.startswith("composer.")}
     composer = _build_composer(path, int(meta["obs_dim"]), K, meta["composer_hidden"], meta["composer_activation"],
                                composer_state)

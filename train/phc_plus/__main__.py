@@ -85,10 +85,8 @@ def parse_args(argv: list[str] | None = None) -> PHCPlusConfig:
     """--config FILE (optional) gives the base; tyro flags override it."""
     import tyro
 
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--config", default=None)
-    known, rest = pre.parse_known_args(argv)
-    base = load_config_file(known.config) if known.config else PHCPlusConfig()
+    config, rest = _split_config(argv)
+    base = load_config_file(config) if config else PHCPlusConfig()
     return tyro.cli(PHCPlusConfig, args=rest, default=base, prog="python -m train.phc_plus", description=__doc__)
 
 
@@ -100,13 +98,19 @@ def given_settings(argv: list[str] | None = None) -> set[str]:
     from train.cli import given_flags
 
     argv = sys.argv[1:] if argv is None else argv
+    config, _ = _split_config(argv)
+    given = given_flags(argv)
+    if config:
+        given |= {f"env.{name.replace('_', '-')}" for name in config_file_env_fields(config)}
+    return given
+
+
+def _split_config(argv: list[str] | None) -> tuple[str | None, list[str]]:
+    """(the --config path or None, the other arguments)."""
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--config", default=None)
-    known, _ = pre.parse_known_args(argv)
-    given = given_flags(argv)
-    if known.config:
-        given |= {f"env.{name.replace('_', '-')}" for name in config_file_env_fields(known.config)}
-    return given
+    known, rest = pre.parse_known_args(argv)
+    return known.config, rest
 
 
 def main(argv: list[str] | None = None) -> dict:
