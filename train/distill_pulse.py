@@ -554,6 +554,9 @@ class DistillArgs:
     mining: MiningConfig = dataclasses.field(default_factory=MiningConfig)
     export: str | None = None  # after training, write the PULSE model (.safetensors) here
     export_fp32: bool = False  # the export's networks in float32 instead of bf16
+    # > 0: the export in files of at most this many MB (10^6 bytes; a first file and its shards
+    # beside it, for limits such as the 20 MB a file of checkpoints/); 0: one file
+    export_max_file_mb: float = 0.0
 
     def config(self) -> PulseConfig:
         return PulseConfig(teacher=self.teacher, motions=self.motions, split=self.split, net=self.net,
@@ -561,7 +564,7 @@ class DistillArgs:
 
 
 def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat16,
-          start_time: float | None = None, given: set[str] | None = None) -> dict:
+          start_time: float | None = None, given: set[str] | None = None, export_max_file_bytes: int = 0) -> dict:
     """Distil (or resume); ``given``: the command line's flags (train.cli.given_flags): the env
     fields it does not set are the teacher's."""
     from train.imitate import inherit_env_contract, join_ranks, make_rank_env
@@ -595,7 +598,8 @@ def train(cfg: PulseConfig, export: str | None = None, export_dtype=torch.bfloat
         distiller = PulseDistiller(env, teacher, cfg, start_time=start_time, evaluator=evaluator)
         record = distiller.learn()
         if export and rank == 0:
-            path = export_pulse(distiller.out_dir / "latest.pt", export, dtype=export_dtype)
+            path = export_pulse(distiller.out_dir / "latest.pt", export, dtype=export_dtype,
+                                max_file_bytes=export_max_file_bytes)
             print(f"[pulse] wrote {path}")
     finally:
         distributed.shutdown()
@@ -607,8 +611,10 @@ def main(argv: list[str] | None = None) -> None:
     args = tyro.cli(DistillArgs, args=argv, description=__doc__)
     from train.cli import given_flags
 
+    if args.export_max_file_mb < 0:
+        raise SystemExit(f"--export-max-file-mb must be >= 0 (0: one file), got {args.export_max_file_mb}")
     train(args.config(), export=args.export, export_dtype=torch.float32 if args.export_fp32 else torch.bfloat16,
-          start_time=start_time, given=given_flags(argv))
+          start_time=start_time, given=given_flags(argv), export_max_file_bytes=int(args.export_max_file_mb * 1e6))
 
 
 if __name__ == "__main__":

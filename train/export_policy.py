@@ -6,6 +6,9 @@
         # networks and normalisers without Adam, for --init-from (train/warm_start.py)
     python -m train.export_policy phc_plus.safetensors p0.safetensors --primitive 0
         # one primitive of a PHC+ export as a policy of its own (its weights as stored)
+    python -m train.export_policy pulse.safetensors checkpoints/pulse/pulse.safetensors --max-file-mb 19
+        # any of our .safetensors files again as it is, in files of at most 19 MB (the first file
+        # lists its shards beside it; every reader is given the first)
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import argparse
 
 import torch
 
-from train.policy import export_policy, export_primitive
+from train.policy import export_policy, export_primitive, reshard_safetensors
 from train.warm_start import export_warm_start
 
 DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32, "fp16": torch.float16}
@@ -31,7 +34,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--primitive", type=int, default=None, metavar="K",
                         help="the checkpoint is a PHC+ export (phc_plus.safetensors): write its primitive K, "
                              "its weights in the dtype stored (--dtype does not apply)")
+    parser.add_argument("--max-file-mb", type=float, default=None, metavar="MB",
+                        help="re-write the .safetensors file as it is (a policy, warm start, PHC+ or PULSE export) "
+                             "in files of at most MB megabytes (10^6 bytes), instead of exporting")
     args = parser.parse_args(argv)
+    if args.max_file_mb is not None:
+        if args.primitive is not None or args.warm_start:
+            parser.error("--max-file-mb re-writes a file as it is: not with --primitive or --warm-start")
+        if not args.max_file_mb >= 0:
+            parser.error(f"--max-file-mb must be >= 0 (0: one file), got {args.max_file_mb}")
+        path = reshard_safetensors(args.checkpoint, args.out, int(args.max_file_mb * 1e6))
+        print(f"wrote {path}" + "".join(f", {p.name}" for p in sorted(path.parent.glob(f"{path.stem}.shard*"))))
+        return
     if args.primitive is not None:
         if args.warm_start:
             parser.error("--primitive and --warm-start: a PHC+ export holds no critic")

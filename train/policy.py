@@ -240,24 +240,78 @@ def _tensor_bytes(data: bytes) -> bytes:
     return data[8 + _header_len(data):]
 
 
-def write_safetensors(out_path: str | os.PathLike, tensors: dict, metadata: dict) -> pathlib.Path:
-    """Serialize tensors with string metadata plus the SHA-256 of the tensor bytes and of the
-    metadata, atomically. The tensor section does not depend on the metadata, so the digest of a
-    first serialization is the digest of the file written."""
+# Metadata key of an export written in several files (write_safetensors' max_file_bytes): a JSON
+# list of {"file": sibling file name, "sha256": its tensor digest}, in the first file, the one
+# every reader is given. The shards hold tensors only, and "shard_of" names the first file.
+SHARDS_FIELD = "shards"
+SHARD_OF_FIELD = "shard_of"
+
+
+def _serialize(tensors: dict, metadata: dict) -> tuple[bytes, str]:
+    """(safetensors bytes with the tensor and metadata digests added, the tensor digest). The
+    tensor section does not depend on the metadata, so the digest of a first serialization is
+    the digest of the bytes returned."""
     from safetensors.torch import save
 
     digest = hashlib.sha256(_tensor_bytes(save(tensors, metadata=metadata))).hexdigest()
     data = save(tensors, metadata={**metadata, DIGEST_FIELD: digest,
                                    METADATA_DIGEST_FIELD: _metadata_digest(metadata)})
+    return data, digest
+
+
+def _shard_groups(tensors: dict, budget: int, out_path: pathlib.Path) -> list[list[str]]:
+    """Tensor names in files of at most ``budget`` tensor bytes each, in order (greedy)."""
+    groups, size = [[]], 0
+    for name, t in tensors.items():
+        n = t.numel() * t.element_size()
+        if n > budget:
+            raise ValueError(f"{out_path}: tensor {name!r} alone has {n} bytes, more than a file may hold "
+                             f"({budget} bytes of tensors); raise max_file_bytes")
+        if groups[-1] and size + n > budget:
+            groups.append([])
+            size = 0
+        groups[-1].append(name)
+        size += n
+    return groups
+
+
+def write_safetensors(out_path: str | os.PathLike, tensors: dict, metadata: dict,
+                      max_file_bytes: int = 0) -> pathlib.Path:
+    """Serialize tensors with string metadata plus the SHA-256 of the tensor bytes and of the
+    metadata, atomically. With max_file_bytes > 0 the tensors that do not fit one file of that
+    size go to shard files beside it (NAME.shard1.safetensors, ...), listed with their digests in
+    out_path's metadata (SHARDS_FIELD); the shards are written first, so out_path appears last,
+    and read_safetensors_with_meta(out_path) reads them all as one."""
     out_path = pathlib.Path(out_path)
+    if max_file_bytes < 0:
+        raise ValueError(f"{out_path}: max_file_bytes must be >= 0 (0: one file), got {max_file_bytes}")
+    groups = [list(tensors)]
+    if max_file_bytes:
+        # room for each file's JSON header: the metadata, and about 200 bytes a tensor entry
+        header = len(json.dumps(metadata)) + 200 * len(tensors) + 4096
+        groups = _shard_groups(tensors, max_file_bytes - header, out_path)
+    shards = []
+    for i, names in enumerate(groups[1:], start=1):
+        name = f"{out_path.stem}.shard{i}{out_path.suffix}"
+        data, digest = _serialize({n: tensors[n] for n in names}, {SHARD_OF_FIELD: out_path.name})
+        atomic_write_bytes(out_path.with_name(name), data)
+        shards.append({"file": name, "sha256": digest})
+    if shards:
+        metadata = {**metadata, SHARDS_FIELD: json.dumps(shards)}
+    data, _ = _serialize({n: tensors[n] for n in groups[0]}, metadata)
+    if max_file_bytes and len(data) > max_file_bytes:  # the header estimate above was too small
+        raise ValueError(f"{out_path}: {len(data)} bytes, more than max_file_bytes {max_file_bytes}")
     atomic_write_bytes(out_path, data)
+    # shards of an earlier export to the same path that this one does not list
+    keep = {sh["file"] for sh in shards}
+    for old in out_path.parent.glob(f"{out_path.stem}.shard*{out_path.suffix}"):
+        if old.name not in keep:
+            old.unlink()
     return out_path
 
 
-def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tuple[dict, dict]:
-    """(metadata `field` parsed as a JSON object, tensors) of a safetensors file; errors name the
-    file and the field. The one reader of our exports (policies, PHC+ and PULSE models). A file
-    with a digest (every export since it was added) must match it; older files carry none."""
+def _read_safetensors_file(path: pathlib.Path) -> tuple[dict, dict, str | None]:
+    """(string metadata, tensors, tensor digest) of one file, both digests checked."""
     from safetensors import SafetensorError
     from safetensors.torch import load
 
@@ -267,6 +321,7 @@ def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tup
         metadata = json.loads(data[8:8 + _header_len(data)]).get("__metadata__") or {}
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
+    digest = None
     if DIGEST_FIELD in metadata:
         digest = hashlib.sha256(_tensor_bytes(data)).hexdigest()
         if digest != metadata[DIGEST_FIELD]:
@@ -274,11 +329,51 @@ def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tup
                              f"(file has {digest[:12]}..., expected {metadata[DIGEST_FIELD][:12]}...): "
                              "the file is damaged")
     if METADATA_DIGEST_FIELD in metadata:
-        digest = _metadata_digest(metadata)
-        if digest != metadata[METADATA_DIGEST_FIELD]:
+        meta_digest = _metadata_digest(metadata)
+        if meta_digest != metadata[METADATA_DIGEST_FIELD]:
             raise ValueError(f"{path}: metadata does not match metadata field {METADATA_DIGEST_FIELD!r} "
-                             f"(file has {digest[:12]}..., expected {metadata[METADATA_DIGEST_FIELD][:12]}...): "
+                             f"(file has {meta_digest[:12]}..., expected {metadata[METADATA_DIGEST_FIELD][:12]}...): "
                              "the file is damaged or was edited")
+    return metadata, tensors, digest
+
+
+def _read_shards(path: pathlib.Path, metadata: dict, tensors: dict) -> None:
+    """Add the tensors of the shard files that ``path``'s metadata lists (SHARDS_FIELD) to tensors."""
+    try:
+        shards = json.loads(metadata[SHARDS_FIELD])
+        if not isinstance(shards, list) or not all(isinstance(sh, dict) for sh in shards):
+            raise ValueError("not a list of objects")
+        entries = [(str(sh["file"]), str(sh["sha256"])) for sh in shards]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: metadata field {SHARDS_FIELD!r} is not a list of {{file, sha256}} ({e})") from e
+    for name, expected in entries:
+        if pathlib.PurePath(name).name != name:
+            raise ValueError(f"{path}: metadata field {SHARDS_FIELD!r} names {name!r}, not a file beside it")
+        shard = path.with_name(name)
+        if not shard.is_file():
+            raise ValueError(f"{path}: metadata field {SHARDS_FIELD!r} lists {name}, which is missing: the "
+                             "files of one export go together")
+        shard_meta, shard_tensors, digest = _read_safetensors_file(shard)
+        if digest != expected:
+            raise ValueError(f"{shard}: tensor digest {str(digest)[:12]}... is not the {expected[:12]}... that "
+                             f"{path.name}'s metadata field {SHARDS_FIELD!r} records: a shard of another export")
+        clash = sorted(set(shard_tensors) & set(tensors))
+        if clash:
+            raise ValueError(f"{shard}: fields {clash[:3]} are also in another file of {path.name}")
+        tensors.update(shard_tensors)
+
+
+def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tuple[dict, dict]:
+    """(metadata `field` parsed as a JSON object, tensors) of a safetensors file; errors name the
+    file and the field. The one reader of our exports (policies, PHC+ and PULSE models). A file
+    with a digest (every export since it was added) must match it; older files carry none. An
+    export in several files (write_safetensors' max_file_bytes) is read whole from its first file."""
+    path = pathlib.Path(path)
+    metadata, tensors, _ = _read_safetensors_file(path)
+    if SHARDS_FIELD in metadata:
+        _read_shards(path, metadata, tensors)
+    if field not in metadata and SHARD_OF_FIELD in metadata:
+        raise ValueError(f"{path}: a shard of {metadata[SHARD_OF_FIELD]} (tensors only): read that file instead")
     if field not in metadata:
         raise ValueError(f"{path}: metadata field {field!r} missing")
     try:
@@ -288,6 +383,20 @@ def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tup
     if not isinstance(meta, dict):
         raise ValueError(f"{path}: metadata field {field!r} is not a JSON object")
     return meta, tensors
+
+
+def reshard_safetensors(in_path: str | os.PathLike, out_path: str | os.PathLike,
+                        max_file_bytes: int) -> pathlib.Path:
+    """Write one of our .safetensors files (any kind; itself sharded or not) again as it is, in
+    files of at most max_file_bytes (0: one file): same tensors, same metadata fields."""
+    in_path = pathlib.Path(in_path)
+    metadata, tensors, _ = _read_safetensors_file(in_path)
+    if SHARD_OF_FIELD in metadata:
+        raise ValueError(f"{in_path}: a shard of {metadata[SHARD_OF_FIELD]}: give that file")
+    if SHARDS_FIELD in metadata:
+        _read_shards(in_path, metadata, tensors)
+    fields = {k: v for k, v in metadata.items() if k not in (DIGEST_FIELD, METADATA_DIGEST_FIELD, SHARDS_FIELD)}
+    return write_safetensors(out_path, tensors, fields, max_file_bytes=max_file_bytes)
 
 
 def _load_safetensors(path: pathlib.Path):

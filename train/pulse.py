@@ -353,9 +353,11 @@ def _checkpoint_meta(ckpt: dict) -> dict:
     return meta
 
 
-def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16) -> pathlib.Path:
+def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16,
+                 max_file_bytes: int = 0) -> pathlib.Path:
     """Write encoder, prior, decoder (in dtype) and the f32 normalizer of a distillation
-    checkpoint as safetensors, atomically."""
+    checkpoint as safetensors, atomically; max_file_bytes > 0: in files of at most that size
+    (train.policy.write_safetensors' shards; load_pulse takes the first)."""
     ckpt = read_pulse_checkpoint(checkpoint_path)
     nets = _nets_from_meta(checkpoint_path, ckpt["net_meta"])
     _load_nets(checkpoint_path, nets, ckpt["nets"])  # validates names and shapes
@@ -364,7 +366,7 @@ def export_pulse(checkpoint_path, out_path, dtype: torch.dtype = torch.bfloat16)
     tensors["obs_mean"] = norm["mean"].to(torch.float32).contiguous()
     tensors["obs_var"] = norm["var"].to(torch.float32).contiguous()
     meta = _checkpoint_meta(ckpt)
-    return write_safetensors(out_path, tensors, {"pulse": json.dumps(meta)})
+    return write_safetensors(out_path, tensors, {"pulse": json.dumps(meta)}, max_file_bytes=max_file_bytes)
 
 
 def _load_nets(path, nets: PulseNets, state: dict) -> None:

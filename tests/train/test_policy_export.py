@@ -232,3 +232,67 @@ def test_a_file_that_is_not_safetensors_names_itself(tmp_path):
         (tmp_path / name).write_bytes(data)
         with pytest.raises(ValueError, match=re.escape(name) + ": not a readable safetensors file"):
             load_policy(tmp_path / name)
+
+
+
+def test_an_export_in_several_files_reads_as_one(trained, tmp_path):
+    """write_safetensors' max_file_bytes: tensors beyond the limit go to shard files beside the
+    first file, which lists them with their digests; every reader is given the first file."""
+    import json
+
+    from train.export_policy import main as export_main
+    from train.policy import read_safetensors_with_meta, reshard_safetensors, write_safetensors
+
+    from train.networks import Actor
+
+    _, ckpt = trained
+    meta, tensors = read_safetensors_with_meta(export_policy(ckpt, tmp_path / "small.safetensors"))
+    # the trained policy with four 256-unit hidden layers (random weights): each of the three
+    # 256 x 256 float32 layers is 262 kB, so in files of at most 300 kB it takes three files
+    torch.manual_seed(1)
+    meta["actor_hidden"] = [256] * 4
+    actor = Actor(meta["obs_dim"], meta["act_dim"], (256,) * 4, meta["activation"])
+    tensors = {**{f"actor.{k}": v for k, v in actor.state_dict().items()},
+               "obs_mean": tensors["obs_mean"], "obs_var": tensors["obs_var"]}
+    whole = write_safetensors(tmp_path / "policy.safetensors", tensors, {"policy": json.dumps(meta)})
+    limit = 300_000
+    split = tmp_path / "split"
+    split.mkdir()
+    first = reshard_safetensors(whole, split / "policy.safetensors", limit)
+    files = sorted(split.iterdir())
+    assert len(files) == 3 and all(f.stat().st_size <= limit for f in files)
+    assert [f.name for f in files] == ["policy.safetensors"] + [f"policy.shard{i}.safetensors"
+                                                               for i in range(1, len(files))]
+    meta2, tensors2 = read_safetensors_with_meta(first)
+    assert meta2 == meta and tensors2.keys() == tensors.keys()
+    assert all(torch.equal(tensors2[k], tensors[k]) for k in tensors)
+    obs = _obs()
+    assert torch.equal(load_policy(first)(obs), load_policy(whole)(obs))
+
+    # a shard missing, a shard of another export, a shard given as the file: each named
+    shard1 = split / "policy.shard1.safetensors"
+    data = shard1.read_bytes()
+    shard1.unlink()
+    with pytest.raises(ValueError, match=r"policy\.safetensors: metadata field 'shards' lists "
+                                         r"policy\.shard1\.safetensors, which is missing"):
+        load_policy(first)
+    (tmp_path / "other").mkdir()
+    other = {k: v + 1.0 for k, v in tensors.items()}
+    write_safetensors(tmp_path / "other" / "policy.safetensors", other, {"policy": json.dumps(meta)}, limit)
+    shard1.write_bytes((tmp_path / "other" / "policy.shard1.safetensors").read_bytes())
+    with pytest.raises(ValueError, match=r"policy\.shard1\.safetensors: tensor digest .* is not the .* that "
+                                         r"policy\.safetensors's metadata field 'shards' records"):
+        load_policy(first)
+    shard1.write_bytes(data)
+    load_policy(first)
+    with pytest.raises(ValueError, match=r"policy\.shard1\.safetensors: a shard of policy\.safetensors"):
+        load_policy(shard1)
+
+    # the same path written again in one file (the CLI, --max-file-mb 0): its old shards go
+    export_main([str(first), str(first), "--max-file-mb", "0"])
+    assert [f.name for f in split.iterdir()] == ["policy.safetensors"]
+    meta3, tensors3 = read_safetensors_with_meta(first)
+    assert meta3 == meta and all(torch.equal(tensors3[k], tensors[k]) for k in tensors) and len(tensors3) == len(tensors)
+    with pytest.raises(ValueError, match=r"tensor 'actor\.net\.2\.weight' alone has 262144 bytes"):
+        write_safetensors(tmp_path / "tiny.safetensors", tensors, {"policy": json.dumps(meta)}, max_file_bytes=200_000)
+    assert not (tmp_path / "tiny.safetensors").exists()
