@@ -24,6 +24,9 @@
 #                                             # (default 540; SAMPLES per row, default 1e8; TEACHER)
 #   bash eval/gpu_session.sh phc [SECONDS]    # the PHC+ stages for SECONDS (default 500) of this call,
 #                                             # resumable; the export evaluated and returned at the end
+#                                             # (STOP_AFTER=STAGE: that stage's policy returned instead)
+#   bash eval/gpu_session.sh pulse [SECONDS]  # the PULSE distillation from TEACHER for SECONDS (default
+#                                             # 300), resumable; the export comes back and is evaluated
 #   bash eval/gpu_session.sh finish SECONDS   # train, then eval every run in RUNS; $OUT gets
 #                                             # results.tar.gz and the best b run's warm start in
 #                                             # parts (cat them into .gpu/warm/NAME.safetensors: a
@@ -303,8 +306,8 @@ PY
             --env.action-mode residual --num-primitives "${K:-2}" --primitive.time-limit "${P_SECS:-420}" \
             --recovery.time-limit "${R_SECS:-300}" --composer.time-limit "${C_SECS:-300}" --run.eval-every 25 \
             --composer.eval-every 50 --run.checkpoint-every 50 --run.log-every 5 \
-            --mining.uniform-mix "${UNIFORM_MIX:-0.5}" --time-limit "$secs" ${INIT:+--run.init-from "$INIT"} $EXTRA \
-            >> "$res.log" 2>&1
+            --mining.uniform-mix "${UNIFORM_MIX:-0.5}" --time-limit "$secs" ${INIT:+--run.init-from "$INIT"} \
+            ${STOP_AFTER:+--stop-after "$STOP_AFTER"} $EXTRA >> "$res.log" 2>&1
         grep -E "^\[phc_plus\]|eval at|stopped|Error|error|Unrecognized" "$res.log" | tail -20
         # at most 8 files come back: the records in one archive (packed again after each step, so
         # that a call cut short still brings back what it has), the export in parts
@@ -322,13 +325,47 @@ PY
             split -b 15m -d "$res/phc_plus.safetensors" "$out/phc_plus.part"
             for split in train test; do
                 timeout 100 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
-                    --split "$split" --device "$DEVICE" --worlds 512 --out "$bundle/$split.json" 2>&1 | tail -4
+                    --split "$split" --device "$DEVICE" --worlds 512 --step-layout tiled --out "$bundle/$split.json" 2>&1 \
+                | tail -4  # tiled: one world per clip, so 8 threads each shorten the rollout (docs/benchmarks.md)
                 pack_phc
             done
             timeout 100 python3 -m eval.imitation --ckpt "$res/phc_plus.safetensors" --motions "$MOTIONS" \
                 --split train --device "$DEVICE" --recovery both --out "$bundle/recovery.json" 2>&1 | tail -6
             pack_phc
+        elif [ -n "${STOP_AFTER:-}" ] && python3 -c 'import json, sys; d = json.load(open(sys.argv[1]))
+sys.exit(all(s["name"] != sys.argv[2] for s in d["completed"]))' "$res/stages.json" "$STOP_AFTER" 2>/dev/null; then
+            # a run ended by STOP_AFTER (an ablation of P(0), a longer fail-state stage): that stage's
+            # policy comes back in parts (2 in bf16); a fail-state primitive's recovery is evaluated here
+            stage_policy=out/$(basename "$res").$STOP_AFTER.safetensors
+            python3 -m train.export_policy "$res/$STOP_AFTER/latest.pt" "$stage_policy" | tail -1
+            split -b 15m -d "$stage_policy" "$out/$STOP_AFTER.part"
+            if [ "$STOP_AFTER" = "primitive_$(( ${K:-2} - 1 ))" ]; then
+                timeout 100 python3 -m eval.imitation --ckpt "$stage_policy" --motions "$MOTIONS" \
+                    --split train --device "$DEVICE" --recovery both --out "$bundle/recovery.json" 2>&1 | tail -6
+                pack_phc
+            fi
         fi
+        ;;
+    pulse)
+        # the PULSE distillation (train.distill_pulse) from TEACHER (default: the shipped imitator)
+        # for SECONDS of training, resumable (out/runs/pulse); the export (two files of at most 15 MB,
+        # as checkpoints/ ships it: --export-max-file-mb) evaluated on the train and test splits
+        res=${PULSE_OUT:-out/runs/pulse}
+        resume=(); [ -f "$res/latest.pt" ] && resume=(--resume)
+        mkdir -p out/pulse
+        python3 -m train.distill_pulse --teacher "${TEACHER:-checkpoints/imitator/policy.safetensors}" \
+            --motions "$MOTIONS" --out "$res" --num-worlds "$WORLDS" --device "$DEVICE" --time-limit "${2:-300}" \
+            --eval-every 40 --checkpoint-every 40 --log-every 5 --export out/pulse/pulse.safetensors \
+            --export-max-file-mb 15 "${resume[@]}" $EXTRA >> "$res.log" 2>&1
+        grep -E "^\[pulse\]|eval at|Error|error" "$res.log" | tail -12
+        cp "$res/metrics.jsonl" "$out/pulse.metrics.jsonl" 2>/dev/null
+        tail -c 100000 "$res.log" > "$out/pulse.log"
+        [ -f out/pulse/pulse.safetensors ] || exit 1
+        cp out/pulse/pulse*.safetensors "$out/"
+        for split in train test; do
+            timeout 60 python3 -m eval.imitation --ckpt out/pulse/pulse.safetensors --motions "$MOTIONS" \
+                --split "$split" --device "$DEVICE" --worlds 512 --step-layout tiled --out "$out/pulse.$split.json" 2>&1 | tail -2
+        done
         ;;
     ablations)
         # a seed ablation table (eval.ablations phc | pulse): every row to SAMPLES samples, then
@@ -345,5 +382,5 @@ PY
         for f in table.md table.json; do [ -f "$res/$f" ] && cp "$res/$f" "$out/abl_$table.$f"; done
         ;;
     *) echo "usage: $0 bench | bench-short [S] | bench-mid [S] [S2] | profile | train SECONDS | eval RUN | finish SECONDS |" \
-            "phc [SECONDS] | ablations phc|pulse [SECONDS]" >&2; exit 2 ;;
+            "phc [SECONDS] | pulse [SECONDS] | ablations phc|pulse [SECONDS]" >&2; exit 2 ;;
 esac
