@@ -1,0 +1,86 @@
+"""The shipped PULSE model (checkpoints/pulse): its two files and model card, and what the card
+claims of it on the CPU: tracking the clips of data/bandai-namco through the latent, and random
+motion from its prior that keeps the humanoid walking (the start of `make demo`'s stage 4)."""
+
+import hashlib
+import json
+import pathlib
+import struct
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+PULSE_DIR = ROOT / "checkpoints" / "pulse"
+MODEL = PULSE_DIR / "pulse.safetensors"
+SHARD = PULSE_DIR / "pulse.shard1.safetensors"
+CARD = PULSE_DIR / "MODEL_CARD.md"
+# clips of data/bandai-namco the card says it tracks through the latent, with its E_g-mpjpe (mm)
+TRACKED = {"dataset-2_walk-turn-left_normal_024": 58.7, "dataset-1_run_happy_001": 63.0,
+           "dataset-1_bow_normal_001": 32.7, "dataset-1_walk-back_normal_001": 61.5,
+           "dataset-1_walk_normal_002": 77.5}
+
+pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="no shipped PULSE model")
+
+
+def _header(path):
+    with open(path, "rb") as f:
+        n = struct.unpack("<Q", f.read(8))[0]
+        return json.loads(f.read(n))
+
+
+def test_files_format_and_card():
+    header, shard = _header(MODEL), _header(SHARD)
+    meta = header.pop("__metadata__")
+    pulse = json.loads(meta["pulse"])
+    assert pulse["kind"] == "pulse" and pulse["latent_dim"] == 32 and pulse["latent"] == "vae"
+    assert (pulse["obs_dim"], pulse["act_dim"]) == (934, 69)
+    assert [s["file"] for s in json.loads(meta["shards"])] == [SHARD.name]
+    assert json.loads(json.dumps(shard.pop("__metadata__")))["shard_of"] == MODEL.name
+    weights = {**header, **shard}
+    nets = {k: v for k, v in weights.items() if not k.startswith("obs_")}
+    assert {k.split(".")[0] for k in nets} == {"encoder", "prior", "decoder"}
+    assert all(v["dtype"] == "BF16" for v in nets.values())
+    card = CARD.read_text()
+    for path in (MODEL, SHARD):  # the card describes these very files
+        assert hashlib.sha256(path.read_bytes()).hexdigest() in card, path.name
+    assert "CC BY-NC 4.0" in card
+
+
+@pytest.fixture(scope="module")
+def demo_motions(tmp_path_factory):
+    from warp_sim.data.__main__ import main as build_main
+    out = tmp_path_factory.mktemp("shipped_pulse") / "m.npz"
+    assert build_main(["build", "--src", str(ROOT / "data" / "bandai-namco"), "--out", str(out),
+                       "--test-fraction", "0"]) == 0
+    return out
+
+
+def test_tracks_what_the_card_says(demo_motions, tmp_path):
+    from eval import imitation
+
+    out = tmp_path / "pulse.json"
+    imitation.main(["--ckpt", str(MODEL), "--motions", str(demo_motions), "--split", "all", "--device", "cpu",
+                    "--worlds", "6", "--out", str(out)])
+    rows = {r["name"].split("/")[-1]: r for r in json.loads(out.read_text())["per_clip"]}
+    for name, e_g in TRACKED.items():
+        assert rows[name]["success"], name
+        # the card's CPU figure; 15 % leaves room for another CPU's rounding, not another model
+        assert rows[name]["e_g_mpjpe"] < 1.15 * e_g, (name, rows[name]["e_g_mpjpe"])
+
+
+def test_random_motion_from_a_walking_start_keeps_walking(demo_motions, tmp_path):
+    """Stage 4 of `make demo`: z from the prior every step, no reference, from frame 0 of the
+    walk-turn clip: the card says both humanoids stay up for the 10 s and walk about 10 m."""
+    from eval.generate import generate, generation_stats
+    from train.pulse import load_pulse
+    from warp_sim.data.library import MotionLibrary
+
+    names = [n.split("/")[-1] for n in MotionLibrary.load(demo_motions, device="cpu").clip_names]
+    clip = names.index("dataset-2_walk-turn-left_normal_024")
+    run = generate(load_pulse(MODEL), str(demo_motions), 10.0, 0, 2, start="standing", clip=clip, device="cpu",
+                   model_name=str(MODEL))
+    stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
+    for w in stats["per_world"]:
+        assert w["diverged_step"] is None
+        assert w["seconds_up"] >= 9.5, w
+        assert w["path_length_m"] > 5.0, w  # walking (a still stance moves its root 0.2 m a minute)
