@@ -5,9 +5,9 @@ data/bandai-namco (the ones `make demo` tracks)."""
 import hashlib
 import json
 import pathlib
-import struct
 
 import pytest
+from shipped_files import safetensors_header
 import torch
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -20,16 +20,11 @@ TRACKED = ("dataset-1_bow_normal_001", "dataset-2_walk-turn-left_normal_024")
 pytestmark = pytest.mark.skipif(not POLICY.is_file(), reason="no shipped policy")
 
 
-def _header(path):
-    with open(path, "rb") as f:
-        n = struct.unpack("<Q", f.read(8))[0]
-        return json.loads(f.read(n))
-
 
 def test_size_format_and_card():
     sizes = [p.stat().st_size for p in CKPT_DIR.rglob("*") if p.is_file()]
     assert max(sizes) <= 20_000_000 and sum(sizes) <= 60_000_000
-    header = _header(POLICY)
+    header = safetensors_header(POLICY)
     meta = json.loads(header.pop("__metadata__")["policy"])
     assert meta["kind"] == "ppo-mlp" and meta["obs_dim"] == 934 and meta["act_dim"] == 69
     weights = {k: v for k, v in header.items() if k.startswith("actor.")}
@@ -39,14 +34,6 @@ def test_size_format_and_card():
     assert hashlib.sha256(POLICY.read_bytes()).hexdigest() in card
     assert "CC BY-NC 4.0" in card
 
-
-@pytest.fixture(scope="module")
-def demo_motions(tmp_path_factory):
-    from warp_sim.data.__main__ import main as build_main
-    out = tmp_path_factory.mktemp("shipped") / "m.npz"
-    assert build_main(["build", "--src", str(ROOT / "data" / "bandai-namco"), "--out", str(out),
-                       "--test-fraction", "0"]) == 0
-    return out
 
 
 def _evaluate(ckpt, motions, out):

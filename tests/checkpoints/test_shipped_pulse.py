@@ -5,9 +5,9 @@ motion from its prior that keeps the humanoid walking (the start of `make demo`'
 import hashlib
 import json
 import pathlib
-import struct
 
 import pytest
+from shipped_files import safetensors_header
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 PULSE_DIR = ROOT / "checkpoints" / "pulse"
@@ -22,20 +22,15 @@ TRACKED = {"dataset-2_walk-turn-left_normal_024": 58.7, "dataset-1_run_happy_001
 pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="no shipped PULSE model")
 
 
-def _header(path):
-    with open(path, "rb") as f:
-        n = struct.unpack("<Q", f.read(8))[0]
-        return json.loads(f.read(n))
-
 
 def test_files_format_and_card():
-    header, shard = _header(MODEL), _header(SHARD)
+    header, shard = safetensors_header(MODEL), safetensors_header(SHARD)
     meta = header.pop("__metadata__")
     pulse = json.loads(meta["pulse"])
     assert pulse["kind"] == "pulse" and pulse["latent_dim"] == 32 and pulse["latent"] == "vae"
     assert (pulse["obs_dim"], pulse["act_dim"]) == (934, 69)
     assert [s["file"] for s in json.loads(meta["shards"])] == [SHARD.name]
-    assert json.loads(json.dumps(shard.pop("__metadata__")))["shard_of"] == MODEL.name
+    assert shard.pop("__metadata__")["shard_of"] == MODEL.name
     weights = {**header, **shard}
     nets = {k: v for k, v in weights.items() if not k.startswith("obs_")}
     assert {k.split(".")[0] for k in nets} == {"encoder", "prior", "decoder"}
@@ -45,14 +40,6 @@ def test_files_format_and_card():
         assert hashlib.sha256(path.read_bytes()).hexdigest() in card, path.name
     assert "CC BY-NC 4.0" in card
 
-
-@pytest.fixture(scope="module")
-def demo_motions(tmp_path_factory):
-    from warp_sim.data.__main__ import main as build_main
-    out = tmp_path_factory.mktemp("shipped_pulse") / "m.npz"
-    assert build_main(["build", "--src", str(ROOT / "data" / "bandai-namco"), "--out", str(out),
-                       "--test-fraction", "0"]) == 0
-    return out
 
 
 def test_tracks_what_the_card_says(demo_motions, tmp_path):
