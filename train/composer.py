@@ -25,6 +25,7 @@ import math
 import torch
 from torch import nn
 
+from train.action_env import MappedActionEnv
 from train.networks import ACTIVATIONS, Actor, mlp
 from train.normalizer import RunningNormalizer
 
@@ -121,7 +122,7 @@ def _inverse_activation_at_one(activation: str) -> float:
     return 0.5 * (lo + hi)
 
 
-class ComposedActionEnv:
+class ComposedActionEnv(MappedActionEnv):
     """An env whose actions are primitive weights (B, K): ``step(w)`` runs the wrapped env on
     ``compose_action(w, stack.means(obs))`` for the obs the weights were chosen on. Everything
     else (motions, set_clip_weights, AMP observations, state_dict) is the wrapped env's."""
@@ -130,38 +131,11 @@ class ComposedActionEnv:
         if stack.obs_dim != env.obs_dim or stack.act_dim != env.act_dim:
             raise ValueError(f"ComposedActionEnv: primitives take {stack.obs_dim} obs and give {stack.act_dim} "
                              f"actions, the env has {env.obs_dim} / {env.act_dim}")
-        self.env, self.stack = env, stack
-        self.num_worlds, self.obs_dim, self.act_dim = env.num_worlds, env.obs_dim, stack.num_primitives
-        self._obs = None
+        super().__init__(env, stack.num_primitives)
+        self.stack = stack
 
-    def __getattr__(self, name):  # only reached for names this wrapper does not define
-        if name in ("env", "stack"):
-            raise AttributeError(name)
-        return getattr(self.env, name)
-
-    def reset(self):
-        self._obs = self.env.reset()
-        return self._obs
-
-    def start_clips(self, clip_ids):
-        self._obs = self.env.start_clips(clip_ids)
-        return self._obs
-
-    def step(self, weights: torch.Tensor):
-        if self._obs is None:
-            raise RuntimeError("ComposedActionEnv: call reset() (or start_clips) before step()")
-        actions = compose_action(weights, self.stack.means(self._obs))
-        obs, reward, done, info = self.env.step(actions)
-        self._obs = obs
-        return obs, reward, done, info
-
-    def state_dict(self) -> dict:
-        # with the observation the next weights are chosen on (the wrapped env may not keep one)
-        return {"env": self.env.state_dict(), "obs": None if self._obs is None else self._obs.clone()}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.env.load_state_dict(state["env"])
-        self._obs = None if state["obs"] is None else state["obs"].clone()
+    def env_actions(self, obs: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        return compose_action(weights, self.stack.means(obs))
 
 
 def compose_action(weights: torch.Tensor, primitive_means: torch.Tensor) -> torch.Tensor:

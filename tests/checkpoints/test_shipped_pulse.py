@@ -71,3 +71,31 @@ def test_random_motion_from_a_walking_start_keeps_walking(demo_motions, tmp_path
         assert w["diverged_step"] is None
         assert w["seconds_up"] >= 9.5, w
         assert w["path_length_m"] > 5.0, w  # walking (a still stance moves its root 0.2 m a minute)
+
+
+def test_a_task_policy_acting_through_the_latent_starts_from_a_walking_prior(demo_motions):
+    """train.pulse_tasks on the real env: a task policy that outputs a = 0 acts as the prior's
+    mean, so from the demo's walking start the humanoid walks on, up for the 5 s."""
+    import torch
+
+    from eval.generate import HEAD, HEAD_UP_HEIGHT, generation_config
+    from train.pulse import load_pulse
+    from train.pulse_tasks import LatentActionEnv
+    from warp_sim.data.library import MotionLibrary
+    from warp_sim.envs import ImitationEnv
+
+    model = load_pulse(MODEL)
+    names = [n.split("/")[-1] for n in MotionLibrary.load(demo_motions, device="cpu").clip_names]
+    clip = names.index("dataset-2_walk-turn-left_normal_024")
+    cfg = generation_config(model.env_config, "standing", 2, str(MODEL))
+    env = LatentActionEnv(ImitationEnv(str(demo_motions), 2, device="cpu", config=cfg, seed=0, auto_reset=False),
+                          model)
+    assert env.act_dim == 32
+    env.start_clips(torch.full((2,), clip, dtype=torch.long))
+    start = env.sim.body_pos[:, 0, :2].clone()
+    heads = []
+    for _ in range(150):
+        env.step(torch.zeros(2, 32))
+        heads.append(env.sim.body_pos[:, HEAD, 2].clone())
+    assert torch.stack(heads).min().item() >= HEAD_UP_HEIGHT
+    assert (env.sim.body_pos[:, 0, :2] - start).norm(dim=1).min().item() > 1.0  # it walked off
