@@ -15,7 +15,7 @@ Tables:
 - ``pulse`` (seed C.2 / C.3): ``vae`` (PULSE), ``sphere`` and ``vq`` (64-d, 8 parts, 64
   codes) distilled from --teacher with train.distill_pulse, and ``no-distill`` (the same
   networks trained with PPO alone, train.pulse_scratch). Each row also rolls out random
-  latents (eval.generate's sampler, standing start, --gen-worlds worlds, --gen-seconds s) and
+  latents (eval.generate's sampler, from frame 0 of --gen-clip, --gen-worlds worlds, --gen-seconds s) and
   reports how long the humanoid stays up, the jitter (mean |joint acceleration|, which the seed
   says a quantised latent raises) and the diversity of the root paths. The seed judges
   coherent motion by eye; these are the numbers that stand in for it.
@@ -125,18 +125,49 @@ def evaluate_row(args, ckpt: pathlib.Path, split: str, out: pathlib.Path) -> Non
                     "--worlds", str(args.eval_worlds), "--out", str(out)])
 
 
+def start_clip(motions: str, spec: str) -> tuple[int, str]:
+    """(index, name) of the clip --gen-clip names: an index, or the first clip whose name
+    contains it."""
+    from warp_sim.data.library import MotionData
+
+    names = MotionData.load(motions).clip_names
+    if spec.lstrip("-").isdigit():
+        if not 0 <= int(spec) < len(names):
+            raise SystemExit(f"{motions}: --gen-clip {spec} is out of range: it has {len(names)} clips")
+        return int(spec), names[int(spec)]
+    for i, name in enumerate(names):
+        if spec in name:
+            return i, name
+    raise SystemExit(f"{motions}: --gen-clip {spec!r}: no clip name contains it")
+
+
 def generate_row(args, ckpt: pathlib.Path, out: pathlib.Path) -> None:
-    """Random latents from a standing start: eval.generate's statistics, no USD or video."""
+    """Random latents from frame 0 of the --gen-clip clip: eval.generate's statistics, no USD or
+    video."""
     from eval.generate import generate, generation_stats
     from eval.imitation import write_json_atomic
     from train.pulse import load_pulse
 
     model = load_pulse(ckpt, args.device)
-    run = generate(model, args.motions, args.gen_seconds, args.seed, args.gen_worlds, 1.0, "standing", 0,
+    clip, name = start_clip(args.motions, args.gen_clip)
+    run = generate(model, args.motions, args.gen_seconds, args.seed, args.gen_worlds, 1.0, "standing", clip,
                    args.device, model_name=str(ckpt))
     stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
     write_json_atomic(str(out), {"seconds": args.gen_seconds, "worlds": args.gen_worlds, "seed": args.seed,
-                                 "latent": str(model.meta.get("latent", "vae")), **stats})
+                                 "start_clip": name, "latent": str(model.meta.get("latent", "vae")), **stats})
+
+
+def generate_settings_changed(args, path: pathlib.Path) -> bool:
+    """Whether a row's generate.json was made from another start clip, length or worlds than
+    this command's (a file from before the start clip was recorded: clip 0)."""
+    if not path.is_file():
+        return False
+    made = json.loads(path.read_text())
+    from warp_sim.data.library import MotionData
+
+    default = MotionData.load(args.motions).clip_names[0]
+    return (made.get("start_clip", default) != start_clip(args.motions, args.gen_clip)[1]
+            or made.get("seconds") != args.gen_seconds or made.get("worlds") != args.gen_worlds)
 
 
 def _has_split(motions: str, split: str) -> bool:
@@ -202,6 +233,10 @@ def parse_args(argv=None):
     p.add_argument("--eval-worlds", type=int, default=512)
     p.add_argument("--gen-worlds", type=int, default=8)
     p.add_argument("--gen-seconds", type=float, default=20.0)
+    p.add_argument("--gen-clip", default="0",
+                   help="the random-latent rollouts start from frame 0 of this clip: an index, or a part of its "
+                        "name (the first clip that has it); a still pose shows little of a prior, a walking "
+                        "start shows whether it keeps moving (e.g. walk_normal_001)")
     p.add_argument("--seed", type=int, default=0, help="the random-latent rollouts' seed")
     p.add_argument("--rows", default="", help="comma-separated subset of the table's rows")
     p.add_argument("--extra", default="", help="overrides for every row's trainer")
@@ -231,6 +266,7 @@ def main(argv=None) -> list[dict]:
         # their actions are their own, the teacher's labels relabelled); the from-scratch row gets
         # them as overrides, so all rows train in one env
         args.teacher_env_flags = teacher_env_flags(load_teacher(args.teacher).env_config, fields=TEACHER_ENV_FIELDS)
+        start_clip(args.motions, args.gen_clip)  # a wrong --gen-clip is named now, not after the training
     if args.samples < 1:
         raise SystemExit(f"--samples must be >= 1, got {args.samples}")
     out = pathlib.Path(args.out)
@@ -259,8 +295,9 @@ def main(argv=None) -> list[dict]:
             stages.append(("generate.json", lambda p: generate_row(args, run_dir / "latest.pt", p)))
         samples = checkpoint_samples(run_dir / "latest.pt")
         for filename, run_stage in stages:
-            if stage_samples(run_dir / filename) == samples:
-                continue  # made from this checkpoint; one from fewer samples is made again
+            if stage_samples(run_dir / filename) == samples and not (
+                    filename == "generate.json" and generate_settings_changed(args, run_dir / filename)):
+                continue  # made from this checkpoint; one from fewer samples (or other settings) is made again
             if left() <= args.eval_reserve:
                 stopped = f"time limit before {name}/{filename}"
                 break

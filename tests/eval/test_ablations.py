@@ -102,6 +102,20 @@ def test_pulse_table_distils_trains_and_samples(tmp_path, motions):
     vq = json.loads((tmp_path / "pulse" / "vq" / "config.json").read_text())["net"]
     assert vq["latent"] == "vq" and vq["latent_dim"] == 8 and vq["vq_partitions"] == 2  # --extra wins
     assert "random z: s up" in (tmp_path / "pulse" / "table.md").read_text()
+    assert gen("vae")["start_clip"] == ablations.start_clip(motions, "0")[1]
+    # another start clip (by a part of its name) makes the rollouts again, and only them
+    other = ablations.start_clip(motions, "1")[1]
+    evals = {r: (tmp_path / "pulse" / r / "eval_train.json").stat().st_mtime_ns for r in ("vae", "vq")}
+    again = ablations.main([
+        "pulse", "--teacher", str(teacher), "--motions", motions, "--out", str(tmp_path / "pulse"), "--samples", "16",
+        "--device", "cpu", "--eval-worlds", "4", "--gen-worlds", "2", "--gen-seconds", "0.2", "--rows", "vae,vq",
+        "--gen-clip", other.split("/")[-1], "--extra", "--num-worlds 4 --precision fp32 " + net])
+    assert [gen(r)["start_clip"] for r in ("vae", "vq")] == [other, other] and len(again) == 4
+    assert all((tmp_path / "pulse" / r / "eval_train.json").stat().st_mtime_ns == t for r, t in evals.items())
+    assert gen("sphere")["start_clip"] != other  # a row not asked for keeps its file
+    with pytest.raises(SystemExit, match=r"--gen-clip 'no-such-clip': no clip name contains it"):
+        ablations.main(["pulse", "--teacher", str(teacher), "--motions", motions, "--out", str(tmp_path / "pulse"),
+                        "--samples", "16", "--gen-clip", "no-such-clip"])
     with pytest.raises(SystemExit, match="--teacher"):
         ablations.main(["pulse", "--motions", motions, "--out", str(tmp_path / "x"), "--samples", "16"])
 
