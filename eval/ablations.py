@@ -126,19 +126,13 @@ def evaluate_row(args, ckpt: pathlib.Path, split: str, out: pathlib.Path) -> Non
 
 
 def start_clip(motions: str, spec: str) -> tuple[int, str]:
-    """(index, name) of the clip --gen-clip names: an index, or the first clip whose name
-    contains it."""
-    from warp_sim.data.library import MotionData
+    """(index, name) of the clip --gen-clip names (eval.generate.resolve_clip)."""
+    from eval.generate import resolve_clip
 
-    names = MotionData.load(motions).clip_names
-    if spec.lstrip("-").isdigit():
-        if not 0 <= int(spec) < len(names):
-            raise SystemExit(f"{motions}: --gen-clip {spec} is out of range: it has {len(names)} clips")
-        return int(spec), names[int(spec)]
-    for i, name in enumerate(names):
-        if spec in name:
-            return i, name
-    raise SystemExit(f"{motions}: --gen-clip {spec!r}: no clip name contains it")
+    try:
+        return resolve_clip(motions, spec, "--gen-clip")
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
 
 
 def generate_row(args, ckpt: pathlib.Path, out: pathlib.Path) -> None:

@@ -198,6 +198,23 @@ def export_run(run: dict, out: pathlib.Path, video: bool = True):
     return stats, usd, mp4
 
 
+def resolve_clip(motions, spec, flag: str = "--clip") -> tuple[int, str]:
+    """(index, name) of the clip that ``spec`` names in the motion file: an index, or the first
+    clip whose name contains it (e.g. "walk_normal_001"). A ValueError names the file and flag."""
+    from warp_sim.data.library import MotionData
+
+    names = MotionData.load(motions).clip_names
+    spec = str(spec)
+    if spec.lstrip("-").isdigit():
+        if not 0 <= int(spec) < len(names):
+            raise ValueError(f"{motions}: {flag} {spec} is out of range: it has {len(names)} clips")
+        return int(spec), names[int(spec)]
+    for i, name in enumerate(names):
+        if spec in name:
+            return i, name
+    raise ValueError(f"{motions}: {flag} {spec!r}: no clip name contains it")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", required=True, help="PULSE export (.safetensors) or distillation checkpoint (.pt)")
@@ -208,7 +225,8 @@ def main(argv=None) -> int:
     p.add_argument("--worlds", type=int, default=4)
     p.add_argument("--noise-scale", type=float, default=1.0)
     p.add_argument("--start", choices=("standing", "fallen"), default="standing")
-    p.add_argument("--clip", type=int, default=0, help="clip whose frame 0 is the standing start")
+    p.add_argument("--clip", default="0", help="clip whose frame 0 is the standing start: an index, or a part of "
+                                              "its name (the first clip that has it, e.g. walk_normal_001)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True)
     args = p.parse_args(argv)
@@ -223,6 +241,10 @@ def main(argv=None) -> int:
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
 
+    try:
+        clip, clip_name = resolve_clip(args.motions, args.clip)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
     from train.pulse import load_pulse
 
     try:
@@ -231,7 +253,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"error: {e}") from e
     try:
         run = generate(model, args.motions, args.seconds, args.seed, args.worlds, args.noise_scale,
-                       args.start, args.clip, args.device, model_name=str(args.model))
+                       args.start, clip, args.device, model_name=str(args.model))
     except ValueError as e:  # each message names its file: the model's, the motion set's
         raise SystemExit(f"error: {e}") from e
 
@@ -242,7 +264,8 @@ def main(argv=None) -> int:
         "model": str(args.model), "motions": str(args.motions), "seed": args.seed, "worlds": args.worlds,
         "seconds": args.seconds, "control_steps": int(run["joint_vel"].shape[0]), "control_dt": run["dt"],
         "noise_scale": args.noise_scale, "latent": str(model.meta.get("latent", "vae")), "start": args.start,
-        "clip": args.clip if args.start == "standing" else None,
+        "clip": clip if args.start == "standing" else None,
+        "clip_name": clip_name if args.start == "standing" else None,
         "up_rule": f"head height >= {HEAD_UP_HEIGHT} m, counted over control frames 1..T",
         "diversity_rule": ("mean over pairs of non-diverged worlds of the mean over frames 0..T of the "
                            "horizontal root distance (m)"),

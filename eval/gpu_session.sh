@@ -349,7 +349,8 @@ sys.exit(all(s["name"] != sys.argv[2] for s in d["completed"]))' "$res/stages.js
     pulse)
         # the PULSE distillation (train.distill_pulse) from TEACHER (default: the shipped imitator)
         # for SECONDS of training, resumable (out/runs/pulse); the export (two files of at most 15 MB,
-        # as checkpoints/ ships it: --export-max-file-mb) evaluated on the train and test splits
+        # as checkpoints/ ships it: --export-max-file-mb) evaluated on the train and test splits, and
+        # its prior's random motion (eval.generate) from a walking start and from fallen poses
         res=${PULSE_OUT:-out/runs/pulse}
         resume=(); [ -f "$res/latest.pt" ] && resume=(--resume)
         mkdir -p out/pulse
@@ -365,6 +366,13 @@ sys.exit(all(s["name"] != sys.argv[2] for s in d["completed"]))' "$res/stages.js
         for split in train test; do
             timeout 60 python3 -m eval.imitation --ckpt out/pulse/pulse.safetensors --motions "$MOTIONS" \
                 --split "$split" --device "$DEVICE" --worlds 512 --step-layout tiled --out "$out/pulse.$split.json" 2>&1 | tail -2
+        done
+        # random motion from the prior, 60 s: from a walking start and from fallen poses (statistics only)
+        for start in walk fallen; do
+            if [ "$start" = walk ]; then from=(--clip "${GEN_CLIP:-walk_normal_001}"); else from=(--start fallen); fi
+            timeout 60 python3 -m eval.generate --model out/pulse/pulse.safetensors --motions "$MOTIONS" --seconds 60 \
+                --worlds 8 --seed 0 --device "$DEVICE" --no-video "${from[@]}" --out "out/pulse/gen_$start" 2>&1 | tail -1
+            cp "out/pulse/gen_$start/stats.json" "$out/pulse.gen_$start.json" 2>/dev/null
         done
         ;;
     ablations)

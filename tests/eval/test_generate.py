@@ -105,6 +105,9 @@ def test_cli_end_to_end_and_determinism(tmp_path, files):
     c = _run(files, tmp_path / "c", 4)
     assert a["per_world"] == b["per_world"] and a["diversity_root_m"] == b["diversity_root_m"]
     assert a["per_world"] != c["per_world"]
+    assert (a["clip"], a["clip_name"]) == (0, "stand")
+    by_name = _run(files, tmp_path / "d", 3, "--clip", "tan")  # a part of the clip's name
+    assert (by_name["clip"], by_name["clip_name"]) == (0, "stand") and by_name["per_world"] == a["per_world"]
 
 
 def test_ablation_latent_models_generate(tmp_path, files):
@@ -165,6 +168,8 @@ def test_bad_inputs_name_the_file(tmp_path, files):
         generate.main(["--model", str(model), *base, "--clip", "99"])
     assert str(e.value).startswith(f"error: {motions}: --clip 99 is out of range: it has ")
     assert str(model) not in str(e.value)
+    with pytest.raises(SystemExit, match=r"--clip 'no-such-clip': no clip name contains it"):
+        generate.main(["--model", str(model), *base, "--clip", "no-such-clip"])
     for scale in ("nan", "inf", "-1"):  # NaN passed a "< 0" check and ran, writing noise_scale null
         with pytest.raises(SystemExit, match="--noise-scale >= 0"):
             generate.main(["--model", str(model), *base, "--noise-scale", scale])
