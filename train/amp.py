@@ -58,9 +58,16 @@ class AMPConfig:
     # "reference" (the reference's history of the same samples; during a fail-state hold that is one
     # frozen pose repeated, which no motion looks like)
     demo_source: str = "library"
+    # the public code's getup_schedule (its composer config): while the run's sample count is below
+    # this, every new episode starts fallen (fail-state probabilities recovery 0, fallen 1, far 0)
+    # and the reward is the style reward alone (task 0, disc 1), so that getting up is rewarded for
+    # looking like the motion data; then the env's own probabilities and the mix above. 0: off
+    getup_samples: int = 0
 
     def __post_init__(self):
         self.disc_hidden = tuple(int(h) for h in self.disc_hidden)
+        if self.getup_samples < 0:
+            raise ValueError(f"AMPConfig.getup_samples must be >= 0 (0: off), got {self.getup_samples}")
         if self.disc_activation not in ACTIVATIONS:
             raise ValueError(f"AMPConfig.disc_activation must be one of {sorted(ACTIVATIONS)}, "
                              f"got {self.disc_activation!r}")
@@ -264,8 +271,9 @@ class AMP:
         self._replay_empty = True
 
     @torch.no_grad()
-    def mix_step(self, t: int, task_reward: torch.Tensor, info: dict) -> torch.Tensor:
-        """Store step t's AMP obs; return the training reward mix_rewards(task_reward, style)."""
+    def mix_step(self, t: int, task_reward: torch.Tensor, info: dict, style_only: bool = False) -> torch.Tensor:
+        """Store step t's AMP obs; return the training reward mix_rewards(task_reward, style), or
+        the style reward alone (the get-up phase: task weight 0, style weight 1)."""
         if "amp_obs" not in info or "amp_obs_ref" not in info:
             raise KeyError("AMP: the env's step info has no 'amp_obs' / 'amp_obs_ref' (ImitationConfig.compute_amp_obs)")
         self.agent_obs[t].copy_(info["amp_obs"])
@@ -273,6 +281,8 @@ class AMP:
             self.demo_obs[t].copy_(info["amp_obs_ref"])
         style = style_reward(self.disc, self.agent_obs[t], self.cfg.disc_reward_scale)
         self.style[t].copy_(style)
+        if style_only:
+            return style
         return mix_rewards(task_reward, style, self.cfg)
 
     @torch.no_grad()

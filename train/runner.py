@@ -349,6 +349,7 @@ class Runner:
                        precision=cfg.run.precision, actor=actor)
         # built after PPO, so the actor and critic draw the same initial weights with AMP on or off
         self.amp = self._make_amp(env, cfg)
+        self._init_getup(env, cfg)
         if self.world_size > 1:
             distributed.broadcast_module_(self.ppo.actor)
             distributed.broadcast_module_(self.ppo.critic)
@@ -400,6 +401,38 @@ class Runner:
                   demo_source=getattr(env, "sample_amp_demo", None))
         self.ppo.add_auxiliary(amp.disc)
         return amp
+
+    def _init_getup(self, env, cfg) -> None:
+        """AMPConfig.getup_samples: the get-up phase's settings, checked against the env."""
+        amp_cfg = getattr(cfg, "amp", None)
+        self.getup_samples = int(getattr(amp_cfg, "getup_samples", 0) or 0)
+        self._getup_on: bool | None = None  # the phase the env was last set to (None: not yet)
+        if not self.getup_samples:
+            return
+        if self.amp is None:
+            raise ValueError("ImitateConfig.amp.getup_samples needs AMP (amp.enabled): the get-up phase's reward "
+                             "is the style reward alone")
+        env_cfg = getattr(env, "config", None)
+        if not hasattr(env, "set_fail_state_starts") or env_cfg is None:
+            raise ValueError("ImitateConfig.amp.getup_samples needs an env with fail-state starts "
+                             "(ImitationEnv.set_fail_state_starts)")
+        # the env's own probabilities, for after the phase
+        self._fail_state_after = (env_cfg.recovery_episode_prob, env_cfg.fall_init_prob, env_cfg.far_init_prob)
+
+    def _apply_getup_phase(self) -> bool:
+        """Whether this rollout is in the get-up phase; sets the env's fail-state starts when the
+        phase changes (a resumed run sets them from its sample count, as the run it continues)."""
+        if not self.getup_samples:
+            return False
+        on = self.samples < self.getup_samples
+        if on != self._getup_on:
+            self.env.set_fail_state_starts(*((0.0, 1.0, 0.0) if on else self._fail_state_after))
+            self._getup_on = on
+            if self.is_main:
+                print(f"[runner] get-up phase {'until' if on else 'over at'} {self.getup_samples} samples: "
+                      + ("every new episode starts fallen, style reward alone" if on else
+                         "the env's fail-state starts and the reward mix from here on"), flush=True)
+        return on
 
     def _make_miner(self, env, cfg, evaluator, support) -> HardNegativeMiner | None:
         mining = getattr(cfg, "mining", None)
@@ -721,12 +754,14 @@ class Runner:
     def collect_rollout(self) -> None:
         """horizon env steps with the sampling policy, then the returns (GAE)."""
         obs = self.obs
+        getup = self._apply_getup_phase()
         with torch.no_grad():
             for _ in range(self.ppo.cfg.horizon):
                 actions = self.ppo.act(obs)
                 obs, reward, done, info = self.env.step(actions)
                 # PPO learns the mixed reward; the episode statistics keep the env's own
-                train_reward = reward if self.amp is None else self.amp.mix_step(self.ppo.storage.step, reward, info)
+                train_reward = reward if self.amp is None else self.amp.mix_step(self.ppo.storage.step, reward, info,
+                                                                                 style_only=getup)
                 self.ppo.process_step(train_reward, done, info)
                 self.stats.add(reward, done, info)
             self.ppo.compute_returns(obs)
@@ -779,6 +814,7 @@ class Runner:
                                          f"from the warm start); give --{name.replace('_', '-')} above {count}")
             if self.miner is not None:  # the first episodes already sample the miner's clips
                 self.env.set_clip_weights(self.miner.weights().to(torch.float32))
+            self._apply_getup_phase()  # and the first episodes of a get-up phase start fallen
             self.obs = self.env.reset()
         self._open_logs()
         record: dict = {}
@@ -825,6 +861,8 @@ class Runner:
                           "samples_per_s": (self.samples - last_log_samples) / (now - last_log_time),
                           "rollout_s": t1 - t0, "update_s": t2 - t1,
                           "wall_s": time.monotonic() - self.start_time}
+                if self.getup_samples:
+                    record["getup_phase"] = float(bool(self._getup_on))
                 record.update(self.stats.read())
                 loss_stack = distributed.all_reduce_sum_(torch.stack(list(losses.values())).float()) / self.world_size
                 loss_values = loss_stack.cpu().tolist()  # mean over ranks

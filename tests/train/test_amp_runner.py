@@ -186,3 +186,70 @@ def test_library_demo_needs_an_env_that_samples_it(tmp_path):
 
     with pytest.raises(ValueError, match="demo_source is 'library'.*sample_amp_demo"):
         Runner(NoLibrary(8, amp=True), amp_config(tmp_path, num_worlds=8))
+
+
+class FailStateEnv(RecordingEnv):
+    """RecordingEnv with the fail-state probabilities the get-up phase switches; it keeps every
+    setting it is given, in order."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.config = type("Cfg", (), {"recovery_episode_prob": 0.5, "fall_init_prob": 0.3, "far_init_prob": 0.2})()
+        self.settings = []
+
+    def set_fail_state_starts(self, recovery_episode_prob, fall_init_prob, far_init_prob):
+        self.settings.append((recovery_episode_prob, fall_init_prob, far_init_prob))
+
+
+def test_getup_phase_starts_fallen_with_the_style_reward_alone_then_the_mix(tmp_path):
+    torch.manual_seed(2)
+    env = FailStateEnv(64, amp=True, amp_shift=1.0)
+    cfg = amp_config(tmp_path, max_iterations=3)
+    per_iteration = cfg.ppo.horizon * 64
+    cfg = dataclasses.replace(cfg, amp=dataclasses.replace(cfg.amp, getup_samples=2 * per_iteration))
+    runner = Runner(env, cfg)
+    amp, ppo = runner.amp, runner.ppo
+    runner._apply_getup_phase()  # as learn() does before its first reset
+    runner.obs = env.reset()
+    assert env.settings == [(0.0, 1.0, 0.0)]  # every new episode starts fallen
+    for iteration in range(3):
+        env.rewards.clear()
+        env.bootstrap.clear()
+        runner.collect_rollout()
+        getup = iteration < 2
+        for t in range(ppo.cfg.horizon):
+            style = amp.style[t]
+            expected = style if getup else 0.5 * env.rewards[t] + 0.5 * style
+            expected = expected + ppo.cfg.gamma * ppo.storage.values[t] * env.bootstrap[t].float()
+            torch.testing.assert_close(ppo.storage.rewards[t], expected, rtol=1e-6, atol=1e-6)
+        runner.update()
+        runner.iteration += 1
+        runner.samples += runner.samples_per_iteration
+    # after the phase the env's own probabilities come back, once
+    assert env.settings == [(0.0, 1.0, 0.0), (0.5, 0.3, 0.2)]
+
+    # learn() logs the phase; a resumed run sets the env from its sample count as the run it continues
+    torch.manual_seed(2)
+    env = FailStateEnv(64, amp=True)
+    runner = Runner(env, dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, out=str(tmp_path / "run"),
+                                                                          checkpoint_every=1, max_iterations=1)))
+    runner.learn()
+    log = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["getup_phase"] for r in log] == [1.0]
+    env = FailStateEnv(64, amp=True)
+    resumed = Runner(env, dataclasses.replace(cfg, run=dataclasses.replace(
+        cfg.run, out=str(tmp_path / "run"), checkpoint_every=1, max_iterations=3, resume=True)))
+    resumed.learn()
+    assert env.settings == [(0.0, 1.0, 0.0), (0.5, 0.3, 0.2)]  # iteration 2 (samples 1) still fallen, then not
+
+
+def test_getup_phase_needs_amp_and_an_env_with_fail_state_starts(tmp_path):
+    cfg = amp_config(tmp_path, num_worlds=16)
+    getup = dataclasses.replace(cfg, amp=dataclasses.replace(cfg.amp, getup_samples=100))
+    with pytest.raises(ValueError, match=r"getup_samples needs AMP"):
+        Runner(FailStateEnv(16, amp=True), dataclasses.replace(getup, amp=dataclasses.replace(getup.amp,
+                                                                                              enabled=False)))
+    with pytest.raises(ValueError, match=r"getup_samples needs an env with fail-state starts"):
+        Runner(FakeTrackingEnv(16, amp=True), getup)
+    with pytest.raises(ValueError, match=r"AMPConfig.getup_samples must be >= 0"):
+        AMPConfig(enabled=True, getup_samples=-1)

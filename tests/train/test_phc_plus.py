@@ -22,6 +22,7 @@ export_dtype = "fp32"
 max_iterations = 2
 [recovery]
 max_iterations = 2
+getup_samples = 32
 [composer]
 max_iterations = 2
 [ppo]
@@ -96,6 +97,18 @@ def test_config_file_and_flags(config_file, tmp_path):
         PHCPlusConfig.from_dict({"motions": "m.npz", "recovery": {"max_samples": -1}}).check()
     with pytest.raises(ValueError, match="PHCPlusConfig.composer: set max_iterations"):
         PHCPlusConfig.from_dict({"motions": "m.npz", "composer": {"max_samples": 0}}).check()
+    # the fail-state primitive starts with the code's get-up phase, which needs AMP, when the run reaches it
+    assert PHCPlusConfig().recovery.getup_samples == 1000 * 1024 * 32 and PHCPlusConfig().primitive.getup_samples == 0
+    no_amp = {"motions": "m.npz", "amp": {"enabled": False}}
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.recovery.getup_samples is 32768000.*amp.enabled "
+                                         r"\(or --recovery.getup-samples 0\)"):
+        PHCPlusConfig.from_dict(no_amp).check()
+    PHCPlusConfig.from_dict({**no_amp, "stop_after": "primitive_0"}).check()  # P(0) alone: no get-up phase
+    PHCPlusConfig.from_dict({**no_amp, "recovery": {"getup_samples": 0}}).check()
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.amp.getup_samples is 10: the get-up phase is set per stage"):
+        PHCPlusConfig.from_dict({"motions": "m.npz", "amp": {"getup_samples": 10}}).check()
+    with pytest.raises(ValueError, match=r"PHCPlusConfig.recovery.getup_samples must be an integer >= 0, got -5"):
+        PHCPlusConfig.from_dict({"motions": "m.npz", "recovery": {"getup_samples": -5}}).check()
 
 
 def test_stop_after_stage_0_then_rerun_starts_stage_1(config_file, tmp_path):
@@ -127,6 +140,11 @@ def test_stop_after_stage_0_then_rerun_starts_stage_1(config_file, tmp_path):
     by_name = {s["name"]: s for s in stages["completed"]}
     assert by_name["primitive_1"]["clips"] == len(hard_set)  # P(1) trains on P(0)'s hard set
     assert by_name["primitive_2"]["kind"] == "recovery" and stages["in_progress"] is None
+    # the fail-state primitive's first iteration (32 samples: 4 steps x 8 worlds) is its get-up phase
+    phase = [json.loads(x).get("getup_phase") for x in (out / "primitive_2" / "metrics.jsonl").read_text().splitlines()
+             if "loss/loss" in json.loads(x)]
+    assert phase == [1.0, 0.0]
+    assert all("getup_phase" not in x for x in metrics.splitlines())  # P(0) has none
     assert stages["export"] == "phc_plus.safetensors"
     p1 = read_checkpoint(out / "primitive_1" / "latest.pt")
     assert p1["iteration"] == 2 and p1["env_config"]["fall_init_prob"] == 0.0

@@ -27,10 +27,15 @@ class StageBudget:
     # iterations between whole-training-set evaluations (and mining rounds) in this stage; 0: the
     # run's eval_every
     eval_every: int = 0
+    # the stage's first samples in the get-up phase (AMPConfig.getup_samples: every new episode
+    # starts fallen, style reward alone); 0: none
+    getup_samples: int = 0
 
     def check(self, where: str) -> None:
-        if isinstance(self.eval_every, bool) or not isinstance(self.eval_every, int) or self.eval_every < 0:
-            raise ValueError(f"{where}.eval_every must be an integer >= 0, got {self.eval_every!r}")
+        for name in ("eval_every", "getup_samples"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{where}.{name} must be an integer >= 0, got {value!r}")
         for name in ("max_iterations", "max_samples", "time_limit"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
@@ -80,7 +85,10 @@ class PHCPlusConfig:
     time_limit: float = 0.0  # seconds for this run of the command (all stages); 0 = none
     stop_after: str = ""  # stop after this stage (e.g. "primitive_0"); "" = go on to the end
     primitive: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=3_000_000_000))
-    recovery: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=1_000_000_000))
+    # the fail-state primitive starts with the public code's getup_schedule: its 1000 epochs of
+    # 1024 envs x 32 steps (env_im_getup_mcp), 32,768,000 samples
+    recovery: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=1_000_000_000,
+                                                                                  getup_samples=32_768_000))
     # the composer evaluates every 500 iterations (im_mcp_big's save_frequency)
     composer: StageBudget = dataclasses.field(default_factory=lambda: StageBudget(max_samples=1_000_000_000,
                                                                                   eval_every=500))
@@ -117,8 +125,20 @@ class PHCPlusConfig:
         if self.stop_after and self.stop_after not in stage_names(self.num_primitives):
             raise ValueError(f"PHCPlusConfig.stop_after is {self.stop_after!r}; the stages are "
                              f"{stage_names(self.num_primitives)}")
+        if self.amp.getup_samples:
+            raise ValueError(f"PHCPlusConfig.amp.getup_samples is {self.amp.getup_samples}: the get-up phase is set per "
+                             "stage (PHCPlusConfig.primitive / recovery / composer .getup_samples, e.g. "
+                             "--recovery.getup-samples N); leave amp.getup_samples at 0")
+        names = stage_names(self.num_primitives)
+        runs = names[:names.index(self.stop_after) + 1] if self.stop_after else names
+        budget_of = {n: ("composer" if n == "composer" else "recovery" if n == names[-2] else "primitive")
+                     for n in runs}  # the budgets of the stages this run reaches
         for name in ("primitive", "recovery", "composer"):
             getattr(self, name).check(f"PHCPlusConfig.{name}")
+            if getattr(self, name).getup_samples and not self.amp.enabled and name in budget_of.values():
+                raise ValueError(f"PHCPlusConfig.{name}.getup_samples is {getattr(self, name).getup_samples}, and the "
+                                 "get-up phase's reward is the style reward alone: it needs PHCPlusConfig.amp.enabled "
+                                 f"(or --{name}.getup-samples 0)")
         run = self.run
         if run.max_iterations or run.max_samples or run.time_limit or run.resume:
             raise ValueError("PHCPlusConfig.run: max_iterations / max_samples / time_limit / resume are set per stage "

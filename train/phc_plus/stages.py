@@ -120,8 +120,9 @@ class StageContext:
                                   time_limit=time_limit, seed=cfg.run.seed + index,
                                   eval_every=budget.eval_every or cfg.run.eval_every,
                                   init_from="")  # run.init_from starts P(0) alone (primitive.py)
+        amp = dataclasses.replace(cfg.amp, getup_samples=budget.getup_samples) if cfg.amp.enabled else cfg.amp
         return ImitateConfig(motions=cfg.motions, ppo=cfg.ppo, network=cfg.network, run=run, env=env_cfg,
-                             amp=cfg.amp, mining=mining)
+                             amp=amp, mining=mining)
 
     def budget(self, name: str) -> StageBudget:
         if name == "composer":

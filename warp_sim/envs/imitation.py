@@ -10,6 +10,7 @@ formulas are in ``kernels/observations.py`` and ``kernels/rewards.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -241,6 +242,7 @@ class ImitationEnv:
             self._demo_gen.manual_seed(int(seed) + DEMO_SEED_OFFSET)
             self._demo_out: dict[int, tuple] = {}  # rows per chunk -> (features, slot)
         self._fall_pool = None
+        self._fall_pool_seed = int(seed)
         if cfg.fall_init_prob > 0.0:
             self.build_fall_pool(cfg.fall_pool_size or min(1024, 4 * W), seed=seed)
         self._started = False
@@ -542,6 +544,18 @@ class ImitationEnv:
             self._fill_amp_history()
 
     # --- fail-state starts -------------------------------------------------------------------
+    def set_fail_state_starts(self, recovery_episode_prob: float, fall_init_prob: float,
+                              far_init_prob: float) -> None:
+        """Other probabilities of the fail-state starts (ImitationConfig's fields of the same
+        names) from the next new episode on: a training schedule's phases (train/runner.py's
+        get-up phase). Episodes under way go on as they started. The fall pool is built the first
+        time fallen starts are asked for, as the constructor builds it."""
+        cfg = dataclasses.replace(self.config, recovery_episode_prob=float(recovery_episode_prob),
+                                  fall_init_prob=float(fall_init_prob), far_init_prob=float(far_init_prob))
+        if cfg.fall_init_prob > 0.0 and self._fall_pool is None:
+            self.build_fall_pool(cfg.fall_pool_size or min(1024, 4 * self.num_worlds), seed=self._fall_pool_seed)
+        self.config = cfg
+
     def build_fall_pool(self, size: int, seed: int = 0, hold_steps: int = 150) -> torch.Tensor:
         """Fallen poses made in the simulator (as the public PHC code makes them): a random root
         orientation 1 m up, zero joint angles, a random action in [-0.5, 0.5] held for

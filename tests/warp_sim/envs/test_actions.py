@@ -120,6 +120,26 @@ def test_fallen_starts_lie_on_the_ground_with_termination_off(motions_path):  # 
     assert (env._t["progress"] == 0).all(), "the reference is held still during recovery"
 
 
+def test_fail_state_starts_switch_from_the_next_episode_on(motions_path):  # noqa: F811
+    """set_fail_state_starts (the runner's get-up phase): an env built without fallen starts
+    builds its pool when they are first asked for; new episodes follow the new probabilities."""
+    env = make_env(motions_path, num_worlds=4, recovery_steps=30, fall_pool_size=4)
+    assert env._fall_pool is None
+    env.reset()
+    assert (env._t["recovery_left"] == 0).all() and (env.sim.qpos[:, 2] > 0.8).all()  # reference starts
+    env.set_fail_state_starts(0.0, 1.0, 0.0)
+    assert env._fall_pool is not None and env.config.fall_init_prob == 1.0
+    assert env.config.recovery_steps == 30  # the other fields stay
+    env.reset()
+    assert (env.sim.qpos[:, 2] < 0.6).all() and (env._t["recovery_left"] == 30).all()
+    env.set_fail_state_starts(0.0, 0.0, 0.0)
+    env.reset()
+    assert (env._t["recovery_left"] == 0).all() and (env.sim.qpos[:, 2] > 0.8).all()
+    with pytest.raises(ValueError, match="fall_init_prob"):
+        env.set_fail_state_starts(0.0, 1.5, 0.0)
+    assert env.config.fall_init_prob == 0.0  # a refused setting changes nothing
+
+
 def test_amp_histories_start_filled_with_the_start_frame(motions_path):  # noqa: F811
     env = make_env(motions_path, num_worlds=3, compute_amp_obs=True, random_heading=False)
     env.reset()
