@@ -611,8 +611,8 @@ def main(argv: list[str] | None = None) -> None:
     args = tyro.cli(DistillArgs, args=argv, description=__doc__)
     from train.cli import given_flags
 
-    if args.export_max_file_mb < 0:
-        raise SystemExit(f"--export-max-file-mb must be >= 0 (0: one file), got {args.export_max_file_mb}")
+    if not 0 <= args.export_max_file_mb < float("inf"):  # NaN fails too
+        raise SystemExit(f"--export-max-file-mb must be a number >= 0 (0: one file), got {args.export_max_file_mb}")
     train(args.config(), export=args.export, export_dtype=torch.float32 if args.export_fp32 else torch.bfloat16,
           start_time=start_time, given=given_flags(argv), export_max_file_bytes=int(args.export_max_file_mb * 1e6))
 

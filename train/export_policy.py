@@ -17,7 +17,7 @@ import argparse
 
 import torch
 
-from train.policy import export_policy, export_primitive, reshard_safetensors
+from train.policy import export_files, export_policy, export_primitive, reshard_safetensors
 from train.warm_start import export_warm_start
 
 DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32, "fp16": torch.float16}
@@ -41,10 +41,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.max_file_mb is not None:
         if args.primitive is not None or args.warm_start:
             parser.error("--max-file-mb re-writes a file as it is: not with --primitive or --warm-start")
-        if not args.max_file_mb >= 0:
-            parser.error(f"--max-file-mb must be >= 0 (0: one file), got {args.max_file_mb}")
+        if not 0 <= args.max_file_mb < float("inf"):  # NaN fails too
+            parser.error(f"--max-file-mb must be a number >= 0 (0: one file), got {args.max_file_mb}")
         path = reshard_safetensors(args.checkpoint, args.out, int(args.max_file_mb * 1e6))
-        print(f"wrote {path}" + "".join(f", {p.name}" for p in sorted(path.parent.glob(f"{path.stem}.shard*"))))
+        print("wrote " + ", ".join(str(f) for f in export_files(path)))
         return
     if args.primitive is not None:
         if args.warm_start:

@@ -241,8 +241,11 @@ def _tensor_bytes(data: bytes) -> bytes:
 
 
 # Metadata key of an export written in several files (write_safetensors' max_file_bytes): a JSON
-# list of {"file": sibling file name, "sha256": its tensor digest}, in the first file, the one
-# every reader is given. The shards hold tensors only, and "shard_of" names the first file.
+# list of {"file": sibling file name, "sha256": the SHA-256 of that whole file}, in the first file,
+# the one every reader is given. A shard holds tensors only ("shard_of" names the first file) and
+# is named by its digest (NAME.shard<i>-<16 hex>.safetensors), so a new export never overwrites a
+# shard that the file it replaces still lists. The whole-file digest covers the shard's header
+# (names, dtypes, shapes, offsets) too, which its own tensor digest does not.
 SHARDS_FIELD = "shards"
 SHARD_OF_FIELD = "shard_of"
 
@@ -275,51 +278,78 @@ def _shard_groups(tensors: dict, budget: int, out_path: pathlib.Path) -> list[li
     return groups
 
 
+def _is_shard_name(name: str, out_path: pathlib.Path) -> bool:
+    """Whether a file name is one of out_path's shards (of this or an earlier export)."""
+    import re
+
+    pattern = re.escape(out_path.stem) + r"\.shard\d+(-[0-9a-f]+)?" + re.escape(out_path.suffix)
+    return re.fullmatch(pattern, name) is not None
+
+
 def write_safetensors(out_path: str | os.PathLike, tensors: dict, metadata: dict,
                       max_file_bytes: int = 0) -> pathlib.Path:
     """Serialize tensors with string metadata plus the SHA-256 of the tensor bytes and of the
     metadata, atomically. With max_file_bytes > 0 the tensors that do not fit one file of that
-    size go to shard files beside it (NAME.shard1.safetensors, ...), listed with their digests in
-    out_path's metadata (SHARDS_FIELD); the shards are written first, so out_path appears last,
-    and read_safetensors_with_meta(out_path) reads them all as one."""
+    size go to shard files beside it, listed with their digests in out_path's metadata
+    (SHARDS_FIELD). Every file is built and size-checked before any is written; the shards are
+    written first, so out_path appears last, and read_safetensors_with_meta(out_path) reads them
+    all as one. Shards of an earlier export to out_path that this one does not list are removed."""
     out_path = pathlib.Path(out_path)
     if max_file_bytes < 0:
         raise ValueError(f"{out_path}: max_file_bytes must be >= 0 (0: one file), got {max_file_bytes}")
     groups = [list(tensors)]
     if max_file_bytes:
-        # room for each file's JSON header: the metadata, and about 200 bytes a tensor entry
+        # room for each file's JSON header: the metadata (with the shard list), about 200 bytes a
+        # tensor entry, and the digests
         header = len(json.dumps(metadata)) + 200 * len(tensors) + 4096
+        if max_file_bytes <= header:
+            raise ValueError(f"{out_path}: max_file_bytes {max_file_bytes} leaves no room for tensors beside "
+                             f"the metadata (about {header} bytes)")
         groups = _shard_groups(tensors, max_file_bytes - header, out_path)
-    shards = []
+    shard_files, shards = [], []
     for i, names in enumerate(groups[1:], start=1):
-        name = f"{out_path.stem}.shard{i}{out_path.suffix}"
-        data, digest = _serialize({n: tensors[n] for n in names}, {SHARD_OF_FIELD: out_path.name})
-        atomic_write_bytes(out_path.with_name(name), data)
+        data, _ = _serialize({n: tensors[n] for n in names}, {SHARD_OF_FIELD: out_path.name})
+        digest = hashlib.sha256(data).hexdigest()
+        name = f"{out_path.stem}.shard{i}-{digest[:16]}{out_path.suffix}"
+        shard_files.append((name, data))
         shards.append({"file": name, "sha256": digest})
     if shards:
         metadata = {**metadata, SHARDS_FIELD: json.dumps(shards)}
-    data, _ = _serialize({n: tensors[n] for n in groups[0]}, metadata)
-    if max_file_bytes and len(data) > max_file_bytes:  # the header estimate above was too small
-        raise ValueError(f"{out_path}: {len(data)} bytes, more than max_file_bytes {max_file_bytes}")
-    atomic_write_bytes(out_path, data)
-    # shards of an earlier export to the same path that this one does not list
+    first, _ = _serialize({n: tensors[n] for n in groups[0]}, metadata)
+    if max_file_bytes:
+        for name, data in [(out_path.name, first)] + shard_files:
+            if len(data) > max_file_bytes:  # the header estimate above was too small
+                raise ValueError(f"{out_path.parent / name}: {len(data)} bytes, more than max_file_bytes "
+                                 f"{max_file_bytes}; nothing was written")
+    for name, data in shard_files:
+        atomic_write_bytes(out_path.with_name(name), data)
+    atomic_write_bytes(out_path, first)
     keep = {sh["file"] for sh in shards}
-    for old in out_path.parent.glob(f"{out_path.stem}.shard*{out_path.suffix}"):
-        if old.name not in keep:
+    for old in out_path.parent.iterdir():
+        if old.name not in keep and _is_shard_name(old.name, out_path):
             old.unlink()
     return out_path
 
 
-def _read_safetensors_file(path: pathlib.Path) -> tuple[dict, dict, str | None]:
-    """(string metadata, tensors, tensor digest) of one file, both digests checked."""
+def export_files(path: str | os.PathLike) -> list[pathlib.Path]:
+    """The files of one export: ``path`` and the shards its metadata lists (read unchecked: for
+    listing and copying, not loading)."""
+    path = pathlib.Path(path)
+    with open(path, "rb") as f:
+        n = int.from_bytes(f.read(8), "little")
+        metadata = json.loads(f.read(n)).get("__metadata__") or {}
+    return [path] + [path.with_name(sh["file"]) for sh in json.loads(metadata.get(SHARDS_FIELD, "[]"))]
+
+
+def _parse_safetensors(path: pathlib.Path, data: bytes) -> tuple[dict, dict, str | None]:
+    """(string metadata, tensors, tensor digest) of a file's bytes, both digests checked."""
     from safetensors import SafetensorError
     from safetensors.torch import load
 
     try:
-        data = path.read_bytes()  # read once: the tensors, the metadata and the digest come from it
         tensors = load(data)  # validates the header, so it parses below
         metadata = json.loads(data[8:8 + _header_len(data)]).get("__metadata__") or {}
-    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+    except (SafetensorError, ValueError, RuntimeError) as e:
         raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
     digest = None
     if DIGEST_FIELD in metadata:
@@ -334,7 +364,19 @@ def _read_safetensors_file(path: pathlib.Path) -> tuple[dict, dict, str | None]:
             raise ValueError(f"{path}: metadata does not match metadata field {METADATA_DIGEST_FIELD!r} "
                              f"(file has {meta_digest[:12]}..., expected {metadata[METADATA_DIGEST_FIELD][:12]}...): "
                              "the file is damaged or was edited")
+    elif SHARDS_FIELD in metadata:  # every writer of shard lists adds the digest that protects the list
+        raise ValueError(f"{path}: metadata field {SHARDS_FIELD!r} without {METADATA_DIGEST_FIELD!r}: not an export "
+                         "this project wrote")
     return metadata, tensors, digest
+
+
+def _read_safetensors_file(path: pathlib.Path) -> tuple[dict, dict, str | None]:
+    """(string metadata, tensors, tensor digest) of one file, both digests checked."""
+    try:
+        data = path.read_bytes()  # read once: the tensors, the metadata and the digest come from it
+    except OSError as e:
+        raise ValueError(f"{path}: not a readable safetensors file ({type(e).__name__}: {e})") from e
+    return _parse_safetensors(path, data)
 
 
 def _read_shards(path: pathlib.Path, metadata: dict, tensors: dict) -> None:
@@ -353,10 +395,12 @@ def _read_shards(path: pathlib.Path, metadata: dict, tensors: dict) -> None:
         if not shard.is_file():
             raise ValueError(f"{path}: metadata field {SHARDS_FIELD!r} lists {name}, which is missing: the "
                              "files of one export go together")
-        shard_meta, shard_tensors, digest = _read_safetensors_file(shard)
+        data = shard.read_bytes()
+        digest = hashlib.sha256(data).hexdigest()
         if digest != expected:
-            raise ValueError(f"{shard}: tensor digest {str(digest)[:12]}... is not the {expected[:12]}... that "
-                             f"{path.name}'s metadata field {SHARDS_FIELD!r} records: a shard of another export")
+            raise ValueError(f"{shard}: SHA-256 {digest[:12]}... is not the {expected[:12]}... that {path.name}'s "
+                             f"metadata field {SHARDS_FIELD!r} records: the file is damaged or from another export")
+        _, shard_tensors, _ = _parse_safetensors(shard, data)
         clash = sorted(set(shard_tensors) & set(tensors))
         if clash:
             raise ValueError(f"{shard}: fields {clash[:3]} are also in another file of {path.name}")

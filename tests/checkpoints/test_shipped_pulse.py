@@ -12,7 +12,6 @@ from shipped_files import safetensors_header
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 PULSE_DIR = ROOT / "checkpoints" / "pulse"
 MODEL = PULSE_DIR / "pulse.safetensors"
-SHARD = PULSE_DIR / "pulse.shard1.safetensors"
 CARD = PULSE_DIR / "MODEL_CARD.md"
 # clips of data/bandai-namco the card says it tracks through the latent, with its E_g-mpjpe (mm)
 TRACKED = {"dataset-2_walk-turn-left_normal_024": 58.7, "dataset-1_run_happy_001": 63.0,
@@ -24,19 +23,23 @@ pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="no shipped PULSE mo
 
 
 def test_files_format_and_card():
-    header, shard = safetensors_header(MODEL), safetensors_header(SHARD)
+    from train.policy import export_files
+
+    files = export_files(MODEL)
+    assert len(files) == 2 and sorted(PULSE_DIR.glob("*.safetensors")) == sorted(files)  # no stray shard
+    header, shard = safetensors_header(MODEL), safetensors_header(files[1])
     meta = header.pop("__metadata__")
     pulse = json.loads(meta["pulse"])
     assert pulse["kind"] == "pulse" and pulse["latent_dim"] == 32 and pulse["latent"] == "vae"
     assert (pulse["obs_dim"], pulse["act_dim"]) == (934, 69)
-    assert [s["file"] for s in json.loads(meta["shards"])] == [SHARD.name]
     assert shard.pop("__metadata__")["shard_of"] == MODEL.name
     weights = {**header, **shard}
     nets = {k: v for k, v in weights.items() if not k.startswith("obs_")}
     assert {k.split(".")[0] for k in nets} == {"encoder", "prior", "decoder"}
     assert all(v["dtype"] == "BF16" for v in nets.values())
     card = CARD.read_text()
-    for path in (MODEL, SHARD):  # the card describes these very files
+    for path in files:  # the card describes these very files
+        assert path.name in card
         assert hashlib.sha256(path.read_bytes()).hexdigest() in card, path.name
     assert "CC BY-NC 4.0" in card
 

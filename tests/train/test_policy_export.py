@@ -237,13 +237,13 @@ def test_a_file_that_is_not_safetensors_names_itself(tmp_path):
 
 def test_an_export_in_several_files_reads_as_one(trained, tmp_path):
     """write_safetensors' max_file_bytes: tensors beyond the limit go to shard files beside the
-    first file, which lists them with their digests; every reader is given the first file."""
+    first file, which lists them with their whole-file digests; every reader is given the first."""
     import json
+    import re
 
     from train.export_policy import main as export_main
-    from train.policy import read_safetensors_with_meta, reshard_safetensors, write_safetensors
-
     from train.networks import Actor
+    from train.policy import export_files, read_safetensors_with_meta, reshard_safetensors, write_safetensors
 
     _, ckpt = trained
     meta, tensors = read_safetensors_with_meta(export_policy(ckpt, tmp_path / "small.safetensors"))
@@ -259,40 +259,50 @@ def test_an_export_in_several_files_reads_as_one(trained, tmp_path):
     split = tmp_path / "split"
     split.mkdir()
     first = reshard_safetensors(whole, split / "policy.safetensors", limit)
-    files = sorted(split.iterdir())
-    assert len(files) == 3 and all(f.stat().st_size <= limit for f in files)
-    assert [f.name for f in files] == ["policy.safetensors"] + [f"policy.shard{i}.safetensors"
-                                                               for i in range(1, len(files))]
+    files = export_files(first)
+    assert sorted(split.iterdir()) == sorted(files) and len(files) == 3
+    assert all(f.stat().st_size <= limit for f in files)
+    assert [re.fullmatch(r"policy\.shard(\d)-[0-9a-f]{16}\.safetensors", f.name).group(1) for f in files[1:]] == ["1", "2"]
     meta2, tensors2 = read_safetensors_with_meta(first)
     assert meta2 == meta and tensors2.keys() == tensors.keys()
     assert all(torch.equal(tensors2[k], tensors[k]) for k in tensors)
     obs = _obs()
     assert torch.equal(load_policy(first)(obs), load_policy(whole)(obs))
 
-    # a shard missing, a shard of another export, a shard given as the file: each named
-    shard1 = split / "policy.shard1.safetensors"
+    # a shard missing, damaged in its header, of another export, given as the file: each named
+    shard1 = files[1]
     data = shard1.read_bytes()
     shard1.unlink()
-    with pytest.raises(ValueError, match=r"policy\.safetensors: metadata field 'shards' lists "
-                                         r"policy\.shard1\.safetensors, which is missing"):
+    with pytest.raises(ValueError, match=re.escape(f"policy.safetensors: metadata field 'shards' lists {shard1.name}, "
+                                                   "which is missing")):
         load_policy(first)
-    (tmp_path / "other").mkdir()
-    other = {k: v + 1.0 for k, v in tensors.items()}
-    write_safetensors(tmp_path / "other" / "policy.safetensors", other, {"policy": json.dumps(meta)}, limit)
-    shard1.write_bytes((tmp_path / "other" / "policy.shard1.safetensors").read_bytes())
-    with pytest.raises(ValueError, match=r"policy\.shard1\.safetensors: tensor digest .* is not the .* that "
+    # a tensor's dtype edited in the shard's header: its tensor digest still matches, the file's does not
+    shard1.write_bytes(data.replace(b'"dtype":"F32"', b'"dtype":"I32"', 1))
+    with pytest.raises(ValueError, match=re.escape(shard1.name) + r": SHA-256 .* is not the .* that "
                                          r"policy\.safetensors's metadata field 'shards' records"):
         load_policy(first)
     shard1.write_bytes(data)
     load_policy(first)
-    with pytest.raises(ValueError, match=r"policy\.shard1\.safetensors: a shard of policy\.safetensors"):
+    with pytest.raises(ValueError, match=re.escape(shard1.name) + r": a shard of policy\.safetensors"):
         load_policy(shard1)
 
+    # written again in place in other files: new shard names, so the file it replaces still read
+    # whole until the new first file was there; then its shards go, and only its own
+    (split / "run[1].safetensors").write_bytes(b"not ours")
+    (split / "policy.shard.safetensors").write_bytes(b"not a shard name")
+    again = reshard_safetensors(first, first, 600_000)
+    assert len(export_files(again)) == 2 and not any(f.exists() for f in files[1:])
+    assert (split / "run[1].safetensors").exists() and (split / "policy.shard.safetensors").exists()
     # the same path written again in one file (the CLI, --max-file-mb 0): its old shards go
     export_main([str(first), str(first), "--max-file-mb", "0"])
-    assert [f.name for f in split.iterdir()] == ["policy.safetensors"]
+    assert sorted(f.name for f in split.iterdir()) == ["policy.safetensors", "policy.shard.safetensors",
+                                                       "run[1].safetensors"]
     meta3, tensors3 = read_safetensors_with_meta(first)
     assert meta3 == meta and all(torch.equal(tensors3[k], tensors[k]) for k in tensors) and len(tensors3) == len(tensors)
     with pytest.raises(ValueError, match=r"tensor 'actor\.net\.2\.weight' alone has 262144 bytes"):
         write_safetensors(tmp_path / "tiny.safetensors", tensors, {"policy": json.dumps(meta)}, max_file_bytes=200_000)
-    assert not (tmp_path / "tiny.safetensors").exists()
+    with pytest.raises(ValueError, match=r"max_file_bytes 5000 leaves no room for tensors"):
+        write_safetensors(tmp_path / "tiny.safetensors", tensors, {"policy": json.dumps(meta)}, max_file_bytes=5_000)
+    assert not list(tmp_path.glob("tiny*"))
+    with pytest.raises(SystemExit):
+        export_main([str(first), str(tmp_path / "x.safetensors"), "--max-file-mb", "nan"])
