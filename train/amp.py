@@ -59,7 +59,7 @@ class AMPConfig:
     # frozen pose repeated, which no motion looks like)
     demo_source: str = "library"
     # the public code's getup_schedule (its composer config): while the run's sample count is below
-    # this, every new episode starts fallen (fail-state probabilities recovery 0, fallen 1, far 0)
+    # this (after --init-from the count goes on from the file's), every new episode starts fallen (fail-state probabilities recovery 0, fallen 1, far 0)
     # and the reward is the style reward alone (task 0, disc 1), so that getting up is rewarded for
     # looking like the motion data; then the env's own probabilities and the mix above. 0: off
     getup_samples: int = 0

@@ -39,6 +39,16 @@ class LatentActionEnv(MappedActionEnv):
         if model.act_dim != env.act_dim:
             raise ValueError(f"LatentActionEnv: the model's decoder gives {model.act_dim} actions, the env takes "
                              f"{env.act_dim}")
+        env_cfg = getattr(env, "config", None)
+        if env_cfg is not None:
+            from train.policy import action_mapping_differs
+
+            recorded = action_mapping_differs(model.env_config, env_cfg)
+            if recorded is not None:  # the decoder's actions would become other PD targets
+                raise ValueError(f"LatentActionEnv: the model's decoder acts in action mode "
+                                 f"{recorded['action_mode']!r} (clip_actions {recorded['clip_actions']}, "
+                                 f"residual_clamp {recorded['residual_clamp']}), the env in "
+                                 f"{env_cfg.action_mode!r}: build the task env with the model's action mapping")
         if model.nets.prior is None:
             raise ValueError(f"LatentActionEnv: latent {model.nets.latent_form!r} has no learned prior; the task "
                              "action is a residual to the prior's mean (a 'vae' PULSE model)")

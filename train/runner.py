@@ -638,6 +638,7 @@ class Runner:
                 if self.is_main:
                     print(f"[runner] note: {path} is from {ckpt.get('world_size', 1)} process(es) (or a rank's "
                           f"state file is missing); {self.world_size} ranks start fresh envs")
+                self._apply_getup_phase()  # fresh episodes of a get-up phase start fallen
                 self.obs = fresh_rank_envs(self.env, self.miner, self.cfg.run.seed + self.rank + 1_000_003 * self.iteration)
                 self.stats.episode_return.zero_()
             return
@@ -654,7 +655,11 @@ class Runner:
             except (RuntimeError, ValueError, KeyError) as e:
                 raise ValueError(f"{path}: field 'env' does not fit this run's env (another --num-worlds or "
                                  f"motion set?): {e}") from e
-        self.obs = ckpt["obs"].to(self.device) if ckpt.get("obs") is not None else self.env.reset()
+        if ckpt.get("obs") is not None:
+            self.obs = ckpt["obs"].to(self.device)
+        else:
+            self._apply_getup_phase()  # fresh episodes of a get-up phase start fallen
+            self.obs = self.env.reset()
         self.stats.episode_return.copy_(ckpt["episode_return"].to(self.device))
         if "stats_pending" in ckpt:  # absent in checkpoints written before it was kept
             self.stats.load_pending_state(ckpt["stats_pending"])

@@ -96,6 +96,17 @@ def test_pairings_that_cannot_work_are_named():
         LatentActionEnv(SelfGoalEnv(4), _model(act_dim=3))
     with pytest.raises(ValueError, match=r"latent 'sphere' has no learned prior"):
         LatentActionEnv(SelfGoalEnv(4), _model(latent="sphere"))
+    # a decoder trained with absolute targets ("phc") on an env that adds its actions to the reference
+    from warp_sim.envs.config import ImitationConfig
+
+    model = _model()
+    model.env_config = {"action_mode": "phc", "clip_actions": True}
+    residual = SelfGoalEnv(4)
+    residual.config = ImitationConfig(action_mode="residual")
+    with pytest.raises(ValueError, match=r"decoder acts in action mode 'phc' .* the env in 'residual'"):
+        LatentActionEnv(residual, model)
+    residual.config = ImitationConfig(action_mode="phc")
+    LatentActionEnv(residual, model)
     env = LatentActionEnv(SelfGoalEnv(4), _model())
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(torch.zeros(4, LATENT))
