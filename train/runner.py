@@ -51,9 +51,16 @@ def note_config_changes(path, ckpt: dict, section: str, current, who: str) -> No
     than its checkpoint's run did: on purpose at the resume, or by a changed default. Either way
     the run no longer continues as it started."""
     saved = (ckpt.get("config") or {}).get(section) or {}
+    try:  # a field the checkpoint predates ran at its default then: say when this run sets it otherwise
+        defaults = _to_plain(type(current)()) if dataclasses.is_dataclass(current) else {}
+    except TypeError:  # required fields
+        defaults = {}
     for key, value in (_to_plain(current) or {}).items():
         if key in saved and saved[key] != value:
             print(f"[{who}] note: {path} was trained with {section}.{key} = {saved[key]!r}, this run uses "
+                  f"{value!r} (--{section}.{key.replace('_', '-')} sets it)")
+        elif saved and key not in saved and key in defaults and defaults[key] != value:
+            print(f"[{who}] note: {path} predates {section}.{key} (it ran as {defaults[key]!r}), this run uses "
                   f"{value!r} (--{section}.{key.replace('_', '-')} sets it)")
 
 

@@ -253,3 +253,19 @@ def test_getup_phase_needs_amp_and_an_env_with_fail_state_starts(tmp_path):
         Runner(FakeTrackingEnv(16, amp=True), getup)
     with pytest.raises(ValueError, match=r"AMPConfig.getup_samples must be >= 0"):
         AMPConfig(enabled=True, getup_samples=-1)
+
+
+def test_resuming_a_checkpoint_that_predates_the_getup_phase_says_so(tmp_path, capsys):
+    """A checkpoint written before AMPConfig.getup_samples existed ran without a get-up phase; a
+    resume that turns it on says so (the notes of changed settings)."""
+    torch.manual_seed(3)
+    cfg = amp_config(tmp_path, num_worlds=16, max_iterations=1, checkpoint_every=1)
+    Runner(FailStateEnv(16, amp=True), cfg).learn()
+    ckpt = torch.load(tmp_path / "latest.pt", weights_only=False)
+    del ckpt["config"]["amp"]["getup_samples"]  # as a checkpoint of before the field
+    torch.save(ckpt, tmp_path / "latest.pt")
+    capsys.readouterr()
+    on = dataclasses.replace(cfg, amp=dataclasses.replace(cfg.amp, getup_samples=10_000),
+                             run=dataclasses.replace(cfg.run, max_iterations=2, resume=True))
+    Runner(FailStateEnv(16, amp=True), on).learn()
+    assert "predates amp.getup_samples (it ran as 0), this run uses 10000" in capsys.readouterr().out
