@@ -348,7 +348,8 @@ sys.exit(all(s["name"] != sys.argv[2] for s in d["completed"]))' "$res/stages.js
         ;;
     pulse)
         # the PULSE distillation (train.distill_pulse) from TEACHER (default: the shipped imitator)
-        # for SECONDS of training, resumable (out/runs/pulse); the export (two files of at most 15 MB,
+        # for SECONDS of training, resumable (out/runs/pulse), the tiled layout (12 % faster env at
+        # 8,192 worlds: docs/benchmarks.md); the export (two files of at most 15 MB,
         # as checkpoints/ ships it: --export-max-file-mb) evaluated on the train and test splits, and
         # its prior's random motion (eval.generate) from a walking start and from fallen poses
         res=${PULSE_OUT:-out/runs/pulse}
@@ -356,8 +357,8 @@ sys.exit(all(s["name"] != sys.argv[2] for s in d["completed"]))' "$res/stages.js
         mkdir -p out/pulse
         python3 -m train.distill_pulse --teacher "${TEACHER:-checkpoints/imitator/policy.safetensors}" \
             --motions "$MOTIONS" --out "$res" --num-worlds "$WORLDS" --device "$DEVICE" --time-limit "${2:-300}" \
-            --eval-every 40 --checkpoint-every 40 --log-every 5 --export out/pulse/pulse.safetensors \
-            --export-max-file-mb 15 "${resume[@]}" $EXTRA >> "$res.log" 2>&1
+            --eval-every 40 --checkpoint-every 40 --log-every 5 --step-layout tiled --eval-step-layout tiled \
+            --export out/pulse/pulse.safetensors --export-max-file-mb 15 "${resume[@]}" $EXTRA >> "$res.log" 2>&1
         grep -E "^\[pulse\]|eval at|Error|error" "$res.log" | tail -12
         cp "$res/metrics.jsonl" "$out/pulse.metrics.jsonl" 2>/dev/null
         tail -c 100000 "$res.log" > "$out/pulse.log"
