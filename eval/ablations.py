@@ -143,7 +143,7 @@ def generate_row(args, ckpt: pathlib.Path, out: pathlib.Path) -> None:
     from train.pulse import load_pulse
 
     model = load_pulse(ckpt, args.device)
-    clip, name = start_clip(args.motions, args.gen_clip)
+    clip, name = args.gen_start
     run = generate(model, args.motions, args.gen_seconds, args.seed, args.gen_worlds, 1.0, "standing", clip,
                    args.device, model_name=str(ckpt))
     stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
@@ -157,10 +157,7 @@ def generate_settings_changed(args, path: pathlib.Path) -> bool:
     if not path.is_file():
         return False
     made = json.loads(path.read_text())
-    from warp_sim.data.library import MotionData
-
-    default = MotionData.load(args.motions).clip_names[0]
-    return (made.get("start_clip", default) != start_clip(args.motions, args.gen_clip)[1]
+    return (made.get("start_clip", args.clip0_name) != args.gen_start[1]
             or made.get("seconds") != args.gen_seconds or made.get("worlds") != args.gen_worlds)
 
 
@@ -260,7 +257,8 @@ def main(argv=None) -> list[dict]:
         # their actions are their own, the teacher's labels relabelled); the from-scratch row gets
         # them as overrides, so all rows train in one env
         args.teacher_env_flags = teacher_env_flags(load_teacher(args.teacher).env_config, fields=TEACHER_ENV_FIELDS)
-        start_clip(args.motions, args.gen_clip)  # a wrong --gen-clip is named now, not after the training
+        # resolved once: a wrong --gen-clip is named now, not after the training
+        args.gen_start, args.clip0_name = start_clip(args.motions, args.gen_clip), start_clip(args.motions, "0")[1]
     if args.samples < 1:
         raise SystemExit(f"--samples must be >= 1, got {args.samples}")
     out = pathlib.Path(args.out)

@@ -407,17 +407,24 @@ def _read_shards(path: pathlib.Path, metadata: dict, tensors: dict) -> None:
         tensors.update(shard_tensors)
 
 
+def _read_export(path: pathlib.Path) -> tuple[dict, dict]:
+    """(string metadata, tensors) of an export, its shards' tensors included; a shard itself is
+    refused, naming the file to read instead."""
+    metadata, tensors, _ = _read_safetensors_file(path)
+    if SHARD_OF_FIELD in metadata:
+        raise ValueError(f"{path}: a shard of {metadata[SHARD_OF_FIELD]} (tensors only): read that file instead")
+    if SHARDS_FIELD in metadata:
+        _read_shards(path, metadata, tensors)
+    return metadata, tensors
+
+
 def read_safetensors_with_meta(path: pathlib.Path, field: str = "policy") -> tuple[dict, dict]:
     """(metadata `field` parsed as a JSON object, tensors) of a safetensors file; errors name the
     file and the field. The one reader of our exports (policies, PHC+ and PULSE models). A file
     with a digest (every export since it was added) must match it; older files carry none. An
     export in several files (write_safetensors' max_file_bytes) is read whole from its first file."""
     path = pathlib.Path(path)
-    metadata, tensors, _ = _read_safetensors_file(path)
-    if SHARDS_FIELD in metadata:
-        _read_shards(path, metadata, tensors)
-    if field not in metadata and SHARD_OF_FIELD in metadata:
-        raise ValueError(f"{path}: a shard of {metadata[SHARD_OF_FIELD]} (tensors only): read that file instead")
+    metadata, tensors = _read_export(path)
     if field not in metadata:
         raise ValueError(f"{path}: metadata field {field!r} missing")
     try:
@@ -433,12 +440,7 @@ def reshard_safetensors(in_path: str | os.PathLike, out_path: str | os.PathLike,
                         max_file_bytes: int) -> pathlib.Path:
     """Write one of our .safetensors files (any kind; itself sharded or not) again as it is, in
     files of at most max_file_bytes (0: one file): same tensors, same metadata fields."""
-    in_path = pathlib.Path(in_path)
-    metadata, tensors, _ = _read_safetensors_file(in_path)
-    if SHARD_OF_FIELD in metadata:
-        raise ValueError(f"{in_path}: a shard of {metadata[SHARD_OF_FIELD]}: give that file")
-    if SHARDS_FIELD in metadata:
-        _read_shards(in_path, metadata, tensors)
+    metadata, tensors = _read_export(pathlib.Path(in_path))
     fields = {k: v for k, v in metadata.items() if k not in (DIGEST_FIELD, METADATA_DIGEST_FIELD, SHARDS_FIELD)}
     return write_safetensors(out_path, tensors, fields, max_file_bytes=max_file_bytes)
 

@@ -436,6 +436,16 @@ class PulseModel:
         return self.nets.decode(s, z.to(self.device, torch.float32)).float()
 
     @torch.no_grad()
+    def decode_prior_residual(self, self_obs: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
+        """D(s, mu_p(s) + residual) for raw self obs (B, self_dim): the downstream tasks' action
+        (train/pulse_tasks.py); latent "vae" only."""
+        if self.nets.prior is None:
+            raise ValueError(f"PulseModel: latent {self.nets.latent_form!r} has no learned prior")
+        s = self._norm(self_obs, self.self_mean, self.self_std, self.self_dim, "self_obs")
+        mu_p, _ = self.nets.prior(s)
+        return self.nets.decode(s, mu_p + residual.to(self.device, mu_p.dtype)).float()
+
+    @torch.no_grad()
     def sample_action(self, self_obs: torch.Tensor, generator: torch.Generator | None = None,
                       noise_scale: float = 1.0) -> torch.Tensor:
         """Random generation, a = D(self, z): z = mu_p + noise_scale * sigma_p * eps ("vae"),

@@ -60,6 +60,4 @@ class LatentActionEnv(MappedActionEnv):
         if latent_actions.shape != (obs.shape[0], self.act_dim):
             raise ValueError(f"LatentActionEnv: latent actions of shape {tuple(latent_actions.shape)}, expected "
                              f"({obs.shape[0]}, {self.act_dim})")
-        self_obs = obs[:, self.self_slice]
-        mu_p, _ = self.model.prior(self_obs)
-        return self.model.decode(self_obs, mu_p + latent_actions.to(mu_p.dtype))
+        return self.model.decode_prior_residual(obs[:, self.self_slice], latent_actions)
