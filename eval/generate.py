@@ -2,7 +2,7 @@
 
     python -m eval.generate --model pulse.safetensors --motions motions.npz --seconds 60 --seed 0 --out gen/
         [--worlds 4] [--noise-scale 1.0] [--start standing|fallen] [--clip 0] [--device cpu|cuda:0]
-        [--video/--no-video]
+        [--video/--no-video] [--usd/--no-usd]
 
 Every control step (30 Hz) each world draws z ~ N(mu_p, (noise_scale sigma_p)^2) from the
 learned prior of its own self observation and applies the decoder's action (no reference
@@ -15,8 +15,9 @@ Starts: "standing" = frame 0 of clip --clip in every world (reference state init
 turn); "fallen" = a pose of the env's fall pool (``build_fall_pool``: random root orientation
 dropped from 1 m with a random held action), one per world.
 
-Writes to --out: ``generate.usdc`` (every world, side by side), ``generate.mp4`` (world 0,
-unless --no-video or the encoder is missing: a message says so) and ``stats.json``:
+Writes to --out: ``generate.usdc`` (every world, side by side; not with --no-usd, for a machine
+without usd-core), ``generate.mp4`` (world 0, unless --no-video or the encoder is missing: a
+message says so) and ``stats.json``:
 
 - per world: ``seconds_up`` (control frames 1..T whose head height is >= HEAD_UP_HEIGHT m,
   times the control step), ``path_length_m`` (sum of the horizontal root step lengths),
@@ -36,6 +37,7 @@ The same --seed gives the same file (the env's seed and the latent sampler's gen
 from __future__ import annotations
 
 import argparse
+import importlib
 import dataclasses
 import json
 import math
@@ -178,24 +180,29 @@ def generate(model, motions, seconds: float, seed: int, worlds: int, noise_scale
             "diverged_step": diverged_step.numpy(), "dt": cfg.control_dt, "env": env}
 
 
-def export_run(run: dict, out: pathlib.Path, video: bool = True):
-    """generation_stats of a generate() run, its USD stage (every world) and MP4 (world 0) under
-    ``out``: (stats, usd path, video path or None when it could not be written)."""
-    from warp_sim.export import Rollout, write_usd, write_video
+def export_run(run: dict, out: pathlib.Path, video: bool = True, usd: bool = True):
+    """generation_stats of a generate() run, its USD stage (every world; unless ``usd`` is False)
+    and MP4 (world 0) under ``out``: (stats, usd path or None, video path or None when it could
+    not be written)."""
+    from warp_sim.export import Rollout, write_video
 
     env = run["env"]
     stats = generation_stats(run["body_pos"], run["joint_vel"], run["dt"], run["diverged_step"])
     rollout = Rollout(body_pos=run["body_pos"], body_quat=run["body_quat"], fps=1.0 / run["dt"],
                       model_name=env.model.name)
-    usd = write_usd(out / "generate.usdc", env.model, rollout, worlds=list(range(run["body_pos"].shape[1])))
+    usd_path = None
+    if usd:
+        from warp_sim.export import write_usd
+
+        usd_path = write_usd(out / "generate.usdc", env.model, rollout, worlds=list(range(run["body_pos"].shape[1])))
     mp4 = None
     if video:
         try:
             write_video(out / "generate.mp4", env.model, rollout, world=0)
             mp4 = str(out / "generate.mp4")
         except (ImportError, OSError, RuntimeError) as e:  # no imageio / ffmpeg, or the encoder failed
-            print(f"note: no video written ({type(e).__name__}: {e}); the USD stage is {usd}", file=sys.stderr)
-    return stats, usd, mp4
+            print(f"note: no video written ({type(e).__name__}: {e}); the USD stage is {usd_path}", file=sys.stderr)
+    return stats, usd_path, mp4
 
 
 def resolve_clip(motions, spec, flag: str = "--clip") -> tuple[int, str]:
@@ -229,6 +236,8 @@ def main(argv=None) -> int:
                                               "its name (the first clip that has it, e.g. walk_normal_001)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument("--usd", action=argparse.BooleanOptionalAction, default=True,
+                   help="write generate.usdc (needs usd-core; --no-usd: stats.json and the video alone)")
     args = p.parse_args(argv)
     if args.worlds < 1 or not args.seconds > 0 or not 0 <= args.noise_scale < float("inf"):  # NaN fails too
         raise SystemExit("error: need --worlds >= 1, --seconds > 0 and --noise-scale >= 0")
@@ -241,6 +250,12 @@ def main(argv=None) -> int:
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
 
+    if args.usd:  # before the rollout, not after a minute of it
+        try:
+            importlib.import_module("pxr")  # usd-core
+        except ImportError:
+            raise SystemExit("error: writing generate.usdc needs the usd-core package; install it, or pass "
+                             "--no-usd for stats.json (and the video) alone") from None
     try:
         clip, clip_name = resolve_clip(args.motions, args.clip)
     except ValueError as e:
@@ -259,7 +274,7 @@ def main(argv=None) -> int:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stats, usd, video = export_run(run, out, args.video)
+    stats, usd, video = export_run(run, out, args.video, args.usd)
     summary = {
         "model": str(args.model), "motions": str(args.motions), "seed": args.seed, "worlds": args.worlds,
         "seconds": args.seconds, "control_steps": int(run["joint_vel"].shape[0]), "control_dt": run["dt"],
@@ -269,7 +284,7 @@ def main(argv=None) -> int:
         "up_rule": f"head height >= {HEAD_UP_HEIGHT} m, counted over control frames 1..T",
         "diversity_rule": ("mean over pairs of non-diverged worlds of the mean over frames 0..T of the "
                            "horizontal root distance (m)"),
-        "usd": str(usd), "video": video, **stats,
+        "usd": None if usd is None else str(usd), "video": video, **stats,
     }
     from warp_sim.io_atomic import atomic_write_text
 

@@ -372,7 +372,7 @@ sys.exit(all(s["name"] != sys.argv[2] for s in d["completed"]))' "$res/stages.js
         for start in walk fallen; do
             if [ "$start" = walk ]; then from=(--clip "${GEN_CLIP:-walk_normal_001}"); else from=(--start fallen); fi
             timeout 60 python3 -m eval.generate --model out/pulse/pulse.safetensors --motions "$MOTIONS" --seconds 60 \
-                --worlds 8 --seed 0 --device "$DEVICE" --no-video "${from[@]}" --out "out/pulse/gen_$start" 2>&1 | tail -1
+                --worlds 8 --seed 0 --device "$DEVICE" --no-video --no-usd "${from[@]}" --out "out/pulse/gen_$start" 2>&1 | tail -1
             cp "out/pulse/gen_$start/stats.json" "$out/pulse.gen_$start.json" 2>/dev/null
         done
         ;;

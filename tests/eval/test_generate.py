@@ -108,6 +108,24 @@ def test_cli_end_to_end_and_determinism(tmp_path, files):
     assert (a["clip"], a["clip_name"]) == (0, "stand")
     by_name = _run(files, tmp_path / "d", 3, "--clip", "tan")  # a part of the clip's name
     assert (by_name["clip"], by_name["clip_name"]) == (0, "stand") and by_name["per_world"] == a["per_world"]
+    no_usd = _run(files, tmp_path / "e", 3, "--no-usd")  # a machine without usd-core: the statistics alone
+    assert no_usd["usd"] is None and not (tmp_path / "e" / "generate.usdc").exists()
+    assert no_usd["per_world"] == a["per_world"]
+
+
+def test_cli_without_usd_core_says_no_usd_before_the_rollout(tmp_path, files, monkeypatch):
+    """Asked for a USD stage where pxr cannot be imported, the CLI stops before any rollout and
+    names --no-usd (a GPU machine without usd-core once lost its rollouts' statistics so)."""
+    import sys
+
+    called = []
+    monkeypatch.setitem(sys.modules, "pxr", None)  # an import of pxr raises ImportError
+    monkeypatch.setattr(generate, "generate", lambda *a, **k: called.append(1))
+    motions, model = files
+    with pytest.raises(SystemExit, match="--no-usd"):
+        generate.main(["--model", str(model), "--motions", str(motions), "--seconds", "1", "--out",
+                       str(tmp_path / "x"), "--no-video"])
+    assert not called and not (tmp_path / "x").exists()
 
 
 def test_ablation_latent_models_generate(tmp_path, files):
