@@ -63,11 +63,18 @@ class AMPConfig:
     # and the reward is the style reward alone (task 0, disc 1), so that getting up is rewarded for
     # looking like the motion data; then the env's own probabilities and the mix above. 0: off
     getup_samples: int = 0
+    # the task reward's weight in that phase (r = w * (r_task + r_pow) + 1 * r_amp). The public code's
+    # 0 relies on motion data that shows getting up (AMASS has such clips); ours (Bandai Namco, CMU
+    # 131) has none, so the style reward has no way up from the ground to reward, while the env's
+    # point-goal reward (zero_out_far) pays for every cm the root rises towards the reference's
+    getup_task_reward_w: float = 0.0
 
     def __post_init__(self):
         self.disc_hidden = tuple(int(h) for h in self.disc_hidden)
         if self.getup_samples < 0:
             raise ValueError(f"AMPConfig.getup_samples must be >= 0 (0: off), got {self.getup_samples}")
+        if not 0.0 <= self.getup_task_reward_w < float("inf"):  # NaN fails too
+            raise ValueError(f"AMPConfig.getup_task_reward_w must be a finite number >= 0, got {self.getup_task_reward_w}")
         if self.disc_activation not in ACTIVATIONS:
             raise ValueError(f"AMPConfig.disc_activation must be one of {sorted(ACTIVATIONS)}, "
                              f"got {self.disc_activation!r}")
@@ -273,7 +280,8 @@ class AMP:
     @torch.no_grad()
     def mix_step(self, t: int, task_reward: torch.Tensor, info: dict, style_only: bool = False) -> torch.Tensor:
         """Store step t's AMP obs; return the training reward mix_rewards(task_reward, style), or
-        the style reward alone (the get-up phase: task weight 0, style weight 1)."""
+        in the get-up phase (style_only) getup_task_reward_w * task_reward + style (the public
+        code: task weight 0, style weight 1)."""
         if "amp_obs" not in info or "amp_obs_ref" not in info:
             raise KeyError("AMP: the env's step info has no 'amp_obs' / 'amp_obs_ref' (ImitationConfig.compute_amp_obs)")
         self.agent_obs[t].copy_(info["amp_obs"])
@@ -282,6 +290,8 @@ class AMP:
         style = style_reward(self.disc, self.agent_obs[t], self.cfg.disc_reward_scale)
         self.style[t].copy_(style)
         if style_only:
+            if self.cfg.getup_task_reward_w:
+                return self.cfg.getup_task_reward_w * task_reward + style
             return style
         return mix_rewards(task_reward, style, self.cfg)
 

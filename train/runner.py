@@ -437,7 +437,10 @@ class Runner:
             self._getup_on = on
             if self.is_main:
                 print(f"[runner] get-up phase {'until' if on else 'over at'} {self.getup_samples} samples: "
-                      + ("every new episode starts fallen, style reward alone" if on else
+                      + ("every new episode starts fallen, style reward alone" if on and not
+                         self.amp.cfg.getup_task_reward_w else
+                         f"every new episode starts fallen, reward {self.amp.cfg.getup_task_reward_w:g} task + style"
+                         if on else
                          "the env's fail-state starts and the reward mix from here on"), flush=True)
         return on
 

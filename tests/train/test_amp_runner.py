@@ -243,6 +243,36 @@ def test_getup_phase_starts_fallen_with_the_style_reward_alone_then_the_mix(tmp_
     assert env.settings == [(0.0, 1.0, 0.0), (0.5, 0.3, 0.2)]  # iteration 2 (samples 1) still fallen, then not
 
 
+def test_getup_phase_task_weight_keeps_the_task_reward_in_the_phase(tmp_path):
+    """AMPConfig.getup_task_reward_w: in the phase r = w * task + style; after it the 0.5 / 0.5 mix."""
+    torch.manual_seed(3)
+    env = FailStateEnv(64, amp=True, amp_shift=1.0)
+    cfg = amp_config(tmp_path, max_iterations=2)
+    per_iteration = cfg.ppo.horizon * 64
+    cfg = dataclasses.replace(cfg, amp=dataclasses.replace(cfg.amp, getup_samples=per_iteration,
+                                                           getup_task_reward_w=0.25))
+    runner = Runner(env, cfg)
+    amp, ppo = runner.amp, runner.ppo
+    runner._apply_getup_phase()
+    runner.obs = env.reset()
+    for iteration in range(2):
+        env.rewards.clear()
+        env.bootstrap.clear()
+        runner.collect_rollout()
+        for t in range(ppo.cfg.horizon):
+            style, task = amp.style[t], env.rewards[t]
+            expected = 0.25 * task + style if iteration == 0 else 0.5 * task + 0.5 * style
+            expected = expected + ppo.cfg.gamma * ppo.storage.values[t] * env.bootstrap[t].float()
+            torch.testing.assert_close(ppo.storage.rewards[t], expected, rtol=1e-6, atol=1e-6)
+        assert bool((env.rewards[0] != 0).any())  # the task reward is there to weigh
+        runner.update()
+        runner.iteration += 1
+        runner.samples += runner.samples_per_iteration
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"AMPConfig.getup_task_reward_w must be a finite number >= 0"):
+            AMPConfig(enabled=True, getup_task_reward_w=bad)
+
+
 def test_getup_phase_needs_amp_and_an_env_with_fail_state_starts(tmp_path):
     cfg = amp_config(tmp_path, num_worlds=16)
     getup = dataclasses.replace(cfg, amp=dataclasses.replace(cfg.amp, getup_samples=100))
