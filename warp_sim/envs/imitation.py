@@ -184,6 +184,9 @@ class ImitationEnv:
                        # a recovery episode or fallen start holds its reference still during its
                        # grace; a far start's moves on (the public code's _cycle_counter)
                        hold_ref=torch.zeros(W, dtype=torch.bool, device=self.device),
+                       # control steps since the episode began, held steps included (progress,
+                       # the reference clock, stops during a held grace): info["episode_length"]
+                       episode_steps=torch.zeros(W, dtype=torch.int32, device=self.device),
                        query_clip=t(self._query_clip),
                        query_time=t(self._query_time), reward=t(self._reward), terms=t(self._terms),
                        terminated=t(self._terminated), truncated=t(self._truncated), done=t(self._done),
@@ -270,6 +273,7 @@ class ImitationEnv:
         self._t["new_turn"].zero_()
         self._t["recovery_left"].zero_()  # a training env's recovery hold must not outlive it
         self._t["hold_ref"].zero_()
+        self._t["episode_steps"].zero_()
         self._launch_begin(random_start=0)
         self._reset_state()
         if self.config.compute_amp_obs:
@@ -370,7 +374,10 @@ class ImitationEnv:
         self._body_pos_before_reset.copy_(sim.body_pos)
         self._clip_id_before_reset.copy_(t["clip_id"])
         done = t["done"]
-        torch.mul(t["progress"], done, out=self._episode_length)
+        t["episode_steps"].add_(1)
+        torch.mul(t["episode_steps"], done, out=self._episode_length)
+        # an ended episode's successor starts counting, whether reset or a recovery episode
+        t["episode_steps"].masked_fill_(done, 0)
         self._diverged_out.copy_(sim.diverged)
         torch.gt(sim.contact_overflow, 0, out=self._overflow_out)
         self._last_ref = self._ref_now
@@ -535,6 +542,7 @@ class ImitationEnv:
         self._reset_state()
         t["recovery_left"].masked_fill_(t["reset"], 0)
         t["hold_ref"].masked_fill_(t["reset"], False)
+        t["episode_steps"].masked_fill_(t["reset"], 0)
         fallen = None
         if self.config.fall_init_prob > 0.0 and self._fall_pool is not None:
             fallen = self._start_fallen()
@@ -672,8 +680,9 @@ class ImitationEnv:
 
     # --- checkpointing -----------------------------------------------------------------------
     _STATE_KEYS = ("clip_id", "start_time", "progress", "turn_angle", "ref_turn", "ref_shift", "recovery_left",
-                   "goal_distance", "hold_ref")
-    _STATE_KEYS_SINCE = ("goal_distance", "hold_ref")  # absent from older checkpoints: derived in load_state_dict
+                   "goal_distance", "hold_ref", "episode_steps")
+    # absent from older checkpoints: derived in load_state_dict
+    _STATE_KEYS_SINCE = ("goal_distance", "hold_ref", "episode_steps")
 
     def state_dict(self) -> dict:
         """Every per-world state a resumed run needs to continue to the same numbers."""
@@ -728,3 +737,5 @@ class ImitationEnv:
             self._t["goal_distance"].copy_((ref_root - sim.body_pos[:, 0]).norm(dim=1))
         if "hold_ref" not in d:  # before far starts moved their reference on, every grace held it
             torch.gt(self._t["recovery_left"], 0, out=self._t["hold_ref"])
+        if "episode_steps" not in d:  # counted as these checkpoints' episode lengths were: the clock's steps
+            self._t["episode_steps"].copy_(self._t["progress"])

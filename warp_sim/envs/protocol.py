@@ -14,7 +14,7 @@ VecEnv). All tensors are torch, on the env's device, shaped (num_worlds, ...).
   ``info["reward_terms"]`` dict name -> (W,) float32 of this step's terms (before weighting);
   ``info["clip_id"]`` (W,) int64: the clip each world tracked in this step;
   ``info["episode_length"]`` (W,) int32: control steps of the episode that just ended where
-  ``done`` (0 elsewhere);
+  ``done`` (0 elsewhere), every step counted (the held steps of a fail-state grace too);
   ``info["body_pos"]`` / ``info["ref_body_pos"]`` (W, nbody, 3): simulated and reference body
   positions (world frame) of this step, before any reset, for evaluation;
   ``info["amp_obs"]`` (W, amp_steps * amp_obs_dim) and ``info["amp_obs_ref"]``: AMP histories of

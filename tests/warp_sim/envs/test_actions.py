@@ -120,6 +120,32 @@ def test_fallen_starts_lie_on_the_ground_with_termination_off(motions_path):  # 
     assert (env._t["progress"] == 0).all(), "the reference is held still during recovery"
 
 
+def test_episode_length_counts_the_held_steps_of_a_grace(motions_path):  # noqa: F811
+    """info["episode_length"] counts every control step of the episode; the reference clock
+    (progress) stops while a fallen start's grace holds the reference. A fallen humanoid far from
+    its reference terminates within two steps of the grace's end."""
+    hold = 5
+    env = make_env(motions_path, num_worlds=3, fall_init_prob=1.0, fall_pool_size=3, recovery_steps=hold)
+    env.reset()
+    zeros = torch.zeros(3, env.act_dim)
+    for k in range(1, hold + 3):
+        _, _, done, info = env.step(zeros)
+        if done.any():
+            break
+    assert done.all(), "a lying humanoid ends its episode soon after the grace"
+    assert info["terminated"].all()
+    assert info["episode_length"].tolist() == [k] * 3 and k > hold
+    assert (env._t["episode_steps"] == 0).all()  # the next episodes count from 0
+    # a state_dict without the counter (a checkpoint from before it) takes the clock's steps
+    state = env.state_dict()
+    assert "episode_steps" in state
+    env.step(zeros)
+    state = env.state_dict()
+    del state["episode_steps"]
+    env.load_state_dict(state)
+    assert torch.equal(env._t["episode_steps"], env._t["progress"])
+
+
 def test_fail_state_starts_switch_from_the_next_episode_on(motions_path):  # noqa: F811
     """set_fail_state_starts (the runner's get-up phase): an env built without fallen starts
     builds its pool when they are first asked for; new episodes follow the new probabilities."""
