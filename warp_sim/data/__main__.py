@@ -127,6 +127,10 @@ def build(args: argparse.Namespace) -> int:
                  "frames": []}]})
             _progress(i, len(sources), name, "read error: " + rejected[-1]["reasons"][0]["detail"])
             continue
+        ground_shift = 0.0
+        if args.ground == "planted":
+            qpos, body_pos, body_quat, ground_shift = retarget.ground_planted_feet(
+                model, qpos, body_pos, body_quat, args.fps, args.ground_max_sink)
         try:
             issues = clean.check_clip(model, qpos, body_pos, body_quat, args.fps, cfg)
         except Exception as e:  # noqa: BLE001
@@ -152,7 +156,7 @@ def build(args: argparse.Namespace) -> int:
             continue
         accepted.append({"name": name, "qpos": qpos, "fps": args.fps, "split": int(split), "source": path,
                          "error": err_mean, "error_max": err_max, "kind": kind,
-                         "mpjpe": mpjpe, "truncated": truncated})
+                         "mpjpe": mpjpe, "truncated": truncated, "ground_shift": ground_shift})
         _progress(i, len(sources), name, f"ok, {qpos.shape[0]} frames"
                   + (f" (cut before frame {truncated['frames_kept']}: "
                      f"{truncated['reasons'][0]['kind']})" if truncated else "")
@@ -199,6 +203,10 @@ def build(args: argparse.Namespace) -> int:
             "definition": "humanoid FK joint positions vs source pose rebuilt with humanoid bone "
                           "lengths (see warp_sim/data/retarget.py); scaled_mpjpe: pelvis-relative "
                           "joints vs source scaled by the leg ratio, proportion differences included"},
+        "ground": {"mode": args.ground, "max_sink_m": args.ground_max_sink if args.ground == "planted" else None,
+                   "clips_lowered": int(sum(c["ground_shift"] > 0.0 for c in accepted)),
+                   "shift_median_m": float(np.median([c["ground_shift"] for c in accepted])),
+                   "shift_max_m": float(max(c["ground_shift"] for c in accepted))},
         "cache": {"path": args.out, "bytes": int(size), "mib": size / 2 ** 20},
         "wall_time_s": time.time() - t0,
         # inf (a rule switched off) as the string "inf": strict JSON has no infinity
@@ -213,6 +221,7 @@ def build(args: argparse.Namespace) -> int:
                                 "retarget_error_mean_m": c["error"] if np.isfinite(c["error"]) else None,
                                 "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None,
                                 "scaled_mpjpe_m": c["mpjpe"] if np.isfinite(c["mpjpe"]) else None,
+                                "ground_shift_m": c["ground_shift"],
                                 **({"truncated": c["truncated"]} if c["truncated"] else {})}
                                for c in accepted]}
         from warp_sim.io_atomic import atomic_write_text
@@ -235,6 +244,10 @@ def build(args: argparse.Namespace) -> int:
     if e["mean"] is not None:
         print(f"retarget error: mean {e['mean'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm "
               f"(scaled-source MPJPE incl. proportion differences: {e['scaled_mpjpe_mean'] * 100:.1f} cm)")
+    if args.ground == "planted":
+        g = summary["ground"]
+        print(f"ground (planted feet, at most {args.ground_max_sink * 100:g} cm of sinking): {g['clips_lowered']} "
+              f"clips lowered, median {g['shift_median_m'] * 100:.1f} cm, max {g['shift_max_m'] * 100:.1f} cm")
     print(f"cache: {args.out} {size / 2 ** 20:.2f} MiB")
     print(f"wall time: {summary['wall_time_s']:.1f} s")
     return 0
@@ -256,6 +269,13 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--rig", help="JSON/YAML joint map for BVH files of another skeleton")
     b.add_argument("--fps", type=float, default=30.0)
     b.add_argument("--device", default="cpu", help="Warp device for FK (cpu, cuda:0)")
+    b.add_argument("--ground", choices=("first-frames", "planted"), default="first-frames",
+                   help="first-frames: the lowest point of the first 30 frames at z = 0 (the public code's "
+                        "height fix); planted: then lowered until the flat, still feet stand at z = 0, by "
+                        "at most --ground-max-sink (retarget.ground_planted_feet)")
+    b.add_argument("--ground-max-sink", type=float, default=0.04, metavar="M",
+                   help="planted: no frame's lowest point goes deeper than this (m); below the cleaning's "
+                        "penetration_depth")
     b.add_argument("--max-clips", type=int, default=0, help="only the first N files (for quick runs)")
     b.add_argument("--clean", nargs="+", action="extend", default=[], metavar="FIELD=VALUE",
                    help="cleaning thresholds to override (warp_sim.data.clean.CleanConfig), e.g. "
@@ -284,9 +304,13 @@ def main(argv: list[str] | None = None) -> int:
         from warp_sim.data.clean import CleanConfig
 
         try:
-            CleanConfig().with_overrides(args.clean)
+            cfg = CleanConfig().with_overrides(args.clean)
         except ValueError as e:
             p.error(str(e))
+        if args.ground == "planted" and not 0.0 <= args.ground_max_sink < cfg.penetration_depth:
+            # deeper, the cleaning would reject the clips that grounding lowered that far
+            p.error(f"--ground-max-sink {args.ground_max_sink}: must be >= 0 and below the cleaning's "
+                    f"penetration_depth ({cfg.penetration_depth} m)")
         return build(args)
     if args.cmd == "subset":
         return subset(args)

@@ -223,6 +223,38 @@ def lowest_point_z(model, body_pos: np.ndarray, body_quat: np.ndarray) -> np.nda
     return geom_lowest_z(model, body_pos, body_quat).min(axis=1)
 
 
+FEET = (("L_Ankle", "L_Toe"), ("R_Ankle", "R_Toe"))
+
+
+def planted_foot_height(model, body_pos: np.ndarray, body_quat: np.ndarray, fps: float,
+                        flat_tolerance: float = 0.005, speed_limit: float = 0.15,
+                        min_frames: int = 10) -> tuple[float | None, int]:
+    """Height of the ground that the clip's planted feet stand on: the median lowest z of a
+    foot (its ankle and toe geoms) over the frames where that foot is flat (the two geoms' lowest
+    points within ``flat_tolerance`` m) and still (the ankle's horizontal speed below
+    ``speed_limit`` m/s). (height, frames), height None with fewer than ``min_frames`` such
+    foot-frames. 0 for a clip whose flat stance is on the ground; the grounding of
+    ``retarget.ground_qpos`` can leave it above 0, when a toe-off frame reaches lower (docs/training.md)."""
+    names = list(model.body_name)
+    gb = np.asarray(model.geom_body)
+    low = geom_lowest_z(model, body_pos, body_quat)  # columns: the geoms with a body, in order
+    body_of_column = gb[gb >= 0]
+    T = body_pos.shape[0]
+    heights = []
+    for ankle, toe in FEET:
+        a, t = names.index(ankle), names.index(toe)
+        low_a = low[:, body_of_column == a].min(axis=1)
+        low_t = low[:, body_of_column == t].min(axis=1)
+        speed = np.zeros(T)
+        speed[1:] = np.linalg.norm(np.diff(body_pos[:, a, :2], axis=0), axis=1) * fps
+        planted = (np.abs(low_a - low_t) < flat_tolerance) & (speed < speed_limit)
+        heights.append(np.minimum(low_a, low_t)[planted])
+    heights = np.concatenate(heights)
+    if heights.size < min_frames:
+        return None, int(heights.size)
+    return float(np.median(heights)), int(heights.size)
+
+
 @dataclasses.dataclass
 class ClipIssue:
     kind: str  # "discontinuity" | "penetration" | "floating" | "unsupported" | "too_short"

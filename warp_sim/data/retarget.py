@@ -359,6 +359,32 @@ def ground_qpos(model, qpos: np.ndarray, height_frames: int = 30, device: str = 
     return qpos, body_pos, body_quat
 
 
+def ground_planted_feet(model, qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray, fps: float,
+                        max_sink: float = 0.04):
+    """Shift a grounded clip in z so that its planted feet (``clean.planted_foot_height``: flat
+    and still) stand at z = 0: up where they stand below it; down where they float, but no
+    frame's lowest point below -``max_sink`` m (a clip already deeper stays).
+
+    ``ground_qpos`` puts the lowest point of the first frames at 0; where a toe-off there reaches
+    below the flat stance, the stance floats (up to 8 cm on our data, docs/training.md). Returns
+    (qpos, body_pos, body_quat, dz), the clip moved down by dz (0: too few planted frames)."""
+    from .clean import lowest_point_z, planted_foot_height
+
+    if not 0.0 <= max_sink < float("inf"):
+        raise ValueError(f"ground_planted_feet: max_sink must be a finite number >= 0, got {max_sink}")
+    height, _ = planted_foot_height(model, body_pos, body_quat, fps)
+    if height is None:
+        return qpos, body_pos, body_quat, 0.0
+    dz = height
+    if height > 0.0:
+        dz = max(0.0, min(height, float(lowest_point_z(model, body_pos, body_quat).min()) + max_sink))
+    qpos = np.array(qpos, dtype=np.float64, copy=True)
+    body_pos = np.array(body_pos, dtype=np.float64, copy=True)
+    qpos[:, 2] -= dz
+    body_pos[..., 2] -= dz
+    return qpos, body_pos, body_quat, float(dz)
+
+
 def _children(parents) -> dict[int, list[int]]:
     ch: dict[int, list[int]] = {b: [] for b in range(len(parents))}
     for b, p in enumerate(parents):
@@ -620,4 +646,4 @@ def read_rig_bvh(path: str, rig: RigMap | None = None) -> tuple[BVHMotion, RigMa
 
 __all__ = ["RigMap", "BANDAI_NAMCO", "CMU_MOTIONBUILDER", "CMU_3DSMAX", "BUILTIN_RIGS", "detect_rig",
            "load_rig_map", "retarget_bvh", "read_rig_bvh", "RetargetResult", "qpos_from_rotations",
-           "rotations_from_qpos", "world_to_qpos", "canonicalize_qpos", "ground_qpos", "HUMANOID_BODY_NAMES", "CMU_SCALE"]
+           "rotations_from_qpos", "world_to_qpos", "canonicalize_qpos", "ground_qpos", "ground_planted_feet", "HUMANOID_BODY_NAMES", "CMU_SCALE"]

@@ -237,3 +237,55 @@ def test_truncation_frame_keeps_what_comes_before_floating_or_unsupported_spans(
     assert clean.truncation_frame([issue("floating", "", [30]), issue("discontinuity", "", [80])], 10) is None
     assert clean.truncation_frame([issue("penetration", "", [40])], 10) is None
     assert clean.truncation_frame([], 10) is None
+
+
+def test_planted_foot_height_is_the_ground_of_flat_still_feet(humanoid, clips):
+    """A standing clip's planted feet are on the ground; lifted 3 cm they are 3 cm up; feet that
+    move (a glide at 1 m/s) or are not flat (toes bent) count no frame."""
+    stand = np.repeat(clips["dataset-1_bow_normal_001"][:1], 30, axis=0)
+    q, bp, bq = retarget.ground_qpos(humanoid, stand)
+    height, frames = clean.planted_foot_height(humanoid, bp, bq, 30.0)
+    # both feet, every frame; within 5 mm of the ground (one foot of this frame stands 7 mm up)
+    assert frames == 60 and abs(height) < 0.005, (height, frames)
+    lifted = q.copy()
+    lifted[:, 2] += 0.03
+    bp2, bq2 = retarget.fk_numpy_via_model(humanoid, lifted)
+    height2, _ = clean.planted_foot_height(humanoid, bp2, bq2, 30.0)
+    assert height2 == pytest.approx(height + 0.03, abs=1e-6)
+    glide = q.copy()
+    glide[:, 0] += np.arange(30) / 30.0  # 1 m/s
+    assert clean.planted_foot_height(humanoid, *retarget.fk_numpy_via_model(humanoid, glide), 30.0) == (None, 2)
+    bent = q.copy()
+    names = list(humanoid.body_name)
+    for toe in ("L_Toe", "R_Toe"):  # hinge y of the toe: 0.5 rad of flexion
+        bent[:, 7 + 3 * (names.index(toe) - 1) + 1] = 0.5
+    assert clean.planted_foot_height(humanoid, *retarget.fk_numpy_via_model(humanoid, bent), 30.0)[1] == 0
+
+
+def test_ground_planted_feet_lowers_a_floating_stance_within_the_sink_limit(humanoid, clips):
+    """A stance floating 3 cm over one frame at the ground (as a toe-off sets the first-frames
+    rule): lowered 3 cm, or 1 cm with max_sink 0.01; a stance 2 cm under the ground is raised;
+    a clip without planted feet stays."""
+    stand, _, _ = retarget.ground_qpos(humanoid, np.repeat(clips["dataset-1_bow_normal_001"][:1], 21, axis=0))
+    base, _ = clean.planted_foot_height(humanoid, *retarget.fk_numpy_via_model(humanoid, stand), 30.0)
+    floating = stand.copy()
+    floating[:20, 2] += 0.03  # frame 20 alone at the ground
+    bp, bq = retarget.fk_numpy_via_model(humanoid, floating)
+    q, bp2, _, dz = retarget.ground_planted_feet(humanoid, floating, bp, bq, 30.0)
+    # the median over both feet of 20 frames up and one down: the lower foot's 3 cm
+    assert dz == pytest.approx(clean.planted_foot_height(humanoid, bp, bq, 30.0)[0]) == pytest.approx(0.03, abs=1e-6)
+    np.testing.assert_allclose(q[:, 2], floating[:, 2] - dz)
+    np.testing.assert_allclose(bp2[..., 2], bp[..., 2] - dz)
+    assert clean.lowest_point_z(humanoid, bp2, bq).min() == pytest.approx(-dz, abs=1e-6)
+    assert retarget.ground_planted_feet(humanoid, floating, bp, bq, 30.0, max_sink=0.01)[3] == pytest.approx(0.01)
+    sunk = stand.copy()
+    sunk[:, 2] -= 0.02
+    assert retarget.ground_planted_feet(humanoid, sunk, *retarget.fk_numpy_via_model(humanoid, sunk), 30.0)[3] == \
+        pytest.approx(base - 0.02, abs=1e-6)
+    glide = floating.copy()
+    glide[:, 0] += np.arange(21) / 30.0
+    bp3, bq3 = retarget.fk_numpy_via_model(humanoid, glide)
+    q3, bp4, _, dz3 = retarget.ground_planted_feet(humanoid, glide, bp3, bq3, 30.0)
+    assert dz3 == 0.0 and q3 is glide and bp4 is bp3
+    with pytest.raises(ValueError, match="max_sink must be a finite number >= 0"):
+        retarget.ground_planted_feet(humanoid, floating, bp, bq, 30.0, max_sink=-0.01)

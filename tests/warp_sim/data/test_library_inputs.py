@@ -347,3 +347,28 @@ def test_a_cache_of_another_humanoid_is_named_by_the_env(tmp_path):
     _tiny_data().save(path)
     with pytest.raises(ValueError, match=r"three_bodies\.npz: 3 bodies / 4 dofs, the model 24 / 69"):
         ImitationEnv(str(path), 1, device="cpu")
+
+
+def test_cli_build_grounds_planted_feet_and_reports_the_shift(tmp_path, shipped_clips, capsys):
+    src = tmp_path / "src"
+    src.mkdir()
+    for f in shipped_clips[:2]:
+        shutil.copy(f, src / f.name)
+    plain, planted, rep = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "r.json"
+    assert cli_main(["build", "--src", str(src), "--out", str(plain)]) == 0
+    assert cli_main(["build", "--src", str(src), "--out", str(planted), "--report", str(rep),
+                     "--ground", "planted"]) == 0
+    report = json.loads(rep.read_text())
+    shifts = {c["name"]: c["ground_shift_m"] for c in report["accepted"]}
+    assert report["summary"]["ground"]["mode"] == "planted" and report["summary"]["ground"]["max_sink_m"] == 0.04
+    a, b = library.MotionData.load(plain), library.MotionData.load(planted)
+    assert list(a.clip_names) == list(b.clip_names)
+    for i, name in enumerate(a.clip_names):  # the same clip, moved down by its reported shift
+        s, n = int(a.clip_start[i]), int(a.clip_len[i])
+        assert 0.0 <= shifts[name] <= 0.04
+        np.testing.assert_allclose(b.qpos[s:s + n, 2], a.qpos[s:s + n, 2] - shifts[name], atol=1e-5)
+        np.testing.assert_allclose(b.qpos[s:s + n, 3:], a.qpos[s:s + n, 3:], atol=1e-6)
+    assert "clips lowered" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # as deep as the cleaning's penetration limit: refused
+        cli_main(["build", "--src", str(src), "--out", str(planted), "--ground", "planted", "--ground-max-sink", "0.05"])
+    assert "--ground-max-sink 0.05: must be >= 0 and below the cleaning's penetration_depth" in capsys.readouterr().err
