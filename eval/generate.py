@@ -37,8 +37,8 @@ The same --seed gives the same file (the env's seed and the latent sampler's gen
 from __future__ import annotations
 
 import argparse
-import importlib
 import dataclasses
+import importlib
 import json
 import math
 import pathlib

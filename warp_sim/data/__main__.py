@@ -205,6 +205,7 @@ def build(args: argparse.Namespace) -> int:
                           "joints vs source scaled by the leg ratio, proportion differences included"},
         "ground": {"mode": args.ground, "max_sink_m": args.ground_max_sink if args.ground == "planted" else None,
                    "clips_lowered": int(sum(c["ground_shift"] > 0.0 for c in accepted)),
+                   "clips_raised": int(sum(c["ground_shift"] < 0.0 for c in accepted)),
                    "shift_median_m": float(np.median([c["ground_shift"] for c in accepted])),
                    "shift_max_m": float(max(c["ground_shift"] for c in accepted))},
         "cache": {"path": args.out, "bytes": int(size), "mib": size / 2 ** 20},
@@ -247,7 +248,8 @@ def build(args: argparse.Namespace) -> int:
     if args.ground == "planted":
         g = summary["ground"]
         print(f"ground (planted feet, at most {args.ground_max_sink * 100:g} cm of sinking): {g['clips_lowered']} "
-              f"clips lowered, median {g['shift_median_m'] * 100:.1f} cm, max {g['shift_max_m'] * 100:.1f} cm")
+              f"clips lowered, {g['clips_raised']} raised; shift median {g['shift_median_m'] * 100:.1f} cm, "
+              f"max {g['shift_max_m'] * 100:.1f} cm")
     print(f"cache: {args.out} {size / 2 ** 20:.2f} MiB")
     print(f"wall time: {summary['wall_time_s']:.1f} s")
     return 0
