@@ -60,8 +60,9 @@ class AMPConfig:
     demo_source: str = "library"
     # the public code's getup_schedule (its composer config): while the run's sample count is below
     # this (after --init-from the count goes on from the file's), every new episode starts fallen (fail-state probabilities recovery 0, fallen 1, far 0)
-    # and the reward is the style reward alone (task 0, disc 1), so that getting up is rewarded for
-    # looking like the motion data; then the env's own probabilities and the mix above. 0: off
+    # and the reward is the style reward (disc 1) plus getup_task_reward_w times the task reward
+    # (the public code: 0), so that getting up is rewarded for looking like the motion data; then
+    # the env's own probabilities and the mix above. 0: off
     getup_samples: int = 0
     # the task reward's weight in that phase (r = w * (r_task + r_pow) + 1 * r_amp). The public code's
     # 0 relies on motion data that shows getting up (AMASS has such clips); ours (Bandai Namco, CMU
@@ -278,10 +279,10 @@ class AMP:
         self._replay_empty = True
 
     @torch.no_grad()
-    def mix_step(self, t: int, task_reward: torch.Tensor, info: dict, style_only: bool = False) -> torch.Tensor:
+    def mix_step(self, t: int, task_reward: torch.Tensor, info: dict, getup: bool = False) -> torch.Tensor:
         """Store step t's AMP obs; return the training reward mix_rewards(task_reward, style), or
-        in the get-up phase (style_only) getup_task_reward_w * task_reward + style (the public
-        code: task weight 0, style weight 1)."""
+        in the get-up phase getup_task_reward_w * task_reward + style (the public code: task
+        weight 0, style weight 1)."""
         if "amp_obs" not in info or "amp_obs_ref" not in info:
             raise KeyError("AMP: the env's step info has no 'amp_obs' / 'amp_obs_ref' (ImitationConfig.compute_amp_obs)")
         self.agent_obs[t].copy_(info["amp_obs"])
@@ -289,10 +290,9 @@ class AMP:
             self.demo_obs[t].copy_(info["amp_obs_ref"])
         style = style_reward(self.disc, self.agent_obs[t], self.cfg.disc_reward_scale)
         self.style[t].copy_(style)
-        if style_only:
-            if self.cfg.getup_task_reward_w:
-                return self.cfg.getup_task_reward_w * task_reward + style
-            return style
+        if getup:
+            w = self.cfg.getup_task_reward_w
+            return w * task_reward + style if w else style
         return mix_rewards(task_reward, style, self.cfg)
 
     @torch.no_grad()

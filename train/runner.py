@@ -418,7 +418,7 @@ class Runner:
             return
         if self.amp is None:
             raise ValueError("ImitateConfig.amp.getup_samples needs AMP (amp.enabled): the get-up phase's reward "
-                             "is the style reward alone")
+                             "is the style reward (and amp.getup_task_reward_w times the task reward)")
         env_cfg = getattr(env, "config", None)
         if not hasattr(env, "set_fail_state_starts") or env_cfg is None:
             raise ValueError("ImitateConfig.amp.getup_samples needs an env with fail-state starts "
@@ -436,12 +436,12 @@ class Runner:
             self.env.set_fail_state_starts(*((0.0, 1.0, 0.0) if on else self._fail_state_after))
             self._getup_on = on
             if self.is_main:
-                print(f"[runner] get-up phase {'until' if on else 'over at'} {self.getup_samples} samples: "
-                      + ("every new episode starts fallen, style reward alone" if on and not
-                         self.amp.cfg.getup_task_reward_w else
-                         f"every new episode starts fallen, reward {self.amp.cfg.getup_task_reward_w:g} task + style"
-                         if on else
-                         "the env's fail-state starts and the reward mix from here on"), flush=True)
+                w = self.amp.cfg.getup_task_reward_w
+                what = ("the env's fail-state starts and the reward mix from here on" if not on else
+                        f"every new episode starts fallen, reward {w:g} task + style" if w else
+                        "every new episode starts fallen, style reward alone")
+                print(f"[runner] get-up phase {'until' if on else 'over at'} {self.getup_samples} samples: {what}",
+                      flush=True)
         return on
 
     def _make_miner(self, env, cfg, evaluator, support) -> HardNegativeMiner | None:
@@ -776,7 +776,7 @@ class Runner:
                 obs, reward, done, info = self.env.step(actions)
                 # PPO learns the mixed reward; the episode statistics keep the env's own
                 train_reward = reward if self.amp is None else self.amp.mix_step(self.ppo.storage.step, reward, info,
-                                                                                 style_only=getup)
+                                                                                 getup=getup)
                 self.ppo.process_step(train_reward, done, info)
                 self.stats.add(reward, done, info)
             self.ppo.compute_returns(obs)

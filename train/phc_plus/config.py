@@ -28,7 +28,7 @@ class StageBudget:
     # run's eval_every
     eval_every: int = 0
     # the stage's first samples in the get-up phase (AMPConfig.getup_samples: every new episode
-    # starts fallen, style reward alone); 0: none
+    # starts fallen, the reward the style reward and amp.getup_task_reward_w times the task's); 0: none
     getup_samples: int = 0
 
     def check(self, where: str) -> None:
@@ -137,7 +137,7 @@ class PHCPlusConfig:
             getattr(self, name).check(f"PHCPlusConfig.{name}")
             if getattr(self, name).getup_samples and not self.amp.enabled and name in budget_of.values():
                 raise ValueError(f"PHCPlusConfig.{name}.getup_samples is {getattr(self, name).getup_samples}, and the "
-                                 "get-up phase's reward is the style reward alone: it needs PHCPlusConfig.amp.enabled "
+                                 "get-up phase's reward is the style reward: it needs PHCPlusConfig.amp.enabled "
                                  f"(or --{name}.getup-samples 0)")
         run = self.run
         if run.max_iterations or run.max_samples or run.time_limit or run.resume:
