@@ -127,6 +127,15 @@ def build(args: argparse.Namespace) -> int:
                  "frames": []}]})
             _progress(i, len(sources), name, "read error: " + rejected[-1]["reasons"][0]["detail"])
             continue
+        toes_levelled = 0
+        if args.level_toes:
+            # against the flat, still feet (the current ground where a clip has too few), then
+            # grounded again: the first frames' lowest point is no longer a toe tip below the stance
+            stance, _ = clean.planted_foot_height(model, body_pos, body_quat, args.fps)
+            qpos, body_pos, body_quat, toes_levelled = retarget.level_toes(
+                model, qpos, body_pos, body_quat, ground=stance or 0.0, device=args.device)
+            if toes_levelled:
+                qpos, body_pos, body_quat = retarget.ground_qpos(model, qpos, device=args.device)
         ground_shift = 0.0
         if args.ground == "planted":
             qpos, body_pos, body_quat, ground_shift = retarget.ground_planted_feet(
@@ -156,7 +165,8 @@ def build(args: argparse.Namespace) -> int:
             continue
         accepted.append({"name": name, "qpos": qpos, "fps": args.fps, "split": int(split), "source": path,
                          "error": err_mean, "error_max": err_max, "kind": kind,
-                         "mpjpe": mpjpe, "truncated": truncated, "ground_shift": ground_shift})
+                         "mpjpe": mpjpe, "truncated": truncated, "ground_shift": ground_shift,
+                         "toes_levelled": toes_levelled})
         _progress(i, len(sources), name, f"ok, {qpos.shape[0]} frames"
                   + (f" (cut before frame {truncated['frames_kept']}: "
                      f"{truncated['reasons'][0]['kind']})" if truncated else "")
@@ -208,6 +218,9 @@ def build(args: argparse.Namespace) -> int:
                    "clips_raised": int(sum(c["ground_shift"] < 0.0 for c in accepted)),
                    "shift_median_m": float(np.median([c["ground_shift"] for c in accepted])),
                    "shift_max_m": float(max(c["ground_shift"] for c in accepted))},
+        "toes": {"levelled": bool(args.level_toes),
+                 "clips_changed": int(sum(c["toes_levelled"] > 0 for c in accepted)),
+                 "toe_frames_changed": int(sum(c["toes_levelled"] for c in accepted))},
         "cache": {"path": args.out, "bytes": int(size), "mib": size / 2 ** 20},
         "wall_time_s": time.time() - t0,
         # inf (a rule switched off) as the string "inf": strict JSON has no infinity
@@ -222,7 +235,7 @@ def build(args: argparse.Namespace) -> int:
                                 "retarget_error_mean_m": c["error"] if np.isfinite(c["error"]) else None,
                                 "retarget_error_max_m": c["error_max"] if np.isfinite(c["error_max"]) else None,
                                 "scaled_mpjpe_m": c["mpjpe"] if np.isfinite(c["mpjpe"]) else None,
-                                "ground_shift_m": c["ground_shift"],
+                                "ground_shift_m": c["ground_shift"], "toe_frames_levelled": c["toes_levelled"],
                                 **({"truncated": c["truncated"]} if c["truncated"] else {})}
                                for c in accepted]}
         from warp_sim.io_atomic import atomic_write_text
@@ -245,6 +258,9 @@ def build(args: argparse.Namespace) -> int:
     if e["mean"] is not None:
         print(f"retarget error: mean {e['mean'] * 100:.2f} cm, max {e['max'] * 100:.2f} cm "
               f"(scaled-source MPJPE incl. proportion differences: {e['scaled_mpjpe_mean'] * 100:.1f} cm)")
+    if args.level_toes:
+        print(f"toes levelled (retarget.level_toes): {summary['toes']['toe_frames_changed']} toe-frames of "
+              f"{summary['toes']['clips_changed']} clips")
     if args.ground == "planted":
         g = summary["ground"]
         print(f"ground (planted feet, at most {args.ground_max_sink * 100:g} cm of sinking): {g['clips_lowered']} "
@@ -278,6 +294,9 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--ground-max-sink", type=float, default=0.04, metavar="M",
                    help="planted: no frame's lowest point goes deeper than this (m); below the cleaning's "
                         "penetration_depth")
+    b.add_argument("--level-toes", action="store_true",
+                   help="pitch up the toes that reach below the flat stance until they rest on it "
+                        "(retarget.level_toes), before grounding")
     b.add_argument("--max-clips", type=int, default=0, help="only the first N files (for quick runs)")
     b.add_argument("--clean", nargs="+", action="extend", default=[], metavar="FIELD=VALUE",
                    help="cleaning thresholds to override (warp_sim.data.clean.CleanConfig), e.g. "

@@ -385,6 +385,69 @@ def ground_planted_feet(model, qpos: np.ndarray, body_pos: np.ndarray, body_quat
     return qpos, body_pos, body_quat, float(dz)
 
 
+TOES = ("L_Toe", "R_Toe")
+FLAT_TOE_SLOPE = 0.035  # sin(2 deg): the toe's forward axis counts as level up to this slope
+
+
+def level_toes(model, qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray, ground: float = 0.0,
+               tolerance: float = 0.002, max_pitch_deg: int = 90, device: str = "cpu"):
+    """Pitch up, about its own lateral axis, every toe whose geometry reaches below ``ground`` (m):
+    by the least whole degree that lifts its lowest point to within ``tolerance`` of it, or to the
+    pitch that lifts it highest where none does (at most ``max_pitch_deg``).
+
+    A toe below the ground is a toe on it, and one there lies flat. The rigs' toe joints bend less
+    than the humanoid's ankle -> toe geometry needs at a toe-off, so its tip reaches 3-5 cm below
+    the flat stance (docs/training.md); the grounding then floats the stance by as much. The toes
+    are leaves, so only their hinge angles change. Returns (qpos, body_pos, body_quat, frames):
+    FK of the new qpos and the number of toe-frames changed."""
+    from .clean import geom_lowest_z
+
+    names = list(model.body_name)
+    parents = np.asarray(model.body_parent)
+    toes = [names.index(t) for t in TOES]
+    if any(np.any(parents == t) for t in toes):
+        raise ValueError(f"{model.source}: level_toes needs the toes to be leaf bodies")
+    gb = np.asarray(model.geom_body)
+    body_of_column = gb[gb >= 0]
+    angles = np.deg2rad(np.arange(max_pitch_deg + 1, dtype=np.float64))
+    K = angles.size
+    # local pitch about y by -angle raises the tip (the body's +x points forward from the joint)
+    tip_up = rot.quat_from_axis("y", -angles)  # (K, 4)
+    world = np.array(body_quat, dtype=np.float64, copy=True)
+    frames = {}  # toe -> the frames it changes at
+    for t in toes:
+        cols = body_of_column == t
+        low0 = geom_lowest_z(model, body_pos, body_quat)[:, cols].min(axis=1)
+        sunk = np.flatnonzero(low0 < ground - tolerance)
+        if sunk.size == 0:
+            continue
+        n = sunk.size
+        trial_pos = np.repeat(body_pos[sunk], K, axis=0)  # (n K, nbody, 3)
+        trial_quat = np.repeat(body_quat[sunk], K, axis=0)
+        trial_quat[:, t] = rot.quat_mul(trial_quat[:, t], np.tile(tip_up, (n, 1)))
+        low = geom_lowest_z(model, trial_pos, trial_quat)[:, cols].min(axis=1).reshape(n, K)
+        # no further than flat: a tip raised above the joint would put the heel of the toe box down
+        forward_z = rot.quat_rotate(trial_quat[:, t], np.broadcast_to([1.0, 0.0, 0.0], (n * K, 3)))[:, 2]
+        allowed = (forward_z.reshape(n, K) <= FLAT_TOE_SLOPE) | (np.arange(K) == 0)
+        low = np.where(allowed, low, -np.inf)
+        ok = low >= ground - tolerance
+        k = np.where(ok.any(axis=1), ok.argmax(axis=1), low.argmax(axis=1))
+        sunk, k = sunk[k > 0], k[k > 0]  # k = 0: a toe already level (its joint is low) stays
+        if sunk.size == 0:
+            continue
+        world[sunk, t] = rot.quat_mul(body_quat[sunk, t], tip_up[k])
+        frames[t] = sunk
+    if not frames:
+        return qpos, body_pos, body_quat, 0
+    hinge = world_to_qpos(model, qpos[:, :3], world)
+    qpos = np.array(qpos, dtype=np.float64, copy=True)
+    for t, f in frames.items():  # only there: elsewhere the angles stay bit for bit
+        c = 7 + 3 * (t - 1)
+        qpos[f, c:c + 3] = hinge[f, c:c + 3]
+    body_pos, body_quat = fk_numpy_via_model(model, qpos, device=device)
+    return qpos, body_pos, body_quat, int(sum(f.size for f in frames.values()))
+
+
 def _children(parents) -> dict[int, list[int]]:
     ch: dict[int, list[int]] = {b: [] for b in range(len(parents))}
     for b, p in enumerate(parents):

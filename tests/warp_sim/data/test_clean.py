@@ -289,3 +289,57 @@ def test_ground_planted_feet_lowers_a_floating_stance_within_the_sink_limit(huma
     assert dz3 == 0.0 and q3 is glide and bp4 is bp3
     with pytest.raises(ValueError, match="max_sink must be a finite number >= 0"):
         retarget.ground_planted_feet(humanoid, floating, bp, bq, 30.0, max_sink=-0.01)
+
+
+def test_level_toes_lifts_a_sunk_toe_by_the_least_pitch_and_leaves_the_rest(humanoid, clips):
+    """Toes flexed 0.5 rad on the ground (tips about 4 cm under it) are pitched up by the least
+    whole degree that brings them within the tolerance; the same toes in the air (the clip 20 cm up)
+    and every other body stay; a stance sunk 2 cm gets its toes flat, as high as they go."""
+    names = list(humanoid.body_name)
+    toes = [names.index(t) for t in retarget.TOES]
+    q, _, _ = retarget.ground_qpos(humanoid, np.repeat(clips["dataset-1_bow_normal_001"][:1], 10, axis=0))
+    for t in toes:
+        q[:, 7 + 3 * (t - 1) + 1] = 0.5  # hinge y: tip down
+    q[5:, 2] += 0.2
+    bp, bq = retarget.fk_numpy_via_model(humanoid, q)
+    gb = np.asarray(humanoid.geom_body)
+    col = gb[gb >= 0]
+
+    def toe_low(bp_, bq_, t):
+        return clean.geom_lowest_z(humanoid, bp_, bq_)[:, col == t].min(axis=1)
+
+    assert all(toe_low(bp, bq, t)[:5].max() < -0.02 for t in toes)
+    q2, bp2, bq2, changed = retarget.level_toes(humanoid, q, bp, bq, ground=0.0, tolerance=0.002)
+    assert changed == 10  # 5 frames x 2 toes
+    others = [b for b in range(humanoid.nbody) if b not in toes]
+    np.testing.assert_allclose(bp2[:, others], bp[:, others], atol=1e-6)
+    np.testing.assert_allclose(bq2[:, others], bq[:, others], atol=1e-6)
+    toe_cols = [c for t in toes for c in range(7 + 3 * (t - 1), 7 + 3 * t)]
+    np.testing.assert_array_equal(np.delete(q2, toe_cols, axis=1), np.delete(q, toe_cols, axis=1))
+    np.testing.assert_allclose(q2[5:], q[5:], atol=1e-9)  # the toes in the air are untouched
+    for t in toes:
+        low = toe_low(bp2, bq2, t)[:5]
+        assert np.all(low >= -0.002 - 1e-6) and np.all(low < 0.0), low
+        # a whole number of degrees about the toe's own y axis, and one degree less stays too low
+        rel = rot.quat_mul(rot.quat_conj(bq[:5, t]), bq2[:5, t])
+        deg = np.rad2deg(rot.quat_angle(rel))
+        np.testing.assert_allclose(deg, np.round(deg), atol=0.05)
+        np.testing.assert_allclose(np.abs(rot.quat_normalize(rel)[:, 1]), np.sin(np.deg2rad(deg) / 2), atol=1e-4)
+        back = bq2[:5].copy()
+        back[:, t] = rot.quat_mul(bq2[:5, t], rot.quat_from_axis("y", np.deg2rad(np.ones(5))))
+        assert np.all(toe_low(bp2[:5], back, t) < -0.002)
+    # sunk 2 cm: even a flat toe is under the ground, so the toe ends level (not tipped back)
+    sunk = q[:5].copy()
+    sunk[:, 2] -= 0.02
+    q3, bp3, bq3, _ = retarget.level_toes(humanoid, sunk, *retarget.fk_numpy_via_model(humanoid, sunk), ground=0.0)
+    for t in toes:
+        forward = rot.quat_rotate(bq3[:, t], np.broadcast_to([1.0, 0.0, 0.0], (5, 3)))
+        assert np.all(np.abs(forward[:, 2]) <= retarget.FLAT_TOE_SLOPE + 0.02), forward
+    with pytest.raises(ValueError, match="leaf bodies"):
+        bad = dataclasses.replace(humanoid) if dataclasses.is_dataclass(humanoid) else None
+        if bad is None:
+            pytest.skip("model is not a dataclass")
+        parents = np.array(bad.body_parent)
+        parents[-1] = toes[0]
+        bad = dataclasses.replace(bad, body_parent=parents)
+        retarget.level_toes(bad, q, bp, bq)

@@ -372,3 +372,46 @@ def test_cli_build_grounds_planted_feet_and_reports_the_shift(tmp_path, shipped_
     with pytest.raises(SystemExit):  # as deep as the cleaning's penetration limit: refused
         cli_main(["build", "--src", str(src), "--out", str(planted), "--ground", "planted", "--ground-max-sink", "0.05"])
     assert "--ground-max-sink 0.05: must be >= 0 and below the cleaning's penetration_depth" in capsys.readouterr().err
+
+
+def test_cli_build_levels_toes_only_where_they_reach_below_the_stance(tmp_path, shipped_clips, capsys):
+    """--level-toes changes only toe angles (then the clip's height, grounded again), counts the
+    toe-frames per clip in the report, and leaves no toe of the cache below the flat stance."""
+    from warp_sim import smpl_humanoid
+    from warp_sim.data import clean, retarget
+    from warp_sim.data import rotations as rot
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for f in shipped_clips[:2]:
+        shutil.copy(f, src / f.name)
+    plain, levelled, rep = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "r.json"
+    assert cli_main(["build", "--src", str(src), "--out", str(plain)]) == 0
+    assert cli_main(["build", "--src", str(src), "--out", str(levelled), "--report", str(rep), "--level-toes"]) == 0
+    report = json.loads(rep.read_text())
+    counts = {c["name"]: c["toe_frames_levelled"] for c in report["accepted"]}
+    assert report["summary"]["toes"]["levelled"] and report["summary"]["toes"]["toe_frames_changed"] == sum(counts.values()) > 0
+    assert "toes levelled" in capsys.readouterr().out
+    model = smpl_humanoid()
+    names = list(model.body_name)
+    toe_cols = [c for t in retarget.TOES for c in range(7 + 3 * (names.index(t) - 1), 7 + 3 * names.index(t))]
+    a, b = library.MotionData.load(plain), library.MotionData.load(levelled)
+    gb = np.asarray(model.geom_body)
+    col = gb[gb >= 0]
+    for i, name in enumerate(a.clip_names):
+        s, n = int(a.clip_start[i]), int(a.clip_len[i])
+        qa, qb = a.qpos[s:s + n].astype(np.float64), b.qpos[s:s + n].astype(np.float64)
+        np.testing.assert_allclose(np.delete(qb, toe_cols + [2], axis=1), np.delete(qa, toe_cols + [2], axis=1), atol=1e-6)
+        dz = qb[:, 2] - qa[:, 2]
+        np.testing.assert_allclose(dz, dz[0], atol=1e-5)  # one shift for the whole clip
+        changed = np.any(np.abs(qb[:, toe_cols] - qa[:, toe_cols]) > 1e-5, axis=1)
+        assert changed.sum() <= counts[name] <= 2 * changed.sum()  # a frame counts once per toe
+        bp, bq = retarget.fk_numpy_via_model(model, qb)
+        stance, _ = clean.planted_foot_height(model, bp, bq, 30.0)
+        low = clean.geom_lowest_z(model, bp, bq)
+        for t in retarget.TOES:
+            toe_low = low[:, col == names.index(t)].min(axis=1)
+            forward_z = rot.quat_rotate(bq[:, names.index(t)], np.broadcast_to([1.0, 0.0, 0.0], (n, 3)))[:, 2]
+            # a toe under the stance lies flat (it could go no higher) or is within the 2 mm tolerance
+            under = toe_low < (stance or 0.0) - 0.0025
+            assert np.all(forward_z[under] > -retarget.FLAT_TOE_SLOPE - 0.02), (name, t, forward_z[under].min())
