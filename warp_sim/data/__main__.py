@@ -304,7 +304,9 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("subset", help="copy some clips of a cache into a new cache")
     s.add_argument("--in", dest="src_cache", required=True, help="cache file to read (.npz)")
     s.add_argument("--out", required=True, help="cache file to write (.npz)")
-    s.add_argument("--clip", action="append", required=True, help="clip name suffix (repeatable)")
+    s.add_argument("--clip", action="append", default=[], help="clip name suffix (repeatable)")
+    s.add_argument("--clips-of", metavar="CACHE", help="also keep every clip whose exact name this other "
+                                                        "cache holds (e.g. the same clips from another build)")
     args = p.parse_args(argv)
     # check where the results go before minutes of retargeting, not at the final write
     from warp_sim.io_atomic import check_output_path
@@ -334,6 +336,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"penetration_depth ({cfg.penetration_depth} m)")
         return build(args)
     if args.cmd == "subset":
+        if not args.clip and not args.clips_of:
+            p.error("subset: name the clips to keep with --clip and/or --clips-of")
         return subset(args)
     return 2
 
@@ -342,11 +346,18 @@ def subset(args: argparse.Namespace) -> int:
     from warp_sim.data.library import MotionData
 
     data = MotionData.load(args.src_cache)
-    keep = np.array([any(n.endswith(c) for c in args.clip) for n in data.clip_names])
+    keep = np.array([any(n.endswith(c) for c in args.clip) for n in data.clip_names], dtype=bool)
     missing = [c for c in args.clip if not any(n.endswith(c) for n in data.clip_names)]
     if missing:
         print(f"error: {args.src_cache}: no clip named ...{missing[0]}", file=sys.stderr)
         return 2
+    if args.clips_of:
+        other = set(MotionData.load(args.clips_of).clip_names)
+        keep |= np.array([n in other for n in data.clip_names], dtype=bool)
+        absent = sorted(other - set(data.clip_names))
+        if absent:  # a clip the other build kept and this one rejected: said, not hidden
+            print(f"note: {len(absent)} clip(s) of {args.clips_of} are not in {args.src_cache}: "
+                  + ", ".join(absent[:5]) + (" ..." if len(absent) > 5 else ""))
     part = data.subset(keep)
     size = part.save(args.out)
     print(f"{args.out}: {part.num_clips} clips, {part.num_frames} frames, {size / 2**20:.2f} MiB")

@@ -271,6 +271,15 @@ def test_cli_subset_keeps_the_named_clips(tmp_path):
     assert part.clip_names == ["c1"]
     np.testing.assert_array_equal(part.qpos, full.qpos[full.clip_start[1]:full.clip_start[1] + full.clip_len[1]])
     assert cli_main(["subset", "--in", str(src), "--out", str(out), "--clip", "missing"]) == 2
+    # --clips-of: the clips that another cache holds (exact names), with or without --clip
+    other = tmp_path / "other.npz"
+    full.subset(np.array([True, False, True])).save(other)
+    assert cli_main(["subset", "--in", str(src), "--out", str(out), "--clips-of", str(other)]) == 0
+    assert library.MotionData.load(out).clip_names == ["c0", "c2"]
+    assert cli_main(["subset", "--in", str(src), "--out", str(out), "--clips-of", str(other), "--clip", "c1"]) == 0
+    assert library.MotionData.load(out).clip_names == ["c0", "c1", "c2"]
+    with pytest.raises(SystemExit):
+        cli_main(["subset", "--in", str(src), "--out", str(out)])
 
 
 @pytest.mark.parametrize("cmd", ["build", "subset"])
