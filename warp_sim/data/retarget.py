@@ -392,8 +392,9 @@ FLAT_TOE_SLOPE = 0.035  # sin(2 deg): the toe's forward axis counts as level up 
 def level_toes(model, qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndarray, ground: float = 0.0,
                tolerance: float = 0.002, max_pitch_deg: int = 90, device: str = "cpu"):
     """Pitch up, about its own lateral axis, every toe whose geometry reaches below ``ground`` (m):
-    by the least whole degree that lifts its lowest point to within ``tolerance`` of it, or to the
-    pitch that lifts it highest where none does (at most ``max_pitch_deg``).
+    by the least whole degree that lifts its lowest point to within ``tolerance`` of it, or where
+    none does, to the pitch that lifts it highest; never past level (FLAT_TOE_SLOPE) nor by more
+    than ``max_pitch_deg``.
 
     A toe below the ground is a toe on it, and one there lies flat. The rigs' toe joints bend less
     than the humanoid's ankle -> toe geometry needs at a toe-off, so its tip reaches 3-5 cm below
@@ -415,9 +416,10 @@ def level_toes(model, qpos: np.ndarray, body_pos: np.ndarray, body_quat: np.ndar
     tip_up = rot.quat_from_axis("y", -angles)  # (K, 4)
     world = np.array(body_quat, dtype=np.float64, copy=True)
     frames = {}  # toe -> the frames it changes at
+    low_now = geom_lowest_z(model, body_pos, body_quat)
     for t in toes:
         cols = body_of_column == t
-        low0 = geom_lowest_z(model, body_pos, body_quat)[:, cols].min(axis=1)
+        low0 = low_now[:, cols].min(axis=1)
         sunk = np.flatnonzero(low0 < ground - tolerance)
         if sunk.size == 0:
             continue
