@@ -358,16 +358,21 @@ def test_a_cache_of_another_humanoid_is_named_by_the_env(tmp_path):
         ImitationEnv(str(path), 1, device="cpu")
 
 
-def test_cli_build_grounds_planted_feet_and_reports_the_shift(tmp_path, shipped_clips, capsys):
+def _build_pair(tmp_path, shipped_clips, *options):
+    """Two shipped clips built plainly and with ``options``: (source folder, plain cache, other
+    cache, the other build's report)."""
     src = tmp_path / "src"
     src.mkdir()
     for f in shipped_clips[:2]:
         shutil.copy(f, src / f.name)
-    plain, planted, rep = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "r.json"
+    plain, other, rep = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "r.json"
     assert cli_main(["build", "--src", str(src), "--out", str(plain)]) == 0
-    assert cli_main(["build", "--src", str(src), "--out", str(planted), "--report", str(rep),
-                     "--ground", "planted"]) == 0
-    report = json.loads(rep.read_text())
+    assert cli_main(["build", "--src", str(src), "--out", str(other), "--report", str(rep), *options]) == 0
+    return src, plain, other, json.loads(rep.read_text())
+
+
+def test_cli_build_grounds_planted_feet_and_reports_the_shift(tmp_path, shipped_clips, capsys):
+    src, plain, planted, report = _build_pair(tmp_path, shipped_clips, "--ground", "planted")
     shifts = {c["name"]: c["ground_shift_m"] for c in report["accepted"]}
     assert report["summary"]["ground"]["mode"] == "planted" and report["summary"]["ground"]["max_sink_m"] == 0.04
     a, b = library.MotionData.load(plain), library.MotionData.load(planted)
@@ -390,14 +395,7 @@ def test_cli_build_levels_toes_only_where_they_reach_below_the_stance(tmp_path, 
     from warp_sim.data import clean, retarget
     from warp_sim.data import rotations as rot
 
-    src = tmp_path / "src"
-    src.mkdir()
-    for f in shipped_clips[:2]:
-        shutil.copy(f, src / f.name)
-    plain, levelled, rep = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "r.json"
-    assert cli_main(["build", "--src", str(src), "--out", str(plain)]) == 0
-    assert cli_main(["build", "--src", str(src), "--out", str(levelled), "--report", str(rep), "--level-toes"]) == 0
-    report = json.loads(rep.read_text())
+    _, plain, levelled, report = _build_pair(tmp_path, shipped_clips, "--level-toes")
     counts = {c["name"]: c["toe_frames_levelled"] for c in report["accepted"]}
     assert report["summary"]["toes"]["levelled"] and report["summary"]["toes"]["toe_frames_changed"] == sum(counts.values()) > 0
     assert "toes levelled" in capsys.readouterr().out
